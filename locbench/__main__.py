@@ -1,0 +1,7 @@
+"""`python -m locbench` is the `locbench` command."""
+
+import sys
+
+from locbench.cli import main
+
+sys.exit(main())
