@@ -13,6 +13,8 @@ __all__ = ["Dataset", "Environment", "Frame", "Scene", "Sequence", "get_dataset"
 DATASETS: dict[str, str] = {
     "cambridge": "locbench.datasets.cambridge:CambridgeDataset",
     "7scenes": "locbench.datasets.sevenscenes:SevenScenesDataset",
+    "synthetic": "locbench.datasets.synthetic:SyntheticDataset",
+    "multifov": "locbench.datasets.multifov:MultiFovDataset",
 }
 
 

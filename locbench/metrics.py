@@ -1,0 +1,136 @@
+"""Localization metrics: per-frame errors, per-job summaries, recall, bootstrap CIs.
+
+Pure numpy, no I/O. A failed query (no pose) has error inf m / 180° in every
+all-queries statistic; the ``*_localized_*`` statistics use localized queries only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from locbench.geometry import Pose, rotation_error_deg, translation_error_m
+
+FAILED_TRANSLATION_M = float("inf")
+FAILED_ROTATION_DEG = 180.0
+DEFAULT_THRESHOLDS: tuple[tuple[float, float], ...] = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
+
+
+def frame_errors(estimates: Sequence[Pose | None], truths: Sequence[Pose]) -> np.ndarray:
+    """Errors (N, 2): translation in metres, rotation in degrees; failures -> (inf, 180)."""
+    if len(estimates) != len(truths):
+        raise ValueError(f"{len(estimates)} estimates for {len(truths)} ground-truth poses")
+    out = np.empty((len(truths), 2))
+    for i, (est, gt) in enumerate(zip(estimates, truths, strict=True)):
+        if est is None:
+            out[i] = FAILED_TRANSLATION_M, FAILED_ROTATION_DEG
+        else:
+            out[i] = translation_error_m(est, gt), rotation_error_deg(est, gt)
+    return out
+
+
+def recall_key(translation_m: float, rotation_deg: float) -> str:
+    """Column name of a recall threshold, e.g. ``recall_0.25m_2deg``."""
+    return f"recall_{translation_m:g}m_{rotation_deg:g}deg"
+
+
+def recall(
+    translation_m: np.ndarray,
+    rotation_deg: np.ndarray,
+    max_translation_m: float,
+    max_rotation_deg: float,
+) -> float:
+    """Fraction of queries within both thresholds (failures never are)."""
+    if len(translation_m) == 0:
+        return float("nan")
+    ok = (translation_m <= max_translation_m) & (rotation_deg <= max_rotation_deg)
+    return float(np.mean(ok))
+
+
+def _median(values: np.ndarray) -> float:
+    # "inverted_cdf" returns an element of the data: no inf - inf = nan when
+    # the middle straddles failures, and the median of half failures is inf.
+    return float(np.quantile(values, 0.5, method="inverted_cdf")) if len(values) else float("nan")
+
+
+def _mean(values: np.ndarray) -> float:
+    return float(np.mean(values)) if len(values) else float("nan")
+
+
+def bootstrap_median_ci(
+    values: np.ndarray, *, resamples: int = 1000, level: float = 0.95, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of the median.
+
+    Args:
+        values: (N,) per-query errors; inf (failures) allowed.
+        resamples: number of bootstrap resamples.
+        level: coverage of the interval.
+        seed: the resampling is reproducible from it.
+    Returns:
+        (low, high); (nan, nan) for no values.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    if len(values) == 0:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(values), size=(resamples, len(values)))
+    medians = np.quantile(values[idx], 0.5, axis=1, method="inverted_cdf")
+    alpha = (1 - level) / 2
+    low, high = np.quantile(medians, [alpha, 1 - alpha], method="inverted_cdf")
+    return float(low), float(high)
+
+
+def summarize(
+    errors: np.ndarray,
+    localized: np.ndarray,
+    *,
+    times_s: np.ndarray | None = None,
+    thresholds: Sequence[tuple[float, float]] = DEFAULT_THRESHOLDS,
+    bootstrap_seed: int = 0,
+) -> dict[str, float]:
+    """Per-job summary of frame errors.
+
+    Args:
+        errors: (N, 2) from :func:`frame_errors` (failures already inf / 180).
+        localized: (N,) bool, the localizer returned a pose.
+        times_s: (N,) per-frame localization time in seconds, optional.
+        thresholds: (metres, degrees) pairs for recall; the three standard ones
+            are always included.
+        bootstrap_seed: seed of the bootstrap resampling.
+    """
+    errors = np.asarray(errors, dtype=np.float64).reshape(-1, 2)
+    localized = np.asarray(localized, dtype=bool)
+    t_all, r_all = errors[:, 0], errors[:, 1]
+    t_loc, r_loc = t_all[localized], r_all[localized]
+    out: dict[str, float] = {
+        "queries": int(len(errors)),
+        "localized": int(localized.sum()),
+        "localized_fraction": float(localized.mean()) if len(errors) else float("nan"),
+        "median_translation_m": _median(t_all),
+        "median_rotation_deg": _median(r_all),
+        "mean_translation_m": _mean(t_all),
+        "mean_rotation_deg": _mean(r_all),
+        "median_translation_localized_m": _median(t_loc),
+        "median_rotation_localized_deg": _median(r_loc),
+        "mean_translation_localized_m": _mean(t_loc),
+        "mean_rotation_localized_deg": _mean(r_loc),
+    }
+    t_low, t_high = bootstrap_median_ci(t_all, seed=bootstrap_seed)
+    r_low, r_high = bootstrap_median_ci(r_all, seed=bootstrap_seed + 1)
+    out.update(
+        {
+            "median_translation_ci_low_m": t_low,
+            "median_translation_ci_high_m": t_high,
+            "median_rotation_ci_low_deg": r_low,
+            "median_rotation_ci_high_deg": r_high,
+        }
+    )
+    for t_max, r_max in dict.fromkeys([*DEFAULT_THRESHOLDS, *map(tuple, thresholds)]):
+        out[recall_key(t_max, r_max)] = recall(t_all, r_all, t_max, r_max)
+    if times_s is not None and len(times_s):
+        times_ms = np.asarray(times_s, dtype=np.float64) * 1e3
+        out["median_time_ms"] = float(np.median(times_ms))
+        out["mean_time_ms"] = float(np.mean(times_ms))
+    return out

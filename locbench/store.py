@@ -1,0 +1,173 @@
+"""Results on disk: atomic writes, per-job files, the run manifest.
+
+Layout of a run directory::
+
+    run.json                  manifest: configuration, versions, machine, timings, jobs
+    metrics.csv               one row per job (columns: METRICS_COLUMNS first)
+    jobs/<job_id>/predictions.csv   one row per test frame (PREDICTION_COLUMNS)
+    jobs/<job_id>/metrics.json      the job's summary (locbench.metrics.summarize)
+    jobs/<job_id>/job.json          written last: the job is complete iff it exists
+
+Every file is written to a temporary name and renamed into place, so an
+interrupted run never leaves a half-written file that a later run trusts.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+JOB_FILE, PREDICTIONS_FILE, METRICS_FILE = "job.json", "predictions.csv", "metrics.json"
+RUN_FILE, RUN_METRICS_FILE = "run.json", "metrics.csv"
+
+# Estimated and ground-truth poses are cam_from_world: quaternion (w, x, y, z)
+# and translation t; c* are camera centres in world coordinates (metres).
+PREDICTION_COLUMNS = [
+    "sequence",
+    "frame",
+    "localized",
+    "qw", "qx", "qy", "qz", "tx", "ty", "tz", "cx", "cy", "cz",
+    "gt_qw", "gt_qx", "gt_qy", "gt_qz", "gt_tx", "gt_ty", "gt_tz", "gt_cx", "gt_cy", "gt_cz",
+    "translation_error_m",
+    "rotation_error_deg",
+    "time_s",
+    "info",
+]  # fmt: skip
+
+JOB_COLUMNS = ["dataset", "scene", "localizer", "seed", "status"]
+METRICS_COLUMNS = [
+    *JOB_COLUMNS[:4],
+    "queries",
+    "localized_fraction",
+    "median_translation_m",
+    "median_rotation_deg",
+    "median_translation_localized_m",
+    "median_rotation_localized_deg",
+    "mean_translation_m",
+    "mean_rotation_deg",
+]
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write a text file atomically (UTF-8)."""
+    _write_atomic(path, text.encode("utf-8"))
+
+
+def write_bytes(path: Path, data: bytes) -> None:
+    """Write a binary file atomically."""
+    _write_atomic(path, data)
+
+
+def _json_safe(value: Any) -> Any:
+    """JSON has no inf/nan: store them as the strings "inf", "-inf", "nan"."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if hasattr(value, "item") and callable(value.item):  # numpy scalars
+        return _json_safe(value.item())
+    return value
+
+
+def _json_restore(value: Any) -> Any:
+    if value in ("inf", "-inf", "nan"):
+        return float(value)
+    if isinstance(value, dict):
+        return {k: _json_restore(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_restore(v) for v in value]
+    return value
+
+
+def dumps_json(value: Any) -> str:
+    return json.dumps(_json_safe(value), indent=2, sort_keys=True) + "\n"
+
+
+def write_json(path: Path, value: Any) -> None:
+    """Write JSON atomically; non-finite floats become "inf"/"nan" strings."""
+    write_text(path, dumps_json(value))
+
+
+def read_json(path: Path) -> Any:
+    """Read JSON written by :func:`write_json` (restoring inf/nan)."""
+    return _json_restore(json.loads(Path(path).read_text(encoding="utf-8")))
+
+
+def write_csv(path: Path, frame: pd.DataFrame) -> None:
+    """Write a DataFrame as CSV atomically (floats with full precision)."""
+    write_text(path, frame.to_csv(index=False, float_format="%.17g", lineterminator="\n"))
+
+
+def read_csv(path: Path) -> pd.DataFrame:
+    return pd.read_csv(path, keep_default_na=False, na_values=["", "nan", "NaN"])
+
+
+def read_predictions(path: Path) -> pd.DataFrame:
+    """A job's predictions.csv; ``localized`` as bool, errors as floats (inf for failures)."""
+    frame = read_csv(path)
+    frame["localized"] = frame["localized"].astype(str).str.lower().isin(["true", "1"])
+    return frame
+
+
+def job_dir(run_dir: Path, job_id: str) -> Path:
+    return Path(run_dir) / "jobs" / job_id
+
+
+def read_job(directory: Path) -> dict | None:
+    """The job record if the job finished (its job.json exists and parses), else None."""
+    path = Path(directory) / JOB_FILE
+    try:
+        return read_json(path)
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def write_job(directory: Path, predictions: pd.DataFrame, metrics: dict, record: dict) -> None:
+    """Write a finished job; job.json goes last and marks it complete."""
+    directory = Path(directory)
+    (directory / JOB_FILE).unlink(missing_ok=True)
+    write_csv(directory / PREDICTIONS_FILE, predictions[PREDICTION_COLUMNS])
+    write_json(directory / METRICS_FILE, metrics)
+    write_json(directory / JOB_FILE, record)
+
+
+def metrics_table(records: Iterable[dict]) -> pd.DataFrame:
+    """One row per job: job identity, status, then every summary metric."""
+    rows = []
+    for record in records:
+        row = {k: record.get(k) for k in JOB_COLUMNS}
+        row.update(record.get("metrics") or {})
+        row["fit_s"] = record.get("fit_s")
+        row["localize_s"] = record.get("localize_s")
+        row["message"] = record.get("message", "")
+        rows.append(row)
+    frame = pd.DataFrame(rows)
+    if frame.empty:
+        return pd.DataFrame(columns=[*METRICS_COLUMNS, "status"])
+    first = [c for c in METRICS_COLUMNS if c in frame.columns]
+    rest = [c for c in frame.columns if c not in first]
+    return frame[first + rest]
