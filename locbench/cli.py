@@ -1,0 +1,237 @@
+"""The `locbench` command: a thin front end over the runner, the reports and the datasets.
+
+User mistakes (LocbenchError) print one line on stderr and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shlex
+import sys
+from importlib import import_module
+from pathlib import Path
+
+from locbench import __version__
+from locbench.config import parse_assignments
+from locbench.errors import ConfigError, LocbenchError
+
+log = logging.getLogger("locbench")
+
+DEFAULT_DATASET = "synthetic"
+BENCHMARKS = {
+    "render": "locbench.datasets.synthetic.bench",
+    "learning": "baselines.learning.bench",
+    "structure": "baselines.structure.bench",
+}
+GENERATORS = {"synthetic": "locbench.datasets.synthetic.cli"}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse whose usage errors are LocbenchErrors (one line, exit 2, no usage dump)."""
+
+    def error(self, message: str):
+        raise ConfigError(f"{self.prog}: {message}")
+
+
+def _csv(text: str) -> tuple[str, ...]:
+    return tuple(item.strip() for item in text.split(",") if item.strip())
+
+
+def _threshold(text: str) -> tuple[float, float]:
+    try:
+        metres, degrees = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected METRES,DEGREES, got {text!r}") from None
+    return metres, degrees
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="locbench", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"locbench {__version__}")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    compare = sub.add_parser("compare", help="run localizers on a dataset and report")
+    compare.add_argument("--dataset", default=DEFAULT_DATASET, help="registered dataset name")
+    compare.add_argument("--root", type=Path, help="folder holding the scene folders")
+    compare.add_argument("--scenes", type=_csv, help="comma-separated scene names")
+    compare.add_argument("--localizers", type=_csv, help="names or package.module:Class paths")
+    compare.add_argument("--preset", default="auto", help="named preset (default: per device)")
+    compare.add_argument(
+        "--set",
+        dest="assignments",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="configuration option, KEY or LOCALIZER.KEY (repeatable)",
+    )
+    compare.add_argument("--seeds", type=_positive_int, default=1, help="number of seeds (0..N-1)")
+    compare.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    compare.add_argument("--out", type=Path, help="run directory (default: runs/DATASET)")
+    compare.add_argument("--workdir", type=Path, help="model cache (default: ~/.cache/locbench)")
+    compare.add_argument("--overwrite", action="store_true", help="redo finished jobs and fits")
+    compare.add_argument(
+        "--threshold",
+        dest="thresholds",
+        type=_threshold,
+        action="append",
+        default=[],
+        metavar="M,DEG",
+        help="extra recall threshold (repeatable)",
+    )
+
+    report = sub.add_parser("report", help="re-render tables and plots of a run directory")
+    report.add_argument("run_dir", type=Path)
+
+    sub.add_parser("localizers", help="list installed localizers")
+
+    datasets = sub.add_parser("datasets", help="list datasets and their scenes")
+    datasets.add_argument("--root", type=Path, help="look for scenes of real datasets here")
+
+    generate = sub.add_parser("generate", help="write a dataset to disk")
+    gen_sub = generate.add_subparsers(dest="generator", required=True, parser_class=_Parser)
+    for name, module in GENERATORS.items():
+        gen_parser = gen_sub.add_parser(name, help=f"render a {name} scene")
+        gen_parser.set_defaults(generator_module=module)
+        _optional_module(module, "add_arguments", gen_parser)
+
+    bench = sub.add_parser("bench", help="benchmarks (not tests): speed figures for this machine")
+    bench.add_argument("which", choices=sorted(BENCHMARKS))
+    bench.add_argument("args", nargs=argparse.REMAINDER, help="passed to the benchmark")
+    return parser
+
+
+def _optional_module(module: str, attr: str, *args):
+    try:
+        function = getattr(import_module(module), attr)
+    except ImportError:
+        return None
+    return function(*args)
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from locbench.report import format_markdown_table, render_report
+    from locbench.runner import RunConfig, default_workdir, run
+
+    config = RunConfig(
+        dataset=args.dataset,
+        root=args.root,
+        scenes=args.scenes,
+        localizers=args.localizers,
+        seeds=tuple(range(args.seeds)),
+        preset=None if args.preset in ("none", "") else args.preset,
+        overrides=parse_assignments(args.assignments),
+        device=args.device,
+        out=args.out or Path("runs") / args.dataset,
+        workdir=args.workdir or default_workdir(),
+        overwrite=args.overwrite,
+        thresholds=tuple(args.thresholds),
+        command=shlex.join(["locbench", *sys.argv[1:]]),
+    )
+    result = run(config)
+    written = render_report(result.run_dir)
+    print(format_markdown_table(result.run_dir))
+    readme = next((p for p in written if p.name == "README.md"), result.run_dir)
+    print(f"\nreport: {readme}")
+    if result.failed:
+        print(f"{len(result.failed)} job(s) failed; see {result.run_dir / 'metrics.csv'}")
+        return 1
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from locbench.report import format_markdown_table, render_report
+    from locbench.store import RUN_FILE
+
+    if not (args.run_dir / RUN_FILE).is_file():
+        raise LocbenchError(f"{args.run_dir}: not a run directory (no {RUN_FILE})")
+    written = render_report(args.run_dir)
+    print(format_markdown_table(args.run_dir))
+    print(f"\nwrote {len(written)} files under {args.run_dir}")
+    return 0
+
+
+def cmd_localizers(args: argparse.Namespace) -> int:
+    from locbench.localizer import list_localizers
+
+    rows = list_localizers()
+    width = max((len(name) for name, _ in rows), default=0)
+    for name, description in rows:
+        print(f"{name:<{width}}  {description}")
+    return 0
+
+
+def cmd_datasets(args: argparse.Namespace) -> int:
+    from locbench.datasets import DATASETS, get_dataset
+
+    for name in DATASETS:
+        try:
+            dataset = get_dataset(name)
+        except ImportError as exc:
+            print(f"{name}: not available ({exc})")
+            continue
+        root = args.root or dataset.default_root()
+        if root is None:
+            scenes = "(give --root to list scenes)"
+        else:
+            try:
+                scenes = ", ".join(dataset.scene_names(Path(root))) or "(none found)"
+            except LocbenchError as exc:
+                scenes = f"({exc})"
+        print(f"{name}: {dataset.description}\n  scenes: {scenes}")
+    return 0
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    return import_module(args.generator_module).run(args)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    try:
+        module = import_module(BENCHMARKS[args.which])
+    except ImportError as exc:
+        raise LocbenchError(f"benchmark {args.which!r} is not available ({exc})") from None
+    return module.main(args.args)
+
+
+COMMANDS = {
+    "compare": cmd_compare,
+    "report": cmd_report,
+    "localizers": cmd_localizers,
+    "datasets": cmd_datasets,
+    "generate": cmd_generate,
+    "bench": cmd_bench,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit code."""
+    logging.basicConfig(format="locbench: %(message)s", stream=sys.stderr, level=logging.INFO)
+    try:
+        args = build_parser().parse_args(argv)
+        if args.quiet:
+            logging.getLogger().setLevel(logging.WARNING)
+        return COMMANDS[args.command](args)
+    except LocbenchError as exc:
+        print(f"locbench: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            "locbench: interrupted; finished jobs are saved and reused next time", file=sys.stderr
+        )
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

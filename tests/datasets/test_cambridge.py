@@ -1,0 +1,144 @@
+import logging
+
+import numpy as np
+import pytest
+
+from locbench.cameras import PinholeCamera, SimpleRadialCamera
+from locbench.datasets import get_dataset
+from locbench.datasets.cambridge import HEADER, read_nvm_cameras
+from locbench.errors import DatasetError
+
+
+def test_loader_recovers_exact_poses_in_the_pinned_convention(cambridge_scene):
+    scene = get_dataset("cambridge").load_scene(cambridge_scene.root, cambridge_scene.scene)
+    assert [s.name for s in scene.train] == ["seq1", "seq2"]
+    assert [s.name for s in scene.test] == ["seq3"]
+    for frames, truth in (
+        (scene.train_frames, cambridge_scene.train),
+        (scene.test_frames, cambridge_scene.test),
+    ):
+        assert [f.name for f in frames] == list(truth)
+        for frame in frames:
+            np.testing.assert_allclose(
+                frame.cam_from_world.matrix(), truth[frame.name].matrix(), atol=1e-12
+            )
+    assert scene.environment == "outdoor"
+    assert scene.train[0][0].load_image().shape == (48, 64, 3)
+
+
+def test_label_columns_are_centre_and_world_to_camera_quaternion(tmp_path):
+    folder = tmp_path / "S"
+    (folder / "seq1").mkdir(parents=True)
+    import cv2
+
+    cv2.imwrite(str(folder / "seq1/frame00001.png"), np.zeros((4, 4, 3), np.uint8))
+    # Rotation of 90° about z (w = x = cos 45°...): x_cam = R x_world + t with t = -R c.
+    line = "seq1/frame00001.png 1 2 3 0.7071067811865476 0 0 0.7071067811865476"
+    for split in ("train", "test"):
+        (folder / f"dataset_{split}.txt").write_text("\n".join(HEADER) + "\n" + line + "\n")
+    frame = get_dataset("cambridge").load_scene(tmp_path, "S").train_frames[0]
+    np.testing.assert_allclose(frame.cam_from_world.centre, [1, 2, 3], atol=1e-12)
+    np.testing.assert_allclose(
+        frame.cam_from_world.R, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12
+    )
+    assert isinstance(frame.camera, SimpleRadialCamera)
+
+
+def test_scene_discovery_and_unknown_scene(cambridge_scene, tmp_path):
+    dataset = get_dataset("cambridge")
+    assert dataset.scene_names(cambridge_scene.root) == ["Toy"]
+    with pytest.raises(DatasetError, match="unknown scene 'Nope'.*found: Toy"):
+        dataset.load_scene(cambridge_scene.root, "Nope")
+    with pytest.raises(DatasetError, match="pass its parent"):
+        dataset.scene_names(cambridge_scene.root / "Toy")
+
+
+def replace_line(path, number, text):
+    lines = path.read_text().splitlines()
+    lines[number - 1] = text
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        ("seq1/frame00001.png 1 2 3 1 0 0", "expected 8 columns"),
+        ("seq1/frame00001.png 1 nan 3 1 0 0 0", "pose has NaN or infinite"),
+        ("seq1/frame00001.png 1 2 3 0 0 0 0", "zero quaternion"),
+        ("seq1/frame00001.png 1 2 x 1 0 0 0", "pose values are not numbers"),
+    ],
+)
+def test_malformed_pose_lines_name_file_and_line(cambridge_scene, line, message):
+    path = cambridge_scene.root / "Toy" / "dataset_train.txt"
+    replace_line(path, 5, line)
+    with pytest.raises(DatasetError, match=rf"dataset_train.txt:5: {message}"):
+        get_dataset("cambridge").load_scene(cambridge_scene.root, "Toy")
+
+
+def test_missing_split_file_and_missing_image(cambridge_scene):
+    folder = cambridge_scene.root / "Toy"
+    (folder / "seq1/frame00002.png").unlink()
+    with pytest.raises(
+        DatasetError, match=r"seq1/frame00002.png: image listed in .*dataset_train.txt"
+    ):
+        get_dataset("cambridge").load_scene(cambridge_scene.root, "Toy")
+    (folder / "dataset_test.txt").unlink()
+    with pytest.raises(DatasetError, match=r"dataset_test.txt: split file is missing"):
+        get_dataset("cambridge").load_scene(cambridge_scene.root, "Toy")
+
+
+def test_unreadable_image_is_named(cambridge_scene):
+    scene = get_dataset("cambridge").load_scene(cambridge_scene.root, "Toy")
+    frame = scene.train_frames[0]
+    frame.image_path.write_bytes(b"not a png")
+    with pytest.raises(DatasetError, match=r"frame00001.png: image is not a readable image"):
+        frame.load_image()
+
+
+def test_broken_label_is_dropped_with_a_warning_naming_it(cambridge_scene, caplog):
+    path = cambridge_scene.root / "Toy" / "dataset_train.txt"
+    replace_line(path, 5, "seq1/frame00002.png 3e9 1 1 1 0 0 0")
+    with caplog.at_level(logging.WARNING):
+        scene = get_dataset("cambridge").load_scene(cambridge_scene.root, "Toy")
+    assert "seq1/frame00002.png" not in [f.name for f in scene.train_frames]
+    assert len(scene.train_frames) == len(cambridge_scene.train) - 1
+    assert "seq1/frame00002.png" in caplog.text
+
+
+def test_intrinsics_from_nvm_scaled_to_the_image_size(cambridge_scene):
+    folder = cambridge_scene.root / "Toy"
+    names = list(cambridge_scene.train) + list(cambridge_scene.test)
+    rows = [f"{n.replace('.png', '.jpg')} 1600 1 0 0 0 0 0 0 -0.01 0" for n in names]
+    (folder / "reconstruction.nvm").write_text(
+        "NVM_V3\n\n" + f"{len(rows)}\n" + "\n".join(rows) + "\n"
+    )
+    assert read_nvm_cameras(folder / "reconstruction.nvm")["seq1/frame00001"] == (1600.0, -0.01)
+    scene = get_dataset("cambridge").load_scene(cambridge_scene.root, "Toy")
+    camera = scene.train_frames[0].camera
+    assert camera == SimpleRadialCamera(64, 48, 1600 * 64 / 1920, 32, 24, 0.01)
+
+
+def test_cameras_file_mask_and_environment_are_read(cambridge_scene):
+    import cv2
+
+    folder = cambridge_scene.root / "Toy"
+    camera = PinholeCamera.from_fov(64, 48, 90)
+    (folder / "cameras.txt").write_text(camera.to_colmap_line() + "\n")
+    mask = np.zeros((48, 64), np.uint8)
+    mask[10:30, 10:40] = 255
+    cv2.imwrite(str(folder / "mask.png"), mask)
+    (folder / "locbench_scene.json").write_text('{"environment": "indoor"}')
+    scene = get_dataset("cambridge").load_scene(cambridge_scene.root, "Toy")
+    assert scene.environment == "indoor"
+    assert all(f.camera == camera for f in scene.train_frames)
+    np.testing.assert_array_equal(scene.test_frames[0].load_mask(), mask > 0)
+
+
+def test_fingerprint_changes_with_labels(cambridge_scene):
+    dataset = get_dataset("cambridge")
+    before = dataset.load_scene(cambridge_scene.root, "Toy").fingerprint()
+    assert before == dataset.load_scene(cambridge_scene.root, "Toy").fingerprint()
+    replace_line(
+        cambridge_scene.root / "Toy" / "dataset_test.txt", 4, "seq3/frame00001.png 9 9 9 1 0 0 0"
+    )
+    assert dataset.load_scene(cambridge_scene.root, "Toy").fingerprint() != before

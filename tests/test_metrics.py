@@ -1,0 +1,53 @@
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from locbench.geometry import Pose
+from locbench.metrics import bootstrap_median_ci, frame_errors, recall_key, summarize
+
+
+def test_frame_errors_hand_built():
+    identity = Pose.identity()
+    quarter = Pose(Rotation.from_euler("x", 90, degrees=True).as_matrix(), np.zeros(3))
+    moved = Pose(np.eye(3), [-3.0, 0, -4.0])  # centre (3, 0, 4): 5 m away
+    errors = frame_errors([identity, quarter, moved, None], [identity] * 4)
+    np.testing.assert_allclose(errors[:3], [[0, 0], [0, 90], [5, 0]], atol=1e-12)
+    assert errors[3, 0] == np.inf and errors[3, 1] == 180
+
+
+def test_summary_counts_failures_in_all_query_statistics():
+    errors = np.array([[0.1, 1.0], [0.2, 2.0], [0.3, 3.0], [np.inf, 180.0]])
+    localized = np.array([True, True, True, False])
+    s = summarize(errors, localized, times_s=np.array([0.01, 0.02, 0.03, 0.04]))
+    assert s["queries"] == 4 and s["localized"] == 3
+    assert s["localized_fraction"] == 0.75
+    # inverted-CDF median of 4 values is the 2nd smallest.
+    assert s["median_translation_m"] == pytest.approx(0.2)
+    assert s["median_rotation_deg"] == pytest.approx(2.0)
+    assert s["mean_translation_m"] == np.inf
+    assert s["mean_rotation_deg"] == pytest.approx((1 + 2 + 3 + 180) / 4)
+    assert s["median_translation_localized_m"] == pytest.approx(0.2)
+    assert s["mean_translation_localized_m"] == pytest.approx(0.2)
+    assert s[recall_key(0.25, 2)] == 0.5
+    assert s[recall_key(0.5, 5)] == 0.75
+    assert s["median_time_ms"] == pytest.approx(25)
+
+
+def test_median_is_a_failure_when_most_queries_fail():
+    errors = np.array([[0.1, 1.0], [np.inf, 180.0], [np.inf, 180.0]])
+    s = summarize(errors, np.array([True, False, False]))
+    assert s["median_translation_m"] == np.inf and s["median_rotation_deg"] == 180
+    assert s["median_translation_localized_m"] == pytest.approx(0.1)
+
+
+def test_user_thresholds_add_recall_columns():
+    s = summarize(np.array([[1.0, 1.0]]), np.array([True]), thresholds=[(2.0, 3.0)])
+    assert s["recall_2m_3deg"] == 1.0 and s["recall_0.25m_2deg"] == 0.0
+
+
+def test_bootstrap_interval_brackets_the_median_and_is_reproducible():
+    values = np.random.default_rng(0).exponential(1.0, size=301)
+    low, high = bootstrap_median_ci(values, seed=3)
+    assert low < np.median(values) < high
+    assert (low, high) == bootstrap_median_ci(values, seed=3)
+    assert bootstrap_median_ci(np.full(5, np.inf)) == (np.inf, np.inf)
