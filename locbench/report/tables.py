@@ -1,0 +1,549 @@
+"""Tables in the paper's layout, from the metrics DataFrame (``metrics.csv``). No I/O.
+
+The paper table has one row per scene plus an ``Average`` row and one column per
+localizer; a cell is the median translation and rotation error over all test
+queries of the scene (failures count as inf m / 180°), with the localized
+fraction beside it when it is below 100%. With several seeds a cell is the mean
+± standard deviation across seeds of the per-seed medians.
+
+Two representations are built from the same numbers: a numeric one (CSV,
+``summary_table`` / ``details_table``) and a formatted one (Markdown / LaTeX,
+``paper_table`` / ``format_details``).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from locbench.metrics import DEFAULT_THRESHOLDS, recall_key
+
+AVERAGE = "Average"
+MISSING_CELL = "—"
+FAILED_CELL = "failed"
+
+# The medians a paper cell shows and the columns a details row shows, as named in metrics.csv.
+_T, _R, _FRACTION = "median_translation_m", "median_rotation_deg", "localized_fraction"
+_CI_COLUMNS = (
+    "median_translation_ci_low_m",
+    "median_translation_ci_high_m",
+    "median_rotation_ci_low_deg",
+    "median_rotation_ci_high_deg",
+)
+_LOCALIZED_COLUMNS = ("median_translation_localized_m", "median_rotation_localized_deg")
+_TIME_COLUMNS = ("median_time_ms", "fit_s")
+_RECALL_RE = re.compile(r"^recall_(?P<t>[^m]+)m_(?P<r>.+)deg$")
+
+SUMMARY_COLUMNS = [
+    "dataset",
+    "scene",
+    "localizer",
+    "status",
+    "seeds",
+    "seeds_done",
+    "scenes",
+    "scenes_done",
+    _T,
+    "median_translation_std_m",
+    _R,
+    "median_rotation_std_deg",
+    _FRACTION,
+]
+
+
+@dataclass(frozen=True)
+class JobSet:
+    """The jobs behind one table: one dataset; scenes are rows, localizers columns.
+
+    Attributes:
+        dataset: dataset name.
+        scenes: row order (the run's scene order).
+        localizers: column order (the run's localizer order).
+        seeds: the seeds every (scene, localizer) cell was meant to run.
+    """
+
+    dataset: str
+    scenes: tuple[str, ...]
+    localizers: tuple[str, ...]
+    seeds: tuple[int, ...]
+
+
+def ordered_unique(*iterables: Iterable[Any]) -> list[Any]:
+    """The items of all iterables, first occurrence kept, in order."""
+    return list(dict.fromkeys(item for iterable in iterables for item in iterable))
+
+
+def _localizer_names(manifest: Mapping[str, Any]) -> list[str]:
+    localizers = manifest.get("localizers") or []
+    if isinstance(localizers, Mapping):
+        return [str(name) for name in localizers]
+    return [str(item["name"]) if isinstance(item, Mapping) else str(item) for item in localizers]
+
+
+def job_sets(
+    metrics: pd.DataFrame,
+    manifest: Mapping[str, Any],
+    *,
+    localizer_order: Sequence[str] = (),
+) -> list[JobSet]:
+    """One job set per dataset, with scenes, localizers and seeds in run order.
+
+    Args:
+        metrics: the metrics table (one row per job, columns of ``metrics.csv``).
+        manifest: ``run.json``; its ``scenes``, ``localizers`` and ``seeds`` give
+            the intended matrix, so a job absent from ``metrics`` shows as missing.
+        localizer_order: the column order when known (e.g. from the ``jobs``
+            list, which is in matrix order); ``run.json`` stores ``localizers``
+            as a mapping with sorted keys, so it cannot tell the order alone.
+    """
+    datasets = ordered_unique(
+        [manifest["dataset"]] if manifest.get("dataset") else [], metrics.get("dataset", [])
+    )
+    seeds = ordered_unique(
+        (int(s) for s in manifest.get("seeds") or []), (int(s) for s in metrics.get("seed", []))
+    )
+    localizers = ordered_unique(
+        localizer_order, metrics.get("localizer", []), _localizer_names(manifest)
+    )
+    manifest_scenes = [str(s) for s in manifest.get("scenes") or []]
+    sets = []
+    for dataset in datasets:
+        rows = metrics[metrics["dataset"] == dataset] if len(metrics) else metrics
+        found = list(rows.get("scene", []))
+        if len(datasets) == 1:
+            scenes = ordered_unique(manifest_scenes, found)
+        else:  # the manifest's scenes are a union over datasets: keep this dataset's
+            rank = {scene: i for i, scene in enumerate(manifest_scenes)}
+            scenes = sorted(ordered_unique(found), key=lambda s: rank.get(s, len(rank)))
+        sets.append(JobSet(str(dataset), tuple(scenes), tuple(localizers), tuple(seeds)))
+    return sets
+
+
+def _cell_jobs(metrics: pd.DataFrame, dataset: str, scene: str, localizer: str) -> pd.DataFrame:
+    if metrics.empty:
+        return metrics
+    mask = (
+        (metrics["dataset"] == dataset)
+        & (metrics["scene"] == scene)
+        & (metrics["localizer"] == localizer)
+    )
+    return metrics[mask].drop_duplicates("seed", keep="last").sort_values("seed", kind="stable")
+
+
+def _done(jobs: pd.DataFrame) -> pd.DataFrame:
+    return jobs[jobs["status"] == "done"] if len(jobs) else jobs
+
+
+def _mean(values: Iterable[float]) -> float:
+    values = np.asarray(list(values), dtype=np.float64)
+    return float(np.mean(values)) if len(values) else math.nan
+
+
+def _std(values: Iterable[float]) -> float:
+    """Sample standard deviation (ddof=1); nan below two values or with inf (inf - inf)."""
+    values = np.asarray(list(values), dtype=np.float64)
+    if len(values) < 2 or not np.all(np.isfinite(values)):
+        return math.nan
+    return float(np.std(values, ddof=1))
+
+
+def _status(n_done: int, n_expected: int, n_present: int) -> str:
+    if n_done == 0:
+        return "failed" if n_present else "missing"
+    return "done" if n_done >= n_expected else "partial"
+
+
+def _average_status(scene_rows: Sequence[Mapping[str, Any]]) -> str:
+    """Average is done when every scene is, failed/missing when no scene has a result."""
+    if all(row["status"] == "done" for row in scene_rows) and scene_rows:
+        return "done"
+    if any(row["scenes_done"] for row in scene_rows):
+        return "partial"
+    return "failed" if any(row["status"] == "failed" for row in scene_rows) else "missing"
+
+
+def summary_table(metrics: pd.DataFrame, job_set: JobSet) -> pd.DataFrame:
+    """The paper table's numbers, one row per (scene or Average, localizer).
+
+    Per scene: the mean over the job's successful seeds of the medians over all
+    queries (``median_translation_m``, ``median_rotation_deg``), their sample
+    standard deviation across seeds (nan with one seed), and the mean localized
+    fraction. ``Average``: the mean over scenes of those per-scene values (the
+    paper's convention, not a median over all queries pooled); its standard
+    deviation is that of the per-seed averages, given only when every scene has
+    every seed.
+
+    Returns:
+        A DataFrame with ``SUMMARY_COLUMNS``; ``status`` is ``done``, ``partial``
+        (some seeds or scenes have no result), ``failed`` or ``missing``.
+    """
+    n_seeds = max(len(job_set.seeds), 1)
+    rows: list[dict[str, Any]] = []
+    for localizer in job_set.localizers:
+        scene_rows = []
+        per_seed: dict[int, list[tuple[float, float]]] = {}
+        for scene in job_set.scenes:
+            jobs = _cell_jobs(metrics, job_set.dataset, scene, localizer)
+            done = _done(jobs)
+            for seed, t, r in zip(done["seed"], done[_T], done[_R], strict=True):
+                per_seed.setdefault(int(seed), []).append((float(t), float(r)))
+            row = {
+                "dataset": job_set.dataset,
+                "scene": scene,
+                "localizer": localizer,
+                "status": _status(len(done), n_seeds, len(jobs)),
+                "seeds": n_seeds,
+                "seeds_done": len(done),
+                "scenes": 1,
+                "scenes_done": int(len(done) > 0),
+                _T: _mean(done[_T]) if len(done) else math.nan,
+                "median_translation_std_m": _std(done[_T]) if len(done) else math.nan,
+                _R: _mean(done[_R]) if len(done) else math.nan,
+                "median_rotation_std_deg": _std(done[_R]) if len(done) else math.nan,
+                _FRACTION: _mean(done[_FRACTION]) if len(done) else math.nan,
+            }
+            scene_rows.append(row)
+        rows.extend(scene_rows)
+        with_values = [row for row in scene_rows if row["scenes_done"]]
+        status = _average_status(scene_rows)
+        # The spread of the Average is that of the per-seed averages, so each seed must
+        # cover every scene; otherwise it is left out rather than mixing scene subsets.
+        averages = [np.mean(v, axis=0) for v in per_seed.values()] if status == "done" else []
+        rows.append(
+            {
+                "dataset": job_set.dataset,
+                "scene": AVERAGE,
+                "localizer": localizer,
+                "status": status,
+                "seeds": n_seeds,
+                "seeds_done": min((row["seeds_done"] for row in with_values), default=0),
+                "scenes": len(job_set.scenes),
+                "scenes_done": len(with_values),
+                _T: _mean(row[_T] for row in with_values),
+                "median_translation_std_m": _std(a[0] for a in averages),
+                _R: _mean(row[_R] for row in with_values),
+                "median_rotation_std_deg": _std(a[1] for a in averages),
+                _FRACTION: _mean(row[_FRACTION] for row in with_values),
+            }
+        )
+    return _scene_major(pd.DataFrame(rows, columns=SUMMARY_COLUMNS), job_set)
+
+
+# --- formatting -----------------------------------------------------------------------------
+
+_LATEX_SPECIALS = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    "°": r"$^\circ$",
+    "±": r"$\pm$",
+    "—": "---",
+    "≤": r"$\leq$",
+}
+_LATEX_RE = re.compile("|".join(re.escape(key) for key in _LATEX_SPECIALS))
+
+
+def latex_escape(text: str) -> str:
+    """Escape text for LaTeX, in one pass (so ``\\`` does not re-escape what it produced)."""
+    return _LATEX_RE.sub(lambda match: _LATEX_SPECIALS[match.group(0)], str(text))
+
+
+def format_percent(fraction: float, decimals: int = 0) -> str:
+    """A fraction as a percentage rounded *down*: 342/343 shows 99%, never 100%."""
+    scale = 10**decimals
+    value = math.floor(fraction * 100 * scale + 1e-9) / scale
+    return f"{value:.{decimals}f}%"
+
+
+def _number(value: float, std: float, unit: str, digits: int) -> str:
+    if not math.isfinite(value):
+        return "inf"
+    spread = f"±{std:.{digits}f}" if math.isfinite(std) else ""
+    return f"{value:.{digits}f}{spread}{unit}"
+
+
+def _markers(row: Mapping[str, Any]) -> str:
+    out = ""
+    if row["scenes_done"] < row["scenes"]:
+        out += f" [{row['scenes_done']}/{row['scenes']} scenes]"
+    if row["seeds"] > 1 and row["seeds_done"] < row["seeds"]:
+        out += f" [{row['seeds_done']}/{row['seeds']} seeds]"
+    return out
+
+
+def format_cell(row: Mapping[str, Any], *, digits: int = 2) -> str:
+    """One paper-table cell from a ``summary_table`` row.
+
+    ``1.42m, 6.20°``; ``1.42m, 6.20° (97%)`` when not every query was localized;
+    ``1.42±0.05m, 6.20±0.30°`` across seeds; ``inf (12%)`` when the median
+    itself is a failure; ``failed`` / ``—`` for a failed / missing job.
+    Fewer successful seeds or scenes than planned are marked, e.g. ``[1/2 seeds]``.
+    """
+    if row["status"] == "missing":
+        return MISSING_CELL
+    if row["status"] == "failed":
+        return FAILED_CELL
+    t, r = float(row[_T]), float(row[_R])
+    if math.isfinite(t):
+        cell = (
+            f"{_number(t, float(row['median_translation_std_m']), 'm', digits)}, "
+            f"{_number(r, float(row['median_rotation_std_deg']), '°', digits)}"
+        )
+    else:  # more than half the queries failed: the rotation median is the 180° sentinel
+        cell = "inf"
+    fraction = float(row[_FRACTION])
+    if math.isfinite(fraction) and fraction < 1:
+        cell += f" ({format_percent(fraction)})"
+    return cell + _markers(row)
+
+
+def paper_table(summary: pd.DataFrame, job_set: JobSet, *, digits: int = 2) -> pd.DataFrame:
+    """The formatted paper table: a ``Scene`` column (scenes, then Average), one per localizer."""
+    cells = {
+        (row["scene"], row["localizer"]): format_cell(row, digits=digits) for row in _rows(summary)
+    }
+    index = [*job_set.scenes, AVERAGE]
+    data = {"Scene": index}
+    for localizer in job_set.localizers:
+        data[localizer] = [cells.get((scene, localizer), MISSING_CELL) for scene in index]
+    return pd.DataFrame(data, columns=["Scene", *job_set.localizers])
+
+
+def _rows(frame: pd.DataFrame) -> list[dict[str, Any]]:
+    return frame.to_dict("records")
+
+
+def table_caption(job_set: JobSet) -> str:
+    """What the paper table's cells mean (the footnote under Markdown, the LaTeX caption)."""
+    text = (
+        f"{job_set.dataset}: median translation and rotation error over all test queries "
+        "of each scene (a query that was not localized counts as inf m, 180°); in "
+        "parentheses the fraction of queries localized, rounded down, when below 100%. "
+        "`inf`: more than half the queries were not localized; `failed`: the job failed; "
+        "`—`: no result. Average: the mean over scenes of each localizer's per-scene "
+        "medians (the paper's convention), not the median of all queries pooled."
+    )
+    if len(job_set.seeds) > 1:
+        text += (
+            f" {len(job_set.seeds)} seeds ({', '.join(map(str, job_set.seeds))}): mean ± "
+            "standard deviation (ddof=1) across seeds of the per-seed medians; "
+            "[k/n seeds] marks cells where fewer seeds succeeded."
+        )
+    return text
+
+
+def recall_columns(columns: Iterable[str]) -> list[str]:
+    """The recall columns present, the three standard thresholds first."""
+    present = [c for c in columns if _RECALL_RE.match(str(c))]
+    standard = [recall_key(t, r) for t, r in DEFAULT_THRESHOLDS]
+    return [c for c in standard if c in present] + [c for c in present if c not in standard]
+
+
+def recall_label(column: str) -> str:
+    """``recall_0.25m_2deg`` -> ``≤0.25m, 2°``."""
+    match = _RECALL_RE.match(column)
+    return f"≤{match['t']}m, {match['r']}°" if match else column
+
+
+def details_table(metrics: pd.DataFrame, job_set: JobSet) -> pd.DataFrame:
+    """The wide table's numbers, one row per (scene or Average, localizer).
+
+    Every metric is the mean over the job's successful seeds; Average rows are
+    the mean over the scenes that have a result (``scenes_done`` says how many).
+    Columns: dataset, scene, localizer, status, seeds, seeds_done, scenes,
+    scenes_done, localized_fraction, the all-queries medians and their bootstrap
+    95% interval bounds (mean over seeds), the localized-only medians, the recall
+    columns, median_time_ms (per frame) and fit_s.
+    """
+    metric_columns = [
+        _FRACTION,
+        _T,
+        _R,
+        *_CI_COLUMNS,
+        *_LOCALIZED_COLUMNS,
+        *recall_columns(metrics.columns),
+        *_TIME_COLUMNS,
+    ]
+    n_seeds = max(len(job_set.seeds), 1)
+    rows: list[dict[str, Any]] = []
+    for localizer in job_set.localizers:
+        scene_rows = []
+        for scene in job_set.scenes:
+            jobs = _cell_jobs(metrics, job_set.dataset, scene, localizer)
+            done = _done(jobs)
+            row = {
+                "dataset": job_set.dataset,
+                "scene": scene,
+                "localizer": localizer,
+                "status": _status(len(done), n_seeds, len(jobs)),
+                "seeds": n_seeds,
+                "seeds_done": len(done),
+                "scenes": 1,
+                "scenes_done": int(len(done) > 0),
+            }
+            for column in metric_columns:
+                present = column in done.columns and len(done)
+                row[column] = _mean(done[column]) if present else math.nan
+            scene_rows.append(row)
+        rows.extend(scene_rows)
+        with_values = [row for row in scene_rows if row["scenes_done"]]
+        average = {
+            "dataset": job_set.dataset,
+            "scene": AVERAGE,
+            "localizer": localizer,
+            "status": _average_status(scene_rows),
+            "seeds": n_seeds,
+            "seeds_done": min((row["seeds_done"] for row in with_values), default=0),
+            "scenes": len(job_set.scenes),
+            "scenes_done": len(with_values),
+        }
+        for column in metric_columns:
+            average[column] = _mean(row[column] for row in with_values)
+        rows.append(average)
+    columns = [*SUMMARY_COLUMNS[:8], *metric_columns]
+    return _scene_major(pd.DataFrame(rows, columns=columns), job_set)
+
+
+def _format_ms(value: float) -> str:
+    if not math.isfinite(value):
+        return MISSING_CELL
+    return f"{value:.0f}" if value >= 100 else f"{value:.1f}" if value >= 10 else f"{value:.2f}"
+
+
+def _pair(t: float, r: float, digits: int) -> str:
+    if not math.isfinite(t):
+        return "inf" if not math.isnan(t) else MISSING_CELL
+    return f"{t:.{digits}f}m, {r:.{digits}f}°"
+
+
+def _interval(row: Mapping[str, Any], digits: int) -> str:
+    t_low, t_high, r_low, r_high = (float(row[c]) for c in _CI_COLUMNS)
+    if math.isnan(t_low):
+        return MISSING_CELL
+
+    def bound(value: float, unit: str) -> str:
+        return f"{value:.{digits}f}{unit}" if math.isfinite(value) else "inf"
+
+    return (
+        f"[{bound(t_low, 'm')}, {bound(t_high, 'm')}], [{bound(r_low, '°')}, {bound(r_high, '°')}]"
+    )
+
+
+def format_details(details: pd.DataFrame, *, digits: int = 2) -> pd.DataFrame:
+    """The formatted wide table from ``details_table``: one row per (scene, localizer)."""
+    recalls = recall_columns(details.columns)
+    multi_seed = bool(len(details)) and int(details["seeds"].max()) > 1
+    out = []
+    for row in _rows(details):
+        cells: dict[str, str] = {"Scene": row["scene"], "Localizer": row["localizer"]}
+        if multi_seed:
+            cells["Seeds"] = f"{row['seeds_done']}/{row['seeds']}"
+        if row["status"] in ("missing", "failed"):
+            first = FAILED_CELL if row["status"] == "failed" else MISSING_CELL
+            rest = ["Median (all)", "95% CI of median", "Median (localized)"]
+            cells["Localized"] = first
+            cells.update(dict.fromkeys(rest, MISSING_CELL))
+            cells.update({f"Recall {recall_label(c)}": MISSING_CELL for c in recalls})
+            cells["Time (ms/frame)"] = MISSING_CELL
+            out.append(cells)
+            continue
+        localized = format_percent(float(row[_FRACTION]), 1)
+        if row["scenes_done"] < row["scenes"]:
+            localized += f" [{row['scenes_done']}/{row['scenes']} scenes]"
+        cells["Localized"] = localized
+        cells["Median (all)"] = _pair(float(row[_T]), float(row[_R]), digits)
+        cells["95% CI of median"] = _interval(row, digits)
+        cells["Median (localized)"] = _pair(
+            float(row[_LOCALIZED_COLUMNS[0]]), float(row[_LOCALIZED_COLUMNS[1]]), digits
+        )
+        for column in recalls:
+            value = float(row[column])
+            cells[f"Recall {recall_label(column)}"] = (
+                f"{100 * value:.1f}%" if math.isfinite(value) else MISSING_CELL
+            )
+        cells["Time (ms/frame)"] = _format_ms(float(row["median_time_ms"]))
+        out.append(cells)
+    return pd.DataFrame(out)
+
+
+def details_caption(job_set: JobSet) -> str:
+    """What the wide table's columns mean."""
+    text = (
+        f"{job_set.dataset}, per scene and localizer: fraction of queries localized "
+        "(rounded down); median error over all queries and its bootstrap 95% interval "
+        "(translation; rotation); median over localized queries only; recall = fraction "
+        "of all queries within both thresholds; median localization time per frame. "
+        "Average rows: the mean over scenes of the per-scene values."
+    )
+    if len(job_set.seeds) > 1:
+        text += " Several seeds: every value is the mean over the successful seeds."
+    return text
+
+
+# --- export ---------------------------------------------------------------------------------
+
+
+def to_markdown(table: pd.DataFrame) -> str:
+    """A formatted table as a GitHub Markdown table (cells kept verbatim, not re-parsed)."""
+    # disable_numparse: tabulate would otherwise re-format cells like "0.10" as numbers.
+    return table.to_markdown(index=False, disable_numparse=True) + "\n"
+
+
+def to_latex(table: pd.DataFrame, *, caption: str, label: str) -> str:
+    """A formatted table as a booktabs LaTeX table; every cell, header and the caption escaped.
+
+    Row groups are set off by ``\\midrule``: the Average row of the paper table,
+    each scene's block of the wide table.
+    """
+    escaped = table.map(latex_escape)
+    escaped.columns = [latex_escape(c) for c in table.columns]
+    left = 2 if "Localizer" in table.columns else 1
+    text = escaped.to_latex(
+        index=False,
+        escape=False,
+        column_format="l" * left + "c" * (len(table.columns) - left),
+        caption=latex_escape(caption),
+        label=re.sub(r"[^A-Za-z0-9:._-]+", "-", label),
+    )
+    lines = text.splitlines()
+    first_row = lines.index(r"\midrule") + 1  # the header ends with the first \midrule
+    keys = list(table.iloc[:, 0]) if len(table.columns) else []
+    for i in reversed(range(1, len(keys))):
+        if keys[i] != keys[i - 1] and (left == 2 or keys[i] == AVERAGE):
+            lines.insert(first_row + i, r"\midrule")
+    return "\n".join(lines) + "\n"
+
+
+def _scene_major(frame: pd.DataFrame, job_set: JobSet) -> pd.DataFrame:
+    """Rows ordered by scene (Average last), then localizer, in run order."""
+    scene_rank = {scene: i for i, scene in enumerate([*job_set.scenes, AVERAGE])}
+    localizer_rank = {name: i for i, name in enumerate(job_set.localizers)}
+    order = sorted(
+        range(len(frame)),
+        key=lambda i: (
+            scene_rank[frame["scene"].iloc[i]],
+            localizer_rank[frame["localizer"].iloc[i]],
+        ),
+    )
+    return frame.iloc[order].reset_index(drop=True)
+
+
+def summary_to_csv_frame(summaries: Sequence[pd.DataFrame]) -> pd.DataFrame:
+    """Concatenate per-job-set numeric tables for one CSV (column set of the first)."""
+    frames = [frame for frame in summaries if len(frame)]
+    if not frames:
+        return summaries[0] if summaries else pd.DataFrame(columns=SUMMARY_COLUMNS)
+    return pd.concat(frames, ignore_index=True)

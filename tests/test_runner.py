@@ -1,0 +1,147 @@
+from pathlib import Path
+
+import numpy as np
+import plugins
+import pytest
+from scipy.spatial.transform import Rotation
+from testdata import write_cambridge_scene
+
+from locbench import store
+from locbench.errors import ConfigError, LocbenchError
+from locbench.runner import RunConfig, run
+
+FIRST = "plugins:FirstPoseLocalizer"
+
+
+def config(root, tmp_path, **kw):
+    base = dict(
+        dataset="cambridge",
+        root=root,
+        out=tmp_path / "run",
+        workdir=tmp_path / "cache",
+        device="cpu",
+    )
+    base.update(kw)
+    return RunConfig(**base)
+
+
+def independent_errors(est_R, est_c, gt_R, gt_c):
+    t = np.linalg.norm(est_c - gt_c)
+    r = np.degrees(Rotation.from_matrix(est_R @ gt_R.T).magnitude())
+    return t, r
+
+
+def test_mean_pose_numbers_match_an_independent_computation(cambridge_scene, tmp_path):
+    result = run(config(cambridge_scene.root, tmp_path, localizers=("mean-pose",)))
+    train = list(cambridge_scene.train.values())
+    centre = np.mean([p.centre for p in train], axis=0)
+    u, _, vt = np.linalg.svd(np.sum([p.R for p in train], axis=0))
+    rotation = u @ np.diag([1, 1, np.linalg.det(u @ vt)]) @ vt
+    errors = np.array(
+        [independent_errors(rotation, centre, p.R, p.centre) for p in cambridge_scene.test.values()]
+    )
+    predictions = store.read_predictions(
+        result.run_dir / "jobs/cambridge__Toy__mean-pose__seed0/predictions.csv"
+    )
+    np.testing.assert_allclose(
+        predictions[["translation_error_m", "rotation_error_deg"]], errors, atol=1e-9
+    )
+    row = store.read_csv(result.run_dir / "metrics.csv").iloc[0]
+    lower_median = np.sort(errors, axis=0)[(len(errors) - 1) // 2]
+    assert row["median_translation_m"] == pytest.approx(lower_median[0])
+    assert row["median_rotation_deg"] == pytest.approx(lower_median[1])
+    assert row["localized_fraction"] == 1.0 and row["queries"] == len(errors)
+    manifest = store.read_json(result.run_dir / "run.json")
+    assert manifest["finished"] and manifest["versions"]["locbench"]
+    assert manifest["localizers"]["mean-pose"]["conf"] is not None
+
+
+def test_failed_frames_count_and_time_is_recorded(cambridge_scene, tmp_path):
+    result = run(
+        config(cambridge_scene.root, tmp_path, localizers=(FIRST,), overrides={"fail_every": 2})
+    )
+    predictions = store.read_predictions(
+        result.run_dir / "jobs" / result.records[0]["job_id"] / "predictions.csv"
+    )
+    assert list(predictions["localized"]) == [False, True, False, True]
+    assert np.isinf(predictions.loc[~predictions["localized"], "translation_error_m"]).all()
+    assert (predictions["time_s"] >= 0).all()
+    assert result.records[0]["metrics"]["localized_fraction"] == 0.5
+
+
+def read_calls(path: Path) -> list[str]:
+    return path.read_text().splitlines() if path.exists() else []
+
+
+def test_interrupted_run_resumes_without_recomputing_finished_jobs(tmp_path, monkeypatch):
+    root = tmp_path / "Cambridge"
+    write_cambridge_scene(root, "A", seed=1)
+    write_cambridge_scene(root, "B", seed=2)
+    calls = tmp_path / "calls.txt"
+    monkeypatch.setenv(plugins.LOG_ENV, str(calls))
+    monkeypatch.setenv(plugins.CRASH_ENV, "/B")
+    cfg = config(root, tmp_path, localizers=(FIRST,), seeds=(0, 1))
+    with pytest.raises(KeyboardInterrupt):
+        run(cfg)
+    assert read_calls(calls) == ["fit cambridge/A 0", "fit cambridge/A 1", "fit cambridge/B 0"]
+    manifest = store.read_json(cfg.out / "run.json")
+    assert not manifest["finished"] and len(manifest["jobs"]) == 2
+    monkeypatch.delenv(plugins.CRASH_ENV)
+    calls.unlink()
+    result = run(cfg)
+    # Finished jobs are reused as they are; the interrupted fit was cached and is loaded.
+    assert read_calls(calls) == ["load cambridge/B 0", "fit cambridge/B 1"]
+    assert [r.get("reused", False) for r in result.records] == [True, True, False, False]
+    assert store.read_json(cfg.out / "run.json")["finished"]
+    calls.unlink()
+    run(RunConfig(**{**cfg.__dict__, "overwrite": True}))
+    assert read_calls(calls) == [f"fit cambridge/{s} {seed}" for s in "AB" for seed in (0, 1)]
+
+
+def test_model_cache_is_reused_and_a_corrupt_entry_rebuilt(cambridge_scene, tmp_path, monkeypatch):
+    calls = tmp_path / "calls.txt"
+    monkeypatch.setenv(plugins.LOG_ENV, str(calls))
+    first = run(config(cambridge_scene.root, tmp_path, localizers=(FIRST,)))
+    second = run(
+        config(cambridge_scene.root, tmp_path, localizers=(FIRST,), out=tmp_path / "other")
+    )
+    assert read_calls(calls) == ["fit cambridge/Toy 0", "load cambridge/Toy 0"]
+    assert second.records[0]["fit_cached"]
+    (Path(first.records[0]["model_dir"]) / "pose.json").write_text("{broken")
+    calls.unlink()
+    third = run(config(cambridge_scene.root, tmp_path, localizers=(FIRST,), out=tmp_path / "third"))
+    assert read_calls(calls) == ["load cambridge/Toy 0", "fit cambridge/Toy 0"]
+    assert not third.records[0]["fit_cached"]
+
+
+def test_a_failed_job_is_recorded_and_the_others_go_on(tmp_path):
+    root = tmp_path / "Cambridge"
+    write_cambridge_scene(root, "A")
+    result = run(
+        config(
+            root,
+            tmp_path,
+            localizers=(FIRST, "mean-pose"),
+            overrides={"plugins:FirstPoseLocalizer": {"job_fails": True}},
+        )
+    )
+    assert [r["status"] for r in result.records] == ["failed", "done"]
+    assert "too few matches" in result.records[0]["message"]
+    table = store.read_csv(result.run_dir / "metrics.csv")
+    assert list(table["status"]) == ["failed", "done"]
+
+
+def test_configuration_errors_are_raised_before_any_work(cambridge_scene, tmp_path):
+    with pytest.raises(ConfigError, match="option --set nope: no selected localizer"):
+        run(
+            config(cambridge_scene.root, tmp_path, localizers=("mean-pose",), overrides={"nope": 1})
+        )
+    with pytest.raises(ConfigError, match="unknown scene 'Nope'"):
+        run(config(cambridge_scene.root, tmp_path, scenes=("Nope",), localizers=("mean-pose",)))
+    with pytest.raises(ConfigError, match="needs --root"):
+        run(config(None, tmp_path, localizers=("mean-pose",)))
+    with pytest.raises(LocbenchError, match="returned 0 predictions for 4 frames"):
+        run(config(cambridge_scene.root, tmp_path, localizers=("plugins:WrongCountLocalizer",)))
+    assert not (tmp_path / "run" / "jobs").exists() or not any(
+        (tmp_path / "run" / "jobs").iterdir()
+    )
