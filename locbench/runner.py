@@ -265,8 +265,7 @@ class Runner:
     def _scenes(self) -> list[str]:
         found = self.dataset.scene_names(self.root)
         if self.config.scenes is None:
-            default = getattr(self.dataset, "default_scenes", None)
-            chosen = default(found) if callable(default) else found
+            chosen = self.dataset.default_scenes(found)
         else:
             unknown = [s for s in self.config.scenes if s not in found]
             if unknown:

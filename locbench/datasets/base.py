@@ -153,6 +153,10 @@ class Dataset(ABC):
     def scene_names(self, root: Path) -> list[str]:
         """Scene folders found under ``root`` (sorted)."""
 
+    def default_scenes(self, found: list[str]) -> list[str]:
+        """The scenes a comparison runs when ``--scenes`` is not given."""
+        return found
+
     @abstractmethod
     def load_scene(self, root: Path, scene: str) -> Scene:
         """Load one scene; DatasetError names the file and line of any bad input."""

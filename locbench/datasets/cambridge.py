@@ -62,11 +62,14 @@ def read_split_file(path: Path) -> list[tuple[str, Pose]]:
         raise DatasetError(f"{path}: split file is missing") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise DatasetError(f"{path}: cannot read split file ({exc})") from None
-    entries, dropped = [], []
+    entries, dropped, seen = [], [], {}
     for number, line in enumerate(lines, 1):
         if number <= len(HEADER) or not line.strip():
             continue
         name, pose = parse_pose_line(line, f"{path}:{number}")
+        if name in seen:
+            raise DatasetError(f"{path}:{number}: {name} is already listed at line {seen[name]}")
+        seen[name] = number
         if np.linalg.norm(pose.centre) > MAX_CENTRE_NORM_M:
             dropped.append(name)
             continue
@@ -148,6 +151,13 @@ class CambridgeDataset(Dataset):
                 f"{root}: this is a scene folder; pass its parent as --root ({root.parent})"
             )
         return sorted(names, key=natural_key)
+
+    def default_scenes(self, found: list[str]) -> list[str]:
+        # Street is usually left out of comparisons: its SfM ground truth is poor.
+        kept = [s for s in found if s != "Street"]
+        if len(kept) < len(found):
+            log.info("leaving out Street (poor SfM ground truth); name it in --scenes to run it")
+        return kept
 
     def load_scene(self, root: Path, scene: str) -> Scene:
         folder = Path(root) / scene

@@ -142,3 +142,15 @@ def test_fingerprint_changes_with_labels(cambridge_scene):
         cambridge_scene.root / "Toy" / "dataset_test.txt", 4, "seq3/frame00001.png 9 9 9 1 0 0 0"
     )
     assert dataset.load_scene(cambridge_scene.root, "Toy").fingerprint() != before
+
+
+def test_duplicate_frame_is_an_error_and_street_is_left_out_by_default(cambridge_scene):
+    path = cambridge_scene.root / "Toy" / "dataset_train.txt"
+    lines = path.read_text().splitlines()
+    lines[4] = lines[3]
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(
+        DatasetError, match=r"dataset_train.txt:5: seq1/frame00001.png is already listed at line 4"
+    ):
+        get_dataset("cambridge").load_scene(cambridge_scene.root, "Toy")
+    assert get_dataset("cambridge").default_scenes(["KingsCollege", "Street"]) == ["KingsCollege"]

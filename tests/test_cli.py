@@ -1,0 +1,111 @@
+"""The `locbench` command run as a subprocess, as a user runs it."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from locbench import store
+
+TESTS = Path(__file__).parent
+
+
+def locbench(*args, cwd=None, extra_path=(), env=None):
+    environ = dict(os.environ)
+    environ["PYTHONPATH"] = os.pathsep.join(
+        [*map(str, extra_path), str(TESTS), environ.get("PYTHONPATH", "")]
+    )
+    environ.update(env or {})
+    return subprocess.run(
+        [sys.executable, "-m", "locbench", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=environ,
+        timeout=300,
+    )
+
+
+def test_help_and_listings():
+    assert locbench("--help").returncode == 0
+    listing = locbench("localizers")
+    assert listing.returncode == 0
+    assert "mean-pose" in listing.stdout and "retrieval" in listing.stdout
+    datasets = locbench("datasets")
+    assert (
+        datasets.returncode == 0 and "cambridge" in datasets.stdout and "7scenes" in datasets.stdout
+    )
+
+
+def test_datasets_lists_scenes_under_a_root(cambridge_scene):
+    out = locbench("datasets", "--root", cambridge_scene.root)
+    assert "scenes: Toy" in out.stdout
+
+
+def test_compare_writes_tables_and_report_reproduces_them(cambridge_scene, tmp_path):
+    run_dir = tmp_path / "run"
+    common = [
+        "--dataset",
+        "cambridge",
+        "--root",
+        cambridge_scene.root,
+        "--workdir",
+        tmp_path / "cache",
+    ]
+    out = locbench("compare", *common, "--localizers", "mean-pose,retrieval", "--out", run_dir)
+    assert out.returncode == 0, out.stderr
+    assert "mean-pose" in out.stdout and "retrieval" in out.stdout and "report:" in out.stdout
+    tables = {p.name: p.read_bytes() for p in run_dir.glob("table*")}
+    assert {"table.md", "table.tex", "table.csv"} <= set(tables)
+    metrics = store.read_csv(run_dir / "metrics.csv")
+    assert list(metrics["localizer"]) == ["mean-pose", "retrieval"]
+    for path in run_dir.glob("table*"):
+        path.unlink()
+    again = locbench("report", run_dir)
+    assert again.returncode == 0, again.stderr
+    assert {p.name: p.read_bytes() for p in run_dir.glob("table*")} == tables
+    rerun = locbench("compare", *common, "--localizers", "mean-pose,retrieval", "--out", run_dir)
+    assert rerun.returncode == 0 and "reused" in rerun.stderr
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["compare", "--localizers", "nope"], "unknown localizer 'nope'"),
+        (["compare", "--scenes", "Nope", "--localizers", "mean-pose"], "unknown scene 'Nope'"),
+        (["compare", "--localizers", "mean-pose", "--set", "nope=1"], "option --set nope"),
+        (
+            ["compare", "--localizers", "mean-pose", "--set", "mean-pose.nope=1"],
+            "unknown option mean-pose.nope",
+        ),
+        (
+            ["compare", "--localizers", "mean-pose", "--seeds", "0"],
+            "--seeds: expected a positive integer",
+        ),
+        (["compare", "--localizers", "mean-pose", "--device", "tpu"], "--device"),
+    ],
+)
+def test_user_errors_are_one_line_with_exit_code_2(cambridge_scene, tmp_path, args, message):
+    out = locbench(
+        *args, "--dataset", "cambridge", "--root", cambridge_scene.root, "--out", tmp_path / "r"
+    )
+    assert out.returncode == 2, out.stderr
+    assert message in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
+
+
+def test_bad_dataset_input_is_one_line_with_exit_code_2(cambridge_scene, tmp_path):
+    split = cambridge_scene.root / "Toy" / "dataset_test.txt"
+    lines = split.read_text().splitlines()
+    lines[4] = "seq3/frame00002.png 1 2 3"
+    split.write_text("\n".join(lines) + "\n")
+    out = locbench(
+        "compare", "--dataset", "cambridge", "--root", cambridge_scene.root,
+        "--localizers", "mean-pose", "--out", tmp_path / "r", "--workdir", tmp_path / "cache",
+    )  # fmt: skip
+    assert out.returncode == 2
+    assert f"{split}:5: expected 8 columns" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert locbench("report", tmp_path / "nothing").returncode == 2
