@@ -1,4 +1,3 @@
-
 import pytest
 
 from locbench import Localizer
