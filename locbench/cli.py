@@ -107,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
         _optional_module(module, "add_arguments", gen_parser)
 
     bench = sub.add_parser("bench", help="benchmarks (not tests): speed figures for this machine")
-    bench.add_argument("which", choices=sorted(BENCHMARKS))
+    bench.add_argument("which", nargs="?", default="all", choices=["all", *sorted(BENCHMARKS)])
     bench.add_argument("args", nargs=argparse.REMAINDER, help="passed to the benchmark")
     return parser
 
@@ -198,11 +198,16 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    try:
-        module = import_module(BENCHMARKS[args.which])
-    except ImportError as exc:
-        raise LocbenchError(f"benchmark {args.which!r} is not available ({exc})") from None
-    return module.main(args.args)
+    names = sorted(BENCHMARKS) if args.which == "all" else [args.which]
+    status = 0
+    for name in names:
+        try:
+            module = import_module(BENCHMARKS[name])
+        except ImportError as exc:
+            raise LocbenchError(f"benchmark {name!r} is not available ({exc})") from None
+        print(f"== locbench bench {name} ==", flush=True)
+        status = max(status, module.main(args.args if args.which != "all" else []))
+    return status
 
 
 COMMANDS = {

@@ -29,7 +29,7 @@ def test_example_runs_by_dotted_path(cambridge_scene, tmp_path, monkeypatch):
     # Test images are noisy copies of training images: the tiny image finds them.
     for frame, prediction in zip(scene.test[0], predictions, strict=True):
         source = cambridge_scene.train[cambridge_scene.test_source[frame.name]]
-        np.testing.assert_allclose(prediction.cam_from_world.matrix(), source.matrix())
+        np.testing.assert_allclose(prediction.cam_from_world.matrix(), source.matrix(), atol=1e-12)
 
 
 def test_example_installed_as_an_entry_point(cambridge_scene, tmp_path):

@@ -332,14 +332,15 @@ def table_caption(job_set: JobSet) -> str:
         f"{job_set.dataset}: median translation and rotation error over all test queries "
         "of each scene (a query that was not localized counts as inf m, 180°); in "
         "parentheses the fraction of queries localized, rounded down, when below 100%. "
-        "`inf`: more than half the queries were not localized; `failed`: the job failed; "
-        "`—`: no result. Average: the mean over scenes of each localizer's per-scene "
+        "inf: more than half the queries were not localized; failed: the job failed; "
+        "—: no result. Average: the mean over scenes of each localizer's per-scene "
         "medians (the paper's convention), not the median of all queries pooled."
     )
     if len(job_set.seeds) > 1:
         text += (
             f" {len(job_set.seeds)} seeds ({', '.join(map(str, job_set.seeds))}): mean ± "
-            "standard deviation (ddof=1) across seeds of the per-seed medians; "
+            "standard deviation (ddof=1) across seeds of the per-seed medians (inf when "
+            "any seed's median is); "
             "[k/n seeds] marks cells where fewer seeds succeeded."
         )
     return text
@@ -350,6 +351,15 @@ def recall_columns(columns: Iterable[str]) -> list[str]:
     present = [c for c in columns if _RECALL_RE.match(str(c))]
     standard = [recall_key(t, r) for t, r in DEFAULT_THRESHOLDS]
     return [c for c in standard if c in present] + [c for c in present if c not in standard]
+
+
+def recall_threshold(column: str) -> tuple[float, float] | None:
+    """``recall_0.25m_2deg`` -> ``(0.25, 2.0)``; None for another column name."""
+    match = _RECALL_RE.match(str(column))
+    try:
+        return (float(match["t"]), float(match["r"])) if match else None
+    except ValueError:
+        return None
 
 
 def recall_label(column: str) -> str:
@@ -374,7 +384,8 @@ def details_table(metrics: pd.DataFrame, job_set: JobSet) -> pd.DataFrame:
         _R,
         *_CI_COLUMNS,
         *_LOCALIZED_COLUMNS,
-        *recall_columns(metrics.columns),
+        # The three standard recalls always, so every run's wide table has the same layout.
+        *recall_columns([*(recall_key(t, r) for t, r in DEFAULT_THRESHOLDS), *metrics.columns]),
         *_TIME_COLUMNS,
     ]
     n_seeds = max(len(job_set.seeds), 1)

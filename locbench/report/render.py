@@ -1,0 +1,353 @@
+"""Render a run folder's report from its saved files alone.
+
+Reads ``run.json``, ``metrics.csv`` and ``jobs/<job>/{job.json,predictions.csv}``
+(see :mod:`locbench.store`) and writes into the run folder::
+
+    table.md / table.tex / table.csv        the paper table (CSV: numbers, not strings)
+    details.md / details.tex / details.csv  the wide table (recall, time, intervals)
+    plots/errors_<dataset>_<scene>.png      translation and rotation error CDFs
+    plots/trajectory_<dataset>_<scene>_<sequence>.png   top views per test sequence
+    README.md                               all of the above, with notes and configuration
+
+The same saved files always give byte-identical outputs.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from locbench import store
+from locbench.errors import LocbenchError
+from locbench.metrics import DEFAULT_THRESHOLDS
+from locbench.report import plots, tables
+from locbench.report.readme import PlotLink, TableSection, readme_text
+from locbench.report.tables import ordered_unique
+
+_TEXT_COLUMNS = ("dataset", "scene", "localizer", "status", "message")
+_PLOTS_DIR = "plots"
+TABLE_FILES = {
+    "table.md": "the paper table (Markdown)",
+    "table.tex": "the paper table (LaTeX, booktabs)",
+    "table.csv": "the paper table's numbers (one row per scene or Average and localizer)",
+    "details.md": "the wide table: localized fraction, intervals, recall, time (Markdown)",
+    "details.tex": "the wide table (LaTeX, booktabs)",
+    "details.csv": "the wide table's numbers",
+}
+_PLOT_PREFIXES = ("errors_", "trajectory_")
+
+
+@dataclass(frozen=True)
+class RunFiles:
+    """What a run folder holds, as read from disk.
+
+    Attributes:
+        run_dir: the folder.
+        manifest: ``run.json``.
+        metrics: ``metrics.csv`` (one row per job), numeric columns as floats.
+        jobs: ``(job_id, job.json record)`` of every finished job, in matrix order.
+    """
+
+    run_dir: Path
+    manifest: dict[str, Any]
+    metrics: pd.DataFrame
+    jobs: tuple[tuple[str, dict[str, Any]], ...]
+
+
+def _read_metrics(path: Path) -> pd.DataFrame:
+    # Names as text even when they look like numbers (a scene called "01").
+    dtypes = dict.fromkeys(_TEXT_COLUMNS, str)
+    frame = pd.read_csv(path, keep_default_na=False, na_values=["", "nan", "NaN"], dtype=dtypes)
+    return _normalize_metrics(frame)
+
+
+def _normalize_metrics(frame: pd.DataFrame) -> pd.DataFrame:
+    frame = frame.copy()
+    for column in frame.columns:
+        if column in _TEXT_COLUMNS:
+            frame[column] = frame[column].fillna("").astype(str)
+        elif column == "seed":
+            frame[column] = pd.to_numeric(frame[column], errors="coerce").fillna(0).astype(int)
+        else:
+            frame[column] = pd.to_numeric(frame[column], errors="coerce").astype(float)
+    if "status" not in frame.columns:
+        frame["status"] = "done"
+    return frame
+
+
+def load_run(run_dir: Path) -> RunFiles:
+    """Read a run folder.
+
+    Raises:
+        LocbenchError: the folder has no ``run.json``, or it does not parse.
+    """
+    run_dir = Path(run_dir)
+    manifest_path = run_dir / store.RUN_FILE
+    if not manifest_path.is_file():
+        raise LocbenchError(f"{run_dir}: not a locbench run folder (no {store.RUN_FILE})")
+    try:
+        manifest = store.read_json(manifest_path)
+    except ValueError as error:  # json.JSONDecodeError is a ValueError
+        raise LocbenchError(f"{manifest_path}: not valid JSON ({error})") from error
+    job_ids = [str(j) for j in manifest.get("jobs") or []]
+    if not job_ids and (run_dir / "jobs").is_dir():
+        job_ids = sorted(p.name for p in (run_dir / "jobs").iterdir() if p.is_dir())
+    jobs = []
+    for job_id in job_ids:
+        record = store.read_job(store.job_dir(run_dir, job_id))
+        if record is not None:
+            jobs.append((job_id, record))
+    metrics_path = run_dir / store.RUN_METRICS_FILE
+    if metrics_path.is_file():
+        metrics = _read_metrics(metrics_path)
+    else:  # a run interrupted before metrics.csv: the job records hold the same rows
+        metrics = _normalize_metrics(store.metrics_table(record for _, record in jobs))
+    return RunFiles(run_dir, manifest, metrics, tuple(jobs))
+
+
+def run_job_sets(run: RunFiles) -> list[tables.JobSet]:
+    """The run's job sets, localizers in matrix order (``run.json``'s ``jobs`` list)."""
+    order = [str(record.get("localizer")) for _, record in run.jobs if record.get("localizer")]
+    return tables.job_sets(run.metrics, run.manifest, localizer_order=order)
+
+
+def _label(job_set: tables.JobSet) -> str:
+    return f"tab:locbench-{job_set.dataset}"
+
+
+def format_markdown_table(run_dir: Path) -> str:
+    """The paper table(s) of a run as Markdown with their footnotes, e.g. to print at the end."""
+    run = load_run(run_dir)
+    parts = []
+    for job_set in run_job_sets(run):
+        summary = tables.summary_table(run.metrics, job_set)
+        markdown = tables.to_markdown(tables.paper_table(summary, job_set))
+        parts.append(f"{job_set.dataset}\n\n{markdown}\n{tables.table_caption(job_set)}\n")
+    return "\n".join(parts)
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", str(text)).strip("-") or "x"
+
+
+def _thresholds(metrics: pd.DataFrame) -> list[tuple[float, float]]:
+    found = [tables.recall_threshold(c) for c in tables.recall_columns(metrics.columns)]
+    return [t for t in found if t is not None] or list(DEFAULT_THRESHOLDS)
+
+
+class _Predictions:
+    """Predictions of finished jobs, read once each."""
+
+    def __init__(self, run: RunFiles):
+        self._run = run
+        self._cache: dict[str, pd.DataFrame | None] = {}
+
+    def get(self, job_id: str) -> pd.DataFrame | None:
+        if job_id not in self._cache:
+            path = store.job_dir(self._run.run_dir, job_id) / store.PREDICTIONS_FILE
+            frame = store.read_predictions(path) if path.is_file() else None
+            if frame is not None:
+                frame["sequence"] = frame["sequence"].astype(str)
+                frame["frame"] = frame["frame"].astype(str)
+            self._cache[job_id] = frame
+        return self._cache[job_id]
+
+
+def _scene_jobs(
+    run: RunFiles, job_set: tables.JobSet, scene: str
+) -> list[tuple[str, str, int, str]]:
+    """(localizer, job_id, seed, colour) of the scene's finished jobs, in column then seed order."""
+    seed_rank = {seed: i for i, seed in enumerate(job_set.seeds)}
+    found = []
+    for job_id, record in run.jobs:
+        if (
+            str(record.get("dataset")) == job_set.dataset
+            and str(record.get("scene")) == scene
+            and record.get("status", "done") == "done"
+            and record.get("localizer") in job_set.localizers
+        ):
+            found.append((str(record["localizer"]), job_id, int(record.get("seed", 0))))
+    column = {name: i for i, name in enumerate(job_set.localizers)}
+    found.sort(key=lambda j: (column[j[0]], seed_rank.get(j[2], len(seed_rank)), j[2]))
+    return [
+        (name, job_id, seed, plots.localizer_color(column[name])) for name, job_id, seed in found
+    ]
+
+
+def _centres(frame: pd.DataFrame, prefix: str = "") -> np.ndarray:
+    return frame[[f"{prefix}cx", f"{prefix}cy", f"{prefix}cz"]].to_numpy(dtype=np.float64)
+
+
+def _scene_plots(
+    run: RunFiles,
+    job_set: tables.JobSet,
+    scene: str,
+    predictions: _Predictions,
+    thresholds: Sequence[tuple[float, float]],
+) -> list[tuple[PlotLink, bytes]]:
+    jobs = [
+        (name, job_id, seed, colour, frame)
+        for name, job_id, seed, colour in _scene_jobs(run, job_set, scene)
+        if (frame := predictions.get(job_id)) is not None
+    ]
+    if not jobs:
+        return []
+    section = f"{job_set.dataset} / {scene}"
+    stem = f"{_slug(job_set.dataset)}_{_slug(scene)}"
+    out = []
+
+    curves = []
+    for name, colour in dict.fromkeys((j[0], j[3]) for j in jobs):
+        frames = [j[4] for j in jobs if j[0] == name]
+        # Rotation failures are stored as the 180° sentinel; as inf they are never
+        # "within" any error, like translation failures.
+        rotations = [np.where(f["localized"], f["rotation_error_deg"], np.inf) for f in frames]
+        translations = [np.where(f["localized"], f["translation_error_m"], np.inf) for f in frames]
+        curves.append(plots.ErrorCurves(name, translations, rotations, colour))
+    figure = plots.error_cdf_figure(
+        f"{section}: error CDFs over all queries", curves, thresholds=thresholds
+    )
+    out.append(
+        (
+            PlotLink(section, f"{section}: error CDFs", f"{_PLOTS_DIR}/errors_{stem}.png"),
+            plots.figure_png(figure),
+        )
+    )
+
+    # Every job of a scene has the same test frames: the first one's ground truth serves.
+    reference = jobs[0][4]
+    view = plots.top_view(_centres(reference, "gt_"))
+    first_seed = {}
+    for name, _, seed, colour, frame in jobs:
+        first_seed.setdefault(name, (seed, colour, frame))
+    several_seeds = len(job_set.seeds) > 1
+    for sequence in dict.fromkeys(reference["sequence"]):
+        truth = reference[reference["sequence"] == sequence]
+        estimates = []
+        for name, (seed, colour, frame) in first_seed.items():
+            rows = frame[frame["sequence"] == sequence].set_index("frame")
+            rows = rows.reindex(truth["frame"])  # align by frame name; absent -> NaN
+            centres = _centres(rows)
+            centres[~rows["localized"].fillna(False).to_numpy(dtype=bool)] = np.nan
+            label = f"{name} (seed {seed})" if several_seeds else name
+            estimates.append(plots.TrajectoryEstimate(label, centres, colour))
+        figure = plots.trajectory_figure(
+            f"{section} / {sequence}: top view, ground truth in grey",
+            _centres(truth, "gt_"),
+            estimates,
+            view,
+        )
+        caption = f"{section} / {sequence}: trajectories"
+        path = f"{_PLOTS_DIR}/trajectory_{stem}_{_slug(sequence)}.png"
+        out.append((PlotLink(section, caption, path), plots.figure_png(figure)))
+    return out
+
+
+def _failed_jobs(metrics: pd.DataFrame) -> list[dict[str, Any]]:
+    if metrics.empty or "status" not in metrics.columns:
+        return []
+    failed = metrics[metrics["status"] == "failed"]
+    columns = ["dataset", "scene", "localizer", "seed", "message"]
+    return [{c: row.get(c, "") for c in columns} for row in failed.to_dict("records")]
+
+
+def render_report(run_dir: Path) -> list[Path]:
+    """Write every table, plot and the README.md of a run into its folder.
+
+    Returns:
+        The written paths, in writing order.
+    Raises:
+        LocbenchError: the folder is not a run folder.
+    """
+    run = load_run(run_dir)
+    run_dir = run.run_dir
+    written: list[Path] = []
+
+    def write(relative: str, data: str | bytes) -> None:
+        path = run_dir / relative
+        if isinstance(data, bytes):
+            store.write_bytes(path, data)
+        else:
+            store.write_text(path, data)
+        written.append(path)
+
+    sets = run_job_sets(run)
+    sections, summaries, details_frames, md, tex, details_md, details_tex = (
+        [],
+        [],
+        [],
+        [],
+        [],
+        [],
+        [],
+    )
+    for job_set in sets:
+        summary = tables.summary_table(run.metrics, job_set)
+        details = tables.details_table(run.metrics, job_set)
+        summaries.append(summary)
+        details_frames.append(details)
+        table = tables.paper_table(summary, job_set)
+        wide = tables.format_details(details)
+        caption, wide_caption = tables.table_caption(job_set), tables.details_caption(job_set)
+        section = TableSection(
+            job_set.dataset,
+            tables.to_markdown(table),
+            caption,
+            tables.to_markdown(wide),
+            wide_caption,
+        )
+        sections.append(section)
+        heading = f"## {job_set.dataset}\n\n" if len(sets) > 1 else ""
+        md.append(f"{heading}{section.table_md}\n{caption}\n")
+        details_md.append(f"{heading}{section.details_md}\n{wide_caption}\n")
+        tex.append(tables.to_latex(table, caption=caption, label=_label(job_set)))
+        details_tex.append(
+            tables.to_latex(wide, caption=wide_caption, label=f"{_label(job_set)}-details")
+        )
+    write("table.md", "\n".join(md))
+    write("table.tex", "\n".join(tex))
+    write("table.csv", _csv(tables.summary_to_csv_frame(summaries)))
+    write("details.md", "\n".join(details_md))
+    write("details.tex", "\n".join(details_tex))
+    write("details.csv", _csv(tables.summary_to_csv_frame(details_frames)))
+
+    predictions = _Predictions(run)
+    thresholds = _thresholds(run.metrics)
+    links = []
+    for job_set in sets:
+        for scene in job_set.scenes:
+            for link, png in _scene_plots(run, job_set, scene, predictions, thresholds):
+                write(link.path, png)
+                links.append(link)
+    _remove_stale_plots(run_dir / _PLOTS_DIR, set(written))
+
+    readme = readme_text(
+        run.manifest,
+        sections,
+        links,
+        _failed_jobs(run.metrics),
+        files=TABLE_FILES,
+        localizer_order=ordered_unique(*(js.localizers for js in sets)),
+    )
+    write("README.md", readme)
+    return written
+
+
+def _csv(frame: pd.DataFrame) -> str:
+    """Full-precision CSV text; inf/nan as ``inf`` / ``nan`` (as metrics.csv writes them)."""
+    return frame.to_csv(index=False, float_format="%.17g", lineterminator="\n", na_rep="nan")
+
+
+def _remove_stale_plots(directory: Path, keep: set[Path]) -> None:
+    """Drop plots of an earlier render that this one did not write (e.g. a renamed scene)."""
+    if not directory.is_dir():
+        return
+    for path in sorted(directory.glob("*.png")):
+        if path.name.startswith(_PLOT_PREFIXES) and path not in keep:
+            path.unlink()
