@@ -269,8 +269,9 @@ def error_cdf_figure(
         all_series = [np.asarray(s, dtype=np.float64) for c in curves for s in getattr(c, which)]
         positive = np.concatenate([s[np.isfinite(s) & (s > 0)] for s in all_series] or [[]])
         # Errors span decades: log x. An exact 0 cannot sit on a log axis, so it is
-        # drawn at the smallest positive error instead of vanishing.
-        floor = float(positive.min()) if len(positive) else None
+        # drawn a decade below the smallest positive error (near the left end),
+        # apart from every real error, instead of vanishing.
+        floor = float(positive.min()) / 10 if len(positive) else None
         for curve in curves:
             series = getattr(curve, which)
             for i, errors in enumerate(series):
@@ -285,6 +286,16 @@ def error_cdf_figure(
                 plot_error_cdf(ax, errors, label, color=curve.color, lw=1.2)
         if floor is not None:
             ax.set_xscale("log")
+            ax.set_xlim(left=floor / 2)
+            if any(np.any(s == 0) for s in all_series):
+                ax.annotate(
+                    f"errors of exactly 0 drawn at {floor:.2g}",
+                    (0.99, 0.02),
+                    xycoords="axes fraction",
+                    ha="right",
+                    fontsize=7,
+                    color="0.4",
+                )
     for ax, (xlabel, which) in panels.items():
         for threshold in dict.fromkeys(t[which] for t in thresholds):
             ax.axvline(threshold, color="0.6", lw=0.8, ls=":")
