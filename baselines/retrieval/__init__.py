@@ -1,0 +1,272 @@
+"""Image-retrieval baseline: the pose of the most similar training image.
+
+Sattler et al. (CVPR 2019, "Understanding the limitations of CNN-based absolute
+camera pose regression") show that pose regressors behave much like this
+baseline, so every table should carry it. Similarity is the cosine of
+DenseVLAD descriptors (:mod:`baselines.retrieval.densevlad`), which need no
+learned weights: the only thing fitted is a k-means vocabulary (and optionally a
+PCA-whitening) on the training images of the scene.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines.retrieval.densevlad import DESCRIPTOR_DEFAULTS, SIFT_DIM, DenseVlad, matmul_bt
+from locbench.config import canonical_json, thaw
+from locbench.datasets.base import Frame, Sequence
+from locbench.errors import ConfigError, DatasetError, JobFailed, LocbenchError
+from locbench.geometry import Pose, project_to_rotation
+from locbench.localizer import Localizer, Prediction, RunContext
+from locbench.store import read_json, write_bytes, write_json
+
+__all__ = ["RetrievalLocalizer", "weighted_mean_pose"]
+
+log = logging.getLogger(__name__)
+
+MODEL_ARRAYS, MODEL_JSON = "retrieval.npz", "retrieval.json"
+MODEL_FORMAT = 1
+# Options that only change how a query is answered; a cached model fitted under other
+# values of these is still the same model.
+QUERY_OPTIONS = ("interpolate_top_k",)
+
+
+def weighted_mean_pose(poses: list[Pose], weights: np.ndarray) -> Pose:
+    """Weighted mean camera centre and weighted chordal mean rotation.
+
+    Args:
+        poses: ``cam_from_world`` poses.
+        weights: (len(poses),) non-negative; need not sum to 1.
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    w = w / w.sum() if w.sum() > 0 else np.full(len(poses), 1.0 / len(poses))
+    rotation = project_to_rotation(np.einsum("n,nij->ij", w, np.stack([p.R for p in poses])))
+    centre = np.einsum("n,ni->i", w, np.stack([p.centre for p in poses]))
+    return Pose(rotation, -rotation @ centre)
+
+
+class RetrievalLocalizer(Localizer):
+    """Nearest training image by DenseVLAD cosine similarity; returns that image's pose.
+
+    Per-frame info: ``matched_frame`` (the training frame's name), ``similarity``
+    (cosine, in [-1, 1]), ``descriptors`` (local descriptors of the query) and
+    ``time_s``. With ``interpolate_top_k`` > 1 the pose is the similarity-weighted
+    mean of the k most similar training poses (Sattler et al.'s "DenseVLAD + Inter."
+    in spirit); the default 1 is the plain nearest-neighbour baseline.
+    """
+
+    description = "Pose of the nearest training image by DenseVLAD (dense RootSIFT + VLAD)"
+    default_conf = {
+        **DESCRIPTOR_DEFAULTS,
+        "interpolate_top_k": 1,  # 1: nearest neighbour's pose; k > 1: weighted mean of k
+    }
+
+    def __init__(self, conf: Mapping[str, Any] | None = None, context: RunContext | None = None):
+        super().__init__(conf, context)
+        self._check_conf()
+        self.descriptor = DenseVlad(self.conf)
+        self.database: np.ndarray | None = None  # (N, d) float32, unit rows
+        self.names: list[str] = []
+        self.cam_from_world: list[Pose] = []
+        self.fit_info: dict[str, Any] = {}
+
+    def _check_conf(self) -> None:
+        c, where = self.conf, f"{self.name or 'retrieval'}."
+        positive = (
+            "image_size",
+            "grid_step",
+            "vocabulary_size",
+            "vocabulary_images",
+            "vocabulary_descriptors",
+            "interpolate_top_k",
+        )
+        for key in positive:
+            if c[key] < 1:
+                raise ConfigError(f"option {where}{key} must be at least 1, got {c[key]}")
+        for key in ("kmeans_iterations", "pca_dim", "min_gradient"):
+            if c[key] < 0:
+                raise ConfigError(f"option {where}{key} must not be negative, got {c[key]}")
+        if not c["bin_sizes"] or any(
+            not isinstance(b, int | float) or isinstance(b, bool) or b <= 0 for b in c["bin_sizes"]
+        ):
+            raise ConfigError(
+                f"option {where}bin_sizes: a non-empty list of positive pixel widths, "
+                f"got {list(c['bin_sizes'])}"
+            )
+
+    @staticmethod
+    def _pixels(frame: Frame) -> tuple[np.ndarray, np.ndarray | None]:
+        """The frame's RGB image (H, W, 3) and valid-pixel mask (H, W) or None."""
+        rgb, mask = frame.load_image(), frame.load_mask()
+        if mask is not None and mask.shape != rgb.shape[:2]:
+            raise DatasetError(
+                f"{frame.mask_path}: mask is {mask.shape[1]}x{mask.shape[0]} but image "
+                f"{frame.image_path} is {rgb.shape[1]}x{rgb.shape[0]}"
+            )
+        return rgb, mask
+
+    def _local(self, frame: Frame) -> np.ndarray:
+        return self.descriptor.local_descriptors(*self._pixels(frame))
+
+    def fit(self, train: tuple[Sequence, ...], workdir: Path) -> None:
+        frames = [frame for sequence in train for frame in sequence]
+        if not frames:
+            raise JobFailed("retrieval: the scene has no training frames")
+        rng = np.random.default_rng(self.context.seed)
+        start = time.perf_counter()
+
+        # Vocabulary: descriptors from a seeded subset of training images. The subset
+        # keeps memory bounded (dense SIFT is ~10^4 descriptors per image); its images
+        # are described again below, which costs a few seconds at most.
+        count = min(len(frames), self.conf["vocabulary_images"])
+        chosen = np.sort(rng.choice(len(frames), size=count, replace=False))
+        per_image = math.ceil(self.conf["vocabulary_descriptors"] / count)
+        samples = []
+        for index in chosen:
+            local = self._local(frames[index])
+            if len(local) > per_image:
+                local = local[np.sort(rng.choice(len(local), size=per_image, replace=False))]
+            samples.append(local)
+        samples = np.concatenate(samples) if samples else np.zeros((0, SIFT_DIM), np.float32)
+        if len(samples) < self.conf["vocabulary_size"]:
+            raise JobFailed(
+                f"retrieval: only {len(samples)} descriptors in {count} training images for a "
+                f"vocabulary of {self.conf['vocabulary_size']} words (lower vocabulary_size, "
+                "grid_step or min_gradient)"
+            )
+        self.descriptor.fit_vocabulary(samples, rng)
+        vocabulary_s = time.perf_counter() - start
+
+        vectors, names, poses, empty = [], [], [], []
+        describe_start = time.perf_counter()
+        for frame in frames:
+            local = self._local(frame)
+            if len(local) == 0:  # nothing to compare with: it could never be retrieved fairly
+                empty.append(frame.name)
+                continue
+            vectors.append(self.descriptor.aggregate(local))
+            names.append(frame.name)
+            poses.append(frame.cam_from_world)
+        if not vectors:
+            raise JobFailed("retrieval: no training image has a valid descriptor")
+        describe_s = time.perf_counter() - describe_start
+        vectors = np.stack(vectors)
+        if self.conf["pca_dim"] > 0 and len(vectors) < 2:
+            raise JobFailed("retrieval: PCA-whitening needs at least 2 training images")
+        self.descriptor.fit_whitening(vectors)
+        self.database = self.descriptor.project(vectors)
+        self.names, self.cam_from_world = names, poses
+        self.fit_info = {
+            "database_images": len(names),
+            "train_images_without_descriptors": len(empty),
+            "vocabulary_samples": int(len(samples)),
+            "descriptor_dim": int(self.database.shape[1]),
+            "fit_s": time.perf_counter() - start,
+            "fit_vocabulary_s": vocabulary_s,
+            "fit_describe_ms_per_image": 1000 * describe_s / len(frames),
+        }
+        log.info(
+            "retrieval: %d training images described in %.1f s (%.0f ms each), vocabulary %.1f s",
+            len(frames),
+            describe_s,
+            self.fit_info["fit_describe_ms_per_image"],
+            vocabulary_s,
+        )
+
+    def localize(self, sequence: Sequence) -> list[Prediction]:
+        if self.database is None:
+            raise RuntimeError("retrieval: localize() before fit() or load()")
+        k = min(self.conf["interpolate_top_k"], len(self.names))
+        predictions = []
+        for frame in sequence:
+            start = time.perf_counter()
+            vector, count = self.descriptor.describe(*self._pixels(frame))
+            if count == 0:
+                predictions.append(
+                    Prediction.failure(
+                        reason="no valid local descriptors",
+                        descriptors=0,
+                        time_s=time.perf_counter() - start,
+                    )
+                )
+                continue
+            similarity = matmul_bt(self.database, vector[None, :])[:, 0]
+            # Stable sort: equal similarities resolve to the earlier training frame.
+            best = np.argsort(-similarity, kind="stable")[:k]
+            if k == 1:
+                cam_from_world = self.cam_from_world[best[0]]
+            else:
+                weights = np.maximum(similarity[best], 0.0)
+                cam_from_world = weighted_mean_pose([self.cam_from_world[i] for i in best], weights)
+            info = {
+                "matched_frame": self.names[best[0]],
+                "similarity": float(similarity[best[0]]),
+                "descriptors": count,
+                "time_s": time.perf_counter() - start,
+            }
+            predictions.append(Prediction(cam_from_world, info))
+        return predictions
+
+    def _fit_conf(self) -> str:
+        conf = {k: v for k, v in thaw(self.conf).items() if k not in QUERY_OPTIONS}
+        return canonical_json(conf)
+
+    def save(self, directory: Path) -> None:
+        if self.database is None:
+            raise RuntimeError("retrieval: save() before fit()")
+        directory = Path(directory)
+        arrays = {
+            **self.descriptor.state(),
+            "database": self.database,
+            "cam_from_world_R": np.stack([p.R for p in self.cam_from_world]),
+            "cam_from_world_t": np.stack([p.t for p in self.cam_from_world]),
+        }
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)  # uncompressed: descriptors barely compress
+        write_bytes(directory / MODEL_ARRAYS, buffer.getvalue())
+        # Written last: a model directory with this file is complete.
+        write_json(
+            directory / MODEL_JSON,
+            {
+                "format": MODEL_FORMAT,
+                "fit_conf": self._fit_conf(),
+                "seed": self.context.seed,
+                "names": self.names,
+                "fit_info": self.fit_info,
+            },
+        )
+
+    def load(self, directory: Path) -> None:
+        directory = Path(directory)
+        try:
+            meta = read_json(directory / MODEL_JSON)
+            with np.load(directory / MODEL_ARRAYS) as npz:
+                arrays = {key: npz[key] for key in npz.files}
+        except (OSError, ValueError) as exc:
+            raise LocbenchError(f"{directory}: cannot load the retrieval model ({exc})") from None
+        if meta.get("format") != MODEL_FORMAT or meta.get("fit_conf") != self._fit_conf():
+            # Never answer queries with a model fitted under another configuration.
+            raise LocbenchError(
+                f"{directory}: retrieval model was fitted with a different configuration "
+                "or format; delete it or use --overwrite"
+            )
+        rotations, translations = arrays["cam_from_world_R"], arrays["cam_from_world_t"]
+        names = list(meta["names"])
+        if not (len(names) == len(arrays["database"]) == len(rotations) == len(translations)):
+            raise LocbenchError(f"{directory}: retrieval model files disagree on the image count")
+        self.descriptor.set_state(arrays)
+        self.database = arrays["database"].astype(np.float32)
+        self.names = names
+        self.cam_from_world = [Pose(r, t) for r, t in zip(rotations, translations, strict=True)]
+        self.fit_info = dict(meta.get("fit_info", {}))
+
+    def runtime_info(self) -> dict[str, Any]:
+        return dict(self.fit_info)
