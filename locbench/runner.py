@@ -9,6 +9,7 @@ loses at most the job in flight.
 
 from __future__ import annotations
 
+import glob
 import json
 import logging
 import os
@@ -123,6 +124,8 @@ def resolve_device(device: str) -> str:
         raise ConfigError(f"option --device: expected auto, cpu or cuda, got {device!r}")
     if device == "cpu":
         return device
+    if device == "auto" and not glob.glob("/dev/nvidia*"):
+        return "cpu"  # no NVIDIA device node: skip importing torch just to learn that
     try:
         import torch
 
