@@ -122,7 +122,8 @@ def _optional_module(module: str, attr: str, *args):
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from locbench.report import format_markdown_table, render_report
-    from locbench.runner import RunConfig, default_workdir, run
+    from locbench.runner import RunConfig, run
+    from locbench.store import default_cache_dir
 
     config = RunConfig(
         dataset=args.dataset,
@@ -134,7 +135,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         overrides=parse_assignments(args.assignments),
         device=args.device,
         out=args.out or Path("runs") / args.dataset,
-        workdir=args.workdir or default_workdir(),
+        workdir=args.workdir or default_cache_dir(),
         overwrite=args.overwrite,
         thresholds=tuple(args.thresholds),
         command=shlex.join(["locbench", *sys.argv[1:]]),

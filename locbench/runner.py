@@ -57,11 +57,6 @@ TRACKED_PACKAGES = (
 )
 
 
-def default_workdir() -> Path:
-    """The cache folder: ``$LOCBENCH_CACHE`` or ``~/.cache/locbench``."""
-    return Path(os.environ.get("LOCBENCH_CACHE") or Path.home() / ".cache" / "locbench")
-
-
 @dataclass(frozen=True)
 class RunConfig:
     """Everything a comparison needs; the CLI builds it from its options.
@@ -91,7 +86,7 @@ class RunConfig:
     preset: str | None = "auto"
     overrides: Mapping[str, Any] = field(default_factory=dict)
     device: str = "auto"
-    workdir: Path = field(default_factory=default_workdir)
+    workdir: Path = field(default_factory=store.default_cache_dir)
     overwrite: bool = False
     thresholds: tuple[tuple[float, float], ...] = ()
     command: str = ""

@@ -55,6 +55,12 @@ METRICS_COLUMNS = [
 ]
 
 
+def default_cache_dir() -> Path:
+    """The cache folder (fitted models, generated datasets): ``$LOCBENCH_CACHE`` or
+    ``~/.cache/locbench``."""
+    return Path(os.environ.get("LOCBENCH_CACHE") or Path.home() / ".cache" / "locbench")
+
+
 def _write_atomic(path: Path, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,387 @@
+"""Render one synthetic scene to disk in the Cambridge Landmarks layout.
+
+Output folder (``<world>-<camera>``)::
+
+    dataset_train.txt, dataset_test.txt   Cambridge split files (centre + w-first quaternion)
+    seqN/frameXXXXX.png                   frames, 1-based, training sequences first
+    cameras.txt                           COLMAP cameras file (PINHOLE or FISHEYE)
+    mask.png                              valid pixels 255 (the fisheye image circle)
+    locbench_scene.json                   environment, world, camera, seed, config,
+                                          generator version, occluded frames, fill colour
+
+The scene is rendered into a hidden sibling folder and renamed into place at
+the end, so an interrupted generation never looks complete.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import re
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from locbench.cameras import Camera, EquidistantFisheyeCamera, PinholeCamera
+from locbench.datasets.cambridge import SCENE_INFO_FILE, write_split_file
+from locbench.datasets.synthetic.render import Box, Boxes, Renderer, image_circle_deg
+from locbench.datasets.synthetic.trajectories import training_stretch, walk_poses, walk_styles
+from locbench.datasets.synthetic.world import WORLDS, World, build_world
+from locbench.errors import LocbenchError
+
+GENERATOR_VERSION = "1"
+CAMERAS = ("perspective-90", "fisheye-130", "fisheye-180")
+OCCLUDER_TAG = 1
+
+
+@dataclass(frozen=True)
+class SyntheticConfig:
+    """Options of a synthetic scene.
+
+    Attributes:
+        seed: world and walk seed.
+        width, height: image size, pixels.
+        supersample: anti-aliasing samples per pixel along each axis (1 = none).
+        train_sequences, train_frames: number of training walks and frames per walk.
+        test_sequences, test_frames: the same for test walks.
+        frame_spacing_m: distance between consecutive training frames; None takes the
+            world's default (urban 2.0 m, indoor 0.6 m). Test walks cover 90 % of the
+            training stretch with their own, uneven spacing.
+        occluder: a car (indoors: a person) crosses in front of the camera for
+            ``occluder_frames`` frames in the middle of every test walk.
+        illumination_change: test walks are lit differently from training walks
+            (evening sun outdoors, warm lamps indoors).
+    """
+
+    seed: int = 0
+    width: int = 640
+    height: int = 480
+    supersample: int = 2
+    train_sequences: int = 4
+    train_frames: int = 75
+    test_sequences: int = 2
+    test_frames: int = 50
+    frame_spacing_m: float | None = None
+    occluder: bool = False
+    occluder_frames: int = 5
+    illumination_change: bool = False
+
+    def validate(self) -> None:
+        """Raise LocbenchError naming the first impossible option."""
+        checks = [
+            ("width", self.width >= 8, "at least 8 pixels"),
+            ("height", self.height >= 8, "at least 8 pixels"),
+            ("supersample", 1 <= self.supersample <= 4, "between 1 and 4"),
+            ("train_sequences", self.train_sequences >= 1, "at least 1"),
+            ("train_frames", self.train_frames >= 2, "at least 2"),
+            ("test_sequences", self.test_sequences >= 1, "at least 1"),
+            ("test_frames", self.test_frames >= 1, "at least 1"),
+            ("occluder_frames", self.occluder_frames >= 1, "at least 1"),
+        ]
+        for name, ok, need in checks:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise LocbenchError(f"option {name}: expected an integer, got {value!r}")
+            if not ok:
+                raise LocbenchError(f"option {name}: must be {need} (got {value})")
+        spacing = self.frame_spacing_m
+        if spacing is not None and not (isinstance(spacing, int | float) and spacing > 0):
+            raise LocbenchError(f"option frame_spacing_m: must be positive (got {spacing!r})")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def parse_camera(name: str, width: int, height: int) -> Camera:
+    """``perspective-<fov>`` or ``fisheye-<fov>`` (horizontal field of view, degrees)."""
+    match = re.fullmatch(r"(perspective|fisheye)-(-?[0-9]+(?:\.[0-9]+)?)", name)
+    if not match:
+        raise LocbenchError(
+            f"unknown camera {name!r} (known: {', '.join(CAMERAS)}; or perspective-<fov>, "
+            "fisheye-<fov>)"
+        )
+    kind, fov = match.group(1), float(match.group(2))
+    if fov <= 0:
+        raise LocbenchError(f"camera {name}: field of view must be positive (got {fov:g}°)")
+    if kind == "perspective":
+        if fov >= 180:
+            raise LocbenchError(
+                f"camera {name}: a perspective field of view must be below 180° (got {fov:g}°)"
+            )
+        return PinholeCamera.from_fov(width, height, fov)
+    if fov > 180:
+        raise LocbenchError(
+            f"camera {name}: the equidistant fisheye model covers at most 180° (got {fov:g}°)"
+        )
+    return EquidistantFisheyeCamera.from_fov(width, height, fov)
+
+
+def split_scene_name(scene: str) -> tuple[str, str]:
+    """``urban-canyon-fisheye-130`` -> (``urban-canyon``, ``fisheye-130``)."""
+    for world in WORLDS:
+        if scene.startswith(world + "-"):
+            return world, scene[len(world) + 1 :]
+    raise LocbenchError(f"unknown synthetic scene {scene!r}")
+
+
+def texture_detail(config: SyntheticConfig) -> float:
+    """Texture density for an image size (1.0 at 640 px wide; coarser for small frames)."""
+    return float(np.clip(max(config.width, config.height * 4 / 3) / 640.0, 0.12, 1.5))
+
+
+def check_world(world: str) -> None:
+    if world not in WORLDS:
+        raise LocbenchError(f"unknown world {world!r} (known: {', '.join(WORLDS)})")
+
+
+@dataclass(frozen=True)
+class PlannedScene:
+    """Poses and lighting of every frame of a scene, before rendering."""
+
+    world: World
+    train: list[list]  # per walk: list of Pose
+    test: list[list]
+    test_headings: list[np.ndarray]
+    spacing_m: float
+
+
+def plan_scene(world_name: str, config: SyntheticConfig) -> PlannedScene:
+    """The walks of a scene; identical for every camera of the world."""
+    check_world(world_name)
+    config.validate()
+    world = build_world(world_name, config.seed, texture_detail(config))
+    spacing = config.frame_spacing_m or world.default_spacing_m
+    stretch = training_stretch(world, config.train_frames, spacing)
+    train_styles, test_styles = walk_styles(
+        world, config.train_sequences, config.test_sequences, config.seed
+    )
+    train = [
+        walk_poses(world, s, config.train_frames, stretch, config.seed)[0] for s in train_styles
+    ]
+    test, headings = [], []
+    for style in test_styles:
+        poses, heading = walk_poses(world, style, config.test_frames, stretch, config.seed)
+        test.append(poses)
+        headings.append(heading)
+    return PlannedScene(world, train, test, headings, spacing)
+
+
+def occluder_boxes(world: World, pose, heading_xy: np.ndarray, step: int, steps: int) -> Boxes:
+    """The dynamic occluder at ``step`` of ``steps``: crossing the view ahead of the camera."""
+    centre = pose.centre
+    ahead = np.asarray(heading_xy, float)
+    left = np.array([-ahead[1], ahead[0]])
+    sweep = world.occluder_sweep_m
+    offset = sweep - 2 * sweep * (step + 0.5) / steps  # left to right across the view
+    xy = centre[:2] + world.occluder_distance_m * ahead + offset * left
+    size = np.asarray(world.occluder_size_m, float)
+    z0 = 0.2 if world.name == "urban-canyon" else 0.0
+    lo = (xy[0] - size[0] / 2, xy[1] - size[1] / 2, z0)
+    hi = (xy[0] + size[0] / 2, xy[1] + size[1] / 2, z0 + size[2])
+    return Boxes.build([Box(lo, hi, tuple(world.occluder_tex), tag=OCCLUDER_TAG)])
+
+
+def occluder_steps(config: SyntheticConfig, frames: int) -> dict[int, int]:
+    """``{frame index: step}`` of the occluder event in the middle of a test walk."""
+    if not config.occluder:
+        return {}
+    count = min(config.occluder_frames, frames)
+    first = (frames - count) // 2
+    return {first + k: k for k in range(count)}
+
+
+def mean_fill_colour(planned: PlannedScene, camera: Camera) -> tuple[float, float, float]:
+    """Mean RGB of the valid pixels of the training frames (fills the fisheye corners).
+
+    Estimated from a quarter-resolution render of every training frame without
+    anti-aliasing: the mean of an image barely depends on its resolution.
+    """
+    small = camera.scaled(0.25) if min(camera.width, camera.height) >= 32 else camera
+    renderer = Renderer(planned.world.geometry, small, 1, image_circle_deg(small))
+    total, count = np.zeros(3), 0
+    lighting = planned.world.lighting_train
+    for walk in planned.train:
+        for pose in walk:
+            result = renderer.render(pose, lighting)
+            valid = result.coverage >= 1.0
+            total += result.image[valid].sum(axis=0)
+            count += int(valid.sum())
+    mean = total / max(count, 1)
+    return (float(mean[0]), float(mean[1]), float(mean[2]))
+
+
+def generate_scene(
+    out_dir: Path,
+    world: str,
+    camera: str,
+    config: SyntheticConfig | None = None,
+    *,
+    progress: bool = False,
+) -> Path:
+    """Render scene ``<world>-<camera>`` into ``out_dir`` (replacing an older one there).
+
+    Args:
+        out_dir: the scene folder to write; its parent is created if needed.
+        world: ``urban-canyon`` or ``indoor``.
+        camera: ``perspective-90``, ``fisheye-130``, ``fisheye-180`` (or any
+            ``perspective-<fov>`` / ``fisheye-<fov>``).
+        config: options; defaults to :class:`SyntheticConfig()`.
+        progress: show a tqdm progress bar on stderr.
+    Returns:
+        ``out_dir``.
+    """
+    import cv2
+    from tqdm import tqdm
+
+    config = config or SyntheticConfig()
+    config.validate()
+    check_world(world)
+    lens = parse_camera(camera, config.width, config.height)
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise LocbenchError(f"--out {out_dir}: exists and is not a folder")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / SCENE_INFO_FILE).is_file():
+        raise LocbenchError(
+            f"--out {out_dir}: folder is not empty and is not a synthetic scene; not replacing it"
+        )
+    try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
+    except OSError as exc:
+        raise LocbenchError(
+            f"--out {out_dir}: cannot write to {out_dir.parent} ({exc.strerror or exc})"
+        ) from None
+    started = time.perf_counter()
+    try:
+        planned = plan_scene(world, config)
+        renderer = Renderer(
+            planned.world.geometry, lens, config.supersample, image_circle_deg(lens)
+        )
+        circle = image_circle_deg(lens)
+        fill = mean_fill_colour(planned, lens) if circle is not None else (0.0, 0.0, 0.0)
+        total = sum(len(w) for w in planned.train) + sum(len(w) for w in planned.test)
+        bar = tqdm(
+            total=total,
+            desc=f"rendering {world}-{camera}",
+            unit="frame",
+            disable=not progress,
+            file=sys.stderr,
+        )
+        splits: dict[str, list] = {"train": [], "test": []}
+        occluded: dict[str, list[str]] = {}
+        coverage: dict[str, float] = {}
+        number = 0
+        with bar:
+            for split, walks in (("train", planned.train), ("test", planned.test)):
+                lighting = (
+                    planned.world.lighting_test
+                    if split == "test" and config.illumination_change
+                    else planned.world.lighting_train
+                )
+                for w, walk in enumerate(walks):
+                    number += 1
+                    sequence = f"seq{number}"
+                    (tmp / sequence).mkdir()
+                    events = occluder_steps(config, len(walk)) if split == "test" else {}
+                    for k, pose in enumerate(walk):
+                        extra = None
+                        if k in events:
+                            heading = planned.test_headings[w][k]
+                            extra = occluder_boxes(
+                                planned.world, pose, heading, events[k], len(events)
+                            )
+                        result = renderer.render(pose, lighting, extra)
+                        name = f"{sequence}/frame{k + 1:05d}.png"
+                        image = result.finish(fill)
+                        if not cv2.imwrite(str(tmp / name), image[..., ::-1]):
+                            raise LocbenchError(f"--out {out_dir}: cannot write {name}")
+                        fraction = result.tag_fraction.get(OCCLUDER_TAG, 0.0)
+                        if fraction > 0:
+                            occluded.setdefault(sequence, []).append(name)
+                            coverage[name] = round(fraction, 4)
+                        splits[split].append((name, pose))
+                        bar.update(1)
+        write_split_file(tmp / "dataset_train.txt", splits["train"])
+        write_split_file(tmp / "dataset_test.txt", splits["test"])
+        (tmp / "cameras.txt").write_text(
+            "# Camera list with one line of data per camera:\n"
+            "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
+            f"{lens.to_colmap_line(1)}\n",
+            encoding="utf-8",
+        )
+        if circle is not None:
+            mask = lens.angle_mask(circle)
+        else:
+            mask = np.ones((lens.height, lens.width), bool)
+        cv2.imwrite(str(tmp / "mask.png"), mask.astype(np.uint8) * 255)
+        info = {
+            "environment": planned.world.environment,
+            "world": world,
+            "camera": camera,
+            "camera_model": lens.to_dict(),
+            "horizontal_fov_deg": lens.horizontal_fov_deg,
+            "image_circle_deg": circle,
+            "seed": config.seed,
+            "config": config.to_dict(),
+            "generator_version": GENERATOR_VERSION,
+            "frame_spacing_m": planned.spacing_m,
+            "fill_rgb": [round(v, 3) for v in fill],
+            "illumination_change": config.illumination_change,
+            "occluded_frames": occluded,
+            "occluder_coverage": coverage,
+            "render_seconds": round(time.perf_counter() - started, 2),
+        }
+        (tmp / SCENE_INFO_FILE).write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+        _move_into_place(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def _move_into_place(tmp: Path, out_dir: Path) -> None:
+    """Rename the finished folder to ``out_dir``; an older scene there is replaced."""
+    old = None
+    if out_dir.exists():
+        old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}-{time.monotonic_ns()}")
+        os.replace(out_dir, old)
+    try:
+        os.replace(tmp, out_dir)
+    except OSError:
+        if old is not None and not out_dir.exists():
+            os.replace(old, out_dir)
+            old = None
+        raise
+    finally:
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def scene_info(folder: Path) -> dict | None:
+    """The ``locbench_scene.json`` of a generated scene, or None if absent or unreadable."""
+    try:
+        return json.loads((Path(folder) / SCENE_INFO_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def is_current(folder: Path, world: str, camera: str, config: SyntheticConfig | None) -> bool:
+    """True if ``folder`` holds this scene, generated by this generator with ``config``.
+
+    ``config=None`` accepts a complete scene generated with any options.
+    """
+    info = scene_info(folder)
+    return bool(
+        info
+        and info.get("generator_version") == GENERATOR_VERSION
+        and info.get("world") == world
+        and info.get("camera") == camera
+        and (config is None or info.get("config") == json.loads(json.dumps(config.to_dict())))
+        and (Path(folder) / "dataset_test.txt").is_file()
+    )
