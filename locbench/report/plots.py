@@ -149,8 +149,10 @@ def _limits(points: np.ndarray, margin: float = 0.25) -> tuple[np.ndarray, np.nd
     if len(finite) == 0:
         return np.array([-1.0, -1.0]), np.array([1.0, 1.0])
     low, high = finite.min(axis=0), finite.max(axis=0)
-    # A square window around the points: with an equal aspect the panel stays square.
-    half = (0.5 + margin) * max(float(np.max(high - low)), 1.0)
+    # A window fitted to the points per axis (at least 15% of the longer extent, so
+    # a straight walk keeps some height); figures size panels to its aspect.
+    extent = high - low
+    half = (0.5 + margin) * np.maximum(extent, max(0.15 * float(np.max(extent)), 1.0))
     middle = (low + high) / 2
     return middle - half, middle + half
 
@@ -184,14 +186,18 @@ def trajectory_figure(
     are clipped and counted in the panel's legend, so one wild estimate does not
     shrink the trajectory to a dot.
     """
-    n = max(len(estimates), 1)
-    columns = min(columns, n)
-    rows = -(-n // columns)
-    width, height = 4.4 * columns, 4.4 * rows + 0.5
-    figure = Figure(figsize=(width, height), dpi=DPI)
-    FigureCanvasAgg(figure)
     gt = view.project(gt_centres)
     low, high = _limits(gt)
+    aspect = float((high[1] - low[1]) / (high[0] - low[0]))  # height / width of the window
+    n = max(len(estimates), 1)
+    # An elongated walk (a street) gets full-width panels stacked in one column.
+    panel_width = 4.4 if aspect >= 0.5 else 9.0
+    columns = min(columns, n) if aspect >= 0.5 else 1
+    panel_height = min(max(panel_width * aspect, 1.4), 5.5) + 1.0  # + title and labels
+    rows = -(-n // columns)
+    width, height = panel_width * columns, panel_height * rows + 0.5
+    figure = Figure(figsize=(width, height), dpi=DPI)
+    FigureCanvasAgg(figure)
     # Fixed margins in inches rather than tight_layout: as legible, several times faster.
     axes = figure.subplots(
         rows,
@@ -203,7 +209,7 @@ def trajectory_figure(
             "bottom": 0.55 / height,
             "top": 1 - 0.75 / height,
             "wspace": 0.3,
-            "hspace": 0.35,
+            "hspace": 0.9 / panel_height,
         },
     )
     for ax in axes.flat[len(estimates) :]:
