@@ -1,0 +1,203 @@
+"""Benchmark of ``sfm-sift`` on the synthetic scenes: accuracy, mapping and query time.
+
+``locbench bench structure`` (or ``python -m baselines.structure.bench``) renders the
+requested synthetic scenes (cached under ``--data``), maps each from its training
+walks, localizes every test frame, and prints one Markdown row per scene: localized
+fraction, median errors, mapping time, and per-query time split into feature
+extraction and the rest (search + RANSAC). ``--json`` also writes the rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+import tempfile
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+WORLDS = ("urban-canyon", "indoor")
+CAMERAS = ("perspective-90", "fisheye-130", "fisheye-180")
+
+
+def _parse_set(items: list[str]) -> dict[str, Any]:
+    import ast
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects key=value, got {item!r}")
+        try:
+            out[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[key] = value
+    return out
+
+
+def scene_dir(data: Path, world: str, camera: str, config) -> Path:
+    """Render (once) and return the folder of one synthetic scene."""
+    from locbench.datasets.synthetic import generate_scene
+
+    key = hashlib.sha256(json.dumps(asdict(config), sort_keys=True).encode()).hexdigest()[:10]
+    folder = data / f"{world}-{camera}-{key}"
+    if not (folder / "dataset_test.txt").is_file():
+        generate_scene(folder, world, camera, config=config, progress=False)
+    return folder
+
+
+def run_scene(folder: Path, conf: dict[str, Any], seed: int = 0) -> dict[str, Any]:
+    """Fit and evaluate sfm-sift on one scene folder; returns the row of figures."""
+    from baselines.structure import SfmSiftLocalizer
+    from locbench.datasets.cambridge import CambridgeDataset
+    from locbench.errors import JobFailed
+    from locbench.geometry import rotation_error_deg, translation_error_m
+    from locbench.localizer import RunContext
+
+    scene = CambridgeDataset().load_scene(folder.parent, folder.name)
+    context = RunContext(seed, "cpu", scene.environment, f"synthetic/{scene.name}")
+    localizer = SfmSiftLocalizer(conf, context)
+    row: dict[str, Any] = {
+        "scene": scene.name,
+        "environment": scene.environment,
+        "train": len(scene.train_frames),
+        "test": len(scene.test_frames),
+    }
+    with tempfile.TemporaryDirectory() as work:
+        start = time.perf_counter()
+        try:
+            localizer.fit(scene.train, Path(work))
+        except JobFailed as exc:
+            return {**row, "failed": str(exc)}
+        row["mapping_s"] = time.perf_counter() - start
+    info = localizer.runtime_info()
+    row.update(
+        {k: info[k] for k in ("points3D", "vocabulary_words", "verified_pairs") if k in info}
+    )
+    for key in (
+        "alignment_residual_median_m",
+        "registered_images",
+        "pairs",
+        "mean_features_per_image",
+        "fit_features_s",
+        "fit_sfm_s",
+        "fit_vocabulary_s",
+    ):
+        if key in info:
+            row[key] = info[key]
+    translation, rotation, times = [], [], []
+    for sequence in scene.test:
+        for frame, prediction in zip(sequence, localizer.localize(sequence), strict=True):
+            times.append(
+                [
+                    prediction.info[k]
+                    for k in ("time_features_s", "time_matching_s", "time_ransac_s")
+                ]
+            )
+            if prediction.localized:
+                translation.append(
+                    translation_error_m(prediction.cam_from_world, frame.cam_from_world)
+                )
+                rotation.append(rotation_error_deg(prediction.cam_from_world, frame.cam_from_world))
+            else:
+                translation.append(np.inf)
+                rotation.append(180.0)
+    times = np.array(times)
+    translation, rotation = np.array(translation), np.array(rotation)
+    localized = np.isfinite(translation)
+    row.update(
+        localized_fraction=float(localized.mean()),
+        median_translation_m=float(np.median(translation)),
+        median_rotation_deg=float(np.median(rotation)),
+        median_translation_localized_m=float(np.median(translation[localized]))
+        if localized.any()
+        else float("inf"),
+        median_features_ms=1000 * float(np.median(times[:, 0])),
+        median_after_features_ms=1000 * float(np.median(times[:, 1] + times[:, 2])),
+        median_matching_ms=1000 * float(np.median(times[:, 1])),
+        median_ransac_ms=1000 * float(np.median(times[:, 2])),
+    )
+    return row
+
+
+def markdown(rows: list[dict[str, Any]]) -> str:
+    head = (
+        "| scene | train/test | localized | median t (cm) | median R (°) | mapping (s) "
+        "| SIFT (ms) | search+RANSAC (ms) | search (ms) | RANSAC (ms) | 3D points |"
+    )
+    lines = [head, "|" + "---|" * 11]
+    for r in rows:
+        if "failed" in r:
+            lines.append(f"| {r['scene']} | {r['train']}/{r['test']} | failed: {r['failed']} |")
+            continue
+        lines.append(
+            f"| {r['scene']} | {r['train']}/{r['test']} | {100 * r['localized_fraction']:.1f}% "
+            f"| {100 * r['median_translation_m']:.2f} | {r['median_rotation_deg']:.3f} "
+            f"| {r['mapping_s']:.1f} | {r['median_features_ms']:.0f} "
+            f"| {r['median_after_features_ms']:.1f} | {r['median_matching_ms']:.1f} "
+            f"| {r['median_ransac_ms']:.1f} | {r.get('points3D', 0)} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point; returns the exit status."""
+    parser = argparse.ArgumentParser(prog="locbench bench structure", description=__doc__)
+    parser.add_argument("--worlds", nargs="+", default=list(WORLDS))
+    parser.add_argument("--cameras", nargs="+", default=list(CAMERAS))
+    parser.add_argument("--data", type=Path, default=Path("bench_data/structure"))
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=480)
+    parser.add_argument("--train-sequences", type=int, default=4)
+    parser.add_argument("--train-frames", type=int, default=75)
+    parser.add_argument("--test-sequences", type=int, default=2)
+    parser.add_argument("--test-frames", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="sfm-sift option, e.g. --set mapping=incremental",
+    )
+    parser.add_argument("--json", type=Path, help="also write the rows to this file")
+    args = parser.parse_args(argv)
+
+    from locbench.datasets.synthetic import SyntheticConfig
+
+    config = SyntheticConfig(
+        seed=args.seed,
+        width=args.width,
+        height=args.height,
+        train_sequences=args.train_sequences,
+        train_frames=args.train_frames,
+        test_sequences=args.test_sequences,
+        test_frames=args.test_frames,
+    )
+    conf = _parse_set(args.set)
+    rows = []
+    for world in args.worlds:
+        for camera in args.cameras:
+            start = time.perf_counter()
+            folder = scene_dir(args.data, world, camera, config)
+            print(
+                f"# {world} / {camera}: scene ready in {time.perf_counter() - start:.0f} s",
+                file=sys.stderr,
+                flush=True,
+            )
+            rows.append(run_scene(folder, conf, args.seed))
+            print(markdown(rows[-1:]).splitlines()[-1], file=sys.stderr, flush=True)
+    print(markdown(rows))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+    return 0 if all("failed" not in r for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,237 @@
+"""The map index: 3D points, their track descriptors, and a visual vocabulary.
+
+Every 3D point keeps the SIFT descriptors of all its observations (Sattler et al.,
+ICCV 2011). A k-means vocabulary fitted on those descriptors assigns each one to a
+visual word; descriptors are stored sorted by word, so a word's descriptors are
+one contiguous slice (an inverted file) and a word's *cost* is its slice length.
+
+The vocabulary is a two-level k-means tree (``branches`` x ``branches`` leaves):
+fitting and assignment cost O(branches) distances per descriptor instead of
+O(words), so 10k words stay affordable on a CPU. Assignment descends the tree,
+an approximate nearest word, as the paper's FLANN assignment was approximate; map
+and queries use the same rule, which is what the search needs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+
+from baselines.structure.features import SIFT_DIM, normalized_descriptors
+
+
+def _nearest(points: np.ndarray, centres: np.ndarray, chunk: int = 32768) -> np.ndarray:
+    """Index (N,) of the nearest centre (Euclidean) of each row; ties go to the lower index."""
+    out = np.empty(len(points), dtype=np.int64)
+    half_sq = 0.5 * (centres * centres).sum(1)
+    for start in range(0, len(points), chunk):
+        block = points[start : start + chunk]
+        out[start : start + chunk] = np.argmax(block @ centres.T - half_sq, axis=1)
+    return out
+
+
+def kmeans(points: np.ndarray, k: int, rng: np.random.Generator, iterations: int) -> np.ndarray:
+    """Lloyd's k-means from k distinct random samples.
+
+    Args:
+        points: (N, D) float32.
+        k: clusters (at most N).
+        iterations: Lloyd iterations; an empty cluster is re-seeded with a random point.
+
+    Returns:
+        (k, D) float32 centres.
+    """
+    k = min(k, len(points))
+    centres = points[rng.choice(len(points), size=k, replace=False)].copy()
+    for _ in range(iterations):
+        labels = _nearest(points, centres)
+        counts = np.bincount(labels, minlength=k)
+        # Per-cluster sums as a sparse one-hot product (np.add.at is ~50x slower).
+        one_hot = sparse.csr_matrix(
+            (np.ones(len(points), np.float32), (labels, np.arange(len(points)))),
+            shape=(k, len(points)),
+        )
+        sums = np.asarray(one_hot @ points, dtype=np.float32)
+        empty = counts == 0
+        centres[~empty] = sums[~empty] / counts[~empty, None]
+        if empty.any():
+            centres[empty] = points[rng.choice(len(points), size=int(empty.sum()))]
+    return centres.astype(np.float32)
+
+
+@dataclass
+class VocabularyTree:
+    """A two-level k-means vocabulary.
+
+    Attributes:
+        top: (B, 128) float32 first-level centres.
+        leaves: (W, 128) float32 word centres, grouped by first-level branch.
+        leaf_start: (B + 1,) int64: the words of branch b are ``leaf_start[b]:leaf_start[b+1]``.
+    """
+
+    top: np.ndarray
+    leaves: np.ndarray
+    leaf_start: np.ndarray
+
+    @property
+    def words(self) -> int:
+        return len(self.leaves)
+
+    @classmethod
+    def fit(
+        cls,
+        descriptors: np.ndarray,
+        words: int,
+        rng: np.random.Generator,
+        iterations: int = 10,
+        max_samples: int = 200_000,
+    ) -> VocabularyTree:
+        """Fit on (N, 128) float32 unit descriptors; ``words`` is the target leaf count."""
+        if len(descriptors) > max_samples:
+            descriptors = descriptors[np.sort(rng.choice(len(descriptors), max_samples, False))]
+        words = max(1, min(words, len(descriptors)))
+        branches = max(1, math.ceil(math.sqrt(words)))
+        top = kmeans(descriptors, branches, rng, iterations)
+        labels = _nearest(descriptors, top)
+        leaves, starts = [], [0]
+        per_branch = math.ceil(words / len(top))
+        for b in range(len(top)):
+            members = descriptors[labels == b]
+            if len(members) == 0:
+                leaf = top[b : b + 1]
+            else:
+                # Words per branch follow its share of the samples (at least one).
+                share = max(1, round(words * len(members) / len(descriptors)))
+                leaf = kmeans(members, min(share, 4 * per_branch), rng, iterations)
+            leaves.append(leaf)
+            starts.append(starts[-1] + len(leaf))
+        return cls(top, np.concatenate(leaves).astype(np.float32), np.array(starts, np.int64))
+
+    def assign(self, descriptors: np.ndarray) -> np.ndarray:
+        """Word (N,) int64 of each (N, 128) float32 unit descriptor."""
+        out = np.empty(len(descriptors), dtype=np.int64)
+        if len(descriptors) == 0:
+            return out
+        branch = _nearest(descriptors, self.top)
+        for b in np.unique(branch):
+            rows = np.flatnonzero(branch == b)
+            lo, hi = self.leaf_start[b], self.leaf_start[b + 1]
+            out[rows] = lo + _nearest(descriptors[rows], self.leaves[lo:hi])
+        return out
+
+
+@dataclass
+class MapIndex:
+    """3D points and their descriptors sorted by visual word.
+
+    Attributes:
+        points_world: (P, 3) float64 point positions, metres.
+        descriptors: (D, 128) uint8 track descriptors, sorted by word.
+        descriptor_point: (D,) int64 point of each descriptor.
+        word_start: (W + 1,) int64: word w's descriptors are ``word_start[w]:word_start[w+1]``.
+        vocabulary: the tree that assigns descriptors to words.
+    """
+
+    points_world: np.ndarray
+    descriptors: np.ndarray
+    descriptor_point: np.ndarray
+    word_start: np.ndarray
+    vocabulary: VocabularyTree
+
+    def __post_init__(self) -> None:
+        # Unit-norm float32 copy: the search computes dot products on word slices.
+        self.unit_descriptors = normalized_descriptors(self.descriptors)
+
+    @classmethod
+    def build(
+        cls,
+        points_world: np.ndarray,
+        descriptors: np.ndarray,
+        descriptor_point: np.ndarray,
+        words: int,
+        rng: np.random.Generator,
+        iterations: int = 10,
+    ) -> MapIndex:
+        """Fit the vocabulary on the map's descriptors and sort them into an inverted file."""
+        if len(descriptors) == 0:
+            raise ValueError("MapIndex.build: the map has no descriptors")
+        unit = normalized_descriptors(descriptors)
+        vocabulary = VocabularyTree.fit(unit, words, rng, iterations)
+        return cls.from_vocabulary(points_world, descriptors, descriptor_point, vocabulary)
+
+    @classmethod
+    def from_vocabulary(
+        cls,
+        points_world: np.ndarray,
+        descriptors: np.ndarray,
+        descriptor_point: np.ndarray,
+        vocabulary: VocabularyTree,
+    ) -> MapIndex:
+        word = vocabulary.assign(normalized_descriptors(descriptors))
+        order = np.argsort(word, kind="stable")
+        counts = np.bincount(word, minlength=vocabulary.words)
+        word_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        return cls(
+            np.asarray(points_world, dtype=np.float64),
+            np.ascontiguousarray(descriptors[order], dtype=np.uint8),
+            np.asarray(descriptor_point, dtype=np.int64)[order],
+            word_start,
+            vocabulary,
+        )
+
+    @property
+    def word_cost(self) -> np.ndarray:
+        """(W,) descriptors per word: the cost of a linear search in that word."""
+        return np.diff(self.word_start)
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Arrays to save (see :meth:`from_state`)."""
+        return {
+            "points_world": self.points_world,
+            "descriptors": self.descriptors,
+            "descriptor_point": self.descriptor_point,
+            "word_start": self.word_start,
+            "vocabulary_top": self.vocabulary.top,
+            "vocabulary_leaves": self.vocabulary.leaves,
+            "vocabulary_leaf_start": self.vocabulary.leaf_start,
+        }
+
+    @classmethod
+    def from_state(cls, arrays: dict[str, np.ndarray]) -> MapIndex:
+        """Rebuild from :meth:`state`; ValueError when the arrays are inconsistent."""
+        vocabulary = VocabularyTree(
+            np.asarray(arrays["vocabulary_top"], np.float32),
+            np.asarray(arrays["vocabulary_leaves"], np.float32),
+            np.asarray(arrays["vocabulary_leaf_start"], np.int64),
+        )
+        index = cls(
+            np.asarray(arrays["points_world"], np.float64),
+            np.asarray(arrays["descriptors"], np.uint8),
+            np.asarray(arrays["descriptor_point"], np.int64),
+            np.asarray(arrays["word_start"], np.int64),
+            vocabulary,
+        )
+        d = len(index.descriptors)
+        ok = (
+            index.points_world.ndim == 2
+            and index.points_world.shape[1] == 3
+            and len(index.points_world) > 0
+            and index.descriptors.shape == (d, SIFT_DIM)
+            and index.descriptor_point.shape == (d,)
+            and d > 0
+            and (index.descriptor_point.min() >= 0)
+            and (index.descriptor_point.max() < len(index.points_world))
+            and index.word_start.shape == (vocabulary.words + 1,)
+            and index.word_start[0] == 0
+            and index.word_start[-1] == d
+            and np.all(np.diff(index.word_start) >= 0)
+            and vocabulary.leaf_start[-1] == vocabulary.words
+            and len(vocabulary.leaf_start) == len(vocabulary.top) + 1
+            and np.all(np.isfinite(index.points_world))
+        )
+        if not ok:
+            raise ValueError("map index arrays are inconsistent")
+        return index

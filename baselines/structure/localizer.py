@@ -1,0 +1,315 @@
+"""``sfm-sift``: the structure-based baseline (Sattler et al., ICCV 2011) on pycolmap."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines.structure.features import (
+    FEATURE_DEFAULTS,
+    ImageFeatures,
+    SiftExtractor,
+    normalized_descriptors,
+)
+from baselines.structure.index import MapIndex
+from baselines.structure.mapping import MAPPING_DEFAULTS, build_model
+from baselines.structure.query import (
+    PoseEstimate,
+    estimate_pose_dlt,
+    estimate_pose_p3p,
+    passes_gate,
+    prioritized_search,
+)
+from locbench.cameras import Camera
+from locbench.config import canonical_json, thaw
+from locbench.datasets.base import Frame, Sequence
+from locbench.errors import ConfigError, JobFailed, LocbenchError
+from locbench.localizer import Localizer, Prediction
+from locbench.store import read_json, write_bytes, write_json
+
+log = logging.getLogger(__name__)
+
+MODEL_ARRAYS, MODEL_JSON = "sfm_sift.npz", "sfm_sift.json"
+MODEL_FORMAT = 1
+PAPER_WORDS = {"outdoor": 10_000, "indoor": 1_000}  # Sattler et al.'s vocabulary sizes
+# Options that change only how queries are answered: a cached map stays valid.
+QUERY_OPTIONS = (
+    "ratio_test",
+    "max_correspondences",
+    "pose_solver",
+    "ransac_max_error_px",
+    "ransac_max_trials",
+    "dlt_refine",
+    "min_inliers",
+)
+
+
+@contextlib.contextmanager
+def quiet_pycolmap(level: int = 1):
+    """Raise COLMAP's log threshold (1 = warnings) for a block, then restore it.
+
+    COLMAP logs every registered image and bundle adjustment at INFO level, hundreds
+    of lines per map, which would bury the runner's own log.
+    """
+    import pycolmap
+
+    previous = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = max(previous, level)
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = previous
+
+
+def vocabulary_size(requested: int, environment: str, descriptors: int, per_word: int) -> int:
+    """Words for a map of ``descriptors`` descriptors.
+
+    ``requested`` > 0 wins; 0 takes the paper's size for the environment (10k outdoor,
+    1k indoor). Either is capped so that a word holds ``per_word`` descriptors on
+    average: a vocabulary much finer than its map splits true matches across words.
+    """
+    words = requested if requested > 0 else PAPER_WORDS.get(environment, PAPER_WORDS["outdoor"])
+    return int(max(1, min(words, descriptors // max(1, per_word))))
+
+
+def gate_prediction(estimate: PoseEstimate, min_inliers: int, **info: Any) -> Prediction:
+    """The Prediction for a RANSAC result: a pose only with >= ``min_inliers`` inliers.
+
+    Never a fallback pose: a query below the gate is a failure carrying its count.
+    """
+    info = {"inliers": estimate.inliers, **info}
+    if passes_gate(estimate, min_inliers):
+        return Prediction(estimate.cam_from_world, info)
+    return Prediction.failure(reason=f"{estimate.inliers} inliers < {min_inliers}", **info)
+
+
+class SfmSiftLocalizer(Localizer):
+    """SfM map + vocabulary-prioritized SIFT 2D-3D matching + RANSAC, 12-inlier gate.
+
+    Per-frame info: ``inliers``, ``correspondences``, ``features``, ``time_features_s``
+    (image loading + SIFT), ``time_matching_s`` (word assignment + search),
+    ``time_ransac_s`` and ``time_s`` (their sum).
+    """
+
+    description = "Structure-based: pycolmap SfM, prioritized SIFT 2D-3D matching, RANSAC"
+    default_conf = {
+        **FEATURE_DEFAULTS,
+        **MAPPING_DEFAULTS,
+        "vocabulary_words": 0,  # 0: the paper's 10k outdoor / 1k indoor (capped, see below)
+        "min_descriptors_per_word": 50,  # caps the vocabulary of a small map
+        "kmeans_iterations": 10,
+        "ratio_test": 0.7,
+        "max_correspondences": 100,  # early stop of the prioritized search
+        "pose_solver": "p3p",  # "p3p": pycolmap LO-RANSAC + refinement | "dlt": 6-point DLT
+        "ransac_max_error_px": 4.0,
+        "ransac_max_trials": 10000,
+        "dlt_refine": True,  # non-linear refinement after the DLT RANSAC
+        "min_inliers": 12,  # the acceptance gate
+    }
+
+    def __init__(self, conf: Mapping[str, Any] | None = None, context=None):
+        super().__init__(conf, context)
+        self._check_conf()
+        self._extractor: SiftExtractor | None = None
+        self.index: MapIndex | None = None
+        self.fit_info: dict[str, Any] = {}
+        self._cameras: dict[Camera, Any] = {}
+
+    def _check_conf(self) -> None:
+        c, where = self.conf, f"{self.name or 'sfm-sift'}."
+        if c["mapping"] not in ("triangulate", "incremental"):
+            raise ConfigError(f"option {where}mapping: 'triangulate' or 'incremental'")
+        if c["pose_solver"] not in ("p3p", "dlt"):
+            raise ConfigError(f"option {where}pose_solver: 'p3p' or 'dlt'")
+        if not 0 < c["ratio_test"] <= 1 or not 0 < c["match_max_ratio"] <= 1:
+            raise ConfigError(f"option {where}ratio_test, match_max_ratio: in (0, 1]")
+        for key in ("max_num_features", "max_image_size", "min_descriptors_per_word"):
+            if c[key] < 1:
+                raise ConfigError(f"option {where}{key} must be at least 1, got {c[key]}")
+        for key in ("min_inliers", "max_correspondences", "vocabulary_words", "spatial_pairs"):
+            if c[key] < 0:
+                raise ConfigError(f"option {where}{key} must be >= 0, got {c[key]}")
+
+    @property
+    def extractor(self) -> SiftExtractor:
+        if self._extractor is None:
+            self._extractor = SiftExtractor(self.conf)
+        return self._extractor
+
+    def _features(self, frame: Frame) -> ImageFeatures:
+        return self.extractor(frame.load_image(), frame.load_mask())
+
+    def fit(self, train: tuple[Sequence, ...], workdir: Path) -> None:
+        with quiet_pycolmap():
+            self._fit(train, workdir)
+
+    def _fit(self, train: tuple[Sequence, ...], workdir: Path) -> None:
+        frames = [frame for sequence in train for frame in sequence]
+        if len(frames) < 2:
+            raise JobFailed(f"sfm-sift: {len(frames)} training frames; mapping needs at least 2")
+        names = [frame.name for frame in frames]
+        if len(set(names)) != len(names):
+            raise JobFailed("sfm-sift: training frame names are not unique")
+        start = time.perf_counter()
+        features = [self._features(frame) for frame in frames]
+        features_s = time.perf_counter() - start
+        sequence_ids = np.concatenate([np.full(len(s), i) for i, s in enumerate(train)])
+        model_start = time.perf_counter()
+        model = build_model(
+            names,
+            sequence_ids,
+            [frame.cam_from_world for frame in frames],
+            [frame.camera for frame in frames],
+            features,
+            self.conf,
+            Path(workdir),
+            seed=self.context.seed,
+            threads=int(self.conf["num_threads"]),
+        )
+        model_s = time.perf_counter() - model_start
+        descriptors = np.stack(
+            [
+                features[i].descriptors[k]
+                for i, k in zip(model.obs_image, model.obs_keypoint, strict=True)
+            ]
+        )
+        words = vocabulary_size(
+            self.conf["vocabulary_words"],
+            self.context.environment,
+            len(descriptors),
+            self.conf["min_descriptors_per_word"],
+        )
+        index_start = time.perf_counter()
+        rng = np.random.default_rng(self.context.seed)
+        self.index = MapIndex.build(
+            model.points_world,
+            descriptors,
+            model.obs_point,
+            words,
+            rng,
+            self.conf["kmeans_iterations"],
+        )
+        self.fit_info = {
+            **model.info,
+            "train_images": len(frames),
+            "mean_features_per_image": float(np.mean([len(f) for f in features])),
+            "vocabulary_words": int(self.index.vocabulary.words),
+            "map_descriptors": int(len(descriptors)),
+            "fit_features_s": features_s,
+            "fit_sfm_s": model_s,
+            "fit_vocabulary_s": time.perf_counter() - index_start,
+            "fit_s": time.perf_counter() - start,
+        }
+        log.info("sfm-sift map: %s", self.fit_info)
+
+    def _pycolmap_camera(self, camera: Camera):
+        if camera not in self._cameras:
+            self._cameras[camera] = camera.to_pycolmap()
+        return self._cameras[camera]
+
+    def localize_frame(self, frame: Frame) -> Prediction:
+        """One query: SIFT, prioritized search, RANSAC, gate."""
+        if self.index is None:
+            raise RuntimeError("sfm-sift: localize() before fit() or load()")
+        c = self.conf
+        t0 = time.perf_counter()
+        features = self._features(frame)
+        t1 = time.perf_counter()
+        unit = normalized_descriptors(features.descriptors)
+        words = self.index.vocabulary.assign(unit)
+        matches = prioritized_search(
+            unit, words, self.index, c["ratio_test"], c["max_correspondences"]
+        )
+        t2 = time.perf_counter()
+        points2d = features.xy[matches.feature]
+        points3d = self.index.points_world[matches.point]
+        if c["pose_solver"] == "dlt":
+            estimate = estimate_pose_dlt(
+                points2d,
+                points3d,
+                frame.camera,
+                c["ransac_max_error_px"],
+                seed=self.context.seed,
+                max_trials=c["ransac_max_trials"],
+                refine=c["dlt_refine"],
+            )
+        else:
+            estimate = estimate_pose_p3p(
+                points2d,
+                points3d,
+                frame.camera,
+                c["ransac_max_error_px"],
+                seed=self.context.seed,
+                max_trials=c["ransac_max_trials"],
+                pycolmap_camera=self._pycolmap_camera(frame.camera),
+            )
+        t3 = time.perf_counter()
+        return gate_prediction(
+            estimate,
+            c["min_inliers"],
+            correspondences=len(matches),
+            features=len(features),
+            searched=matches.searched,
+            time_features_s=t1 - t0,
+            time_matching_s=t2 - t1,
+            time_ransac_s=t3 - t2,
+            time_s=t3 - t0,
+        )
+
+    def localize(self, sequence: Sequence) -> list[Prediction]:
+        with quiet_pycolmap():
+            return [self.localize_frame(frame) for frame in sequence]
+
+    def _fit_conf(self) -> str:
+        conf = {k: v for k, v in thaw(self.conf).items() if k not in QUERY_OPTIONS}
+        return canonical_json(conf)
+
+    def save(self, directory: Path) -> None:
+        if self.index is None:
+            raise RuntimeError("sfm-sift: save() before fit()")
+        directory = Path(directory)
+        buffer = io.BytesIO()
+        np.savez(buffer, **self.index.state())
+        write_bytes(directory / MODEL_ARRAYS, buffer.getvalue())
+        # Written last: a directory with this file holds a complete map.
+        write_json(
+            directory / MODEL_JSON,
+            {
+                "format": MODEL_FORMAT,
+                "fit_conf": self._fit_conf(),
+                "seed": self.context.seed,
+                "environment": self.context.environment,
+                "fit_info": self.fit_info,
+            },
+        )
+
+    def load(self, directory: Path) -> None:
+        directory = Path(directory)
+        try:
+            meta = read_json(directory / MODEL_JSON)
+            with np.load(directory / MODEL_ARRAYS) as npz:
+                arrays = {key: npz[key] for key in npz.files}
+            index = MapIndex.from_state(arrays)
+        except (OSError, ValueError, KeyError, TypeError, EOFError) as exc:
+            raise LocbenchError(f"{directory}: cannot load the sfm-sift map ({exc})") from None
+        if (
+            not isinstance(meta, dict)
+            or meta.get("format") != MODEL_FORMAT
+            or meta.get("fit_conf") != self._fit_conf()
+            or meta.get("environment") != self.context.environment
+        ):
+            raise LocbenchError(
+                f"{directory}: sfm-sift map was built with another configuration or format"
+            )
+        self.index = index
+        self.fit_info = dict(meta.get("fit_info", {}))
+
+    def runtime_info(self) -> dict[str, Any]:
+        return dict(self.fit_info)

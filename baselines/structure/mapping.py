@@ -1,0 +1,429 @@
+"""The reference model: image pairs, matching, verification, and pycolmap SfM.
+
+Two ways to obtain 3D points from the training images (DESIGN.md, "Structure-based
+baseline"):
+
+- ``triangulate`` (default): the training poses are known, so pycolmap only
+  triangulates tracks (``pycolmap.triangulate_points``, COLMAP's point triangulator,
+  as hloc does for Cambridge and 7-Scenes); camera poses stay fixed.
+- ``incremental``: pycolmap's incremental SfM from the images alone, then a robust
+  Sim3 (LO-RANSAC on camera centres) into the frame of the training poses, as the
+  paper registered its VisualSFM model to the ground truth. The alignment residual
+  is reported.
+
+Pairs are chosen for scale, not exhaustively: each image is paired with the next
+``sequential_pairs`` frames of its sequence and with its ``spatial_pairs`` nearest
+training cameras (by centre distance, among cameras whose optical axes differ by
+less than ``spatial_max_angle_deg``). Descriptor matching is numpy (COLMAP's rule:
+angle between RootSIFT vectors, ratio test, cross-check; pycolmap's CPU matcher costs
+~150 ms per pair here against ~3 ms for one BLAS product); geometric verification
+is pycolmap's two-view geometry estimation.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines.structure.features import ImageFeatures, normalized_descriptors
+from locbench.cameras import Camera
+from locbench.errors import JobFailed
+from locbench.geometry import Pose
+
+log = logging.getLogger(__name__)
+
+MAPPING_DEFAULTS: Mapping[str, Any] = {
+    "mapping": "triangulate",  # "triangulate" from known poses | "incremental" SfM + Sim3
+    "sequential_pairs": 5,  # following frames of the same sequence paired with each image
+    "spatial_pairs": 10,  # nearest training cameras paired with each image
+    "spatial_max_angle_deg": 90.0,  # ... among those whose optical axes differ by less
+    "match_max_ratio": 0.8,  # COLMAP's SIFT matching defaults
+    "match_max_distance": 0.7,  # angle between RootSIFT unit vectors, radians
+    "match_cross_check": True,
+    "verify_max_error_px": 4.0,  # two-view RANSAC threshold
+    "min_pair_inliers": 15,  # verified matches for a pair to count
+    "ignore_two_view_tracks": False,  # with known poses, two-view points are trustworthy
+    "min_points": 50,  # fewer triangulated points: the scene does not reconstruct
+    "sim3_max_error_m": 0.5,  # incremental: camera-centre inlier threshold of the Sim3
+}
+
+
+@dataclass
+class SparseModel:
+    """3D points of the reference model with their observations in the training images.
+
+    Attributes:
+        points_world: (P, 3) float64, metres, in the frame of the training poses.
+        obs_point: (O,) int64 index into ``points_world`` of each observation.
+        obs_image: (O,) int64 index of the training image (order of ``fit``'s frames).
+        obs_keypoint: (O,) int64 index of the keypoint in that image's features.
+        info: facts for ``runtime_info`` (pairs, verified pairs, alignment residual...).
+    """
+
+    points_world: np.ndarray
+    obs_point: np.ndarray
+    obs_image: np.ndarray
+    obs_keypoint: np.ndarray
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def select_pairs(
+    sequence_ids: np.ndarray,
+    cam_from_world: list[Pose],
+    sequential: int,
+    spatial: int,
+    max_angle_deg: float,
+) -> np.ndarray:
+    """Image pairs to match: sequential neighbours plus spatial neighbours.
+
+    Args:
+        sequence_ids: (N,) int, the sequence of each image; images of a sequence are
+            consecutive and in capture order.
+        cam_from_world: N known poses (their centres and optical axes choose spatial pairs).
+        sequential: pair image i with the next ``sequential`` images of its sequence.
+        spatial: pair each image with its ``spatial`` nearest cameras (centre distance)
+            whose optical axes differ by less than ``max_angle_deg``.
+
+    Returns:
+        (M, 2) int64 pairs (i < j), unique, sorted.
+    """
+    n = len(cam_from_world)
+    pairs: set[tuple[int, int]] = set()
+    for i in range(n):
+        for j in range(i + 1, min(n, i + sequential + 1)):
+            if sequence_ids[j] == sequence_ids[i]:
+                pairs.add((i, j))
+    if spatial > 0 and n > 1:
+        centres = np.stack([p.centre for p in cam_from_world])
+        axes = np.stack([p.R[2] for p in cam_from_world])  # optical axis in world coordinates
+        distance = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
+        compatible = axes @ axes.T >= np.cos(np.radians(max_angle_deg))
+        distance = np.where(compatible, distance, np.inf)
+        np.fill_diagonal(distance, np.inf)
+        k = min(spatial, n - 1)
+        nearest = np.argsort(distance, axis=1, kind="stable")[:, :k]
+        for i in range(n):
+            for j in nearest[i]:
+                if np.isfinite(distance[i, j]):
+                    pairs.add((min(i, int(j)), max(i, int(j))))
+    if not pairs:
+        return np.zeros((0, 2), np.int64)
+    return np.array(sorted(pairs), dtype=np.int64)
+
+
+def match_descriptors(
+    descriptors1: np.ndarray,
+    descriptors2: np.ndarray,
+    max_ratio: float = 0.8,
+    max_distance: float = 0.7,
+    cross_check: bool = True,
+) -> np.ndarray:
+    """Nearest-neighbour matches between two images' SIFT descriptors (COLMAP's rule).
+
+    The distance is the angle (radians) between the RootSIFT unit vectors; a match
+    needs best < ``max_distance`` and best < ``max_ratio`` * second best, and with
+    ``cross_check`` it must be the best both ways.
+
+    Args:
+        descriptors1, descriptors2: (N1, 128), (N2, 128) uint8 or float.
+
+    Returns:
+        (M, 2) uint32 indices (into 1, into 2).
+    """
+    empty = np.zeros((0, 2), np.uint32)
+    if len(descriptors1) < 2 or len(descriptors2) < 2:
+        return empty
+    similarity = normalized_descriptors(descriptors1) @ normalized_descriptors(descriptors2).T
+
+    def best_two(sim: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        top = np.argpartition(-sim, 1, axis=1)[:, :2]
+        values = np.take_along_axis(sim, top, axis=1)
+        order = np.argsort(-values, axis=1)
+        top = np.take_along_axis(top, order, axis=1)
+        values = np.take_along_axis(values, order, axis=1)
+        angles = np.arccos(np.clip(values, -1.0, 1.0))
+        return top[:, 0], angles[:, 0], angles[:, 1]
+
+    best12, d1, d2 = best_two(similarity)
+    keep = (d1 < max_distance) & (d1 < max_ratio * d2)
+    if cross_check:
+        best21 = np.argmax(similarity, axis=0)
+        keep &= best21[best12] == np.arange(len(best12))
+    idx1 = np.flatnonzero(keep)
+    return np.stack([idx1, best12[idx1]], axis=1).astype(np.uint32)
+
+
+def _pycolmap_cameras(cameras: list[Camera]) -> tuple[list[int], dict[int, Any]]:
+    """A pycolmap camera (id from 1) per distinct Camera; returns per-image ids and cameras."""
+    ids: dict[Camera, int] = {}
+    per_image = []
+    out = {}
+    for camera in cameras:
+        if camera not in ids:
+            ids[camera] = len(ids) + 1
+            pc = camera.to_pycolmap()
+            pc.camera_id = ids[camera]
+            # The intrinsics are known: verification estimates E, not F.
+            pc.has_prior_focal_length = True
+            out[ids[camera]] = pc
+        per_image.append(ids[camera])
+    return per_image, out
+
+
+def verify_pairs(
+    features: list[ImageFeatures],
+    camera_ids: list[int],
+    cameras: dict[int, Any],
+    pairs: np.ndarray,
+    conf: Mapping[str, Any],
+    seed: int,
+) -> dict[tuple[int, int], Any]:
+    """Match and verify every pair; returns ``(i, j) -> pycolmap.TwoViewGeometry``."""
+    import pycolmap
+
+    options = pycolmap.TwoViewGeometryOptions()
+    options.min_num_inliers = int(conf["min_pair_inliers"])
+    options.ransac.max_error = float(conf["verify_max_error_px"])
+    options.ransac.random_seed = int(seed)
+    bad = {
+        pycolmap.TwoViewGeometryConfiguration.UNDEFINED,
+        pycolmap.TwoViewGeometryConfiguration.DEGENERATE,
+        pycolmap.TwoViewGeometryConfiguration.WATERMARK,
+    }
+    verified = {}
+    for i, j in pairs.tolist():
+        matches = match_descriptors(
+            features[i].descriptors,
+            features[j].descriptors,
+            conf["match_max_ratio"],
+            conf["match_max_distance"],
+            conf["match_cross_check"],
+        )
+        if len(matches) < options.min_num_inliers:
+            continue
+        geometry = pycolmap.estimate_two_view_geometry(
+            cameras[camera_ids[i]],
+            features[i].xy,
+            cameras[camera_ids[j]],
+            features[j].xy,
+            matches,
+            options,
+        )
+        if geometry.config in bad or len(geometry.inlier_matches) < options.min_num_inliers:
+            continue
+        verified[(i, j)] = geometry
+    return verified
+
+
+def _write_database(
+    path: Path,
+    names: list[str],
+    features: list[ImageFeatures],
+    camera_ids: list[int],
+    cameras: dict[int, Any],
+    verified: dict[tuple[int, int], Any],
+) -> None:
+    """A COLMAP database: cameras, one trivial rig per camera, frames, images, features."""
+    import pycolmap
+
+    with pycolmap.Database.open(path) as db:
+        for camera_id, camera in cameras.items():
+            db.write_camera(camera, use_camera_id=True)
+            rig = pycolmap.Rig()
+            rig.rig_id = camera_id
+            rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, camera_id))
+            db.write_rig(rig, use_rig_id=True)
+        for index, (name, feats) in enumerate(zip(names, features, strict=True)):
+            image_id = index + 1
+            image = pycolmap.Image(name=name, camera_id=camera_ids[index], image_id=image_id)
+            db.write_image(image, use_image_id=True)
+            frame = pycolmap.Frame()
+            frame.frame_id = image_id
+            frame.rig_id = camera_ids[index]
+            frame.add_data_id(image.data_id)
+            db.write_frame(frame, use_frame_id=True)
+            db.write_keypoints(image_id, feats.keypoints)
+            db.write_descriptors(
+                image_id,
+                pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT, feats.descriptors),
+            )
+        for (i, j), geometry in verified.items():
+            db.write_matches(i + 1, j + 1, geometry.inlier_matches)
+            db.write_two_view_geometry(i + 1, j + 1, geometry)
+
+
+def _pipeline_options(conf: Mapping[str, Any], seed: int, threads: int):
+    import pycolmap
+
+    options = pycolmap.IncrementalPipelineOptions()
+    options.extract_colors = False  # colours are not used, and images need not be re-read
+    options.num_threads = threads
+    options.random_seed = int(seed)
+    options.min_num_matches = int(conf["min_pair_inliers"])
+    options.triangulation.ignore_two_view_tracks = bool(conf["ignore_two_view_tracks"])
+    # The intrinsics are known (dataset calibration): never refine them.
+    options.ba_refine_focal_length = False
+    options.ba_refine_principal_point = False
+    options.ba_refine_extra_params = False
+    options.mapper.abs_pose_refine_focal_length = False
+    options.mapper.abs_pose_refine_extra_params = False
+    return options
+
+
+def _model_from_reconstruction(reconstruction, image_index: dict[int, int]) -> SparseModel:
+    points, obs_point, obs_image, obs_keypoint = [], [], [], []
+    for point in reconstruction.points3D.values():
+        elements = [(e.image_id, e.point2D_idx) for e in point.track.elements]
+        elements = [(image_index[i], k) for i, k in elements if i in image_index]
+        if len(elements) < 2:
+            continue
+        p = len(points)
+        points.append(np.asarray(point.xyz, dtype=np.float64))
+        for image, keypoint in elements:
+            obs_point.append(p)
+            obs_image.append(image)
+            obs_keypoint.append(keypoint)
+    return SparseModel(
+        np.array(points, dtype=np.float64).reshape(-1, 3),
+        np.array(obs_point, dtype=np.int64),
+        np.array(obs_image, dtype=np.int64),
+        np.array(obs_keypoint, dtype=np.int64),
+    )
+
+
+def build_model(
+    names: list[str],
+    sequence_ids: np.ndarray,
+    cam_from_world: list[Pose],
+    cameras: list[Camera],
+    features: list[ImageFeatures],
+    conf: Mapping[str, Any],
+    workdir: Path,
+    seed: int = 0,
+    threads: int = 2,
+) -> SparseModel:
+    """Pairs, matching, verification and pycolmap SfM for N training images.
+
+    Args:
+        names: N unique image names (as the database and reconstruction store them).
+        sequence_ids: (N,) int sequence of each image, images of a sequence consecutive.
+        cam_from_world: N known training poses.
+        cameras: N intrinsics (equal cameras share one pycolmap camera).
+        features: N images' SIFT features.
+        conf: the keys of :data:`MAPPING_DEFAULTS`.
+        workdir: scratch folder for the database and reconstructions.
+
+    Raises:
+        JobFailed: too few verified pairs or 3D points (the images do not reconstruct).
+    """
+    import pycolmap
+
+    if conf["mapping"] not in ("triangulate", "incremental"):
+        raise ValueError(f"mapping must be 'triangulate' or 'incremental', got {conf['mapping']}")
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    pairs = select_pairs(
+        sequence_ids,
+        cam_from_world,
+        conf["sequential_pairs"],
+        conf["spatial_pairs"],
+        conf["spatial_max_angle_deg"],
+    )
+    camera_ids, pycolmap_cameras = _pycolmap_cameras(cameras)
+    verified = verify_pairs(features, camera_ids, pycolmap_cameras, pairs, conf, seed)
+    info: dict[str, Any] = {
+        "pairs": int(len(pairs)),
+        "verified_pairs": len(verified),
+        "mean_verified_matches": float(
+            np.mean([len(g.inlier_matches) for g in verified.values()]) if verified else 0.0
+        ),
+    }
+    if not verified:
+        raise JobFailed(
+            f"sfm-sift: none of {len(pairs)} training image pairs has {conf['min_pair_inliers']} "
+            f"verified SIFT matches ({sum(len(f) for f in features)} features in "
+            f"{len(features)} images): the training images do not reconstruct"
+        )
+    database = workdir / "database.db"
+    database.unlink(missing_ok=True)
+    _write_database(database, names, features, camera_ids, pycolmap_cameras, verified)
+    image_index = {i + 1: i for i in range(len(names))}
+    options = _pipeline_options(conf, seed, threads)
+    output = workdir / conf["mapping"]
+    output.mkdir(exist_ok=True)
+
+    if conf["mapping"] == "triangulate":
+        reconstruction = pycolmap.Reconstruction()
+        for camera in pycolmap_cameras.values():
+            reconstruction.add_camera_with_trivial_rig(camera)
+        for index, (name, feats) in enumerate(zip(names, features, strict=True)):
+            image = pycolmap.Image(
+                name=name, keypoints=feats.xy, camera_id=camera_ids[index], image_id=index + 1
+            )
+            reconstruction.add_image_with_trivial_frame(image, cam_from_world[index].to_pycolmap())
+        reconstruction = pycolmap.triangulate_points(
+            reconstruction, database, workdir, output, options=options
+        )
+        info["registered_images"] = len(names)
+    else:
+        models = pycolmap.incremental_mapping(database, workdir, output, options=options)
+        if not models:
+            raise JobFailed("sfm-sift: incremental SfM registered no image pair")
+        reconstruction = max(models.values(), key=lambda r: r.num_reg_images())
+        info.update(align_to_poses(reconstruction, cam_from_world, conf["sim3_max_error_m"]))
+    model = _model_from_reconstruction(reconstruction, image_index)
+    info["points3D"] = int(len(model.points_world))
+    info["observations"] = int(len(model.obs_point))
+    model.info = info
+    if len(model.points_world) < conf["min_points"]:
+        raise JobFailed(
+            f"sfm-sift: only {len(model.points_world)} 3D points triangulated from "
+            f"{len(verified)} verified pairs (need {conf['min_points']}): the training "
+            "images do not reconstruct"
+        )
+    return model
+
+
+def align_to_poses(reconstruction, cam_from_world: list[Pose], max_error_m: float) -> dict:
+    """Move an SfM model into the training poses' frame by a robust Sim3 on camera centres.
+
+    Transforms ``reconstruction`` in place. Returns the alignment facts: registered
+    images, Sim3 scale, and the residual camera-centre distances (metres) after it.
+
+    Raises:
+        JobFailed: fewer than 3 registered images, or no Sim3 with 3 inliers.
+    """
+    import pycolmap
+
+    ids = sorted(reconstruction.reg_image_ids())
+    if len(ids) < 3:
+        raise JobFailed(f"sfm-sift: incremental SfM registered only {len(ids)} images")
+    src = np.stack(
+        [Pose.from_pycolmap(reconstruction.image(i).cam_from_world()).centre for i in ids]
+    )
+    tgt = np.stack([cam_from_world[i - 1].centre for i in ids])
+    options = pycolmap.RANSACOptions()
+    options.max_error = float(max_error_m)
+    options.random_seed = 0
+    result = pycolmap.estimate_sim3d_robust(src, tgt, options)
+    if result is None or int(np.sum(result["inlier_mask"])) < 3:
+        raise JobFailed("sfm-sift: no Sim3 aligns the SfM model to the training poses")
+    sim3 = result["tgt_from_src"]
+    reconstruction.transform(sim3)
+    aligned = np.stack(
+        [Pose.from_pycolmap(reconstruction.image(i).cam_from_world()).centre for i in ids]
+    )
+    residual = np.linalg.norm(aligned - tgt, axis=1)
+    return {
+        "registered_images": len(ids),
+        "alignment_scale": float(sim3.scale),
+        "alignment_residual_median_m": float(np.median(residual)),
+        "alignment_residual_rmse_m": float(np.sqrt(np.mean(residual**2))),
+        "alignment_residual_max_m": float(residual.max()),
+        "alignment_inliers": int(np.sum(result["inlier_mask"])),
+    }

@@ -1,0 +1,52 @@
+"""Vocabulary and map index."""
+
+import numpy as np
+import pytest
+
+from baselines.structure.features import normalized_descriptors
+from baselines.structure.index import MapIndex, VocabularyTree
+from baselines.structure.localizer import vocabulary_size
+
+
+def clustered(rng, clusters=20, per=30):
+    centres = rng.random((clusters, 128)) ** 3
+    points = np.repeat(centres, per, axis=0) + 0.01 * rng.random((clusters * per, 128))
+    return (255 * points / points.max()).astype(np.uint8)
+
+
+def test_vocabulary_assigns_clusters_consistently():
+    rng = np.random.default_rng(0)
+    descriptors = clustered(rng)
+    unit = normalized_descriptors(descriptors)
+    tree = VocabularyTree.fit(unit, 60, rng, iterations=10)
+    assert 30 <= tree.words <= 90
+    words = tree.assign(unit)
+    # More words than clusters: no word mixes two tight clusters.
+    cluster = np.arange(len(unit)) // 30
+    for w in np.unique(words):
+        assert len(np.unique(cluster[words == w])) == 1
+    # The same rule assigns queries (any subset) as it assigned the map.
+    np.testing.assert_array_equal(tree.assign(unit[::7]), words[::7])
+
+
+def test_map_index_inverted_file_and_state_round_trip():
+    rng = np.random.default_rng(1)
+    descriptors = clustered(rng)
+    point = np.arange(len(descriptors)) // 3
+    index = MapIndex.build(rng.random((point.max() + 1, 3)), descriptors, point, 20, rng)
+    assert index.word_cost.sum() == len(descriptors)
+    words = index.vocabulary.assign(index.unit_descriptors)
+    assert np.all(np.diff(words) >= 0)  # sorted by word: each word is one slice
+    restored = MapIndex.from_state(index.state())
+    np.testing.assert_array_equal(restored.descriptors, index.descriptors)
+    broken = index.state()
+    broken["word_start"] = broken["word_start"][:-1]
+    with pytest.raises(ValueError):
+        MapIndex.from_state(broken)
+
+
+def test_vocabulary_size_follows_environment_and_map_size():
+    assert vocabulary_size(0, "outdoor", 10_000_000, 50) == 10_000
+    assert vocabulary_size(0, "indoor", 10_000_000, 50) == 1_000
+    assert vocabulary_size(0, "outdoor", 20_000, 50) == 400  # small map: coarser
+    assert vocabulary_size(64, "outdoor", 20_000, 50) == 64
