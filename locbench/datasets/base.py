@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -17,6 +18,21 @@ from locbench.errors import DatasetError
 from locbench.geometry import Pose
 
 Environment = Literal["outdoor", "indoor"]
+
+
+def natural_key(text: str) -> list:
+    """Sort key that orders ``seq2`` before ``seq10``."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", text)]
+
+
+def read_lines(path: Path, what: str) -> list[str]:
+    """Lines of a text file; a DatasetError says which ``what`` (e.g. "split file") is missing."""
+    try:
+        return Path(path).read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: {what} is missing") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DatasetError(f"{path}: cannot read {what} ({exc})") from None
 
 
 def read_image_rgb(path: Path) -> np.ndarray:
@@ -152,6 +168,15 @@ class Dataset(ABC):
     @abstractmethod
     def scene_names(self, root: Path) -> list[str]:
         """Scene folders found under ``root`` (sorted)."""
+
+    @staticmethod
+    def folders_with(root: Path, marker: str) -> list[str]:
+        """Sub-folders of ``root`` that contain the file ``marker``, in natural order."""
+        root = Path(root)
+        if not root.is_dir():
+            raise DatasetError(f"{root}: dataset root is not a folder")
+        names = [p.name for p in root.iterdir() if (p / marker).is_file()]
+        return sorted(names, key=natural_key)
 
     def default_scenes(self, found: list[str]) -> list[str]:
         """The scenes a comparison runs when ``--scenes`` is not given."""

@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import json
 import logging
-import re
 from pathlib import Path
 
 import numpy as np
 
 from locbench.cameras import Camera, SimpleRadialCamera, read_colmap_cameras
-from locbench.datasets.base import Dataset, Frame, Scene, Sequence
+from locbench.datasets.base import Dataset, Frame, Scene, Sequence, natural_key, read_lines
 from locbench.errors import DatasetError
 from locbench.geometry import Pose
 
@@ -30,11 +29,6 @@ SCENE_INFO_FILE = "locbench_scene.json"  # optional: {"environment": "indoor", .
 MASK_FILE = "mask.png"
 NOMINAL_WIDTH, NOMINAL_FOCAL = 1920, 1673.0  # typical nvm focal of the 1920x1080 originals
 MAX_CENTRE_NORM_M = 1e4  # larger centres are broken labels (GreatCourt seq5/frame00297)
-
-
-def natural_key(text: str) -> list:
-    """Sort key that orders ``seq2`` before ``seq10``."""
-    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", text)]
 
 
 def parse_pose_line(line: str, where: str) -> tuple[str, Pose]:
@@ -56,12 +50,7 @@ def parse_pose_line(line: str, where: str) -> tuple[str, Pose]:
 
 def read_split_file(path: Path) -> list[tuple[str, Pose]]:
     """Read a Cambridge split file; labels with |centre| > 1e4 m are dropped with a warning."""
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: split file is missing") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{path}: cannot read split file ({exc})") from None
+    lines = read_lines(path, "split file")
     entries, dropped, seen = [], [], {}
     for number, line in enumerate(lines, 1):
         if number <= len(HEADER) or not line.strip():
@@ -142,15 +131,12 @@ class CambridgeDataset(Dataset):
     environment = "outdoor"
 
     def scene_names(self, root: Path) -> list[str]:
-        root = Path(root)
-        if not root.is_dir():
-            raise DatasetError(f"{root}: dataset root is not a folder")
-        names = [p.name for p in root.iterdir() if (p / SPLIT_FILES["train"]).is_file()]
-        if not names and (root / SPLIT_FILES["train"]).is_file():
+        names = self.folders_with(root, SPLIT_FILES["train"])
+        if not names and (Path(root) / SPLIT_FILES["train"]).is_file():
             raise DatasetError(
-                f"{root}: this is a scene folder; pass its parent as --root ({root.parent})"
+                f"{root}: this is a scene folder; pass its parent as --root ({Path(root).parent})"
             )
-        return sorted(names, key=natural_key)
+        return names
 
     def default_scenes(self, found: list[str]) -> list[str]:
         # Street is usually left out of comparisons: its SfM ground truth is poor.

@@ -27,7 +27,7 @@ from typing import ClassVar
 import numpy as np
 
 from locbench.cameras import Camera, PinholeCamera, register_camera_model
-from locbench.datasets.base import Dataset, Frame, Scene, Sequence
+from locbench.datasets.base import Dataset, Frame, Scene, Sequence, read_lines
 from locbench.datasets.cambridge import image_size
 from locbench.errors import DatasetError, LocbenchError
 from locbench.geometry import Pose, quat_to_rotmat, quat_xyzw_to_wxyz
@@ -173,12 +173,7 @@ def read_intrinsics(path: Path, first_image: Path | None = None) -> Camera:
 
 def read_groundtruth(path: Path) -> list[tuple[int, Pose]]:
     """``id tx ty tz qx qy qz qw`` lines (camera-to-world) as (id, cam_from_world)."""
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: ground-truth file is missing") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{path}: cannot read ground truth ({exc})") from None
+    lines = read_lines(path, "ground-truth file")
     out = []
     for number, line in enumerate(lines, 1):
         if not line.strip() or line.lstrip().startswith("#"):

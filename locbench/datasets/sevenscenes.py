@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from locbench.cameras import PinholeCamera
-from locbench.datasets.base import Dataset, Frame, Scene, Sequence
+from locbench.datasets.base import Dataset, Frame, Scene, Sequence, read_lines
 from locbench.datasets.cambridge import image_size
 from locbench.errors import DatasetError
 from locbench.geometry import Pose
@@ -25,10 +25,7 @@ FOCAL_PX, WIDTH = 525.0, 640
 
 def read_split(path: Path) -> list[str]:
     """Sequence folder names (``seq-01`` ...) listed by a split file."""
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: split file is missing") from None
+    lines = read_lines(path, "split file")
     out = []
     for number, line in enumerate(lines, 1):
         if not line.strip():
@@ -44,11 +41,7 @@ def read_split(path: Path) -> list[str]:
 
 def read_pose_file(path: Path) -> Pose:
     """A ``.pose.txt`` 4x4 camera-to-world matrix, as a cam_from_world Pose."""
-    try:
-        rows = [line.split() for line in path.read_text(encoding="utf-8").splitlines()]
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: pose file is missing") from None
-    rows = [r for r in rows if r]
+    rows = [line.split() for line in read_lines(path, "pose file") if line.strip()]
     for number, row in enumerate(rows, 1):
         if len(row) != 4:
             raise DatasetError(f"{path}:{number}: expected 4 columns, got {len(row)}")
@@ -74,10 +67,7 @@ class SevenScenesDataset(Dataset):
     description = "Microsoft 7-Scenes (indoor RGB-D; RGB and camera-to-world poses used)"
 
     def scene_names(self, root: Path) -> list[str]:
-        root = Path(root)
-        if not root.is_dir():
-            raise DatasetError(f"{root}: dataset root is not a folder")
-        return sorted(p.name for p in root.iterdir() if (p / SPLIT_FILES["train"]).is_file())
+        return self.folders_with(root, SPLIT_FILES["train"])
 
     def load_scene(self, root: Path, scene: str) -> Scene:
         folder = Path(root) / scene
