@@ -172,6 +172,7 @@ class SfmSiftLocalizer(Localizer):
             Path(workdir),
             seed=self.context.seed,
             threads=int(self.conf["num_threads"]),
+            image_dir=_image_dir(frames),
         )
         model_s = time.perf_counter() - model_start
         descriptors = np.stack(
@@ -313,3 +314,13 @@ class SfmSiftLocalizer(Localizer):
 
     def runtime_info(self) -> dict[str, Any]:
         return dict(self.fit_info)
+
+
+def _image_dir(frames: list[Frame]) -> Path | None:
+    """The folder every frame's name is relative to (a scene folder), if there is one."""
+    first = frames[0]
+    depth = len(Path(first.name).parts)
+    root = first.image_path.parents[depth - 1] if depth <= len(first.image_path.parents) else None
+    if root is None or any(root / f.name != f.image_path for f in frames):
+        return None
+    return root

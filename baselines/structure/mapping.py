@@ -306,6 +306,7 @@ def build_model(
     workdir: Path,
     seed: int = 0,
     threads: int = 2,
+    image_dir: Path | None = None,
 ) -> SparseModel:
     """Pairs, matching, verification and pycolmap SfM for N training images.
 
@@ -317,6 +318,8 @@ def build_model(
         features: N images' SIFT features.
         conf: the keys of :data:`MAPPING_DEFAULTS`.
         workdir: scratch folder for the database and reconstructions.
+        image_dir: the folder ``names`` are relative to (COLMAP reads point colours
+            from the images there); None: colours are left out.
 
     Raises:
         JobFailed: too few verified pairs or 3D points (the images do not reconstruct).
@@ -367,11 +370,13 @@ def build_model(
             )
             reconstruction.add_image_with_trivial_frame(image, cam_from_world[index].to_pycolmap())
         reconstruction = pycolmap.triangulate_points(
-            reconstruction, database, workdir, output, options=options
+            reconstruction, database, image_dir or workdir, output, options=options
         )
         info["registered_images"] = len(names)
     else:
-        models = pycolmap.incremental_mapping(database, workdir, output, options=options)
+        models = pycolmap.incremental_mapping(
+            database, image_dir or workdir, output, options=options
+        )
         if not models:
             raise JobFailed("sfm-sift: incremental SfM registered no image pair")
         reconstruction = max(models.values(), key=lambda r: r.num_reg_images())

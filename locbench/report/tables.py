@@ -271,6 +271,8 @@ def format_percent(fraction: float, decimals: int = 0) -> str:
 def _number(value: float, std: float, unit: str, digits: int) -> str:
     if not math.isfinite(value):
         return "inf"
+    if 0 < abs(value) < 0.095:  # centimetre-level results keep a significant digit
+        digits += 1
     spread = f"±{std:.{digits}f}" if math.isfinite(std) else ""
     return f"{value:.{digits}f}{spread}{unit}"
 

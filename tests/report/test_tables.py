@@ -159,3 +159,17 @@ def test_markdown_keeps_cells_verbatim_and_latex_sets_off_average():
     assert r"\caption{50\% of x\_y}" in latex and r"\label{tab:x-y}" in latex
     assert latex.count(r"\midrule") == 2 and "\\midrule\nAverage" in latex
     assert np.all([line.count("&") in (0, 1) for line in latex.splitlines()])
+
+
+def test_centimetre_results_keep_a_significant_digit():
+    metrics = metrics_frame(
+        [
+            {"scene": "a", "localizer": "x", "seed": 0, "median_translation_m": 0.0058,
+             "median_rotation_deg": 0.0222},
+            {"scene": "b", "localizer": "x", "seed": 0, "median_translation_m": 0.0,
+             "median_rotation_deg": 0.0},
+        ]
+    )  # fmt: skip
+    got = cells(metrics, job_set(localizers=("x",)))
+    assert got["a", "x"] == "0.006m, 0.022°"
+    assert got["b", "x"] == "0.00m, 0.00°"
