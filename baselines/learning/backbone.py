@@ -1,0 +1,215 @@
+"""GoogLeNet (torchvision) up to pool5: images (N, 3, H, W) -> features (N, 1024).
+
+torchvision's GoogLeNet is not Caffe's GoogLeNet that the paper used: it has
+batch normalization after every convolution and 3x3 in place of the 5x5
+branch convolutions. Parameter counts and speeds differ accordingly; say so
+wherever numbers are compared with the paper's.
+
+ImageNet weights are used when a file is found (the ``weights`` option, or
+torchvision's file name in the torch hub cache); nothing is ever downloaded.
+Without weights the network starts from torchvision's random initialization,
+and :func:`load_backbone` says so in its description.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import nn
+from torchvision.models.googlenet import BasicConv2d, GoogLeNet
+
+from locbench.errors import LocbenchError
+
+# The file torchvision saves GoogLeNet_Weights.IMAGENET1K_V1 as in <hub dir>/checkpoints.
+WEIGHTS_FILE_NAME = "googlenet-1378be20.pth"
+FEATURE_DIM = 1024
+
+# Stage names in execution order; ``freeze_until`` names one of them.
+STAGES = (
+    "conv1",
+    "maxpool1",
+    "conv2",
+    "conv3",
+    "maxpool2",
+    "inception3a",
+    "inception3b",
+    "maxpool3",
+    "inception4a",
+    "inception4b",
+    "inception4c",
+    "inception4d",
+    "inception4e",
+    "maxpool4",
+    "inception5a",
+    "inception5b",
+)
+
+
+def default_weights_path() -> Path:
+    """Where torchvision would have cached the ImageNet GoogLeNet weights."""
+    return Path(torch.hub.get_dir()) / "checkpoints" / WEIGHTS_FILE_NAME
+
+
+@dataclass(frozen=True)
+class BackboneInfo:
+    """Which weights the backbone started from.
+
+    Attributes:
+        pretrained: True when ImageNet weights were loaded.
+        description: one line for the run manifest.
+        weights_path: the file loaded, or None.
+    """
+
+    pretrained: bool
+    description: str
+    weights_path: str | None
+
+
+def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # corrupt file, pickle of arbitrary objects, ...
+        raise LocbenchError(f"backbone weights {path}: not a readable torch file ({exc})") from None
+    if isinstance(obj, dict) and isinstance(obj.get("state_dict"), dict):
+        obj = obj["state_dict"]
+    if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
+        raise LocbenchError(f"backbone weights {path}: not a state dict of tensors")
+    return obj
+
+
+def _check_architecture(path: Path, state: dict[str, torch.Tensor], net: GoogLeNet) -> None:
+    """Raise a LocbenchError unless ``state`` holds every trunk tensor with the right shape."""
+    expected = {k: v.shape for k, v in net.state_dict().items()}
+    missing = sorted(k for k in expected if k not in state)
+    wrong = sorted(
+        f"{k} {tuple(state[k].shape)} (expected {tuple(expected[k])})"
+        for k in expected
+        if k in state and state[k].shape != expected[k]
+    )
+    if missing or wrong:
+        parts = []
+        if missing:
+            parts.append(f"{len(missing)} missing tensors (e.g. {', '.join(missing[:3])})")
+        if wrong:
+            parts.append(f"{len(wrong)} tensors of the wrong shape (e.g. {'; '.join(wrong[:2])})")
+        raise LocbenchError(
+            f"backbone weights {path}: not a torchvision GoogLeNet state dict: " + ", ".join(parts)
+        )
+
+
+def load_backbone(weights: str | None = None) -> tuple[GoogLeNetTrunk, BackboneInfo]:
+    """The GoogLeNet trunk and where its weights came from.
+
+    Args:
+        weights: a state-dict file of torchvision GoogLeNet (ImageNet); None
+            looks for torchvision's cached file and falls back to random
+            initialization. A given path that does not exist is an error.
+    """
+    net = GoogLeNet(num_classes=1000, aux_logits=False, transform_input=False, init_weights=True)
+    if weights is not None:
+        path = Path(weights).expanduser()
+        if not path.is_file():
+            raise LocbenchError(f"backbone weights {path}: file does not exist")
+    else:
+        path = default_weights_path()
+        if not path.is_file():
+            info = BackboneInfo(
+                False, f"random initialization (no ImageNet weights found at {path})", None
+            )
+            return GoogLeNetTrunk(net), info
+    state = _read_state_dict(path)
+    # The classifier and the auxiliary heads are not part of the trunk.
+    state = {k: v for k, v in state.items() if not k.startswith(("aux1.", "aux2."))}
+    _check_architecture(path, state, net)
+    net.load_state_dict(state, strict=True)
+    return GoogLeNetTrunk(net), BackboneInfo(True, f"ImageNet weights from {path}", str(path))
+
+
+class GoogLeNetTrunk(nn.Module):
+    """GoogLeNet from ``conv1`` to ``inception5b``, then global average pooling (pool5).
+
+    Input: (N, 3, H, W) float, normalized; output: (N, 1024). ``split`` cuts it
+    into a frozen lower part (whose outputs can be cached) and a trainable rest.
+    """
+
+    def __init__(self, net: GoogLeNet):
+        super().__init__()
+        self.stages = nn.ModuleDict({name: getattr(net, name) for name in STAGES})
+        self.pool = nn.AdaptiveAvgPool2d(1)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        x = images
+        for stage in self.stages.values():
+            x = stage(x)
+        return torch.flatten(self.pool(x), 1)
+
+    def split(self, freeze_until: str) -> tuple[nn.Sequential, nn.Sequential]:
+        """(frozen, trainable): stages up to and including ``freeze_until``, and the rest.
+
+        ``freeze_until`` is ``none`` (nothing frozen), ``all`` (everything,
+        pool5 included) or a stage name from :data:`STAGES`. The trainable part
+        ends with pool5 and flattening, so ``trainable(frozen(x))`` is
+        ``forward(x)``.
+        """
+        if freeze_until == "none":
+            cut = 0
+        elif freeze_until == "all":
+            cut = len(STAGES)
+        elif freeze_until in STAGES:
+            cut = STAGES.index(freeze_until) + 1
+        else:
+            known = ", ".join(("none", "all", *STAGES))
+            raise LocbenchError(f"backbone.freeze_until {freeze_until!r}: expected one of {known}")
+        modules = list(self.stages.values())
+        tail: list[nn.Module] = [self.pool, nn.Flatten(1)]
+        if cut == len(STAGES):
+            return nn.Sequential(*modules, *tail), nn.Sequential()
+        return nn.Sequential(*modules[:cut]), nn.Sequential(*modules[cut:], *tail)
+
+
+@torch.no_grad()
+def calibrate_batchnorm(module: nn.Module, batches: Iterable[torch.Tensor]) -> None:
+    """Set the BatchNorm running statistics of ``module`` to those of ``batches``.
+
+    A randomly initialized network has running mean 0 / variance 1, which in
+    eval mode lets activations shrink layer after layer until the features
+    are all but constant; re-estimating the statistics on the training images
+    (cumulative average over all batches) makes frozen random features usable.
+    """
+    norms = [m for m in module.modules() if isinstance(m, nn.BatchNorm2d)]
+    if not norms:
+        return
+    saved = [(m.momentum, m.training) for m in norms]
+    was_training = module.training
+    module.train()
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative moving average
+    for batch in batches:
+        module(batch)
+    for m, (momentum, _) in zip(norms, saved, strict=True):
+        m.momentum = momentum
+    module.train(was_training)
+
+
+def fuse_for_inference(module: nn.Module) -> nn.Module:
+    """Fold every BatchNorm of a BasicConv2d into its convolution, in place (eval only).
+
+    The fused network computes the same function with one layer less per
+    convolution, which is what makes locbench's inference path at least as
+    fast as plain torchvision GoogLeNet.
+    """
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    for m in module.modules():
+        if isinstance(m, BasicConv2d) and isinstance(m.bn, nn.BatchNorm2d):
+            m.conv = fuse_conv_bn_eval(m.conv.eval(), m.bn.eval())
+            m.bn = nn.Identity()
+    return module
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

@@ -1,0 +1,191 @@
+"""Speed of the learning localizers on this machine (a benchmark, not a test).
+
+For each model: training and inference milliseconds per frame, and the
+parameter count, next to the paper's figures (13.8 M parameters, 9.5 ms/frame
+inference, 16.99 ms/frame training on a Tesla K80, Caffe GoogLeNet). Plain
+torchvision GoogLeNet in eager mode is timed in the same run on the same
+input; the ratio locbench / plain must not exceed 1 (locbench folds the
+BatchNorms into the convolutions for inference).
+
+Both time tensor -> pose (image decoding is left out of both). torchvision's
+GoogLeNet is not Caffe's (batch norm, 3x3 in place of 5x5): the paper's
+numbers are for another network on another machine.
+
+Usage: ``python -m baselines.learning.bench [--size 224] [--batch 8] [--iters 5]``
+(``locbench bench learning`` forwards the same options).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+from torchvision.models.googlenet import GoogLeNet
+
+from .backbone import count_parameters, load_backbone
+from .localizers import (
+    BayesianPoseNetLocalizer,
+    LstmLocalizer,
+    LstmRegLocalizer,
+    PoseNetLocalizer,
+    _autocast,
+)
+from .losses import pose_loss
+from .train import set_threads
+
+MODELS = {
+    "posenet": PoseNetLocalizer,
+    "bayesian-posenet": BayesianPoseNetLocalizer,
+    "lstm": LstmLocalizer,
+    "lstm-reg": LstmRegLocalizer,
+}
+PAPER = {"parameters_m": 13.8, "inference_ms": 9.5, "training_ms": 16.99, "gpu": "Tesla K80"}
+
+
+def _timed(fn: Callable[[], None], iters: int, warmup: int, device: str) -> float:
+    """Median seconds of one call of ``fn``."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(iters):
+        if device == "cuda":
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        fn()
+        if device == "cuda":
+            torch.cuda.synchronize()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _prepare(x: torch.Tensor, device: str) -> torch.Tensor:
+    x = x.to(device)
+    return x.contiguous(memory_format=torch.channels_last) if device == "cuda" else x
+
+
+def plain_googlenet_ms(
+    images: torch.Tensor, device: str, iters: int, warmup: int
+) -> tuple[float, int]:
+    """Eager torchvision GoogLeNet inference, ms/frame, and its parameter count."""
+    net = GoogLeNet(aux_logits=False, init_weights=True).eval().to(device)
+    x = images.to(device)
+
+    def run() -> None:
+        with torch.inference_mode():
+            net(x)
+
+    return 1000 * _timed(run, iters, warmup, device) / len(images), count_parameters(net)
+
+
+def bench_model(
+    name: str, size: int, batch: int, iters: int, warmup: int, device: str
+) -> dict[str, float]:
+    """Training and inference ms/frame of one model with the ``paper`` architecture."""
+    cls = MODELS[name]
+    conf = cls.resolve_conf({"input": {"resize": size, "crop": size}}, preset="paper")
+    loc = cls(conf)
+    trunk, _ = load_backbone(None)
+    frozen, trainable = trunk.split("none")
+    network = loc._network_for(trainable, loc._head(None, None)).to(device)
+    steps = loc.steps
+    windows = max(1, batch // steps)
+    frames = windows * steps
+    x = _prepare(torch.randn(frames, 3, size, size), device)
+    x_train = x.reshape(windows, steps, 3, size, size)
+    target = torch.zeros(windows, steps, 7, device=device)
+    target[..., 3] = 1.0
+    optimizer = torch.optim.Adam(network.parameters(), lr=1e-6, weight_decay=2e-4)
+    delta = float(conf["loss"]["delta"])
+
+    def train_step() -> None:
+        network.train()
+        with _autocast(device):
+            out = network(x_train)
+        loss = pose_loss(out.float(), target, beta=100.0, delta=delta).total
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    training = 1000 * _timed(train_step, iters, warmup, device) / frames
+    loc._frozen, loc._network = frozen, network.cpu().eval()
+    loc._infer = None
+    infer_trunk = loc._inference_trunk(device)
+
+    def infer() -> None:
+        with torch.inference_mode(), _autocast(device):
+            features = infer_trunk(x).float()
+        loc._head_outputs(features)
+
+    inference = 1000 * _timed(infer, iters, warmup, device) / frames
+    return {
+        "training_ms": training,
+        "inference_ms": inference,
+        "parameters": count_parameters(frozen) + count_parameters(network),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="locbench bench learning", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument("--size", type=int, default=224, help="square input side, pixels")
+    parser.add_argument("--batch", type=int, default=8, help="frames per timed call")
+    parser.add_argument("--iters", type=int, default=5, help="timed calls (median reported)")
+    parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
+    parser.add_argument("--threads", type=int, default=0, help="CPU threads (0: all cores)")
+    parser.add_argument("--models", default=",".join(MODELS), help="comma-separated names")
+    args = parser.parse_args(argv)
+    device = args.device
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    names = [n.strip() for n in args.models.split(",") if n.strip()]
+    unknown = [n for n in names if n not in MODELS]
+    if unknown:
+        parser.error(f"unknown model(s) {', '.join(unknown)} (known: {', '.join(MODELS)})")
+    previous = set_threads(args.threads)
+    try:
+        torch.manual_seed(0)
+        images = _prepare(torch.randn(args.batch, 3, args.size, args.size), device)
+        plain_ms, plain_params = plain_googlenet_ms(images, device, args.iters, args.warmup)
+        rows = {
+            n: bench_model(n, args.size, args.batch, args.iters, args.warmup, device) for n in names
+        }
+    finally:
+        torch.set_num_threads(previous)
+    where = (
+        torch.cuda.get_device_name()
+        if device == "cuda"
+        else f"cpu, {torch.get_num_threads()} threads"
+    )
+    print(f"learning localizers on {where}, {args.size}x{args.size} input, batch {args.batch}")
+    print(
+        f"paper ({PAPER['gpu']}, Caffe GoogLeNet + LSTM): {PAPER['parameters_m']} M parameters, "
+        f"{PAPER['inference_ms']} ms/frame inference, {PAPER['training_ms']} ms/frame training"
+    )
+    print(
+        f"plain torchvision GoogLeNet (eager): {plain_ms:.2f} ms/frame, "
+        f"{plain_params / 1e6:.2f} M parameters"
+    )
+    columns = ("params (M)", "train ms/frame", "infer ms/frame", "infer / plain")
+    print(f"{'model':<18}" + "".join(f"{c:>16}" for c in columns))
+    for name, r in rows.items():
+        ratio = r["inference_ms"] / plain_ms
+        print(
+            f"{name:<18}{r['parameters'] / 1e6:>16.2f}{r['training_ms']:>16.2f}"
+            f"{r['inference_ms']:>16.2f}{ratio:>16.2f}"
+        )
+    slower = [n for n, r in rows.items() if r["inference_ms"] > plain_ms * 1.0]
+    if slower:
+        print(
+            f"note: slower than plain GoogLeNet in this run: {', '.join(slower)} "
+            "(timings on a shared machine are noisy; rerun with more --iters)"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

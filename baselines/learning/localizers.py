@@ -1,0 +1,629 @@
+"""PoseNet, Bayesian PoseNet, LSTM and LSTM-Reg behind the Localizer interface.
+
+All four share one pipeline: frames resized and cropped (random crops for
+training, the centre crop for testing), a GoogLeNet trunk (ImageNet weights
+when present, else random initialization), a head, the paper's loss, Adam.
+They differ in the head (per-frame FC vs LSTM over T frames), the temporal
+term δ, and Bayesian PoseNet's Monte Carlo dropout at test time.
+
+Presets: ``paper`` (224 crops, the paper's hyperparameters; ``default_conf``
+equals it) and ``quick`` (CPU-friendly: 112 crops, a frozen lower backbone
+whose features are computed once and cached, a smaller LSTM, fewer epochs).
+:meth:`default_preset` tells the runner which one to pick for a device:
+``quick`` on a machine without a GPU, ``paper`` with one.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+from torchvision.models.googlenet import GoogLeNet
+
+from locbench.config import digest, thaw
+from locbench.datasets.base import Frame, Sequence
+from locbench.errors import LocbenchError
+from locbench.geometry import Pose, normalize_quat
+from locbench.localizer import Localizer, Prediction
+
+from .backbone import (
+    FEATURE_DIM,
+    BackboneInfo,
+    GoogLeNetTrunk,
+    calibrate_batchnorm,
+    count_parameters,
+    fuse_for_inference,
+    load_backbone,
+)
+from .data import (
+    Normalizer,
+    centre_offset,
+    load_frames,
+    pose_targets,
+    random_offsets,
+    resized_shape,
+)
+from .losses import auto_beta, hemisphere_mean_quat
+from .models import LstmHead, PoseNetHead, PoseNetwork, PoseRegressor
+from .train import (
+    TrainResult,
+    TrainSetup,
+    predict_features_with_gates,
+    save_file,
+    set_threads,
+    split_validation,
+)
+from .train import train as run_training
+
+logger = logging.getLogger(__name__)
+
+# Regressor init σ of the position weights by environment (the paper's values).
+POSITION_SIGMA = {"outdoor": 0.5, "indoor": 0.1}
+ORIENTATION_SIGMA = 0.01
+
+_COMMON_CONF: dict[str, Any] = {
+    "backbone": {
+        "weights": None,  # state-dict file; None: torch hub cache, else random init
+        "freeze_until": "none",  # none | all | a GoogLeNet stage (e.g. inception4e)
+        "cached_crops": 4,  # random training crops whose frozen features are cached
+        "calibration_frames": 128,  # frames re-estimating BatchNorm statistics (random init)
+    },
+    "input": {"resize": 256, "crop": 224},  # shorter side after resizing; square crop
+    "head": {"hidden": 2048, "dropout": 0.5},
+    "loss": {
+        "beta": None,  # None: set so both terms have equal magnitude (auto_beta)
+        "learn_weights": False,  # Kendall & Cipolla 2017 learned s_x, s_q
+        "s_x_init": 0.0,
+        "s_q_init": -3.0,
+        "delta": 0.0,  # temporal term weight (LSTM-Reg: 2e-4)
+    },
+    "train": {
+        "epochs": 200,
+        "batch_size": 20,  # windows (T frames each) per batch
+        "lr": 1e-4,
+        "weight_decay": 2e-4,  # γ
+        "patience": 20,  # epochs without validation improvement before stopping
+        "val_fraction": 0.2,  # of the training sequences, held back for validation
+        "num_threads": 0,  # CPU threads; 0: all cores
+    },
+    "inference_batch": 32,
+}
+
+# Sized on the synthetic default (300 training / 100 test frames, 640x480) on a shared
+# 2-core CPU: conv1..inception4a frozen and cached (random init, BatchNorm
+# re-estimated), inception4b..5b and the head trained on 112-pixel crops.
+_QUICK: dict[str, Any] = {
+    "backbone": {"freeze_until": "inception4a", "cached_crops": 4, "calibration_frames": 128},
+    "input": {"resize": 128, "crop": 112},
+    "head": {"hidden": 512},
+    "train": {"epochs": 50, "lr": 1e-3, "patience": 15},
+}
+
+
+def _merged(base: dict, extra: dict) -> dict:
+    out = copy.deepcopy(base)
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+@contextmanager
+def _threads(count: int):
+    previous = set_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+# Frozen-trunk outputs of the last training set, keyed by everything they depend on
+# (_memo_key): PoseNet, Bayesian PoseNet, LSTM and LSTM-Reg fitted one after the other
+# in one process on the same scene compute them once. A pure-function memo, one entry.
+_FROZEN_MEMO: dict[str, tuple[dict, dict, torch.Tensor]] = {}
+
+
+class _CachedFeatures:
+    """Outputs of the frozen trunk, computed once: (N, 1 + K, ...) with index 0 the centre crop."""
+
+    def __init__(self, features: torch.Tensor):
+        self.features = features
+
+    def batch(self, indices: np.ndarray, train: bool, rng: np.random.Generator) -> torch.Tensor:
+        crops = self.features.shape[1] - 1
+        if train and crops > 0:
+            choice = rng.integers(1, crops + 1, size=len(indices))
+        else:
+            choice = np.zeros(len(indices), dtype=np.int64)
+        return self.features[torch.as_tensor(indices), torch.as_tensor(choice)].float()
+
+
+class _ImageCrops:
+    """Normalized crops of resized training images, cropped at random for training."""
+
+    def __init__(self, images: np.ndarray, masks: np.ndarray | None, norm: Normalizer, crop: int):
+        self.images, self.masks, self.norm, self.crop = images, masks, norm, crop
+
+    def batch(self, indices: np.ndarray, train: bool, rng: np.random.Generator) -> torch.Tensor:
+        shape = self.images.shape[1:3]
+        if train:
+            offsets = random_offsets(len(indices), shape, self.crop, rng)
+        else:
+            offsets = np.tile(centre_offset(shape, self.crop), (len(indices), 1))
+        masks = None if self.masks is None else self.masks[indices]
+        return self.norm(self.images[indices], masks, offsets, self.crop)
+
+
+class _LearningLocalizer(Localizer):
+    """Shared pipeline; subclasses set the head type and the class-level options."""
+
+    temporal: ClassVar[bool] = False
+    default_conf: ClassVar[dict] = _COMMON_CONF
+    presets: ClassVar[dict] = {"paper": {}, "quick": _QUICK}
+
+    def __init__(self, conf=None, context=None):
+        super().__init__(conf, context)
+        self._frozen: nn.Module | None = None
+        self._network: PoseNetwork | None = None
+        self._normalizer: Normalizer | None = None
+        self._shape: tuple[int, int] | None = None
+        self._backbone: BackboneInfo | None = None
+        self._beta: float | None = None
+        self._result: TrainResult | None = None
+        self._infer: nn.Module | None = None
+
+    # --- configuration -------------------------------------------------------------
+
+    @classmethod
+    def default_preset(cls, device: str) -> str | None:
+        """The preset the runner uses when the user names none: ``quick`` on the CPU."""
+        return "paper" if device == "cuda" else "quick"
+
+    @property
+    def steps(self) -> int:
+        return int(self.conf["window"]) if self.temporal else 1
+
+    def _check_conf(self) -> None:
+        c = self.conf
+        if c["input"]["crop"] > c["input"]["resize"]:
+            raise LocbenchError(
+                f"{self.name}: input.crop ({c['input']['crop']}) must not exceed "
+                f"input.resize ({c['input']['resize']})"
+            )
+        if c["input"]["crop"] < 32:
+            raise LocbenchError(f"{self.name}: input.crop must be at least 32 pixels for GoogLeNet")
+        if self.temporal and c["window"] < 1:
+            raise LocbenchError(f"{self.name}: window must be >= 1, got {c['window']}")
+        if c["train"]["lr"] <= 0 or c["train"]["batch_size"] < 1:
+            raise LocbenchError(f"{self.name}: train.lr must be > 0 and train.batch_size >= 1")
+
+    def _device(self) -> str:
+        device = self.context.device
+        if device == "cuda" and not torch.cuda.is_available():
+            raise LocbenchError(f"{self.name}: device cuda requested but CUDA is not available")
+        return device
+
+    # --- building blocks -----------------------------------------------------------
+
+    def _head(self, centre_mean: np.ndarray | None, quat_mean: np.ndarray | None) -> nn.Module:
+        hidden = int(self.conf["head"]["hidden"])
+        dropout = float(self.conf["head"]["dropout"])
+        sigma = POSITION_SIGMA.get(self.context.environment, POSITION_SIGMA["outdoor"])
+        regressor = PoseRegressor(hidden, sigma, ORIENTATION_SIGMA, centre_mean, quat_mean)
+        if self.temporal:
+            return LstmHead(FEATURE_DIM, hidden, dropout, regressor)
+        return PoseNetHead(FEATURE_DIM, hidden, dropout, regressor)
+
+    def _network_for(self, trainable: nn.Module, head: nn.Module) -> PoseNetwork:
+        loss = self.conf["loss"]
+        return PoseNetwork(
+            trainable,
+            head,
+            learn_weights=bool(loss["learn_weights"]),
+            s_init=(float(loss["s_x_init"]), float(loss["s_q_init"])),
+        )
+
+    def _frozen_outputs(
+        self,
+        frozen: nn.Module,
+        images: np.ndarray,
+        masks: np.ndarray | None,
+        crops: int,
+        device: str,
+    ) -> torch.Tensor:
+        """(N, 1 + crops, ...) frozen-trunk outputs: centre crop, then ``crops`` random ones."""
+        crop = int(self.conf["input"]["crop"])
+        shape = images.shape[1:3]
+        rng = np.random.default_rng([self.context.seed, 1])  # independent of training's RNG
+        offsets = [np.tile(centre_offset(shape, crop), (len(images), 1))]
+        offsets += [random_offsets(len(images), shape, crop, rng) for _ in range(crops)]
+        chunk = int(self.conf["inference_batch"])
+        # Same function as ``frozen`` in eval mode, one layer less per convolution.
+        fused = fuse_for_inference(copy.deepcopy(frozen).eval())
+        out: torch.Tensor | None = None
+        with torch.inference_mode():
+            for k, offs in enumerate(offsets):
+                for start in range(0, len(images), chunk):
+                    sl = slice(start, start + chunk)
+                    part_masks = None if masks is None else masks[sl]
+                    x = self._normalizer(images[sl], part_masks, offs[sl], crop)
+                    with _autocast(device):
+                        y = fused(_to_device(x, device)).float().cpu()
+                    if out is None:
+                        # float16 keeps large spatial caches in memory; pool5 vectors stay float32
+                        dtype = torch.float16 if y[0].numel() > 4096 else torch.float32
+                        out = torch.empty((len(images), len(offsets), *y.shape[1:]), dtype=dtype)
+                    out[sl, k] = y.to(out.dtype)
+        return out.clone()  # a normal tensor (inference tensors cannot be saved for backward)
+
+    # --- fit -----------------------------------------------------------------------
+
+    def fit(self, train: tuple[Sequence, ...], workdir: Path) -> None:
+        self._check_conf()
+        frames: list[Frame] = [f for s in train for f in s]
+        if not frames:
+            raise LocbenchError(f"{self.name}: no training frames")
+        device = self._device()
+        conf = self.conf
+        with _threads(int(conf["train"]["num_threads"])), torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.context.seed)
+            self._shape = resized_shape(frames[0], int(conf["input"]["resize"]))
+            trunk, self._backbone = load_backbone(conf["backbone"]["weights"])
+            frozen, trainable = trunk.split(str(conf["backbone"]["freeze_until"]))
+            frozen.requires_grad_(False)
+            frozen.to(device)
+            crop = int(conf["input"]["crop"])
+            memo_key = self._memo_key(frames, device)
+            if len(frozen) > 0 and memo_key in _FROZEN_MEMO:
+                normalizer_state, frozen_state, features = _FROZEN_MEMO[memo_key]
+                self._normalizer = Normalizer.from_state(normalizer_state)
+                frozen.load_state_dict(frozen_state)
+                frozen.eval()
+                inputs: Any = _CachedFeatures(features)
+            else:
+                images, masks = load_frames(frames, self._shape)
+                if self._backbone.pretrained:
+                    self._normalizer = Normalizer("imagenet")
+                else:
+                    self._normalizer = Normalizer.fit(images, masks)
+                if len(frozen) > 0:
+                    if not self._backbone.pretrained:
+                        batches = self._calibration_batches(images, masks, device)
+                        calibrate_batchnorm(frozen, batches)
+                    frozen.eval()
+                    crops = int(conf["backbone"]["cached_crops"])
+                    features = self._frozen_outputs(frozen, images, masks, crops, device)
+                    _FROZEN_MEMO.clear()  # one entry: the four models of one scene share it
+                    _FROZEN_MEMO[memo_key] = (
+                        self._normalizer.state(),
+                        copy.deepcopy(frozen.state_dict()),
+                        features,
+                    )
+                    inputs = _CachedFeatures(features)
+                else:
+                    inputs = _ImageCrops(images, masks, self._normalizer, crop)
+                del images, masks
+            targets = pose_targets(frames)
+            centres, quats = targets[:, :3], targets[:, 3:]
+            beta = conf["loss"]["beta"]
+            self._beta = float(beta) if beta is not None else auto_beta(centres, quats)
+            head = self._head(centres.mean(axis=0), hemisphere_mean_quat(quats))
+            network = self._network_for(trainable, head)
+
+            sequences, offset = [], 0
+            for s in train:
+                sequences.append(np.arange(offset, offset + len(s)))
+                offset += len(s)
+            split_rng = np.random.default_rng([self.context.seed, 2])
+            fit_seqs, val_seqs = split_validation(
+                [s for s in sequences if len(s)], float(conf["train"]["val_fraction"]), split_rng
+            )
+            resume_conf = thaw(conf)
+            resume_conf["train"].pop("epochs")  # more epochs continue a finished run
+            resume_conf["train"].pop("num_threads")
+            setup = TrainSetup(
+                network=network,
+                inputs=inputs,
+                targets=torch.from_numpy(targets),
+                train_sequences=fit_seqs,
+                val_sequences=val_seqs,
+                steps=self.steps,
+                beta=self._beta,
+                delta=float(conf["loss"]["delta"]),
+                epochs=int(conf["train"]["epochs"]),
+                batch_size=int(conf["train"]["batch_size"]),
+                lr=float(conf["train"]["lr"]),
+                weight_decay=float(conf["train"]["weight_decay"]),
+                patience=int(conf["train"]["patience"]),
+                device=device,
+                seed=self.context.seed,
+                name=self.name or type(self).__name__,
+                digest=digest(
+                    resume_conf,
+                    type(self).__qualname__,
+                    self.context.seed,
+                    self.context.environment,
+                    float(targets.astype(np.float64).sum()),
+                    len(targets),
+                ),
+            )
+            self._result = run_training(setup, Path(workdir) / "checkpoints", log=logger.info)
+            self._frozen, self._network = frozen.cpu(), network.cpu()
+            self._infer = None
+
+    def _memo_key(self, frames: list[Frame], device: str) -> str:
+        """Everything the frozen trunk's cached outputs depend on."""
+        files = []
+        for f in frames:
+            try:
+                st = f.image_path.stat()
+                files.append((str(f.image_path), st.st_size, st.st_mtime_ns))
+            except OSError:
+                files.append((str(f.image_path), -1, -1))
+        conf = self.conf
+        return digest(
+            self._backbone.description,
+            self.context.seed,  # random initialization depends on it
+            thaw(conf["backbone"]),
+            thaw(conf["input"]),
+            conf["inference_batch"],  # batch composition of the BatchNorm calibration
+            device,
+            torch.__version__,
+            files,
+        )
+
+    def _calibration_batches(self, images: np.ndarray, masks: np.ndarray | None, device: str):
+        crop = int(self.conf["input"]["crop"])
+        offsets = np.tile(centre_offset(images.shape[1:3], crop), (len(images), 1))
+        chunk = max(int(self.conf["inference_batch"]), 2)
+        # A spread-out subset: the statistics settle long before every frame is seen.
+        count = min(len(images), max(int(self.conf["backbone"]["calibration_frames"]), 2))
+        subset = np.linspace(0, len(images) - 1, count).round().astype(int)
+        images = images[subset]
+        masks = None if masks is None else masks[subset]
+        offsets = offsets[subset]
+        for start in range(0, len(images), chunk):
+            sl = slice(start, start + chunk)
+            if len(images[sl]) < 2 and start > 0:
+                continue  # batch norm cannot use a batch of one
+            x = self._normalizer(
+                images[sl], None if masks is None else masks[sl], offsets[sl], crop
+            )
+            yield _to_device(x, device)
+
+    # --- inference -----------------------------------------------------------------
+
+    def _require_fitted(self) -> None:
+        if self._network is None or self._frozen is None:
+            raise LocbenchError(f"{self.name}: localize called before fit or load")
+
+    def _inference_trunk(self, device: str) -> nn.Module:
+        """Frozen + trainable trunk, BatchNorm folded into the convolutions, eval mode."""
+        if self._infer is None:
+            trunk = copy.deepcopy(nn.Sequential(self._frozen, self._network.trunk)).eval()
+            self._infer = fuse_for_inference(trunk)
+        self._infer.to(device)
+        if device == "cuda":
+            self._infer.to(memory_format=torch.channels_last)
+        return self._infer
+
+    def _sequence_features(self, frames, device: str) -> tuple[torch.Tensor, np.ndarray]:
+        """Features (n, 1024) of centre crops and seconds spent per frame (n,)."""
+        trunk = self._inference_trunk(device)
+        crop = int(self.conf["input"]["crop"])
+        chunk = int(self.conf["inference_batch"])
+        feats, seconds = [], np.zeros(len(frames))
+        for start in range(0, len(frames), chunk):
+            t0 = time.perf_counter()
+            part = frames[start : start + chunk]
+            images, masks = load_frames(part, self._shape)
+            offsets = np.tile(centre_offset(self._shape, crop), (len(part), 1))
+            x = _to_device(self._normalizer(images, masks, offsets, crop), device)
+            with torch.inference_mode(), _autocast(device):
+                feats.append(trunk(x).float())
+            if device == "cuda":
+                torch.cuda.synchronize()
+            seconds[start : start + len(part)] = (time.perf_counter() - t0) / len(part)
+        return torch.cat(feats), seconds
+
+    def _head_outputs(self, features: torch.Tensor) -> tuple[torch.Tensor, dict[str, np.ndarray]]:
+        """Poses (n, 7) from features (n, 1024) and per-frame extra info arrays."""
+        head = self._network.head.to(features.device).eval()
+        with torch.inference_mode():
+            poses, gates = predict_features_with_gates(head, features, self.steps)
+        extra = {}
+        if gates is not None:
+            extra["input_gate_median"] = gates.float().median(dim=1).values.cpu().numpy()
+        return poses.float().cpu(), extra
+
+    def localize(self, sequence: Sequence) -> list[Prediction]:
+        self._require_fitted()
+        device = self._device()
+        frames = list(sequence.frames)
+        if not frames:
+            return []
+        with _threads(int(self.conf["train"]["num_threads"])), torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.context.seed)
+            features, seconds = self._sequence_features(frames, device)
+            t0 = time.perf_counter()
+            poses, extra = self._head_outputs(features)
+            head_seconds = (time.perf_counter() - t0) / len(frames)
+        out = []
+        for i, row in enumerate(poses.numpy().astype(np.float64)):
+            info: dict[str, Any] = {"time_s": float(seconds[i] + head_seconds)}
+            info.update({k: float(v[i]) for k, v in extra.items()})
+            try:
+                pose = Pose.from_centre_quat(row[:3], normalize_quat(row[3:]))
+            except ValueError as exc:  # a zero or non-finite quaternion: no pose, not a guess
+                out.append(Prediction.failure(reason=f"network output unusable: {exc}", **info))
+                continue
+            out.append(Prediction(pose, info))
+        return out
+
+    # --- persistence ---------------------------------------------------------------
+
+    def save(self, directory: Path) -> None:
+        self._require_fitted()
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        r = self._result or TrainResult()
+        payload = {
+            "conf": thaw(self.conf),
+            "frozen": self._frozen.state_dict(),
+            "network": self._network.state_dict(),
+            "normalizer": self._normalizer.state(),
+            "shape": list(self._shape),
+            "backbone": {
+                "pretrained": self._backbone.pretrained,
+                "description": self._backbone.description,
+                "weights_path": self._backbone.weights_path,
+            },
+            "beta": self._beta,
+            "result": {
+                "history": r.history,
+                "best_epoch": r.best_epoch,
+                "epochs_run": r.epochs_run,
+                "stopped_early": r.stopped_early,
+            },
+        }
+        save_file(directory / "model.pt", payload)
+
+    def load(self, directory: Path) -> None:
+        path = Path(directory) / "model.pt"
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:
+            raise LocbenchError(f"{self.name}: cannot read saved model {path} ({exc})") from None
+        if digest(state["conf"]) != digest(thaw(self.conf)):
+            raise LocbenchError(
+                f"{self.name}: saved model {path} was trained with another configuration"
+            )
+        net = GoogLeNet(
+            num_classes=1000, aux_logits=False, transform_input=False, init_weights=False
+        )
+        frozen, trainable = GoogLeNetTrunk(net).split(str(self.conf["backbone"]["freeze_until"]))
+        frozen.load_state_dict(state["frozen"])
+        frozen.requires_grad_(False)
+        network = self._network_for(trainable, self._head(None, None))
+        network.load_state_dict(state["network"])
+        self._frozen, self._network = frozen.eval(), network.eval()
+        self._normalizer = Normalizer.from_state(state["normalizer"])
+        self._shape = tuple(state["shape"])
+        self._backbone = BackboneInfo(**state["backbone"])
+        self._beta = state["beta"]
+        r = state["result"]
+        self._result = TrainResult(
+            r["history"], r["best_epoch"], r["epochs_run"], r["stopped_early"]
+        )
+        self._infer = None
+
+    def runtime_info(self) -> dict[str, Any]:
+        info: dict[str, Any] = {"device": self.context.device}
+        if self._backbone is not None:
+            info["backbone_weights"] = self._backbone.description
+        else:
+            weights = self.conf["backbone"]["weights"]
+            info["backbone_weights"] = weights or "not loaded yet"
+        if self._beta is not None:
+            info["beta"] = self._beta
+        if self._network is not None:
+            info["parameters"] = count_parameters(self._frozen) + count_parameters(self._network)
+        if self._result is not None:
+            info["epochs_run"] = self._result.epochs_run
+            info["best_epoch"] = self._result.best_epoch
+            info["stopped_early"] = self._result.stopped_early
+            if self._result.history:
+                last = self._result.history[-1]
+                info["final_train_loss"] = last["train_loss"]
+        return info
+
+
+def _autocast(device: str):
+    if device == "cuda":
+        return torch.autocast("cuda", dtype=torch.bfloat16)
+    return torch.autocast("cpu", enabled=False)
+
+
+def _to_device(x: torch.Tensor, device: str) -> torch.Tensor:
+    if device == "cuda":
+        return x.to(device, non_blocking=True).contiguous(memory_format=torch.channels_last)
+    return x
+
+
+class PoseNetLocalizer(_LearningLocalizer):
+    """PoseNet: GoogLeNet -> FC -> position and quaternion regressors, one frame at a time."""
+
+    description = "PoseNet (Kendall et al. 2015): GoogLeNet features regressed to a pose per frame"
+
+
+class BayesianPoseNetLocalizer(_LearningLocalizer):
+    """Bayesian PoseNet: PoseNet with Monte Carlo dropout at test time.
+
+    ``mc_samples`` dropout samples per frame; the prediction is the mean
+    centre and the hemisphere-aligned mean quaternion, with ``uncertainty_m``
+    (sqrt of the trace of the centre covariance, m) and ``uncertainty_deg``
+    (mean angle of the samples to the mean rotation) in the info. Only the
+    head's dropout is sampled, so the backbone runs once per frame.
+    """
+
+    description = "Bayesian PoseNet (Kendall & Cipolla 2016): PoseNet with Monte Carlo dropout"
+    default_conf = _merged(_COMMON_CONF, {"mc_samples": 40})
+    presets = {"paper": {}, "quick": _QUICK}
+
+    def _head_outputs(self, features: torch.Tensor) -> tuple[torch.Tensor, dict[str, np.ndarray]]:
+        samples = int(self.conf["mc_samples"])
+        if samples < 1:
+            raise LocbenchError(f"{self.name}: mc_samples must be >= 1, got {samples}")
+        head = self._network.head.to(features.device).train()  # dropout on: sampling
+        try:
+            with torch.inference_mode():
+                draws = head(features[None].expand(samples, -1, -1)).float().cpu()  # (S, n, 7)
+        finally:
+            head.eval()
+        centres = draws[..., :3]
+        q = draws[..., 3:] / draws[..., 3:].norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        sign = torch.where((q * q[:1]).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+        q_mean = (q * sign).mean(0)
+        q_mean = q_mean / q_mean.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        angles = torch.rad2deg(2 * torch.acos((q * q_mean).sum(-1).abs().clamp(max=1.0)))
+        spread = centres.var(dim=0, unbiased=False).sum(-1).sqrt() if samples > 1 else None
+        extra = {
+            "uncertainty_m": np.zeros(features.shape[0]) if spread is None else spread.numpy(),
+            "uncertainty_deg": angles.mean(0).numpy(),
+        }
+        return torch.cat([centres.mean(0), q_mean], dim=-1), extra
+
+
+_LSTM_CONF = _merged(_COMMON_CONF, {"window": 3, "head": {"hidden": 1024}})
+_LSTM_QUICK = _merged(_QUICK, {"head": {"hidden": 256}})
+
+
+class LstmLocalizer(_LearningLocalizer):
+    """The paper's LSTM: GoogLeNet features of T frames -> LSTM -> dropout -> FC 7.
+
+    Causal at test time: frame i is predicted from the window that ends at it
+    (shorter windows at the start of a sequence), so it runs online. Each
+    prediction carries ``input_gate_median``, the median input-gate activation
+    of the LSTM at that frame.
+    """
+
+    description = "LSTM pose regression over T consecutive frames (Chen et al., FishNet)"
+    temporal = True
+    default_conf = _LSTM_CONF
+    presets = {"paper": {}, "quick": _LSTM_QUICK}
+
+
+class LstmRegLocalizer(LstmLocalizer):
+    """LSTM with the temporal term δ||x_t - x_{t-1}|| (δ = 2e-4) in the loss."""
+
+    description = "LSTM with temporal regularization δ||x_t - x_(t-1)|| (Chen et al., FishNet)"
+    default_conf = _merged(_LSTM_CONF, {"loss": {"delta": 2e-4}})

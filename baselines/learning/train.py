@@ -1,0 +1,356 @@
+"""Training loop: Adam with weight decay, validation on held-back training sequences,
+early stopping, model selection, checkpoints, resume and a stop on non-finite losses.
+
+The loop never sees a test frame: the caller passes training sequences split
+into a fitting part and a held-back validation part (:func:`split_validation`).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+from torch import nn
+
+from locbench.errors import JobFailed
+from locbench.store import write_bytes
+
+from .data import epoch_windows
+from .losses import pose_loss
+from .models import LstmHead, PoseNetwork
+
+
+class NonFiniteLoss(JobFailed):
+    """Training produced a NaN or infinite loss; the last good checkpoint is kept."""
+
+
+class InputSource(Protocol):
+    """Network inputs of frames by global index."""
+
+    def batch(self, indices: np.ndarray, train: bool, rng: np.random.Generator) -> torch.Tensor:
+        """(M, ...) inputs of frames ``indices`` (M,); random crops when ``train``."""
+
+
+@dataclass
+class TrainSetup:
+    """Everything one training run needs.
+
+    Attributes:
+        network: the trainable network (trunk part + head + optional log_vars).
+        inputs: where frame inputs come from (cached features or images).
+        targets: (N, 7) float32 labels by global frame index.
+        train_sequences: global frame indices of each fitting sequence, in order.
+        val_sequences: the same for held-back validation sequences (may be empty).
+        steps: T, the window length (1 for PoseNet).
+        beta, delta: loss weights (see :func:`pose_loss`).
+        name: the localizer's name, for messages.
+        digest: identifies the configuration; a checkpoint with another digest is not resumed.
+    """
+
+    network: PoseNetwork
+    inputs: InputSource
+    targets: torch.Tensor
+    train_sequences: list[np.ndarray]
+    val_sequences: list[np.ndarray]
+    steps: int
+    beta: float
+    delta: float
+    epochs: int
+    batch_size: int
+    lr: float
+    weight_decay: float
+    patience: int
+    device: str
+    seed: int
+    name: str
+    digest: str
+
+
+@dataclass
+class TrainResult:
+    """What happened: per-epoch history, the selected epoch, whether it stopped early."""
+
+    history: list[dict] = field(default_factory=list)
+    best_epoch: int = 0
+    epochs_run: int = 0
+    stopped_early: bool = False
+    resumed_from: int | None = None
+
+
+def split_validation(
+    sequences: list[np.ndarray], fraction: float, rng: np.random.Generator
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Hold back whole training sequences for validation (never test frames).
+
+    With two or more sequences, round(fraction * n) of them (at least one,
+    never all) are held back, chosen by ``rng``. A single sequence is cut in
+    two: its last ``fraction`` of frames become the validation sequence (a
+    contiguous tail, so that no validation frame sits between two fitting
+    frames). ``fraction`` 0 disables validation.
+    """
+    if fraction <= 0 or not sequences:
+        return list(sequences), []
+    if len(sequences) >= 2:
+        count = min(max(1, round(fraction * len(sequences))), len(sequences) - 1)
+        held = set(rng.choice(len(sequences), size=count, replace=False).tolist())
+        fit = [s for i, s in enumerate(sequences) if i not in held]
+        val = [s for i, s in enumerate(sequences) if i in held]
+        return fit, val
+    only = sequences[0]
+    cut = len(only) - max(1, round(fraction * len(only)))
+    if cut < 1:
+        return [only], []
+    return [only[:cut]], [only[cut:]]
+
+
+def _autocast(device: str):
+    if device == "cuda":
+        return torch.autocast("cuda", dtype=torch.bfloat16)
+    return torch.autocast("cpu", enabled=False)
+
+
+def _window_batch(
+    setup: TrainSetup, windows: list, sequences: list[np.ndarray]
+) -> tuple[np.ndarray, torch.Tensor]:
+    """Frame indices (B, T) and validity (B, T) of windows; padding repeats the last frame."""
+    indices = np.empty((len(windows), setup.steps), dtype=np.int64)
+    valid = torch.zeros((len(windows), setup.steps), dtype=torch.bool)
+    for b, w in enumerate(windows):
+        frames = sequences[w.sequence][w.start : w.start + w.length]
+        indices[b, : w.length] = frames
+        indices[b, w.length :] = frames[-1]
+        valid[b, : w.length] = True
+    return indices, valid
+
+
+@torch.no_grad()
+def predict_features(head: nn.Module, features: torch.Tensor, steps: int) -> torch.Tensor:
+    """Causal per-frame poses (n, 7) of one sequence's features (n, D).
+
+    Frame i is predicted from the window of frames max(0, i - T + 1) .. i,
+    with the LSTM state starting at zero, as at test time.
+    """
+    poses, _ = predict_features_with_gates(head, features, steps)
+    return poses
+
+
+@torch.no_grad()
+def predict_features_with_gates(
+    head: nn.Module, features: torch.Tensor, steps: int
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Poses (n, 7) and, for an LSTM head, input gates (n, hidden) at each window's last step."""
+    n = features.shape[0]
+    if not isinstance(head, LstmHead):
+        return head(features[None])[0], None
+    proj = head.input_projection(features)  # (n, 4H), once per frame, not per window
+    out = features.new_empty((n, 7))
+    gates = features.new_empty((n, head.lstm.hidden_size))
+    short = min(steps - 1, n)
+    for i in range(short):  # the first frames have shorter windows
+        p, g = head.from_projection(proj[None, : i + 1])
+        out[i], gates[i] = p[0, -1], g[0, -1]
+    if n >= steps:
+        windows = proj.unfold(0, steps, 1).permute(0, 2, 1)  # (n - T + 1, T, 4H)
+        p, g = head.from_projection(windows)
+        out[steps - 1 :], gates[steps - 1 :] = p[:, -1], g[:, -1]
+    return out, gates
+
+
+def _sequence_features(setup: TrainSetup, frames: np.ndarray, chunk: int = 64) -> torch.Tensor:
+    network = setup.network
+    rng = np.random.default_rng(0)  # unused for centre crops
+    parts = []
+    for start in range(0, len(frames), chunk):
+        x = setup.inputs.batch(frames[start : start + chunk], False, rng).to(setup.device)
+        with _autocast(setup.device):
+            parts.append(network.features(x[:, None]).float()[:, 0])
+    return torch.cat(parts)
+
+
+@torch.no_grad()
+def validate(setup: TrainSetup) -> dict:
+    """Validation errors on the held-back sequences (network in eval mode).
+
+    Returns mean translation error (m), mean quaternion distance, median
+    translation error (m), median rotation error (deg) and the selection
+    score (mean translation + β mean quaternion distance, the loss without
+    the temporal term).
+    """
+    network = setup.network
+    network.eval()
+    pos, quat, angle = [], [], []
+    for frames in setup.val_sequences:
+        features = _sequence_features(setup, frames)
+        poses = predict_features(network.head, features, setup.steps).float().cpu()
+        target = setup.targets[frames]
+        q = poses[:, 3:] / poses[:, 3:].norm(dim=1, keepdim=True).clamp_min(1e-12)
+        pos.append((poses[:, :3] - target[:, :3]).norm(dim=1))
+        quat.append((q - target[:, 3:]).norm(dim=1))
+        dot = (q * target[:, 3:]).sum(dim=1).abs().clamp(max=1.0)
+        angle.append(torch.rad2deg(2 * torch.acos(dot)))
+    p, d, a = torch.cat(pos), torch.cat(quat), torch.cat(angle)
+    score = float(p.mean() + setup.beta * d.mean())
+    return {
+        "val_score": score,
+        "val_mean_m": float(p.mean()),
+        "val_median_m": float(p.median()),
+        "val_median_deg": float(a.median()),
+    }
+
+
+def save_file(path: Path, payload: dict) -> None:
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    write_bytes(path, buffer.getvalue())
+
+
+def _load(path: Path) -> dict | None:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # a half-written or foreign file: start over
+        return None
+
+
+def train(
+    setup: TrainSetup,
+    checkpoint_dir: Path,
+    log: Callable[[str], None] | None = None,
+) -> TrainResult:
+    """Train ``setup.network`` in place and leave it at the selected (best) epoch.
+
+    Checkpoints: ``last.pt`` after every epoch (network, optimizer, RNG states,
+    history: everything to resume bit-for-bit on the CPU) and ``best.pt``
+    (network at the best validation score). A ``last.pt`` with the same
+    ``setup.digest`` is resumed; a finished run is not trained again.
+
+    Raises:
+        NonFiniteLoss: a batch loss became NaN or infinite; the message names
+            the epoch and the likely causes; ``last.pt`` stays at the last
+            good epoch.
+    """
+    log = log or (lambda _msg: None)
+    network = setup.network.to(setup.device)
+    if setup.device == "cuda":
+        network = network.to(memory_format=torch.channels_last)
+    params = [p for p in network.parameters() if p.requires_grad]
+    optimizer = torch.optim.Adam(params, lr=setup.lr, weight_decay=setup.weight_decay)
+    rng = np.random.default_rng(setup.seed)
+    result = TrainResult()
+    best_score, bad_epochs, start_epoch, finished = math.inf, 0, 0, False
+    checkpoint_dir.mkdir(parents=True, exist_ok=True)
+    last_path, best_path = checkpoint_dir / "last.pt", checkpoint_dir / "best.pt"
+
+    state = _load(last_path) if last_path.exists() else None
+    if state is not None and state.get("digest") == setup.digest:
+        network.load_state_dict(state["network"])
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+        rng.bit_generator.state = state["np_rng"]
+        result.history = list(state["history"])
+        best_score, bad_epochs = state["best_score"], state["bad_epochs"]
+        result.best_epoch, start_epoch = state["best_epoch"], state["epoch"]
+        # a run that stopped early stays stopped; one that ran out of epochs may get more
+        finished = result.stopped_early = state["stopped_early"]
+        result.resumed_from = start_epoch
+        log(f"{setup.name}: resuming from epoch {start_epoch} ({last_path})")
+
+    def checkpoint(epoch: int) -> None:
+        save_file(
+            last_path,
+            {
+                "digest": setup.digest,
+                "epoch": epoch,
+                "network": network.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "torch_rng": torch.get_rng_state(),
+                "np_rng": rng.bit_generator.state,
+                "history": result.history,
+                "best_score": best_score,
+                "bad_epochs": bad_epochs,
+                "best_epoch": result.best_epoch,
+                "stopped_early": result.stopped_early,
+            },
+        )
+
+    if state is None or state.get("digest") != setup.digest:
+        checkpoint(0)  # so that a divergence in epoch 1 still leaves a good checkpoint
+    lengths = [len(s) for s in setup.train_sequences]
+    epoch = start_epoch
+    while not finished and epoch < setup.epochs:
+        epoch += 1
+        network.train()
+        windows = epoch_windows(lengths, setup.steps, rng)
+        order = rng.permutation(len(windows))
+        total, seen = 0.0, 0
+        for start in range(0, len(order), setup.batch_size):
+            batch = [windows[i] for i in order[start : start + setup.batch_size]]
+            indices, valid = _window_batch(setup, batch, setup.train_sequences)
+            x = setup.inputs.batch(indices.ravel(), True, rng)
+            x = x.reshape(*indices.shape, *x.shape[1:]).to(setup.device, non_blocking=True)
+            target = setup.targets[indices].to(setup.device)
+            with _autocast(setup.device):
+                predicted = network(x)
+            parts = pose_loss(
+                predicted.float(),
+                target,
+                valid.to(setup.device),
+                beta=setup.beta,
+                delta=setup.delta,
+                log_vars=network.log_vars,
+            )
+            loss = parts.total
+            if not torch.isfinite(loss):
+                kept = epoch - 1
+                raise NonFiniteLoss(
+                    f"{setup.name}: training loss became {float(loss.detach())} in epoch {epoch} "
+                    f"(batch {start // setup.batch_size + 1}); likely cause: the learning rate "
+                    f"(train.lr = {setup.lr:g}) or β (loss.beta = {setup.beta:g}) is too high. "
+                    f"The last good checkpoint (epoch {kept}) is kept at {last_path}"
+                )
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            total += float(loss.detach()) * len(batch)
+            seen += len(batch)
+        record = {"epoch": epoch, "train_loss": total / max(seen, 1)}
+        if setup.val_sequences:
+            record.update(validate(setup))
+            improved = record["val_score"] < best_score
+        else:
+            improved = True  # nothing held back: the last epoch is the selected one
+        if improved:
+            best_score = record.get("val_score", -epoch)
+            result.best_epoch, bad_epochs = epoch, 0
+            save_file(
+                best_path, {"digest": setup.digest, "epoch": epoch, "network": network.state_dict()}
+            )
+        else:
+            bad_epochs += 1
+        result.history.append(record)
+        result.stopped_early = finished = bad_epochs > setup.patience
+        checkpoint(epoch)
+        log(
+            f"{setup.name}: epoch {epoch} loss {record['train_loss']:.4g}"
+            + (f" val {record['val_median_m']:.3g} m" if "val_median_m" in record else "")
+        )
+
+    result.epochs_run = epoch
+    best = _load(best_path) if best_path.exists() else None
+    if best is not None and best.get("digest") == setup.digest:
+        network.load_state_dict(best["network"])
+    network.eval()
+    return result
+
+
+def set_threads(count: int) -> int:
+    """Set torch's intra-op threads (0: all cores); returns the previous setting."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(count if count > 0 else (os.cpu_count() or 1))
+    return previous

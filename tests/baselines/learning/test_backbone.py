@@ -1,0 +1,87 @@
+import pytest
+import torch
+from torchvision.models import resnet18
+from torchvision.models.googlenet import GoogLeNet
+
+from baselines.learning import backbone as bb
+from locbench.errors import LocbenchError
+
+
+@pytest.fixture
+def no_hub_weights(tmp_path, monkeypatch):
+    monkeypatch.setattr(bb, "default_weights_path", lambda: tmp_path / "absent.pth")
+
+
+def test_random_initialization_is_stated(no_hub_weights, tmp_path):
+    trunk, info = bb.load_backbone(None)
+    assert not info.pretrained
+    assert info.description.startswith("random initialization")
+    assert str(tmp_path / "absent.pth") in info.description
+    with torch.no_grad():
+        assert trunk.eval()(torch.randn(2, 3, 64, 64)).shape == (2, bb.FEATURE_DIM)
+
+
+def test_googlenet_weights_are_loaded(tmp_path):
+    torch.manual_seed(0)
+    net = GoogLeNet(aux_logits=True, init_weights=True)  # the layout of torchvision's file
+    path = tmp_path / "googlenet.pth"
+    torch.save(net.state_dict(), path)
+    trunk, info = bb.load_backbone(str(path))
+    assert info.pretrained and info.weights_path == str(path)
+    loaded = trunk.stages["inception5b"].branch1.conv.weight
+    assert torch.equal(loaded, net.inception5b.branch1.conv.weight)
+
+
+def test_weights_of_another_architecture_are_rejected(tmp_path):
+    path = tmp_path / "resnet.pth"
+    torch.save(resnet18().state_dict(), path)
+    with pytest.raises(LocbenchError, match="not a torchvision GoogLeNet state dict"):
+        bb.load_backbone(str(path))
+
+
+def test_weights_with_wrong_shapes_are_rejected(tmp_path):
+    state = GoogLeNet(aux_logits=False, init_weights=True).state_dict()
+    state["conv1.conv.weight"] = torch.zeros(32, 3, 7, 7)
+    path = tmp_path / "bad.pth"
+    torch.save(state, path)
+    with pytest.raises(LocbenchError, match="wrong shape"):
+        bb.load_backbone(str(path))
+
+
+def test_unreadable_or_missing_weights_are_rejected(tmp_path):
+    path = tmp_path / "junk.pth"
+    path.write_bytes(b"not a torch file")
+    with pytest.raises(LocbenchError, match="not a readable torch file"):
+        bb.load_backbone(str(path))
+    with pytest.raises(LocbenchError, match="does not exist"):
+        bb.load_backbone(str(tmp_path / "nothing.pth"))
+
+
+@pytest.mark.parametrize("cut", ["none", "conv3", "inception4e", "inception5b", "all"])
+def test_split_composes_to_the_whole_trunk(no_hub_weights, cut):
+    torch.manual_seed(0)
+    trunk, _ = bb.load_backbone(None)
+    x = torch.randn(2, 3, 64, 64)
+    calibrate = [torch.randn(4, 3, 64, 64)]
+    bb.calibrate_batchnorm(trunk, calibrate)
+    trunk.eval()
+    frozen, trainable = trunk.split(cut)
+    with torch.no_grad():
+        assert torch.allclose(trainable(frozen(x)), trunk(x), atol=1e-6)
+    with pytest.raises(LocbenchError, match="freeze_until"):
+        trunk.split("layer4")
+
+
+def test_calibration_makes_random_features_informative_and_fusion_is_exact(no_hub_weights):
+    torch.manual_seed(0)
+    trunk, _ = bb.load_backbone(None)
+    x = torch.randn(6, 3, 64, 64)
+    with torch.no_grad():
+        before = trunk.eval()(x)
+        bb.calibrate_batchnorm(trunk, [x[:3], x[3:]])
+        after = trunk.eval()(x)
+        fused = bb.fuse_for_inference(trunk)(x)
+    assert before.std() < 1e-6  # torchvision's init shrinks activations to nothing
+    assert after.std(dim=0).mean() > 0.05
+    assert float((fused - after).abs().max()) < 1e-3 * float(after.abs().max())
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in trunk.modules())

@@ -1,0 +1,90 @@
+import numpy as np
+import pytest
+
+from baselines.learning.data import (
+    Normalizer,
+    all_windows,
+    causal_windows,
+    epoch_windows,
+    random_offsets,
+    resized_shape,
+)
+from locbench.cameras import PinholeCamera
+from locbench.datasets.base import Frame
+from locbench.errors import LocbenchError
+from locbench.geometry import Pose
+
+
+def _check_inside(windows, lengths, steps):
+    for w in windows:
+        assert w.start >= 0 and w.start + w.length <= lengths[w.sequence]
+        assert 1 <= w.length <= steps
+
+
+@pytest.mark.parametrize("steps", [1, 2, 3, 5])
+def test_windows_never_cross_a_sequence_boundary(steps):
+    rng = np.random.default_rng(0)
+    lengths = [7, 1, 2, 10, 3, 0, 4]
+    for _ in range(20):
+        windows = epoch_windows(lengths, steps, rng)
+        _check_inside(windows, lengths, steps)
+        # non-overlapping within an epoch
+        seen = [(w.sequence, i) for w in windows for i in range(w.start, w.start + w.length)]
+        assert len(seen) == len(set(seen))
+    _check_inside(all_windows(lengths, steps), lengths, steps)
+
+
+def test_a_sequence_shorter_than_the_window_gives_one_short_window():
+    rng = np.random.default_rng(0)
+    assert [(w.sequence, w.start, w.length) for w in epoch_windows([2], 3, rng)] == [(0, 0, 2)]
+    assert [(w.start, w.length) for w in all_windows([2, 4], 3)] == [(0, 2), (0, 3), (1, 3)]
+    with pytest.raises(LocbenchError):
+        epoch_windows([4], 0, rng)
+
+
+def test_epoch_windows_phase_varies_and_covers_most_frames():
+    rng = np.random.default_rng(1)
+    starts = {epoch_windows([30], 3, rng)[0].start for _ in range(30)}
+    assert starts == {0, 1, 2}
+    assert sum(w.length for w in epoch_windows([30], 3, rng)) >= 27
+
+
+def test_causal_windows_end_at_each_frame():
+    assert causal_windows(5, 3) == [(0, 1), (0, 2), (0, 3), (1, 4), (2, 5)]
+    assert causal_windows(2, 3) == [(0, 1), (0, 2)]
+    assert causal_windows(3, 1) == [(0, 1), (1, 2), (2, 3)]
+
+
+def test_resized_shape_keeps_the_aspect_ratio(tmp_path):
+    frame = Frame(
+        "a.png", tmp_path / "a.png", Pose.identity(), PinholeCamera.from_fov(640, 480, 60)
+    )
+    assert resized_shape(frame, 120) == (120, 160)
+
+
+def test_pixel_mean_normalization_and_masks():
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 255, size=(6, 10, 12, 3), dtype=np.uint8)
+    masks = np.ones((6, 10, 12), dtype=bool)
+    masks[:, 0, :] = False
+    norm = Normalizer.fit(images, masks)
+    offsets = np.zeros((6, 2), dtype=int)
+    x = norm(images, None, offsets, 10)
+    assert x.shape == (6, 3, 10, 10)
+    # the per-pixel mean over the training set is removed
+    assert np.allclose(x.numpy().mean(axis=0), 0, atol=1e-5)
+    masked = norm(images, masks, offsets, 10)
+    assert np.all(masked[:, :, 0, :].numpy() == 0)
+    # crops take the matching part of the mean image
+    shifted = norm(images, None, np.tile([0, 2], (6, 1)), 10)
+    assert np.allclose(shifted.numpy().mean(axis=0), 0, atol=1e-5)
+    restored = Normalizer.from_state(norm.state())
+    assert np.array_equal(restored(images, masks, offsets, 10).numpy(), masked.numpy())
+    imagenet = Normalizer("imagenet")(images, None, offsets, 10)
+    assert imagenet.min() >= -1 and imagenet.max() <= 1
+
+
+def test_random_offsets_stay_inside():
+    rng = np.random.default_rng(0)
+    offsets = random_offsets(200, (10, 14), 8, rng)
+    assert offsets[:, 0].max() <= 2 and offsets[:, 1].max() <= 6 and offsets.min() >= 0

@@ -1,0 +1,167 @@
+import numpy as np
+import pytest
+import torch
+
+from baselines.learning import (
+    BayesianPoseNetLocalizer,
+    LstmLocalizer,
+    LstmRegLocalizer,
+    PoseNetLocalizer,
+)
+from baselines.learning import backbone as bb
+from locbench.config import merge
+from locbench.errors import LocbenchError
+from locbench.geometry import mean_pose, rotation_error_deg, translation_error_m
+from locbench.localizer import RunContext, check_predictions, load_localizer_class
+
+ALL = [PoseNetLocalizer, BayesianPoseNetLocalizer, LstmLocalizer, LstmRegLocalizer]
+OVERFIT = {"train": {"epochs": 150, "lr": 1e-3}}
+
+
+@pytest.fixture(autouse=True)
+def _no_hub_weights(tmp_path, monkeypatch):
+    monkeypatch.setattr(bb, "default_weights_path", lambda: tmp_path / "absent.pth")
+
+
+def _fit(cls, scene, workdir, base, extra=None, seed=0):
+    conf = merge(cls.resolve_conf(base), extra or {})
+    loc = cls(conf, RunContext(seed=seed, device="cpu", environment=scene.environment))
+    loc.fit(scene.train, workdir)
+    return loc
+
+
+def _errors(predictions, sequence):
+    t = [
+        translation_error_m(p.cam_from_world, f.cam_from_world)
+        for p, f in zip(predictions, sequence, strict=True)
+    ]
+    r = [
+        rotation_error_deg(p.cam_from_world, f.cam_from_world)
+        for p, f in zip(predictions, sequence, strict=True)
+    ]
+    return np.array(t), np.array(r)
+
+
+@pytest.mark.parametrize("cls", ALL, ids=lambda c: c.__name__)
+def test_each_model_overfits_a_handful_of_frames(cls, tiny_scene, tmp_path, tiny_conf):
+    loc = _fit(cls, tiny_scene, tmp_path, tiny_conf, OVERFIT)
+    frames = tiny_scene.train_frames
+    mean = mean_pose([f.cam_from_world for f in frames])
+    mean_t = np.median([translation_error_m(mean, f.cam_from_world) for f in frames])
+    mean_r = np.median([rotation_error_deg(mean, f.cam_from_world) for f in frames])
+    errors_t, errors_r = [], []
+    for sequence in tiny_scene.train:
+        predictions = loc.localize(sequence)
+        check_predictions(predictions, sequence, cls.__name__)
+        assert all(p.localized and p.info["time_s"] > 0 for p in predictions)
+        t, r = _errors(predictions, sequence)
+        errors_t.append(t)
+        errors_r.append(r)
+    assert np.median(np.concatenate(errors_t)) < 0.4 * mean_t
+    assert np.median(np.concatenate(errors_r)) < 0.6 * mean_r
+    info = loc.runtime_info()
+    assert info["backbone_weights"].startswith("random initialization")
+    assert info["epochs_run"] == 150 and info["parameters"] > 5_000_000
+
+
+def test_info_carries_gates_and_uncertainty(tiny_scene, tmp_path, tiny_conf):
+    extra = {"train": {"epochs": 3}, "head": {"dropout": 0.5}}
+    lstm = _fit(LstmLocalizer, tiny_scene, tmp_path / "lstm", tiny_conf, extra)
+    for p in lstm.localize(tiny_scene.test[0]):
+        assert 0.0 <= p.info["input_gate_median"] <= 1.0
+    bayes = _fit(
+        BayesianPoseNetLocalizer,
+        tiny_scene,
+        tmp_path / "bayes",
+        tiny_conf,
+        {**extra, "mc_samples": 8},
+    )
+    predictions = bayes.localize(tiny_scene.test[0])
+    assert all(p.info["uncertainty_m"] > 0 and p.info["uncertainty_deg"] > 0 for p in predictions)
+    # Monte Carlo sampling is seeded: the same call gives the same answer
+    again = bayes.localize(tiny_scene.test[0])
+    assert [p.info["uncertainty_m"] for p in predictions] == [
+        p.info["uncertainty_m"] for p in again
+    ]
+
+
+def test_sequence_shorter_than_the_window_is_handled(scene_factory, tmp_path, tiny_conf):
+    scene = scene_factory(tmp_path / "scene", lengths=(2, 5, 1))
+    loc = _fit(LstmRegLocalizer, scene, tmp_path / "work", tiny_conf, {"train": {"epochs": 2}})
+    for sequence in scene.test:
+        predictions = loc.localize(sequence)
+        assert len(predictions) == len(sequence) and all(p.localized for p in predictions)
+
+
+@pytest.mark.parametrize("cut", ["none", "inception5a"])
+def test_trainable_backbone_paths(scene_factory, tmp_path, cut, tiny_conf):
+    scene = scene_factory(tmp_path / "scene", lengths=(4, 4))
+    extra = {"backbone": {"freeze_until": cut, "cached_crops": 2}, "input": {"resize": 40}}
+    extra["train"] = {"epochs": 2, "val_fraction": 0.5}
+    loc = _fit(LstmLocalizer, scene, tmp_path / "work", tiny_conf, extra)
+    assert len(loc._result.history) == 2 and "val_median_m" in loc._result.history[0]
+    assert all(p.localized for p in loc.localize(scene.test[0]))
+
+
+def test_cpu_training_is_deterministic_for_a_seed(tiny_scene, tmp_path, tiny_conf):
+    extra = {"train": {"epochs": 4}, "head": {"dropout": 0.5}}
+    a = _fit(LstmRegLocalizer, tiny_scene, tmp_path / "a", tiny_conf, extra)
+    b = _fit(LstmRegLocalizer, tiny_scene, tmp_path / "b", tiny_conf, extra)
+    c = _fit(LstmRegLocalizer, tiny_scene, tmp_path / "c", tiny_conf, extra, seed=1)
+    sa, sb, sc = (x._network.state_dict() for x in (a, b, c))
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert not all(torch.equal(sa[k], sc[k]) for k in sa)
+
+
+def test_save_and_load_give_the_same_predictions(tiny_scene, tmp_path, tiny_conf):
+    loc = _fit(
+        BayesianPoseNetLocalizer, tiny_scene, tmp_path / "work", tiny_conf, {"train": {"epochs": 2}}
+    )
+    loc.save(tmp_path / "model")
+    other = BayesianPoseNetLocalizer(loc.conf, loc.context)
+    other.load(tmp_path / "model")
+    for p, q in zip(
+        loc.localize(tiny_scene.test[0]), other.localize(tiny_scene.test[0]), strict=True
+    ):
+        assert np.allclose(p.cam_from_world.matrix(), q.cam_from_world.matrix(), atol=1e-6)
+        assert p.info["uncertainty_m"] == pytest.approx(q.info["uncertainty_m"], abs=1e-6)
+    assert other.runtime_info()["backbone_weights"] == loc.runtime_info()["backbone_weights"]
+    changed = BayesianPoseNetLocalizer(merge(loc.conf, {"mc_samples": 3}), loc.context)
+    with pytest.raises(LocbenchError, match="another configuration"):
+        changed.load(tmp_path / "model")
+
+
+def test_localize_before_fit_and_bad_conf(tiny_scene, tmp_path, tiny_conf):
+    with pytest.raises(LocbenchError, match="before fit"):
+        PoseNetLocalizer(tiny_conf).localize(tiny_scene.test[0])
+    bad = merge(tiny_conf, {"input": {"crop": 48}})
+    with pytest.raises(LocbenchError, match="must not exceed"):
+        PoseNetLocalizer(bad).fit(tiny_scene.train, tmp_path)
+
+
+def test_presets_and_registration(tiny_conf):
+    for name, cls in [("posenet", PoseNetLocalizer), ("lstm-reg", LstmRegLocalizer)]:
+        loaded = load_localizer_class(name)
+        assert issubclass(loaded, cls)
+    assert PoseNetLocalizer.default_preset("cpu") == "quick"
+    assert LstmLocalizer.default_preset("cuda") == "paper"
+    for cls in ALL:
+        paper = cls.resolve_conf(preset="paper")
+        assert paper == cls.resolve_conf()  # default_conf is the paper's setting
+        assert paper["input"]["crop"] == 224 and paper["train"]["weight_decay"] == 2e-4
+        quick = cls.resolve_conf(preset="quick")
+        assert quick["input"]["crop"] < 224
+    assert LstmLocalizer.resolve_conf()["window"] == 3
+    assert LstmRegLocalizer.resolve_conf()["loss"]["delta"] == 2e-4
+    assert LstmLocalizer.resolve_conf()["loss"]["delta"] == 0.0
+    assert BayesianPoseNetLocalizer.resolve_conf()["mc_samples"] == 40
+
+
+def test_environment_sets_the_regressor_init(tiny_scene, tiny_conf):
+    stds = {}
+    for env in ("outdoor", "indoor"):
+        torch.manual_seed(0)
+        loc = PoseNetLocalizer(tiny_conf, RunContext(environment=env))
+        stds[env] = float(loc._head(None, None).regressor.position.weight.detach().std())
+    assert stds["outdoor"] == pytest.approx(0.5, rel=0.1)
+    assert stds["indoor"] == pytest.approx(0.1, rel=0.1)

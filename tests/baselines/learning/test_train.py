@@ -1,0 +1,78 @@
+import numpy as np
+import pytest
+import torch
+
+from baselines.learning import LstmRegLocalizer, PoseNetLocalizer
+from baselines.learning import backbone as bb
+from baselines.learning import train as train_module
+from baselines.learning.train import NonFiniteLoss, split_validation
+from locbench.config import merge
+from locbench.localizer import RunContext
+
+
+@pytest.fixture(autouse=True)
+def _no_hub_weights(tmp_path, monkeypatch):
+    monkeypatch.setattr(bb, "default_weights_path", lambda: tmp_path / "absent.pth")
+
+
+def _loc(cls, base, epochs, extra=None):
+    conf = merge(cls.resolve_conf(base), {"train": {"epochs": epochs}, **(extra or {})})
+    return cls(conf, RunContext(seed=3))
+
+
+def test_resume_reaches_the_same_state(tiny_scene, tmp_path, tiny_conf):
+    extra = {"head": {"dropout": 0.5}, "train": {"epochs": 6, "val_fraction": 0.5}}
+    straight = _loc(LstmRegLocalizer, tiny_conf, 6, extra)
+    straight.fit(tiny_scene.train, tmp_path / "straight")
+    first = _loc(LstmRegLocalizer, tiny_conf, 3, merge(extra, {"train": {"epochs": 3}}))
+    first.fit(tiny_scene.train, tmp_path / "resumed")
+    resumed = _loc(LstmRegLocalizer, tiny_conf, 6, extra)
+    resumed.fit(tiny_scene.train, tmp_path / "resumed")
+    assert resumed._result.resumed_from == 3
+    a, b = straight._network.state_dict(), resumed._network.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert straight._result.history == resumed._result.history
+    # a finished run is not trained again
+    again = _loc(LstmRegLocalizer, tiny_conf, 6, extra)
+    again.fit(tiny_scene.train, tmp_path / "resumed")
+    assert again._result.resumed_from == 6 and len(again._result.history) == 6
+
+
+def test_non_finite_loss_stops_with_the_epoch_and_keeps_the_last_checkpoint(
+    tiny_scene, tmp_path, monkeypatch, tiny_conf
+):
+    real = train_module.pose_loss
+    calls = {"n": 0}
+    batches_per_epoch = 3  # 12 frames, batch size 4, T = 1
+
+    def failing(*args, **kwargs):
+        calls["n"] += 1
+        parts = real(*args, **kwargs)
+        if calls["n"] > 2 * batches_per_epoch:  # diverges in epoch 3
+            parts.total = parts.total * float("nan")
+        return parts
+
+    monkeypatch.setattr(train_module, "pose_loss", failing)
+    loc = _loc(PoseNetLocalizer, tiny_conf, 10, {"train": {"epochs": 10, "lr": 0.5}})
+    with pytest.raises(NonFiniteLoss) as err:
+        loc.fit(tiny_scene.train, tmp_path)
+    message = str(err.value)
+    assert "epoch 3" in message and "learning rate" in message and "β" in message
+    assert "train.lr = 0.5" in message
+    state = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=True)
+    assert state["epoch"] == 2
+    assert all(torch.isfinite(v).all() for v in state["network"].values() if v.is_floating_point())
+
+
+def test_validation_comes_from_held_back_training_sequences():
+    rng = np.random.default_rng(0)
+    seqs = [np.arange(i * 10, i * 10 + 10) for i in range(5)]
+    fit, val = split_validation(seqs, 0.2, rng)
+    assert len(val) == 1 and len(fit) == 4
+    fit_frames = set(np.concatenate(fit).tolist())
+    assert not fit_frames & set(np.concatenate(val).tolist())
+    fit, val = split_validation([np.arange(20)], 0.25, rng)
+    assert fit[0].tolist() == list(range(15)) and val[0].tolist() == list(range(15, 20))
+    assert split_validation(seqs, 0.0, rng) == (seqs, [])
+    fit, val = split_validation(seqs[:2], 0.9, rng)
+    assert len(fit) == 1 and len(val) == 1
