@@ -14,15 +14,19 @@ interrupted run never leaves a half-written file that a later run trusts.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
 import tempfile
-from collections.abc import Iterable
+import zipfile
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
+
+from locbench.errors import LocbenchError
 
 JOB_FILE, PREDICTIONS_FILE, METRICS_FILE = "job.json", "predictions.csv", "metrics.json"
 RUN_FILE, RUN_METRICS_FILE = "run.json", "metrics.csv"
@@ -159,6 +163,35 @@ def write_job(directory: Path, predictions: pd.DataFrame, metrics: dict, record:
     write_csv(directory / PREDICTIONS_FILE, predictions[PREDICTION_COLUMNS])
     write_json(directory / METRICS_FILE, metrics)
     write_json(directory / JOB_FILE, record)
+
+
+def write_model(directory: Path, stem: str, arrays: Mapping[str, Any], meta: dict) -> None:
+    """A fitted model as ``<stem>.npz`` (arrays, uncompressed) and ``<stem>.json`` (meta).
+
+    The JSON is written last, so a folder holding it holds a complete model.
+    """
+    import numpy as np
+
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    write_bytes(Path(directory) / f"{stem}.npz", buffer.getvalue())
+    write_json(Path(directory) / f"{stem}.json", meta)
+
+
+def read_model(directory: Path, stem: str, what: str) -> tuple[dict, dict[str, Any]]:
+    """(meta, arrays) written by :func:`write_model`; LocbenchError names a broken folder."""
+    import numpy as np
+
+    directory = Path(directory)
+    try:
+        meta = read_json(directory / f"{stem}.json")
+        with np.load(directory / f"{stem}.npz") as npz:
+            arrays = {key: npz[key] for key in npz.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise LocbenchError(f"{directory}: cannot load the {what} ({exc})") from None
+    if not isinstance(meta, dict):
+        raise LocbenchError(f"{directory}: {stem}.json is not a model description")
+    return meta, arrays
 
 
 def metrics_table(records: Iterable[dict]) -> pd.DataFrame:

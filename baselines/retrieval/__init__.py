@@ -10,7 +10,6 @@ PCA-whitening) on the training images of the scene.
 
 from __future__ import annotations
 
-import io
 import logging
 import math
 import time
@@ -26,13 +25,13 @@ from locbench.datasets.base import Frame, Sequence
 from locbench.errors import ConfigError, DatasetError, JobFailed, LocbenchError
 from locbench.geometry import Pose, project_to_rotation
 from locbench.localizer import Localizer, Prediction, RunContext
-from locbench.store import read_json, write_bytes, write_json
+from locbench.store import read_model, write_model
 
 __all__ = ["RetrievalLocalizer", "weighted_mean_pose"]
 
 log = logging.getLogger(__name__)
 
-MODEL_ARRAYS, MODEL_JSON = "retrieval.npz", "retrieval.json"
+MODEL_STEM = "retrieval"  # retrieval.npz + retrieval.json
 MODEL_FORMAT = 1
 # Options that only change how a query is answered; a cached model fitted under other
 # values of these is still the same model.
@@ -229,12 +228,10 @@ class RetrievalLocalizer(Localizer):
             "cam_from_world_R": np.stack([p.R for p in self.cam_from_world]),
             "cam_from_world_t": np.stack([p.t for p in self.cam_from_world]),
         }
-        buffer = io.BytesIO()
-        np.savez(buffer, **arrays)  # uncompressed: descriptors barely compress
-        write_bytes(directory / MODEL_ARRAYS, buffer.getvalue())
-        # Written last: a model directory with this file is complete.
-        write_json(
-            directory / MODEL_JSON,
+        write_model(
+            directory,
+            MODEL_STEM,
+            arrays,
             {
                 "format": MODEL_FORMAT,
                 "fit_conf": self._fit_conf(),
@@ -246,12 +243,7 @@ class RetrievalLocalizer(Localizer):
 
     def load(self, directory: Path) -> None:
         directory = Path(directory)
-        try:
-            meta = read_json(directory / MODEL_JSON)
-            with np.load(directory / MODEL_ARRAYS) as npz:
-                arrays = {key: npz[key] for key in npz.files}
-        except (OSError, ValueError) as exc:
-            raise LocbenchError(f"{directory}: cannot load the retrieval model ({exc})") from None
+        meta, arrays = read_model(directory, MODEL_STEM, "retrieval model")
         if meta.get("format") != MODEL_FORMAT or meta.get("fit_conf") != self._fit_conf():
             # Never answer queries with a model fitted under another configuration.
             raise LocbenchError(

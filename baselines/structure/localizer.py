@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import io
 import logging
 import time
 from collections.abc import Mapping
@@ -32,11 +31,11 @@ from locbench.config import canonical_json, thaw
 from locbench.datasets.base import Frame, Sequence
 from locbench.errors import ConfigError, JobFailed, LocbenchError
 from locbench.localizer import Localizer, Prediction
-from locbench.store import read_json, write_bytes, write_json
+from locbench.store import read_model, write_model
 
 log = logging.getLogger(__name__)
 
-MODEL_ARRAYS, MODEL_JSON = "sfm_sift.npz", "sfm_sift.json"
+MODEL_STEM = "sfm_sift"  # sfm_sift.npz + sfm_sift.json
 MODEL_FORMAT = 1
 PAPER_WORDS = {"outdoor": 10_000, "indoor": 1_000}  # Sattler et al.'s vocabulary sizes
 # Options that change only how queries are answered: a cached map stays valid.
@@ -275,13 +274,10 @@ class SfmSiftLocalizer(Localizer):
     def save(self, directory: Path) -> None:
         if self.index is None:
             raise RuntimeError("sfm-sift: save() before fit()")
-        directory = Path(directory)
-        buffer = io.BytesIO()
-        np.savez(buffer, **self.index.state())
-        write_bytes(directory / MODEL_ARRAYS, buffer.getvalue())
-        # Written last: a directory with this file holds a complete map.
-        write_json(
-            directory / MODEL_JSON,
+        write_model(
+            directory,
+            MODEL_STEM,
+            self.index.state(),
             {
                 "format": MODEL_FORMAT,
                 "fit_conf": self._fit_conf(),
@@ -293,16 +289,13 @@ class SfmSiftLocalizer(Localizer):
 
     def load(self, directory: Path) -> None:
         directory = Path(directory)
+        meta, arrays = read_model(directory, MODEL_STEM, "sfm-sift map")
         try:
-            meta = read_json(directory / MODEL_JSON)
-            with np.load(directory / MODEL_ARRAYS) as npz:
-                arrays = {key: npz[key] for key in npz.files}
             index = MapIndex.from_state(arrays)
-        except (OSError, ValueError, KeyError, TypeError, EOFError) as exc:
+        except (ValueError, KeyError, TypeError) as exc:
             raise LocbenchError(f"{directory}: cannot load the sfm-sift map ({exc})") from None
         if (
-            not isinstance(meta, dict)
-            or meta.get("format") != MODEL_FORMAT
+            meta.get("format") != MODEL_FORMAT
             or meta.get("fit_conf") != self._fit_conf()
             or meta.get("environment") != self.context.environment
         ):
