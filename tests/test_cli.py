@@ -109,3 +109,34 @@ def test_bad_dataset_input_is_one_line_with_exit_code_2(cambridge_scene, tmp_pat
     assert f"{split}:5: expected 8 columns" in out.stderr
     assert "Traceback" not in out.stderr
     assert locbench("report", tmp_path / "nothing").returncode == 2
+
+
+def test_generate_synthetic_then_compare_on_it(tmp_path):
+    scenes = tmp_path / "scenes"
+    size = ["--width", "64", "--height", "48", "--supersample", "1", "--no-progress"]
+    walks = ["--train-sequences", "2", "--train-frames", "3", "--test-sequences", "1",
+             "--test-frames", "2", "--frame-spacing", "1.5"]  # fmt: skip
+    out = locbench(
+        "generate", "synthetic", "--world", "indoor", "--camera", "fisheye-180",
+        "--out", scenes / "indoor-fisheye-180", *size, *walks,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    bad = locbench("generate", "synthetic", "--world", "moon", "--camera", "fisheye-180",
+                   "--out", tmp_path / "x", *size)  # fmt: skip
+    assert bad.returncode == 2 and "moon" in bad.stderr and "Traceback" not in bad.stderr
+    run_dir = tmp_path / "run"
+    out = locbench(
+        "compare", "--dataset", "synthetic", "--root", scenes, "--scenes", "indoor-fisheye-180",
+        "--localizers", "mean-pose,retrieval", "--out", run_dir, "--workdir", tmp_path / "cache",
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    rows = store.read_csv(run_dir / "metrics.csv")
+    assert list(rows["scene"]) == ["indoor-fisheye-180"] * 2 and (rows["queries"] == 2).all()
+
+
+def test_bench_render_smoke():
+    out = locbench(
+        "bench", "render", "--frames", "1", "--width", "32", "--height", "24", "--no-scene"
+    )
+    assert out.returncode == 0, out.stderr
+    assert "perspective-90" in out.stdout and "fisheye-180" in out.stdout
