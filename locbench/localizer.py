@@ -122,7 +122,11 @@ class Localizer(ABC):
         return cls.save is not Localizer.save and cls.load is not Localizer.load
 
     def runtime_info(self) -> dict[str, Any]:
-        """Facts worth recording in the run manifest (e.g. which weights were loaded)."""
+        """Facts about the fitted model, saved with each job (JSON scalars).
+
+        String values are statements shown in the report's notes (e.g.
+        ``{"backbone_weights": "random initialization (no ImageNet weights found)"}``).
+        """
         return {}
 
 

@@ -279,11 +279,14 @@ class Runner:
     # -- the run -------------------------------------------------------------
 
     def manifest(self, records: list[dict], started: float, finished: bool) -> dict:
+        # Statements a reader must see (e.g. which backbone weights were used) are the
+        # string-valued runtime facts; numeric ones stay in each job.json.
         notes = sorted(
             {
                 f"{r['localizer']}: {key}: {value}"
                 for r in records
                 for key, value in (r.get("runtime_info") or {}).items()
+                if isinstance(value, str)
             }
         )
         return {

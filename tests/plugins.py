@@ -47,6 +47,9 @@ class FirstPoseLocalizer(Localizer):
             for i, _ in enumerate(sequence)
         ]
 
+    def runtime_info(self) -> dict:
+        return {"weights": "none: a test plug-in", "poses": 1}
+
     def save(self, directory: Path) -> None:
         (directory / "pose.json").write_text(json.dumps(self.pose.matrix().tolist()))
 

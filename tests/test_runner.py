@@ -67,6 +67,10 @@ def test_failed_frames_count_and_time_is_recorded(cambridge_scene, tmp_path):
     assert np.isinf(predictions.loc[~predictions["localized"], "translation_error_m"]).all()
     assert (predictions["time_s"] >= 0).all()
     assert result.records[0]["metrics"]["localized_fraction"] == 0.5
+    # String facts become notes in the manifest; every fact stays in job.json.
+    manifest = store.read_json(result.run_dir / "run.json")
+    assert manifest["notes"] == ["plugins:FirstPoseLocalizer: weights: none: a test plug-in"]
+    assert result.records[0]["runtime_info"]["poses"] == 1
 
 
 def read_calls(path: Path) -> list[str]:
