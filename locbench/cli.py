@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import shlex
 import sys
 from importlib import import_module
@@ -232,6 +233,9 @@ def main(argv: list[str] | None = None) -> int:
     except LocbenchError as exc:
         print(f"locbench: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into `head` and the like: not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print(
             "locbench: interrupted; finished jobs are saved and reused next time", file=sys.stderr

@@ -439,7 +439,7 @@ def _format_ms(value: float) -> str:
 def _pair(t: float, r: float, digits: int) -> str:
     if not math.isfinite(t):
         return "inf" if not math.isnan(t) else MISSING_CELL
-    return f"{t:.{digits}f}m, {r:.{digits}f}°"
+    return f"{_number(t, math.nan, 'm', digits)}, {_number(r, math.nan, '°', digits)}"
 
 
 def _interval(row: Mapping[str, Any], digits: int) -> str:
@@ -448,7 +448,7 @@ def _interval(row: Mapping[str, Any], digits: int) -> str:
         return MISSING_CELL
 
     def bound(value: float, unit: str) -> str:
-        return f"{value:.{digits}f}{unit}" if math.isfinite(value) else "inf"
+        return _number(value, math.nan, unit, digits)
 
     return (
         f"[{bound(t_low, 'm')}, {bound(t_high, 'm')}], [{bound(r_low, '°')}, {bound(r_high, '°')}]"
