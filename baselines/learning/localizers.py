@@ -8,7 +8,10 @@ term δ, and Bayesian PoseNet's Monte Carlo dropout at test time.
 
 Presets: ``paper`` (224 crops, the paper's hyperparameters; ``default_conf``
 equals it) and ``quick`` (CPU-friendly: 112 crops, a frozen lower backbone
-whose features are computed once and cached, a smaller LSTM, fewer epochs).
+whose features are computed once and cached, a smaller LSTM, fewer epochs;
+for the LSTMs also 7 windows per batch and centres regressed z-scored per
+axis, ``head.centre_scale = axis``). ``head.centre_scale`` and
+``train.lr_schedule = cosine`` are options that are not in the paper.
 :meth:`default_preset` tells the runner which one to pick for a device:
 ``quick`` on a machine without a GPU, ``paper`` with one.
 """
@@ -53,6 +56,7 @@ from .data import (
 from .losses import auto_beta, hemisphere_mean_quat
 from .models import LstmHead, PoseNetHead, PoseNetwork, PoseRegressor
 from .train import (
+    LR_SCHEDULES,
     TrainResult,
     TrainSetup,
     predict_features_with_gates,
@@ -68,6 +72,26 @@ logger = logging.getLogger(__name__)
 POSITION_SIGMA = {"outdoor": 0.5, "indoor": 0.1}
 ORIENTATION_SIGMA = 0.01
 
+CENTRE_SCALES = ("none", "axis", "global")
+
+
+def centre_scale(centres: np.ndarray, mode: str) -> np.ndarray | None:
+    """Metres per regressor unit (3,) for ``head.centre_scale``; None for ``none``.
+
+    ``axis``: the standard deviation of the training centres (N, 3) per axis;
+    ``global``: their RMS distance to the mean, for all three axes. Floored at
+    1 cm so that a constant coordinate (a walk at fixed height) stays finite.
+    """
+    if mode == "none":
+        return None
+    c = np.asarray(centres, dtype=np.float64)
+    if mode == "axis":
+        scale = c.std(axis=0)
+    else:
+        scale = np.full(3, np.sqrt(((c - c.mean(axis=0)) ** 2).sum(axis=1).mean()))
+    return np.maximum(scale, 0.01).astype(np.float32)
+
+
 _COMMON_CONF: dict[str, Any] = {
     "backbone": {
         "weights": None,  # state-dict file; None: torch hub cache, else random init
@@ -76,7 +100,9 @@ _COMMON_CONF: dict[str, Any] = {
         "calibration_frames": 128,  # frames re-estimating BatchNorm statistics (random init)
     },
     "input": {"resize": 256, "crop": 224},  # shorter side after resizing; square crop
-    "head": {"hidden": 2048, "dropout": 0.5},
+    # centre_scale: none (the paper) | axis | global: regress centres z-scored per axis
+    # (or by one scale for all axes) and undo it in the output (see PoseRegressor)
+    "head": {"hidden": 2048, "dropout": 0.5, "centre_scale": "none"},
     "loss": {
         "beta": None,  # None: set so both terms have equal magnitude (auto_beta)
         "learn_weights": False,  # Kendall & Cipolla 2017 learned s_x, s_q
@@ -89,6 +115,7 @@ _COMMON_CONF: dict[str, Any] = {
         "batch_size": 20,  # windows (T frames each) per batch
         "lr": 1e-4,
         "weight_decay": 2e-4,  # γ
+        "lr_schedule": "constant",  # constant (the paper) | cosine (decay to 0 over epochs)
         "patience": 20,  # epochs without validation improvement before stopping
         "val_fraction": 0.2,  # of the training sequences, held back for validation
         "num_threads": 0,  # CPU threads; 0: all cores
@@ -199,10 +226,20 @@ class _LearningLocalizer(Localizer):
                 f"{self.name}: input.crop ({c['input']['crop']}) must not exceed "
                 f"input.resize ({c['input']['resize']})"
             )
+        if c["head"]["centre_scale"] not in CENTRE_SCALES:
+            raise LocbenchError(
+                f"{self.name}: head.centre_scale {c['head']['centre_scale']!r}: expected one of "
+                + ", ".join(CENTRE_SCALES)
+            )
         if c["input"]["crop"] < 32:
             raise LocbenchError(f"{self.name}: input.crop must be at least 32 pixels for GoogLeNet")
         if self.temporal and c["window"] < 1:
             raise LocbenchError(f"{self.name}: window must be >= 1, got {c['window']}")
+        if c["train"]["lr_schedule"] not in LR_SCHEDULES:
+            raise LocbenchError(
+                f"{self.name}: train.lr_schedule {c['train']['lr_schedule']!r}: expected one of "
+                + ", ".join(LR_SCHEDULES)
+            )
         if c["train"]["lr"] <= 0 or c["train"]["batch_size"] < 1:
             raise LocbenchError(f"{self.name}: train.lr must be > 0 and train.batch_size >= 1")
 
@@ -214,11 +251,16 @@ class _LearningLocalizer(Localizer):
 
     # --- building blocks -----------------------------------------------------------
 
-    def _head(self, centre_mean: np.ndarray | None, quat_mean: np.ndarray | None) -> nn.Module:
+    def _head(self, centres: np.ndarray | None, quat_mean: np.ndarray | None) -> nn.Module:
+        """The head; ``centres`` (N, 3) training centres set the regressor's biases and scale."""
         hidden = int(self.conf["head"]["hidden"])
         dropout = float(self.conf["head"]["dropout"])
         sigma = POSITION_SIGMA.get(self.context.environment, POSITION_SIGMA["outdoor"])
-        regressor = PoseRegressor(hidden, sigma, ORIENTATION_SIGMA, centre_mean, quat_mean)
+        mean = scale = None
+        if centres is not None:
+            mean = centres.mean(axis=0)
+            scale = centre_scale(centres, str(self.conf["head"]["centre_scale"]))
+        regressor = PoseRegressor(hidden, sigma, ORIENTATION_SIGMA, mean, quat_mean, scale)
         if self.temporal:
             return LstmHead(FEATURE_DIM, hidden, dropout, regressor)
         return PoseNetHead(FEATURE_DIM, hidden, dropout, regressor)
@@ -316,7 +358,7 @@ class _LearningLocalizer(Localizer):
             centres, quats = targets[:, :3], targets[:, 3:]
             beta = conf["loss"]["beta"]
             self._beta = float(beta) if beta is not None else auto_beta(centres, quats)
-            head = self._head(centres.mean(axis=0), hemisphere_mean_quat(quats))
+            head = self._head(centres, hemisphere_mean_quat(quats))
             network = self._network_for(trainable, head)
 
             sequences, offset = [], 0
@@ -342,6 +384,7 @@ class _LearningLocalizer(Localizer):
                 epochs=int(conf["train"]["epochs"]),
                 batch_size=int(conf["train"]["batch_size"]),
                 lr=float(conf["train"]["lr"]),
+                lr_schedule=str(conf["train"]["lr_schedule"]),
                 weight_decay=float(conf["train"]["weight_decay"]),
                 patience=int(conf["train"]["patience"]),
                 device=device,
@@ -604,7 +647,13 @@ class BayesianPoseNetLocalizer(_LearningLocalizer):
 
 
 _LSTM_CONF = _merged(_COMMON_CONF, {"window": 3, "head": {"hidden": 1024}})
-_LSTM_QUICK = _merged(_QUICK, {"head": {"hidden": 256}})
+# Quick LSTM (not the paper's): 7 windows of 3 frames per batch, about PoseNet's 20 images,
+# so that it gets as many Adam steps per epoch (20 windows gave 4 per epoch), and centres
+# regressed z-scored per axis. Chosen by the held-back training walk's median error
+# (13.3 m against 16.2 m for the previous quick LSTM); neither change alone helped there.
+_LSTM_QUICK = _merged(
+    _QUICK, {"head": {"hidden": 256, "centre_scale": "axis"}, "train": {"batch_size": 7}}
+)
 
 
 class LstmLocalizer(_LearningLocalizer):

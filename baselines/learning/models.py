@@ -22,6 +22,14 @@ class PoseRegressor(nn.Module):
     training centre and quaternion so that the first outputs are the mean
     pose rather than the origin; with scenes whose coordinates are hundreds of
     metres from the origin this saves many epochs.
+
+    With ``centre_scale`` (3,) (metres per unit; a quick-preset option, not
+    the paper's) the position layer regresses the z-scored centre and the
+    module undoes it: position = centre_mean + centre_scale * (W h + b), b
+    starting at 0. The output and so the loss stay in metres; only the
+    layer's working scale changes, so a fixed Adam step moves a 150 m street's
+    predictions as fast as a 1 m room's. The weights' σ is divided by the
+    scale, so the initial outputs in metres are the same as without it.
     """
 
     def __init__(
@@ -31,19 +39,30 @@ class PoseRegressor(nn.Module):
         orientation_sigma: float = 0.01,
         centre_mean: np.ndarray | None = None,
         quat_mean: np.ndarray | None = None,
+        centre_scale: np.ndarray | None = None,
     ):
         super().__init__()
         self.position = nn.Linear(in_dim, 3)
         self.orientation = nn.Linear(in_dim, 4)
-        nn.init.normal_(self.position.weight, std=position_sigma)
-        nn.init.normal_(self.orientation.weight, std=orientation_sigma)
+        mean = torch.as_tensor(_or(centre_mean, np.zeros(3)))
+        standardized = centre_scale is not None
+        scale = torch.as_tensor(_or(centre_scale, np.ones(3)))
+        # Row i drawn with σ / scale_i: the initial outputs in metres are the paper's.
+        nn.init.normal_(self.position.weight)
         with torch.no_grad():
-            self.position.bias.copy_(torch.as_tensor(_or(centre_mean, np.zeros(3))))
+            self.position.weight.mul_((position_sigma / scale)[:, None])
+        nn.init.normal_(self.orientation.weight, std=orientation_sigma)
+        # Buffers, so that a saved model carries its de-standardization.
+        self.register_buffer("centre_offset", mean.clone() if standardized else torch.zeros(3))
+        self.register_buffer("centre_scale", scale.clone())
+        with torch.no_grad():
+            self.position.bias.copy_(torch.zeros(3) if standardized else mean)
             self.orientation.bias.copy_(torch.as_tensor(_or(quat_mean, np.array([1.0, 0, 0, 0]))))
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
         """(..., in_dim) -> (..., 7)."""
-        return torch.cat([self.position(h), self.orientation(h)], dim=-1)
+        position = self.centre_offset + self.centre_scale * self.position(h)
+        return torch.cat([position, self.orientation(h)], dim=-1)
 
 
 def _or(value: np.ndarray | None, default: np.ndarray) -> np.ndarray:

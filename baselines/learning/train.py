@@ -50,6 +50,8 @@ class TrainSetup:
         val_sequences: the same for held-back validation sequences (may be empty).
         steps: T, the window length (1 for PoseNet).
         beta, delta: loss weights (see :func:`pose_loss`).
+        lr_schedule: ``constant`` (the paper) or ``cosine`` (decay from ``lr`` to 0
+            over ``epochs``, see :func:`epoch_lr`).
         name: the localizer's name, for messages.
         digest: identifies the configuration; a checkpoint with another digest is not resumed.
     """
@@ -71,6 +73,7 @@ class TrainSetup:
     seed: int
     name: str
     digest: str
+    lr_schedule: str = "constant"
 
 
 @dataclass
@@ -285,6 +288,8 @@ def train(
     epoch = start_epoch
     while not finished and epoch < setup.epochs:
         epoch += 1
+        for group in optimizer.param_groups:  # a function of the epoch: resumes exactly
+            group["lr"] = epoch_lr(setup.lr, setup.lr_schedule, epoch, setup.epochs)
         network.train()
         windows = epoch_windows(lengths, setup.steps, rng)
         order = rng.permutation(len(windows))
@@ -347,6 +352,23 @@ def train(
         network.load_state_dict(best["network"])
     network.eval()
     return result
+
+
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def epoch_lr(lr: float, schedule: str, epoch: int, epochs: int) -> float:
+    """Learning rate of ``epoch`` (1-based) of ``epochs``.
+
+    ``cosine`` decays half a cosine from ``lr`` in epoch 1 towards 0 after the
+    last epoch, so that the last epochs, where the selected checkpoint
+    usually lies, take small steps and validation is less noisy.
+    """
+    if schedule == "constant":
+        return lr
+    if schedule == "cosine":
+        return lr * 0.5 * (1.0 + math.cos(math.pi * (epoch - 1) / max(epochs, 1)))
+    raise ValueError(f"unknown learning-rate schedule {schedule!r}")
 
 
 def set_threads(count: int) -> int:

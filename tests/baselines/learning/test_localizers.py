@@ -9,6 +9,7 @@ from baselines.learning import (
     PoseNetLocalizer,
 )
 from baselines.learning import backbone as bb
+from baselines.learning.localizers import centre_scale
 from locbench.config import merge
 from locbench.errors import LocbenchError
 from locbench.geometry import mean_pose, rotation_error_deg, translation_error_m
@@ -149,6 +150,8 @@ def test_presets_and_registration(tiny_conf):
         paper = cls.resolve_conf(preset="paper")
         assert paper == cls.resolve_conf()  # default_conf is the paper's setting
         assert paper["input"]["crop"] == 224 and paper["train"]["weight_decay"] == 2e-4
+        assert paper["head"]["centre_scale"] == "none"  # the paper regresses metres
+        assert paper["train"]["lr_schedule"] == "constant" and paper["train"]["batch_size"] == 20
         quick = cls.resolve_conf(preset="quick")
         assert quick["input"]["crop"] < 224
     assert LstmLocalizer.resolve_conf()["window"] == 3
@@ -165,3 +168,35 @@ def test_environment_sets_the_regressor_init(tiny_scene, tiny_conf):
         stds[env] = float(loc._head(None, None).regressor.position.weight.detach().std())
     assert stds["outdoor"] == pytest.approx(0.5, rel=0.1)
     assert stds["indoor"] == pytest.approx(0.1, rel=0.1)
+
+
+def test_centre_scale_modes():
+    centres = np.array([[0.0, 0, 1.6], [10, 2, 1.6], [20, 4, 1.6]])
+    assert centre_scale(centres, "none") is None
+    axis = centre_scale(centres, "axis")
+    assert np.allclose(axis, [centres[:, 0].std(), centres[:, 1].std(), 0.01])  # 1 cm floor
+    rms = np.sqrt(((centres - centres.mean(0)) ** 2).sum(1).mean())
+    assert np.allclose(centre_scale(centres, "global"), rms)
+
+
+def test_standardized_centres_and_cosine_schedule_train_and_reload(tiny_scene, tmp_path, tiny_conf):
+    extra = {
+        "head": {"centre_scale": "axis"},
+        "train": {**OVERFIT["train"], "lr_schedule": "cosine"},
+    }
+    loc = _fit(PoseNetLocalizer, tiny_scene, tmp_path / "work", tiny_conf, extra)
+    frames = tiny_scene.train_frames
+    mean = mean_pose([f.cam_from_world for f in frames])
+    mean_t = np.median([translation_error_m(mean, f.cam_from_world) for f in frames])
+    sequence = tiny_scene.train[0]
+    predictions = loc.localize(sequence)
+    assert np.median(_errors(predictions, sequence)[0]) < 0.4 * mean_t
+    loc.save(tmp_path / "model")
+    other = PoseNetLocalizer(loc.conf, loc.context)
+    other.load(tmp_path / "model")
+    for p, q in zip(predictions, other.localize(sequence), strict=True):
+        assert np.allclose(p.cam_from_world.matrix(), q.cam_from_world.matrix(), atol=1e-6)
+    for key, value in (("head", {"centre_scale": "zscore"}), ("train", {"lr_schedule": "step"})):
+        with pytest.raises(LocbenchError, match="expected one of"):
+            bad = merge(PoseNetLocalizer.resolve_conf(tiny_conf), {key: value})
+            PoseNetLocalizer(bad).fit(tiny_scene.train, tmp_path)

@@ -1,3 +1,4 @@
+import numpy as np
 import torch
 
 from baselines.learning.models import LstmHead, PoseNetHead, PoseRegressor
@@ -54,3 +55,22 @@ def test_posenet_head_is_per_frame():
     assert gates is None
     with torch.no_grad():
         assert torch.allclose(poses[2], head(feats[None, 2:3])[0, 0], atol=1e-6)
+
+
+def test_standardized_regressor_outputs_metres_and_keeps_the_paper_init():
+    mean, scale = np.array([100.0, -2.0, 1.6]), np.array([40.0, 4.0, 0.05])
+    torch.manual_seed(0)
+    reg = PoseRegressor(2000, 0.5, 0.01, centre_mean=mean, centre_scale=scale)
+    # starts at the mean centre, the position bias at zero (the z-score of the mean)
+    assert torch.allclose(reg(torch.zeros(1, 2000))[0, :3], torch.tensor(mean, dtype=torch.float32))
+    assert torch.equal(reg.position.bias.detach(), torch.zeros(3))
+    # row i has σ 0.5 / scale_i, so the outputs in metres spread as without scaling
+    h = torch.randn(4000, 2000) / np.sqrt(2000)
+    with torch.no_grad():
+        spread = (reg(h)[:, :3] - torch.tensor(mean, dtype=torch.float32)).std(dim=0)
+    assert torch.allclose(spread, torch.full((3,), 0.5), rtol=0.1)
+    # a unit step of the raw output is one standard deviation of that axis, in metres
+    with torch.no_grad():
+        reg.position.bias.copy_(torch.tensor([1.0, 1.0, 1.0]))
+    step = reg(torch.zeros(1, 2000))[0, :3] - torch.tensor(mean, dtype=torch.float32)
+    assert torch.allclose(step, torch.tensor(scale, dtype=torch.float32))

@@ -76,3 +76,14 @@ def test_validation_comes_from_held_back_training_sequences():
     assert split_validation(seqs, 0.0, rng) == (seqs, [])
     fit, val = split_validation(seqs[:2], 0.9, rng)
     assert len(fit) == 1 and len(val) == 1
+
+
+def test_cosine_schedule_decays_from_lr_towards_zero():
+    from baselines.learning.train import epoch_lr
+
+    lrs = [epoch_lr(1e-3, "cosine", e, 10) for e in range(1, 11)]
+    assert lrs[0] == pytest.approx(1e-3) and all(
+        a > b > 0 for a, b in zip(lrs[:-1], lrs[1:], strict=True)
+    )
+    assert lrs[-1] < 0.05 * 1e-3
+    assert epoch_lr(1e-3, "constant", 7, 10) == 1e-3
