@@ -183,8 +183,10 @@ def validate(setup: TrainSetup) -> dict:
 
     Returns mean translation error (m), mean quaternion distance, median
     translation error (m), median rotation error (deg) and the selection
-    score (mean translation + β mean quaternion distance, the loss without
-    the temporal term).
+    score (median translation + β median quaternion distance: the loss
+    without the temporal term, taken as medians like every reported figure, so
+    that a few frames predicted facing the wrong way cannot decide which epoch
+    is kept).
     """
     network = setup.network
     network.eval()
@@ -199,7 +201,7 @@ def validate(setup: TrainSetup) -> dict:
         dot = (q * target[:, 3:]).sum(dim=1).abs().clamp(max=1.0)
         angle.append(torch.rad2deg(2 * torch.acos(dot)))
     p, d, a = torch.cat(pos), torch.cat(quat), torch.cat(angle)
-    score = float(p.mean() + setup.beta * d.mean())
+    score = float(p.median() + setup.beta * d.median())
     return {
         "val_score": score,
         "val_mean_m": float(p.mean()),
