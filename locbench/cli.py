@@ -168,8 +168,8 @@ def cmd_localizers(args: argparse.Namespace) -> int:
     from locbench.localizer import list_localizers
 
     rows = list_localizers()
-    width = max((len(name) for name, _ in rows), default=0)
-    for name, description in rows:
+    width = max((len(name) for name, _, _ in rows), default=0)
+    for name, description, _ in rows:
         print(f"{name:<{width}}  {description}")
     return 0
 

@@ -161,15 +161,18 @@ def load_localizer_class(spec: str) -> type[Localizer]:
     return type(obj.__name__, (obj,), {"name": name, "__module__": obj.__module__})
 
 
-def list_localizers() -> list[tuple[str, str]]:
-    """(name, one-line description) of every installed localizer, sorted by name."""
+def list_localizers() -> list[tuple[str, str, bool]]:
+    """(name, one-line description, loads) of every installed localizer, sorted by name.
+
+    A plug-in that fails to import is listed with the error as its description.
+    """
     out = []
     for name, ep in sorted(_entry_points().items()):
         try:
-            description = ep.load().description or ""
-        except Exception as exc:
-            description = f"(cannot load: {exc})"
-        out.append((name, description.strip().splitlines()[0] if description.strip() else ""))
+            description, loads = (ep.load().description or "").strip(), True
+        except Exception as exc:  # a broken plug-in must not hide the others
+            description, loads = f"(cannot load: {exc})", False
+        out.append((name, description.splitlines()[0] if description else "", loads))
     return out
 
 

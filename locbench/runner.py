@@ -39,6 +39,7 @@ from locbench.localizer import (
     Prediction,
     RunContext,
     check_predictions,
+    list_localizers,
     load_localizer_class,
 )
 
@@ -133,9 +134,8 @@ def resolve_device(device: str) -> str:
 
 
 def installed_localizers() -> list[str]:
-    from locbench.localizer import list_localizers
-
-    return [name for name, description in list_localizers() if not description.startswith("(")]
+    """Names of the installed localizers that load (a broken plug-in is skipped)."""
+    return [name for name, _, loads in list_localizers() if loads]
 
 
 def setup_localizers(

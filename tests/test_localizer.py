@@ -6,7 +6,7 @@ from locbench.localizer import list_localizers, load_localizer_class
 
 
 def test_builtin_localizers_are_entry_points():
-    names = dict(list_localizers())
+    names = {name: description for name, description, loads in list_localizers() if loads}
     assert "mean-pose" in names and "retrieval" in names
     cls = load_localizer_class("mean-pose")
     assert issubclass(cls, Localizer) and cls.name == "mean-pose"
@@ -33,3 +33,18 @@ def test_configuration_is_merged_frozen_and_checked():
         cls({"fail_evry": 2})
     assert cls.supports_caching()
     assert not load_localizer_class("plugins:WrongCountLocalizer").supports_caching()
+
+
+def test_a_broken_plugin_is_listed_with_its_error_and_skipped(tmp_path, monkeypatch):
+    from locbench.runner import installed_localizers
+
+    dist = tmp_path / "broken_plugin-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-plugin\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[locbench.localizers]\nbroken = no_such_module:Cls\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    rows = {name: (description, loads) for name, description, loads in list_localizers()}
+    assert rows["broken"][0].startswith("(cannot load") and not rows["broken"][1]
+    assert "broken" not in installed_localizers() and "mean-pose" in installed_localizers()
+    with pytest.raises(LocbenchError, match="localizer 'broken': cannot load"):
+        load_localizer_class("broken")
