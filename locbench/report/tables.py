@@ -168,6 +168,22 @@ def _average_status(scene_rows: Sequence[Mapping[str, Any]]) -> str:
     return "failed" if any(row["status"] == "failed" for row in scene_rows) else "missing"
 
 
+def _cell_identity(
+    job_set: JobSet, scene: str, localizer: str, n_seeds: int, n_jobs: int, n_done: int
+) -> dict[str, Any]:
+    """The columns naming one (scene, localizer) cell and how many of its seeds finished."""
+    return {
+        "dataset": job_set.dataset,
+        "scene": scene,
+        "localizer": localizer,
+        "status": _status(n_done, n_seeds, n_jobs),
+        "seeds": n_seeds,
+        "seeds_done": n_done,
+        "scenes": 1,
+        "scenes_done": int(n_done > 0),
+    }
+
+
 def summary_table(metrics: pd.DataFrame, job_set: JobSet) -> pd.DataFrame:
     """The paper table's numbers, one row per (scene or Average, localizer).
 
@@ -194,14 +210,7 @@ def summary_table(metrics: pd.DataFrame, job_set: JobSet) -> pd.DataFrame:
             for seed, t, r in zip(done["seed"], done[_T], done[_R], strict=True):
                 per_seed.setdefault(int(seed), []).append((float(t), float(r)))
             row = {
-                "dataset": job_set.dataset,
-                "scene": scene,
-                "localizer": localizer,
-                "status": _status(len(done), n_seeds, len(jobs)),
-                "seeds": n_seeds,
-                "seeds_done": len(done),
-                "scenes": 1,
-                "scenes_done": int(len(done) > 0),
+                **_cell_identity(job_set, scene, localizer, n_seeds, len(jobs), len(done)),
                 _T: _mean(done[_T]) if len(done) else math.nan,
                 "median_translation_std_m": _std(done[_T]) if len(done) else math.nan,
                 _R: _mean(done[_R]) if len(done) else math.nan,
@@ -397,16 +406,7 @@ def details_table(metrics: pd.DataFrame, job_set: JobSet) -> pd.DataFrame:
         for scene in job_set.scenes:
             jobs = _cell_jobs(metrics, job_set.dataset, scene, localizer)
             done = _done(jobs)
-            row = {
-                "dataset": job_set.dataset,
-                "scene": scene,
-                "localizer": localizer,
-                "status": _status(len(done), n_seeds, len(jobs)),
-                "seeds": n_seeds,
-                "seeds_done": len(done),
-                "scenes": 1,
-                "scenes_done": int(len(done) > 0),
-            }
+            row = _cell_identity(job_set, scene, localizer, n_seeds, len(jobs), len(done))
             for column in metric_columns:
                 present = column in done.columns and len(done)
                 row[column] = _mean(done[column]) if present else math.nan
