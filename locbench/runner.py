@@ -230,7 +230,7 @@ def predictions_table(
                 translation_error_m=t_err,
                 rotation_error_deg=r_err,
                 time_s=float(time_s),
-                info=json.dumps(store._json_safe(info), sort_keys=True),
+                info=json.dumps(store.json_safe(info), sort_keys=True),
             )
             rows.append(row)
     return pd.DataFrame(rows, columns=store.PREDICTION_COLUMNS)

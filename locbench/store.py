@@ -90,16 +90,16 @@ def write_bytes(path: Path, data: bytes) -> None:
     _write_atomic(path, data)
 
 
-def _json_safe(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
     """JSON has no inf/nan: store them as the strings "inf", "-inf", "nan"."""
     if isinstance(value, float) and not math.isfinite(value):
         return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
     if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
+        return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     if hasattr(value, "item") and callable(value.item):  # numpy scalars
-        return _json_safe(value.item())
+        return json_safe(value.item())
     return value
 
 
@@ -114,7 +114,7 @@ def _json_restore(value: Any) -> Any:
 
 
 def dumps_json(value: Any) -> str:
-    return json.dumps(_json_safe(value), indent=2, sort_keys=True) + "\n"
+    return json.dumps(json_safe(value), indent=2, sort_keys=True) + "\n"
 
 
 def write_json(path: Path, value: Any) -> None:
