@@ -14,14 +14,18 @@ $(BIN)/.installed: pyproject.toml
 demo: $(BIN)/.installed
 	$(BIN)/locbench compare
 
-# The committed reference reports (reports/README.md): about an hour on a 2-core CPU.
+# Every committed reference report (reports/README.md), from the code as it is: jobs are
+# keyed by the package version, so a release recomputes them; an interrupted run resumes.
+# Then the README's reference table is copied from reports/compare/table.md.
 reports: $(BIN)/.installed
 	$(BIN)/locbench compare --out reports/compare
 	$(BIN)/locbench compare --seeds 3 --localizers posenet,bayesian-posenet,lstm,lstm-reg,mean-pose,retrieval --out reports/compare-seeds3
-	$(BIN)/locbench study fov --out reports/fov
+	$(BIN)/locbench study fov --reference paper --out reports/fov
 	$(BIN)/locbench study occlusion --out reports/occlusion
 	$(BIN)/locbench study delta --out reports/delta
 	$(BIN)/locbench study seq-length --out reports/seq-length
+	$(BIN)/locbench bench render --save-frames reports/synthetic
+	$(BIN)/python -m locbench.report.reference_table
 
 test: $(BIN)/.installed
 	$(BIN)/ruff check .
