@@ -13,19 +13,28 @@ numbers are for another network on another machine.
 
 Usage: ``python -m baselines.learning.bench [--size 224] [--batch 8] [--iters 5]``
 (``locbench bench learning`` forwards the same options).
+
+``--fit`` times what a run does instead: on the synthetic default scene (rendered
+into the dataset cache when missing), with each learner's default CPU preset, the
+frozen trunk's one pass over the training frames that all learners share (the
+feature cache), then every learner's fit from that cache, and its localization of
+the test frames. Those are whole fits: minutes on a 2-core CPU.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 from torchvision.models.googlenet import GoogLeNet
 
 from .backbone import count_parameters, load_backbone
+from .data import resized_shape
 from .localizers import (
     BayesianPoseNetLocalizer,
     LstmLocalizer,
@@ -127,6 +136,64 @@ def bench_model(
     }
 
 
+def bench_fits(names: list[str], device: str, seed: int = 0) -> dict[str, dict[str, float]]:
+    """Seconds of the shared feature pass and of each learner's fit and localization on
+    the synthetic default scene, with the learner's default preset for ``device``."""
+    from locbench.datasets import get_dataset
+    from locbench.localizer import RunContext
+    from locbench.runner import dataset_root
+
+    dataset = get_dataset("synthetic")
+    root = dataset_root(dataset, None)
+    scene_name = dataset.default_scenes(dataset.scene_names(root))[0]
+    scene = dataset.load_scene(root, scene_name)
+    frames = [f for s in scene.train for f in s]
+    rows: dict[str, dict[str, float]] = {}
+    with tempfile.TemporaryDirectory(prefix="locbench-bench-") as tmp:
+        context = RunContext(seed, device, scene.environment, scene.name, cache_dir=tmp)
+
+        def build(name: str):
+            cls = MODELS[name]
+            return cls(cls.resolve_conf(preset=cls.default_preset(device)), context)
+
+        # The pass the first learner of a run makes and the others read back.
+        first = build(names[0])
+        trunk, first._backbone = load_backbone(first.conf["backbone"]["weights"])
+        frozen, _ = trunk.split(str(first.conf["backbone"]["freeze_until"]))
+        first._shape = resized_shape(frames[0], int(first.conf["input"]["resize"]))
+        t0 = time.perf_counter()
+        cache = first._feature_cache(frames, device)
+        if len(frozen) and cache is not None:
+            with cache.lock:
+                first._trunk_inputs(frames, frozen.to(device), device, cache)
+        rows["feature pass"] = {"seconds": time.perf_counter() - t0, "frames": len(frames)}
+        for name in names:
+            localizer = build(name)
+            t0 = time.perf_counter()
+            localizer.fit(scene.train, Path(tmp) / "scratch" / name)
+            fit_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            queries = sum(len(localizer.localize(s)) for s in scene.test)
+            rows[name] = {
+                "fit_s": fit_s,
+                "localize_ms": 1000 * (time.perf_counter() - t0) / max(queries, 1),
+                "epochs": float(localizer.runtime_info().get("epochs_run", 0)),
+            }
+    return rows
+
+
+def print_fits(rows: dict[str, dict[str, float]], where: str) -> None:
+    feature = rows.pop("feature pass")
+    print(f"learner fits on the synthetic default scene, {where}")
+    print(
+        f"shared frozen-trunk pass: {feature['seconds']:.1f} s over {feature['frames']:.0f} "
+        "training frames (cached on disk, read by every learner)"
+    )
+    print(f"{'model':<18}{'fit s':>10}{'epochs':>10}{'localize ms/frame':>20}")
+    for name, r in rows.items():
+        print(f"{name:<18}{r['fit_s']:>10.1f}{r['epochs']:>10.0f}{r['localize_ms']:>20.1f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="locbench bench learning", description=__doc__.split("\n\n")[0]
@@ -138,6 +205,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
     parser.add_argument("--threads", type=int, default=0, help="CPU threads (0: all cores)")
     parser.add_argument("--models", default=",".join(MODELS), help="comma-separated names")
+    parser.add_argument(
+        "--fit", action="store_true", help="time whole fits on the synthetic default scene"
+    )
     args = parser.parse_args(argv)
     device = args.device
     if device == "auto":
@@ -147,6 +217,13 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown model(s) {', '.join(unknown)} (known: {', '.join(MODELS)})")
     previous = set_threads(args.threads)
+    if args.fit:
+        try:
+            rows = bench_fits(names, device)
+        finally:
+            torch.set_num_threads(previous)
+        print_fits(rows, f"{device}, {args.threads or 'all'} threads")
+        return 0
     try:
         torch.manual_seed(0)
         images = _prepare(torch.randn(args.batch, 3, args.size, args.size), device)
