@@ -318,27 +318,34 @@ def fit_keys(cls: type[Localizer], scene: Scene, spec: JobSpec) -> tuple[str, st
     option reuses the model), the seed and the package version. The scratch key names
     the fit's private folder the same way from
     :meth:`~locbench.localizer.Localizer.resume_conf`, so a fit that differs only in a
-    resume option (a learner's epochs) finds the checkpoints of an earlier one.
+    resume option (a learner's epochs) finds the checkpoints of an earlier one. A
+    localizer whose fit is another's (:attr:`~locbench.localizer.Localizer.fit_shared_with`)
+    is keyed under that one's name.
     """
     fingerprint = scene.fingerprint()
+    owner = fit_owner(cls, spec)
     return (
-        digest("fit", fingerprint, spec.localizer, cls.fit_conf(spec.conf), spec.seed, __version__),
-        digest(
-            "fit", fingerprint, spec.localizer, cls.resume_conf(spec.conf), spec.seed, __version__
-        ),
+        digest("fit", fingerprint, owner, cls.fit_conf(spec.conf), spec.seed, __version__),
+        digest("fit", fingerprint, owner, cls.resume_conf(spec.conf), spec.seed, __version__),
     )
+
+
+def fit_owner(cls: type[Localizer], spec: JobSpec) -> str:
+    """The name a job's fitted model is kept under: its own, or the one it shares."""
+    return cls.fit_shared_with or spec.localizer
 
 
 def _fit(localizer: Localizer, scene: Scene, spec: JobSpec) -> dict:
     cls = type(localizer)
     fit_key, scratch_key = fit_keys(cls, scene, spec)
     workdir = Path(spec.workdir)
-    model_dir = workdir / "models" / spec.localizer / fit_key
-    scratch = workdir / "scratch" / spec.localizer / scratch_key
+    owner = fit_owner(cls, spec)
+    model_dir = workdir / "models" / owner / fit_key
+    scratch = workdir / "scratch" / owner / scratch_key
     if not cls.supports_caching():
         return _fit_into(localizer, scene, spec, scratch)
     # First writer wins: a second worker fitting the same model waits, then loads it.
-    with store.file_lock(workdir / "models" / spec.localizer / f".{fit_key}.lock"):
+    with store.file_lock(workdir / "models" / owner / f".{fit_key}.lock"):
         if not spec.overwrite and (model_dir / MODEL_MARKER).is_file():
             try:
                 localizer.load(model_dir)
@@ -367,7 +374,7 @@ def _save_model(localizer: Localizer, model_dir: Path, spec: JobSpec, scene: Sce
         store.write_json(
             tmp / MODEL_MARKER,
             {
-                "localizer": spec.localizer,
+                "localizer": fit_owner(type(localizer), spec),
                 "conf": thaw(type(localizer).fit_conf(spec.conf)),
                 "scene": scene.name,
             },

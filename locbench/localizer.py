@@ -102,6 +102,10 @@ class Localizer(ABC):
     - ``resume_options``: dotted paths of fit options under which a fit may be
       continued rather than redone, e.g. a learner's ``train.epochs`` (default: none).
     - ``uses_gpu``: whether fit and localize use a GPU on ``cuda`` (default False).
+    - ``fit_shared_with``: the registered name of a localizer whose fit this one's is
+      (same code, same data; only queries differ), e.g. Bayesian PoseNet samples the
+      network PoseNet fits. Jobs of the two with equal :meth:`fit_conf` then share one
+      fitted model in the cache (default None: a fit of its own).
 
     and may override the class methods below, each with a default that fits a
     localizer without such needs: :meth:`validate_conf` (value checks; none),
@@ -130,6 +134,8 @@ class Localizer(ABC):
     resume_options: ClassVar[tuple[str, ...]] = ()
     #: Whether fit and localize use a GPU when the job runs with ``device == "cuda"``.
     uses_gpu: ClassVar[bool] = False
+    #: Registered name of the localizer whose fitted model this one uses (None: its own).
+    fit_shared_with: ClassVar[str | None] = None
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         """Merge the subclass's own ``default_conf`` and ``presets`` over its parents'."""

@@ -60,6 +60,13 @@ class FirstPoseLocalizer(Localizer):
         self.pose = Pose.from_matrix(json.loads((directory / "pose.json").read_text()))
 
 
+class SharedFitLocalizer(FirstPoseLocalizer):
+    """FirstPoseLocalizer's fit with another query-time behaviour: shares its models."""
+
+    description = "first training pose, sharing FirstPoseLocalizer's fit (test plug-in)"
+    fit_shared_with = "plugins:FirstPoseLocalizer"
+
+
 class WrongCountLocalizer(Localizer):
     description = "returns too few predictions (test plug-in)"
 

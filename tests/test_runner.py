@@ -123,6 +123,27 @@ def test_model_cache_is_reused_and_a_corrupt_entry_rebuilt(cambridge_scene, tmp_
     assert not third.records[0]["fit_cached"]
 
 
+def test_a_localizer_sharing_a_fit_loads_its_model(cambridge_scene, tmp_path, monkeypatch):
+    calls = tmp_path / "calls.txt"
+    monkeypatch.setenv(plugins.LOG_ENV, str(calls))
+    shared = "plugins:SharedFitLocalizer"
+    result = run(config(cambridge_scene.root, tmp_path, localizers=(FIRST, shared)))
+    assert read_calls(calls) == ["fit cambridge/Toy 0", "load cambridge/Toy 0"]
+    assert [r["fit_cached"] for r in result.records] == [False, True]
+    assert result.records[0]["model_dir"] == result.records[1]["model_dir"]
+    calls.unlink()  # another fit configuration: a model of its own
+    run(
+        config(
+            cambridge_scene.root,
+            tmp_path,
+            localizers=(shared,),
+            out=tmp_path / "other",
+            overrides={shared: {"fail_every": 3}},
+        )
+    )
+    assert read_calls(calls) == ["fit cambridge/Toy 0"]
+
+
 def test_a_failed_job_is_recorded_and_the_others_go_on(tmp_path):
     root = tmp_path / "Cambridge"
     write_cambridge_scene(root, "A")
