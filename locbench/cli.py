@@ -31,6 +31,8 @@ BENCHMARKS = {
     "structure": "baselines.structure.bench",
     "executors": "locbench.bench_executors",
 }
+# What `locbench bench` (all) passes each benchmark: the learners' whole fits too.
+ALL_ARGS = {"learning": ("--fit",)}
 GENERATORS = {"synthetic": "locbench.datasets.synthetic.cli"}
 REFERENCES = ("paper", "literature")  # bundled published numbers: locbench/report/literature.py
 
@@ -494,7 +496,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         except ImportError as exc:
             raise LocbenchError(f"benchmark {name!r} is not available ({exc})") from None
         print(f"== locbench bench {name} ==", flush=True)
-        status = max(status, module.main(args.args if args.which != "all" else []))
+        own = args.args if args.which != "all" else list(ALL_ARGS.get(name, ()))
+        status = max(status, module.main(own))
     return status
 
 

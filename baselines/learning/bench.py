@@ -14,7 +14,7 @@ numbers are for another network on another machine.
 Usage: ``python -m baselines.learning.bench [--size 224] [--batch 8] [--iters 5]``
 (``locbench bench learning`` forwards the same options).
 
-``--fit`` times what a run does instead: on the synthetic default scene (rendered
+``--fit`` also times what a run does: on the synthetic default scene (rendered
 into the dataset cache when missing), with each learner's default CPU preset, the
 frozen trunk's one pass over the training frames that all learners share (the
 feature cache), then every learner's fit from that cache, and its localization of
@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=0, help="CPU threads (0: all cores)")
     parser.add_argument("--models", default=",".join(MODELS), help="comma-separated names")
     parser.add_argument(
-        "--fit", action="store_true", help="time whole fits on the synthetic default scene"
+        "--fit", action="store_true", help="also time whole fits on the synthetic default scene"
     )
     args = parser.parse_args(argv)
     device = args.device
@@ -217,13 +217,6 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown model(s) {', '.join(unknown)} (known: {', '.join(MODELS)})")
     previous = set_threads(args.threads)
-    if args.fit:
-        try:
-            rows = bench_fits(names, device)
-        finally:
-            torch.set_num_threads(previous)
-        print_fits(rows, f"{device}, {args.threads or 'all'} threads")
-        return 0
     try:
         torch.manual_seed(0)
         images = _prepare(torch.randn(args.batch, 3, args.size, args.size), device)
@@ -261,6 +254,13 @@ def main(argv: list[str] | None = None) -> int:
             f"note: slower than plain GoogLeNet in this run: {', '.join(slower)} "
             "(timings on a shared machine are noisy; rerun with more --iters)"
         )
+    if args.fit:
+        previous = set_threads(args.threads)
+        try:
+            fits = bench_fits(names, device)
+        finally:
+            torch.set_num_threads(previous)
+        print_fits(fits, where)
     return 0
 
 
