@@ -14,19 +14,20 @@ given only when every scene has every seed.
 
 Within-noise marking (:func:`mark_within_noise`). Per row (scene or Average) the
 localizer with the lowest median translation error is marked best, and every other
-localizer whose *noise interval* overlaps the best one's is marked within noise. A
-cell's noise interval is the bootstrap 95% interval of its median translation error
-(``median_translation_ci_low_m`` / ``_high_m`` of metrics.csv); with several seeds
-it runs from the lowest lower bound to the highest upper bound over the cell's
-successful seeds. That union covers both sources of noise, the test sample (each
-seed's bootstrap interval) and the training run (the seeds' medians all lie inside
-it), and works unchanged with one seed; ``mean ± 2 std/sqrt(n)`` would ignore the
-test sample and rests on a standard deviation from two or three values. It is
-conservative: overlapping intervals do not prove equality, they only say the table
-cannot tell the two apart. An Average cell's interval is the mean over scenes of its
-scenes' bounds and takes part only when every scene has a result. Failed cells and
-inf medians never take part, and a row with a contender that has no interval (an
-older metrics.csv) is not marked.
+localizer is marked within noise (≈) when the paired bootstrap 95% interval of its
+difference to the best contains 0 (:func:`paired_difference`): both cells are
+resampled at the same query indices, in moving blocks of consecutive frames within
+each test sequence (``block`` frames, default :data:`DEFAULT_BLOCK`), and a cell's
+median is the mean over its seeds of the per-seed medians, so the interval covers the
+test sample and the seeds' medians enter as measured. The Average row's interval
+averages the per-scene differences inside each replicate and is made only when both
+cells have a result in every scene. Failed cells and inf medians never take part, and
+a row with a contender whose per-query errors are unknown is not marked. This
+replaces an older rule (a cell was ≈ when its bootstrap interval, joined over seeds,
+overlapped the best one's), which marked real differences as noise, the more so the
+more seeds were run: the overlap of two 95% intervals is a far stricter test than
+5%, it ignored that both cells are scored on the same queries, and the i.i.d.
+bootstrap ignored that consecutive frames are correlated.
 
 Recall thresholds are data (:class:`Threshold`): the three defaults plus those a run
 records in ``run.json`` (:func:`recall_thresholds`).
@@ -216,6 +217,219 @@ def _scene_major(rows: Sequence[Any], job_set: JobSet) -> list[Any]:
     return sorted(rows, key=lambda row: (scene_rank[row.scene], localizer_rank[row.localizer]))
 
 
+# --- the paired bootstrap of a difference of medians ------------------------------------
+
+
+DEFAULT_BLOCK = 10  # frames per moving block (``--block``)
+RESAMPLES = 2000  # bootstrap replicates of every paired comparison
+LEVEL = 0.95  # coverage of the interval that decides ≈
+BOOTSTRAP_SEED = 0  # the replicates are reproducible from it
+
+
+@dataclass(frozen=True, eq=False)
+class QueryErrors:
+    """Per-query translation errors of one cell's seeds, the queries in test order.
+
+    Attributes:
+        queries: (N,) query names (a predictions table's ``frame``); the key that pairs
+            two cells' errors.
+        sequences: (N,) the test sequence of each query; a sequence's queries are
+            consecutive frames, in frame order.
+        seeds: the seeds, one row of ``errors`` each.
+        errors: (S, N) translation errors in metres; a failed query is inf.
+    """
+
+    queries: tuple[str, ...]
+    sequences: tuple[str, ...]
+    seeds: tuple[int, ...]
+    errors: np.ndarray
+
+    def aligned_to(self, queries: Sequence[str]) -> QueryErrors | None:
+        """These errors in the order of ``queries``; None when the query sets differ
+        (two cells scored on different queries cannot be paired)."""
+        if tuple(queries) == self.queries:
+            return self
+        position = {name: i for i, name in enumerate(self.queries)}
+        if len(queries) != len(position) or any(q not in position for q in queries):
+            return None
+        order = np.array([position[q] for q in queries], dtype=np.int64)
+        sequences = tuple(self.sequences[i] for i in order)
+        return QueryErrors(tuple(queries), sequences, self.seeds, self.errors[:, order])
+
+
+def query_errors(frames: Mapping[int, pd.DataFrame]) -> QueryErrors:
+    """One cell's :class:`QueryErrors` from its seeds' predictions tables.
+
+    Args:
+        frames: seed -> predictions table (``sequence``, ``frame``, ``localized``,
+            ``translation_error_m``; one row per test frame, in test order). The first
+            seed's table gives the query order; the others are aligned to it by frame
+            name, and a query a seed's table lacks counts as a failure.
+    """
+    seeds = sorted(frames)
+    if not seeds:
+        raise ValueError("query_errors needs at least one seed's predictions")
+    first = frames[seeds[0]]
+    queries = tuple(str(q) for q in first["frame"])
+    rows = []
+    for seed in seeds:
+        frame = frames[seed]
+        # A query not localized is a failure (inf m) whatever its stored error says.
+        errors = np.where(
+            frame["localized"].to_numpy(dtype=bool),
+            frame["translation_error_m"].to_numpy(dtype=np.float64),
+            np.inf,
+        )
+        by_name = pd.Series(errors, index=[str(q) for q in frame["frame"]])
+        by_name = by_name[~by_name.index.duplicated(keep="last")]
+        rows.append(by_name.reindex(list(queries), fill_value=np.inf).to_numpy(np.float64))
+    sequences = tuple(str(s) for s in first["sequence"])
+    return QueryErrors(queries, sequences, tuple(int(s) for s in seeds), np.vstack(rows))
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """The paired bootstrap of ``b - a``, the difference of two cells' median translation
+    errors (each the mean over its seeds of the per-seed medians), metres.
+
+    Attributes:
+        difference_m: the difference itself (inf when only b's median is inf, -inf when
+            only a's is, 0 when both are).
+        low_m, high_m: its percentile bootstrap interval (possibly infinite ends).
+        level, block, resamples: how the interval was made.
+    """
+
+    difference_m: float
+    low_m: float
+    high_m: float
+    level: float = LEVEL
+    block: int = DEFAULT_BLOCK
+    resamples: int = RESAMPLES
+
+    @property
+    def separated(self) -> bool:
+        """Whether the interval excludes 0: the data tell the two cells apart."""
+        return not (self.low_m <= 0.0 <= self.high_m)
+
+
+def block_indices(
+    sequences: Sequence[str], block: int, resamples: int, rng: np.random.Generator
+) -> np.ndarray:
+    """Moving-block bootstrap indices (resamples, N) of N queries in test order.
+
+    Within each test sequence (a run of equal labels in ``sequences``, length n) the
+    replicate concatenates ceil(n / L) blocks of L = min(block, n) consecutive frames,
+    each starting uniformly at one of the n - L + 1 positions, cut to n; so every
+    replicate keeps each sequence's size and never joins frames of two sequences.
+    """
+    if block < 1:
+        raise ValueError(f"block length must be >= 1, got {block}")
+    labels = np.asarray(sequences, dtype=object)
+    n_total = len(labels)
+    breaks = np.flatnonzero(labels[1:] != labels[:-1]) + 1 if n_total else np.array([], int)
+    bounds = np.r_[0, breaks, n_total].astype(np.int64)
+    parts = []
+    for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
+        n = int(stop - start)
+        length = min(block, n)
+        count = -(-n // length)
+        starts = rng.integers(0, n - length + 1, size=(resamples, count))
+        idx = (starts[:, :, None] + np.arange(length)).reshape(resamples, -1)[:, :n]
+        parts.append(idx + start)
+    return np.hstack(parts) if parts else np.zeros((resamples, 0), dtype=np.int64)
+
+
+def _mean_of_medians(errors: np.ndarray, idx: np.ndarray | None) -> np.ndarray | float:
+    """Mean over seeds (rows of ``errors``, (S, N)) of the median over queries, for the
+    original sample (``idx`` None: a float) or each replicate (``idx`` (R, N): (R,))."""
+    if idx is None:
+        return float(np.mean(np.median(errors, axis=1)))
+    total = np.zeros(len(idx))
+    for row in errors:  # seed by seed: (R, N) at a time, not (S, R, N)
+        total += np.median(row[idx], axis=1)
+    return total / len(errors)
+
+
+def _difference(b: np.ndarray | float, a: np.ndarray | float) -> np.ndarray:
+    """b - a, with two inf medians (both cells failed on most queries) not differing."""
+    b, a = np.asarray(b, dtype=np.float64), np.asarray(a, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        return np.where(a == b, 0.0, b - a)
+
+
+def _replicates(
+    a: QueryErrors, b: QueryErrors, block: int, resamples: int, seed: Sequence[int]
+) -> tuple[float, np.ndarray] | None:
+    """(b - a, its (R,) bootstrap replicates), both cells resampled at the same queries;
+    None when the two were not scored on the same queries."""
+    b = b.aligned_to(a.queries)
+    if b is None or not len(a.queries):
+        return None
+    idx = block_indices(a.sequences, block, resamples, np.random.default_rng(list(seed)))
+    point = float(_difference(_mean_of_medians(b.errors, None), _mean_of_medians(a.errors, None)))
+    replicates = _difference(_mean_of_medians(b.errors, idx), _mean_of_medians(a.errors, idx))
+    return point, replicates
+
+
+def _interval(point: float, replicates: np.ndarray, level: float, block: int) -> PairedDifference:
+    alpha = (1 - level) / 2
+    # Order statistics ("inverted_cdf"): interpolating towards an inf replicate gives nan.
+    low, high = np.quantile(replicates, [alpha, 1 - alpha], method="inverted_cdf")
+    return PairedDifference(point, float(low), float(high), level, block, len(replicates))
+
+
+def paired_difference(
+    a: QueryErrors,
+    b: QueryErrors,
+    *,
+    block: int = DEFAULT_BLOCK,
+    resamples: int = RESAMPLES,
+    level: float = LEVEL,
+    seed: int = BOOTSTRAP_SEED,
+) -> PairedDifference | None:
+    """The paired moving-block bootstrap of ``median(b) - median(a)`` on shared queries.
+
+    Each replicate draws one set of query indices (:func:`block_indices`) and applies it
+    to both cells and to every seed of each, so what the two cells share (the same hard
+    and easy frames) cancels in the difference; a cell's median is the mean over its
+    seeds of the per-seed medians, which is how seed-to-seed spread enters. Returns None
+    when the two cells were not scored on the same queries.
+
+    Why moving blocks: consecutive video frames are correlated (a localizer that is off
+    at frame t is usually off at t + 1), so an i.i.d. bootstrap of frames treats N
+    correlated errors as N independent ones and gives intervals that are too narrow.
+    Blocks of ``block`` consecutive frames keep the correlation within a block; with
+    blocks longer than the correlation length the interval is valid (Künsch 1989, Ann.
+    Statist. 17:1217), and a block of 1 is the i.i.d. bootstrap within each sequence.
+    """
+    found = _replicates(a, b, block, resamples, (seed, 0))
+    return None if found is None else _interval(*found, level, block)
+
+
+def average_paired_difference(
+    pairs: Sequence[tuple[QueryErrors, QueryErrors]],
+    *,
+    block: int = DEFAULT_BLOCK,
+    resamples: int = RESAMPLES,
+    level: float = LEVEL,
+    seed: int = BOOTSTRAP_SEED,
+) -> PairedDifference | None:
+    """The paired bootstrap of the Average row's difference: per replicate, the mean over
+    scenes of each scene's ``median(b) - median(a)`` (scenes resampled independently, as
+    their queries are). ``pairs``: one (a, b) per scene; None when a pair cannot be paired
+    or there is none."""
+    # Scene k draws from stream (seed, k): the scenes' resamples are independent.
+    found = [_replicates(a, b, block, resamples, (seed, k)) for k, (a, b) in enumerate(pairs)]
+    if not found or any(f is None for f in found):
+        return None
+    with np.errstate(invalid="ignore"):
+        # inf in one scene and -inf in another: no defined difference, counted as none.
+        point = np.nan_to_num(np.mean([f[0] for f in found]), nan=0.0, posinf=np.inf, neginf=-np.inf)
+        replicates = np.mean([f[1] for f in found], axis=0)
+    replicates = np.where(np.isnan(replicates), 0.0, replicates)
+    return _interval(float(point), replicates, level, block)
+
+
 # --- the paper table's cells --------------------------------------------------------------
 
 
@@ -232,8 +446,10 @@ class Cell:
             over all queries (Average: mean over scenes).
         median_translation_std_m, median_rotation_std_deg: their spread across seeds.
         localized_fraction: mean over seeds (and scenes).
-        median_translation_noise_low_m, median_translation_noise_high_m: the noise
-            interval (module docstring); nan when it has none.
+        difference_to_best_m, difference_low_m, difference_high_m: this cell's median
+            translation error minus the row's best one's and the paired bootstrap 95%
+            interval of that difference (:func:`paired_difference`); nan for the best
+            cell and for cells not compared.
         mark: ``best``, ``within_noise`` or empty (:func:`mark_within_noise`).
     """
 
@@ -250,13 +466,10 @@ class Cell:
     median_rotation_deg: float
     median_rotation_std_deg: float
     localized_fraction: float
-    median_translation_noise_low_m: float
-    median_translation_noise_high_m: float
+    difference_to_best_m: float = math.nan
+    difference_low_m: float = math.nan
+    difference_high_m: float = math.nan
     mark: str = ""
-
-    @property
-    def noise_interval(self) -> tuple[float, float]:
-        return (self.median_translation_noise_low_m, self.median_translation_noise_high_m)
 
 
 CELL_COLUMNS = [f.name for f in dataclasses.fields(Cell)]
@@ -296,11 +509,23 @@ def _identity(
     }
 
 
-def summarize(metrics: pd.DataFrame, job_set: JobSet) -> Summary:
+CellErrors = Mapping[tuple[str, str], QueryErrors]  # (scene, localizer) -> its errors
+
+
+def summarize(
+    metrics: pd.DataFrame,
+    job_set: JobSet,
+    errors: CellErrors | None = None,
+    *,
+    block: int = DEFAULT_BLOCK,
+) -> Summary:
     """The paper table's cells (see the module docstring), marked by
-    :func:`mark_within_noise`."""
+    :func:`mark_within_noise` from the cells' per-query ``errors`` (without them, or
+    when a contender's errors do not cover the seeds its cell averages, a row is not
+    marked); ``block``: the moving-block length in frames."""
     n_seeds = max(len(job_set.seeds), 1)
     cells: list[Cell] = []
+    usable: dict[tuple[str, str], QueryErrors] = {}
     for localizer in job_set.localizers:
         scene_cells = []
         per_seed: dict[int, list[tuple[float, float]]] = {}
@@ -309,6 +534,10 @@ def summarize(metrics: pd.DataFrame, job_set: JobSet) -> Summary:
             done = _done(jobs)
             for seed, t, r in zip(done["seed"], done[_T], done[_R], strict=True):
                 per_seed.setdefault(int(seed), []).append((float(t), float(r)))
+            found = (errors or {}).get((scene, localizer))
+            # The marks must judge the numbers shown: the errors of exactly the cell's seeds.
+            if found is not None and set(found.seeds) == {int(s) for s in done["seed"]}:
+                usable[(scene, localizer)] = found
             some = bool(len(done))
             scene_cells.append(
                 Cell(
@@ -318,14 +547,11 @@ def summarize(metrics: pd.DataFrame, job_set: JobSet) -> Summary:
                     median_rotation_deg=mean(done[_R]) if some else math.nan,
                     median_rotation_std_deg=std(done[_R]) if some else math.nan,
                     localized_fraction=mean(done[_FRACTION]) if some else math.nan,
-                    median_translation_noise_low_m=_extreme(done, _CI_COLUMNS[0], np.min),
-                    median_translation_noise_high_m=_extreme(done, _CI_COLUMNS[1], np.max),
                 )
             )
         cells.extend(scene_cells)
         with_values = [c for c in scene_cells if c.scenes_done]
         status = _average_status(scene_cells)
-        complete = len(with_values) == len(scene_cells) > 0
         # The spread of the Average is that of the per-seed averages, so each seed must
         # cover every scene; otherwise it is left out rather than mixing scene subsets.
         averages = [np.mean(v, axis=0) for v in per_seed.values()] if status == "done" else []
@@ -344,20 +570,10 @@ def summarize(metrics: pd.DataFrame, job_set: JobSet) -> Summary:
                 median_rotation_deg=mean(c.median_rotation_deg for c in with_values),
                 median_rotation_std_deg=std(a[1] for a in averages),
                 localized_fraction=mean(c.localized_fraction for c in with_values),
-                # Only a complete Average is compared, so its interval needs every scene.
-                median_translation_noise_low_m=(
-                    mean(c.median_translation_noise_low_m for c in scene_cells)
-                    if complete
-                    else math.nan
-                ),
-                median_translation_noise_high_m=(
-                    mean(c.median_translation_noise_high_m for c in scene_cells)
-                    if complete
-                    else math.nan
-                ),
             )
         )
-    return Summary(job_set, tuple(mark_within_noise(_scene_major(cells, job_set))))
+    marked = mark_within_noise(_scene_major(cells, job_set), usable, block=block)
+    return Summary(job_set, tuple(marked))
 
 
 def _contender(cell: Cell) -> bool:
@@ -368,45 +584,57 @@ def _contender(cell: Cell) -> bool:
     return cell.scene != AVERAGE or cell.scenes_done == cell.scenes
 
 
-def mark_within_noise(cells: Sequence[Cell]) -> list[Cell]:
+def mark_within_noise(
+    cells: Sequence[Cell], errors: CellErrors, *, block: int = DEFAULT_BLOCK
+) -> list[Cell]:
     """``cells`` with ``mark`` set per scene (and Average): ``best`` and ``within_noise``.
 
     Best: the lowest median translation error among the contenders (ties: lower
-    rotation error, then order in ``cells``). Within noise: a contender whose noise
-    interval overlaps the best one's. A row is marked only with two contenders or
-    more, and not at all when a contender has no interval (nothing to judge noise by).
+    rotation error, then order in ``cells``). Within noise: a contender whose paired
+    bootstrap 95% interval of the difference to the best (:func:`paired_difference`;
+    Average: :func:`average_paired_difference` over the scenes of ``cells``) contains 0.
+    A row is marked only with two contenders or more, and not at all when a contender
+    has no per-query ``errors`` or cannot be paired with the best (nothing to judge
+    noise by). Failed cells and inf medians are never contenders.
     """
     out = [dataclasses.replace(c, mark="") for c in cells]
-    for scene in ordered_unique(c.scene for c in out):
-        contenders = [i for i, c in enumerate(out) if c.scene == scene and _contender(c)]
+    scenes = [s for s in ordered_unique(c.scene for c in out) if s != AVERAGE]
+    for row in ordered_unique(c.scene for c in out):
+        contenders = [i for i, c in enumerate(out) if c.scene == row and _contender(c)]
         if len(contenders) < 2:
-            continue
-        if any(math.isnan(v) for i in contenders for v in out[i].noise_interval):
             continue
         best = min(
             contenders,
             key=lambda i: (out[i].median_translation_m, out[i].median_rotation_deg, i),
         )
-        (best_low, best_high) = out[best].noise_interval
-        out[best] = dataclasses.replace(out[best], mark=BEST)
+        differences = {}
         for i in contenders:
-            low, high = out[i].noise_interval
-            if i != best and low <= best_high and best_low <= high:
-                out[i] = dataclasses.replace(out[i], mark=WITHIN_NOISE)
+            if i == best:
+                continue
+            a, b = out[best].localizer, out[i].localizer
+            if row == AVERAGE:
+                pairs = [(errors.get((s, a)), errors.get((s, b))) for s in scenes]
+                if any(x is None or y is None for x, y in pairs):
+                    break
+                found = average_paired_difference(pairs, block=block)
+            elif (row, a) in errors and (row, b) in errors:
+                found = paired_difference(errors[(row, a)], errors[(row, b)], block=block)
+            else:
+                found = None
+            if found is None:
+                break
+            differences[i] = found
+        else:
+            out[best] = dataclasses.replace(out[best], mark=BEST)
+            for i, found in differences.items():
+                out[i] = dataclasses.replace(
+                    out[i],
+                    mark="" if found.separated else WITHIN_NOISE,
+                    difference_to_best_m=found.difference_m,
+                    difference_low_m=found.low_m,
+                    difference_high_m=found.high_m,
+                )
     return out
-
-
-def noise_interval(metrics: pd.DataFrame, localizer: str, scene: str) -> tuple[float, float]:
-    """The noise interval of one cell's median translation error (m), as the run tables
-    mark it: the bootstrap interval of the median, from the lowest lower bound to the
-    highest upper bound over the seeds; (inf, inf) for a cell that failed or is missing."""
-    rows = metrics[(metrics["localizer"] == localizer) & (metrics["scene"] == scene)]
-    seeds = tuple(int(s) for s in rows["seed"]) if "seed" in rows else ()
-    dataset = str(rows["dataset"].iloc[0]) if "dataset" in rows and len(rows) else "synthetic"
-    cell = summarize(metrics, JobSet(dataset, (scene,), (localizer,), seeds)).cell(scene, localizer)
-    if cell is None or cell.status != "done":
-        return (np.inf, np.inf)
-    return cell.noise_interval
 
 
 def mean_over_scenes(values: Mapping[str, tuple[float, float]], scenes: Sequence[str]):

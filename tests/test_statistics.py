@@ -4,8 +4,11 @@ import ast
 import math
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
+import pytest
 
+from locbench import metrics as metrics_module
 from locbench import statistics
 
 PACKAGE = Path(statistics.__file__).parent
@@ -50,12 +53,139 @@ def test_the_contract_kit_needs_nothing_from_the_tests():
     assert not [m for m in imported if m.split(".")[0] in ("tests", "testdata", "conftest")]
 
 
-def test_summarize_gives_typed_cells_with_marks_and_noise_intervals():
+def query_errors(errors: np.ndarray, sequence_length: int = 100) -> statistics.QueryErrors:
+    """A cell's errors (S, N), queries in walks of ``sequence_length`` frames."""
+    errors = np.atleast_2d(errors)
+    n = errors.shape[1]
+    names = tuple(f"seq{i // sequence_length}/frame{i:05d}.png" for i in range(n))
+    sequences = tuple(f"seq{i // sequence_length}" for i in range(n))
+    return statistics.QueryErrors(names, sequences, tuple(range(len(errors))), errors)
+
+
+def lognormal(rng: np.random.Generator, seeds: int, n: int = 300, median: float = 0.5):
+    return median * np.exp(0.6 * rng.normal(size=(seeds, n)))
+
+
+def metrics_rows(scene: str, localizer: str, errors: np.ndarray) -> list[dict]:
+    """metrics.csv rows of a cell, one per seed, scored from its per-query errors."""
+    rows = []
+    for seed, row in enumerate(np.atleast_2d(errors)):
+        summary = metrics_module.summarize(np.c_[row, np.ones_like(row)], np.isfinite(row))
+        rows.append({"dataset": "toy", "scene": scene, "localizer": localizer, "seed": seed,
+                     "status": "done", **summary})  # fmt: skip
+    return rows
+
+
+def marks_of(cells: dict, scenes=("a",), seeds=1) -> dict[tuple[str, str], str]:
+    """The marks summarize gives to ``{(scene, localizer): errors (S, N)}``."""
+    rows = [r for (scene, loc), e in cells.items() for r in metrics_rows(scene, loc, e)]
+    localizers = tuple(dict.fromkeys(loc for _, loc in cells))
+    job_set = statistics.JobSet("toy", tuple(scenes), localizers, tuple(range(seeds)))
+    errors = {key: query_errors(e) for key, e in cells.items()}
+    summary = statistics.summarize(pd.DataFrame(rows), job_set, errors)
+    return {(c.scene, c.localizer): c.mark for c in summary.cells}
+
+
+@pytest.mark.parametrize("seeds", [1, 3])
+def test_a_constant_8cm_worse_localizer_is_never_within_noise(seeds):
+    for repetition in range(5):
+        a = lognormal(np.random.default_rng(repetition), seeds)
+        got = marks_of({("a", "x"): a, ("a", "y"): a + 0.08}, seeds=seeds)
+        assert got == {("a", "x"): "best", ("a", "y"): "", ("Average", "x"): "best",
+                       ("Average", "y"): ""}  # fmt: skip
+        d = statistics.paired_difference(query_errors(a), query_errors(a + 0.08))
+        assert d.difference_m == pytest.approx(0.08) and d.low_m == pytest.approx(0.08)
+
+
+def test_two_draws_of_one_distribution_are_within_noise_about_95_percent():
+    within = []
+    for repetition in range(40):
+        rng = np.random.default_rng(100 + repetition)
+        a, b = lognormal(rng, 1), lognormal(rng, 1)
+        got = marks_of({("a", "x"): a, ("a", "y"): b})
+        within.append(statistics.WITHIN_NOISE in (got["a", "x"], got["a", "y"]))
+    rate = float(np.mean(within))
+    # 95% expected; the interval-overlap rule gave ~100%, an anti-conservative one far less.
+    assert 0.85 <= rate < 1.0, rate
+
+
+def test_real_differences_stay_apart_as_seeds_are_added():
+    """The issue's case: true medians 0.50 and 0.60 m, 300 queries, two scenes; the old
+    overlap rule marked the worse cell ≈ everywhere at three seeds."""
+    rng = np.random.default_rng(7)
+    cells = {
+        (scene, loc): lognormal(rng, 3, median=m)
+        for scene in ("a", "b")
+        for loc, m in (("x", 0.5), ("y", 0.6))
+    }
+    got = marks_of(cells, scenes=("a", "b"), seeds=3)
+    assert [got[s, "y"] for s in ("a", "b", "Average")] == ["", "", ""]
+    assert [got[s, "x"] for s in ("a", "b", "Average")] == ["best"] * 3
+
+
+def test_moving_blocks_cover_correlated_frames_where_single_frames_do_not():
+    """Validation of the blocks: errors correlated along each walk (AR(1), rho 0.8), both
+    cells drawn from one distribution; resampling single frames calls them different far
+    more often than 5%, blocks of 10 frames much less often."""
+    def walk(rng):
+        z = rng.normal(size=300)
+        for j in range(1, 300):
+            z[j] = 0.8 * z[j - 1] + 0.6 * z[j]
+        return 0.5 * np.exp(0.6 * z)
+
+    within = {1: 0, 10: 0}
+    for repetition in range(40):
+        rng = np.random.default_rng(500 + repetition)
+        a, b = query_errors(walk(rng)), query_errors(walk(rng))
+        for block in within:
+            within[block] += not statistics.paired_difference(a, b, block=block).separated
+    assert within[1] <= 28 and within[10] >= within[1] + 6, within
+
+
+def test_block_indices_stay_inside_each_sequence_and_keep_runs_of_frames():
+    sequences = ["s0"] * 23 + ["s1"] * 5
+    idx = statistics.block_indices(sequences, 10, 50, np.random.default_rng(0))
+    assert idx.shape == (50, 28)
+    assert ((idx[:, :23] < 23).all()) and ((idx[:, 23:] >= 23).all())
+    assert (np.diff(idx[:, :10], axis=1) == 1).all()  # the first block: 10 consecutive frames
+    assert (idx[:, 23:] == np.arange(23, 28)).all()  # a walk shorter than a block: itself
+    with pytest.raises(ValueError):
+        statistics.block_indices(sequences, 0, 5, np.random.default_rng(0))
+
+
+def test_failures_and_unpaired_queries():
+    a = query_errors(np.full((1, 30), 1.0))
+    failed = query_errors(np.full((1, 30), np.inf))
+    d = statistics.paired_difference(a, failed)
+    assert d.difference_m == np.inf and d.separated  # a failure is worse than any result
+    assert not statistics.paired_difference(failed, failed).separated  # and equals itself
+    mostly = np.full((1, 30), 1.0)
+    mostly[0, :14] = np.inf  # 14 of 30 failed: the median is finite, some replicates inf
+    d = statistics.paired_difference(a, query_errors(mostly))
+    assert d.difference_m == 0.0 and d.high_m == np.inf and not d.separated
+    other = statistics.QueryErrors(("x",) * 30, a.sequences, (0,), a.errors)
+    assert statistics.paired_difference(a, other) is None  # different queries: no pairing
+    shuffled = a.aligned_to(a.queries[::-1])
+    assert shuffled is not None and shuffled.queries == a.queries[::-1]
+
+
+def test_query_errors_align_seeds_by_frame_name_and_fail_what_is_missing():
+    frame = pd.DataFrame({"sequence": ["s", "s", "t"], "frame": ["s/1", "s/2", "t/1"],
+                          "localized": [True, False, True],
+                          "translation_error_m": [0.5, np.inf, 2.0]})  # fmt: skip
+    later = frame.iloc[[2, 0]]  # another seed, rows in another order, one missing
+    got = statistics.query_errors({1: later, 0: frame})
+    assert got.queries == ("s/1", "s/2", "t/1") and got.seeds == (0, 1)
+    assert got.sequences == ("s", "s", "t")
+    np.testing.assert_array_equal(got.errors, [[0.5, np.inf, 2.0], [0.5, np.inf, 2.0]])
+
+
+def test_summarize_gives_typed_cells_and_marks_by_the_paired_rule():
     rows = [
-        {"localizer": "x", "seed": 0, "median_translation_m": 1.0, "ci": (0.8, 1.2)},
-        {"localizer": "x", "seed": 1, "median_translation_m": 1.2, "ci": (1.0, 1.5)},
-        {"localizer": "y", "seed": 0, "median_translation_m": 1.3, "ci": (1.4, 1.6)},
-        {"localizer": "y", "seed": 1, "median_translation_m": 9.0, "ci": (8.0, 10.0)},
+        {"localizer": "x", "seed": 0, "median_translation_m": 1.0},
+        {"localizer": "x", "seed": 1, "median_translation_m": 1.2},
+        {"localizer": "y", "seed": 0, "median_translation_m": 1.3},
+        {"localizer": "y", "seed": 1, "median_translation_m": 9.0},
     ]
     metrics = pd.DataFrame(
         [
@@ -63,8 +193,6 @@ def test_summarize_gives_typed_cells_with_marks_and_noise_intervals():
                 "dataset": "toy", "scene": "a", "localizer": r["localizer"], "seed": r["seed"],
                 "status": "done", "localized_fraction": 1.0,
                 "median_translation_m": r["median_translation_m"], "median_rotation_deg": 2.0,
-                "median_translation_ci_low_m": r["ci"][0],
-                "median_translation_ci_high_m": r["ci"][1],
             }
             for r in rows
         ]
@@ -76,9 +204,16 @@ def test_summarize_gives_typed_cells_with_marks_and_noise_intervals():
     ]  # fmt: skip
     x, y = summary.cell("a", "x"), summary.cell("a", "y")
     assert isinstance(x, statistics.Cell) and x.median_translation_m == 1.1
-    assert x.noise_interval == (0.8, 1.5) and y.noise_interval == (1.4, 10.0)  # seeds joined
-    assert x.mark == statistics.BEST and y.mark == statistics.WITHIN_NOISE
+    assert x.mark == y.mark == ""  # no per-query errors: nothing to judge noise by
     assert math.isclose(x.median_translation_std_m, 0.1414213562373095)
     assert list(summary.to_frame().columns) == statistics.CELL_COLUMNS
-    assert statistics.noise_interval(metrics, "x", "a") == (0.8, 1.5)
-    assert statistics.noise_interval(metrics, "z", "a") == (math.inf, math.inf)
+    errors = {("a", "x"): query_errors(np.array([[1.0] * 9, [1.2] * 9])),
+              ("a", "y"): query_errors(np.array([[1.3] * 9, [9.0] * 9]))}  # fmt: skip
+    marked = statistics.summarize(metrics, job_set, errors)
+    x, y = marked.cell("a", "x"), marked.cell("a", "y")
+    assert x.mark == statistics.BEST and y.mark == ""
+    assert y.difference_to_best_m == pytest.approx(4.05)
+    assert math.isnan(x.difference_to_best_m)
+    # errors that do not cover the seeds the cell averages leave the row unmarked
+    partial = {**errors, ("a", "y"): query_errors(np.array([[1.3] * 9]))}
+    assert {c.mark for c in statistics.summarize(metrics, job_set, partial).cells} == {""}
