@@ -21,6 +21,7 @@ from typing import Any
 
 from locbench import __version__, evaluation, store
 from locbench.errors import LocbenchError
+from locbench.statistics import DEFAULT_BLOCK
 
 log = logging.getLogger(__name__)
 
@@ -132,6 +133,7 @@ def aggregate(
     invocation: Invocation | None = None,
     *,
     thresholds: Sequence[tuple[float, float]] | None = None,
+    block: int | None = None,
 ) -> Aggregate:
     """Re-score every finished job of a run folder and write its aggregate files.
 
@@ -139,6 +141,8 @@ def aggregate(
         run_dir: the run folder.
         invocation: the command that just ran jobs into it (None: re-scoring only).
         thresholds: extra recall thresholds (metres, degrees); None keeps the run's.
+        block: the moving-block length (frames) of the report's ≈ rule, recorded as
+            ``bootstrap_block``; None keeps the run's.
     Returns:
         The records, the unusable job folders and the manifest written.
     """
@@ -173,6 +177,10 @@ def aggregate(
         for job_id, reason in unusable:
             log.warning("job %s is unusable and left out: %s", job_id, reason)
         manifest = _manifest(previous, invocation, records, unusable, thresholds)
+        # Recorded always, so a later re-render marks with the same blocks.
+        manifest["bootstrap_block"] = int(
+            block if block is not None else previous.get("bootstrap_block") or DEFAULT_BLOCK
+        )
         if invocation is not None:  # every job it planned has a record now
             manifest["finished"] = set(invocation.jobs) <= {r["job_id"] for r in records}
         store.write_csv(run_dir / store.RUN_METRICS_FILE, store.metrics_table(records))

@@ -81,6 +81,16 @@ def _add_threshold_option(parser: argparse.ArgumentParser, what: str) -> None:
     )
 
 
+def _add_block_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--block",
+        type=_positive_int,
+        metavar="FRAMES",
+        help="moving-block length of the paired bootstrap behind the tables' ≈ marks "
+        "(consecutive frames resampled together; default: the run folder's, else 10)",
+    )
+
+
 def _add_dataset_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset", default=DEFAULT_DATASET, help="registered dataset name")
     parser.add_argument("--root", type=Path, help="folder holding the scene folders")
@@ -105,7 +115,11 @@ def _add_run_options(parser: argparse.ArgumentParser, set_help: str, out_help: s
         metavar="KEY=VALUE",
         help=f"{set_help} (repeatable)",
     )
-    parser.add_argument("--seeds", type=_positive_int, default=1, help="number of seeds (0..N-1)")
+    parser.add_argument(
+        "--seeds",
+        type=_positive_int,
+        help="number of seeds (0..N-1); default: compare 1, study 3 (its miniature preset 1)",
+    )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument("--out", type=Path, help=out_help)
     parser.add_argument("--workdir", type=Path, help="model cache (default: ~/.cache/locbench)")
@@ -226,6 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
         "run directory (default: runs/DATASET)",
     )
     _add_threshold_option(compare, "extra recall threshold")
+    _add_block_option(compare)
     compare.add_argument(
         "--reference",
         choices=REFERENCES,
@@ -253,6 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="run folder; an existing one gains the columns (default: runs/DATASET)",
     )
     _add_threshold_option(evaluate, "extra recall threshold")
+    _add_block_option(evaluate)
     evaluate.add_argument("--reference", choices=REFERENCES, help="as for compare")
 
     study = sub.add_parser("study", help="the paper's studies, one command and one report each")
@@ -271,12 +287,14 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument(
         "--reference", choices=REFERENCES, help="fov: set the paper's Tables 3 and 4 beside it"
     )
+    _add_block_option(study)
 
     report = sub.add_parser(
         "report", help="re-score a run directory from its predictions and re-render its report"
     )
     report.add_argument("run_dir", type=Path)
     _add_threshold_option(report, "extra recall threshold to score with")
+    _add_block_option(report)
 
     sub.add_parser("localizers", help="list installed localizers")
 
@@ -315,7 +333,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         root=args.root,
         scenes=args.scenes,
         localizers=args.localizers,
-        seeds=tuple(range(args.seeds)),
+        seeds=tuple(range(args.seeds or 1)),
         preset=None if args.preset in ("none", "") else args.preset,
         overrides=parse_assignments(args.assignments),
         device=args.device,
@@ -323,6 +341,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         workdir=workdir,
         overwrite=args.overwrite,
         thresholds=tuple(args.thresholds),
+        block=args.block,
         ground_truth=args.gt,
         gt_root=args.gt_root,
         reference=args.reference,
@@ -373,6 +392,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         ground_truth=args.gt,
         gt_root=args.gt_root,
         thresholds=tuple(args.thresholds),
+        block=args.block,
         reference=args.reference,
         command=_command_line(),
     )
@@ -397,11 +417,12 @@ def cmd_study(args: argparse.Namespace) -> int:
             "executor": _executor(args, out),
             "workdir": workdir,
             "device": args.device,
-            "seeds": tuple(range(args.seeds)),
+            "seeds": tuple(range(args.seeds)) if args.seeds else None,
             "preset": args.preset,
             "overwrite": args.overwrite,
             "command": _command_line(),
             "reference": args.reference,
+            "block": args.block,
         },
     )
     print(readme.read_text(encoding="utf-8"))
@@ -422,7 +443,11 @@ def cmd_report(args: argparse.Namespace) -> int:
 
         study = read_json(study_file)
         for relative in study.get("variants", {}).values():
-            aggregate(args.run_dir / relative, thresholds=tuple(args.thresholds) or None)
+            aggregate(
+                args.run_dir / relative,
+                thresholds=tuple(args.thresholds) or None,
+                block=args.block,
+            )
             render_report(args.run_dir / relative)
         print(
             f"re-rendered {len(study.get('variants', {}))} variant run folder(s) under "
@@ -436,7 +461,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from locbench.store import run_lock
 
     # Re-scored from every job folder's predictions: no fit, no localization.
-    result = aggregate(args.run_dir, thresholds=tuple(args.thresholds) or None)
+    result = aggregate(args.run_dir, thresholds=tuple(args.thresholds) or None, block=args.block)
     with run_lock(args.run_dir):
         written = render_report(args.run_dir)
         print(format_markdown_table(args.run_dir))

@@ -43,6 +43,8 @@ class EvaluateConfig:
         ground_truth: ``dataset`` or one of the dataset's ``ground_truths``.
         gt_root: the folder holding that ground truth.
         thresholds: extra recall thresholds; empty keeps the run folder's.
+        block: moving-block length (frames) of the report's ≈ rule; None keeps the run
+            folder's.
         reference: a bundled table of published numbers, or None.
         command: the command line, for the manifest.
     """
@@ -56,6 +58,7 @@ class EvaluateConfig:
     ground_truth: str = "dataset"
     gt_root: Path | None = None
     thresholds: tuple[tuple[float, float], ...] = ()
+    block: int | None = None
     reference: str | None = None
     command: str = ""
 
@@ -164,6 +167,8 @@ def evaluate(config: EvaluateConfig) -> RunResult:
         jobs=tuple(jid for *_, jid in jobs),
         reference=config.reference,
     )
-    result = aggregate(run_dir, invocation, thresholds=config.thresholds or None)
+    result = aggregate(
+        run_dir, invocation, thresholds=config.thresholds or None, block=config.block
+    )
     planned = set(invocation.jobs)
     return RunResult(run_dir, [r for r in result.records if r["job_id"] in planned])

@@ -67,6 +67,8 @@ class RunConfig:
         overwrite: redo finished jobs and refit cached models.
         thresholds: extra recall thresholds (metres, degrees); empty keeps the run
             folder's.
+        block: moving-block length (frames) of the report's ≈ rule; None keeps the run
+            folder's (default :data:`locbench.statistics.DEFAULT_BLOCK`).
         ground_truth: ``dataset`` (the dataset's own poses) or one of the dataset's
             ``ground_truths`` (e.g. 7-Scenes' ``sfm`` pseudo ground truth).
         gt_root: the folder holding that ground truth.
@@ -87,6 +89,7 @@ class RunConfig:
     workdir: Path = field(default_factory=store.default_cache_dir)
     overwrite: bool = False
     thresholds: tuple[tuple[float, float], ...] = ()
+    block: int | None = None
     ground_truth: str = "dataset"
     gt_root: Path | None = None
     reference: str | None = None
@@ -343,6 +346,7 @@ class Runner:
                     self.run_dir,
                     self.invocation(started),
                     thresholds=self.config.thresholds or None,
+                    block=self.config.block,
                 )
         # this run's records, scored as the folder now scores them
         scored = {r["job_id"]: r for r in result.records}

@@ -424,7 +424,9 @@ def average_paired_difference(
         return None
     with np.errstate(invalid="ignore"):
         # inf in one scene and -inf in another: no defined difference, counted as none.
-        point = np.nan_to_num(np.mean([f[0] for f in found]), nan=0.0, posinf=np.inf, neginf=-np.inf)
+        point = np.nan_to_num(
+            np.mean([f[0] for f in found]), nan=0.0, posinf=np.inf, neginf=-np.inf
+        )
         replicates = np.mean([f[1] for f in found], axis=0)
     replicates = np.where(np.isnan(replicates), 0.0, replicates)
     return _interval(float(point), replicates, level, block)

@@ -127,6 +127,7 @@ def test_moving_blocks_cover_correlated_frames_where_single_frames_do_not():
     """Validation of the blocks: errors correlated along each walk (AR(1), rho 0.8), both
     cells drawn from one distribution; resampling single frames calls them different far
     more often than 5%, blocks of 10 frames much less often."""
+
     def walk(rng):
         z = rng.normal(size=300)
         for j in range(1, 300):

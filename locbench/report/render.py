@@ -169,12 +169,41 @@ class PaperTable:
         return f"{self.caption}\n\n{self.note}" if self.note else self.caption
 
 
-def run_paper_table(run: RunFiles, job_set: statistics.JobSet) -> PaperTable:
+def run_block(run: RunFiles) -> int:
+    """The moving-block length (frames) of the run's ≈ rule: ``run.json``'s
+    ``bootstrap_block`` (``--block``), else :data:`locbench.statistics.DEFAULT_BLOCK`."""
+    return int(run.manifest.get("bootstrap_block") or statistics.DEFAULT_BLOCK)
+
+
+def run_query_errors(
+    run: RunFiles, job_set: statistics.JobSet, predictions: _Predictions | None = None
+) -> dict[tuple[str, str], statistics.QueryErrors]:
+    """(scene, localizer) -> the per-query errors of its finished jobs' predictions, one
+    row per seed (:func:`locbench.statistics.query_errors`)."""
+    predictions = predictions or _Predictions(run)
+    out = {}
+    for scene in job_set.scenes:
+        frames: dict[str, dict[int, pd.DataFrame]] = {}
+        for name, job_id, seed, _ in _scene_jobs(run, job_set, scene):
+            frame = predictions.get(job_id)
+            if frame is not None and len(frame):
+                frames.setdefault(name, {})[seed] = frame
+        for name, by_seed in frames.items():
+            out[(scene, name)] = statistics.query_errors(by_seed)
+    return out
+
+
+def run_paper_table(
+    run: RunFiles, job_set: statistics.JobSet, predictions: _Predictions | None = None
+) -> PaperTable:
     """The paper table of a job set; the manifest's ``reference`` says whether published
-    numbers are set beside the measured ones (absent in older runs: no reference)."""
-    cells = statistics.summarize(run.metrics, job_set)
+    numbers are set beside the measured ones (absent in older runs: no reference). The ≈
+    marks come from the jobs' predictions (read through ``predictions`` when given)."""
+    block = run_block(run)
+    errors = run_query_errors(run, job_set, predictions)
+    cells = statistics.summarize(run.metrics, job_set, errors, block=block)
     summary = cells.to_frame()
-    caption = tables.table_caption(job_set, run.manifest.get("ground_truth"))
+    caption = tables.table_caption(job_set, run.manifest.get("ground_truth"), block)
     reference = run.manifest.get("reference")
     given = localizers_given(run.manifest)
     if reference is None:
@@ -366,8 +395,9 @@ def render_report(run_dir: Path) -> list[Path]:
         [],
         [],
     )
+    predictions = _Predictions(run)
     for job_set in sets:
-        paper = run_paper_table(run, job_set)
+        paper = run_paper_table(run, job_set, predictions)
         details = statistics.details(run.metrics, job_set, run_thresholds(run))
         summaries.append(paper.summary)
         details_frames.append(details.to_frame())
@@ -397,7 +427,6 @@ def render_report(run_dir: Path) -> list[Path]:
     write("details.tex", "\n".join(details_tex))
     write("details.csv", _csv(tables.summary_to_csv_frame(details_frames)))
 
-    predictions = _Predictions(run)
     thresholds = [t.pair() for t in run_thresholds(run)]
     links = []
     for job_set in sets:

@@ -7,9 +7,10 @@ fraction beside it when it is below 100%. With several seeds a cell is the mean
 ± standard deviation across seeds of the per-seed medians.
 
 The numbers come from :mod:`locbench.statistics` (cells across seeds and scenes,
-noise intervals, within-noise marks, recall thresholds as data); this module only
-formats them. The row's best cell is bold and a cell within its noise is marked
-``≈`` (the rule: :func:`locbench.statistics.mark_within_noise`).
+paired differences to the row's best, within-noise marks, recall thresholds as data);
+this module only formats them. The row's best cell is bold and a cell within its noise
+is marked ``≈`` (the rule: :func:`locbench.statistics.mark_within_noise`, a paired
+bootstrap of the difference).
 
 Published numbers (``compare --reference paper|literature``,
 :mod:`locbench.report.literature`) are set next to their measured twin, headed
@@ -35,6 +36,7 @@ from locbench.statistics import (
     AVERAGE,
     BEST,
     CELL_COLUMNS,
+    DEFAULT_BLOCK,
     WITHIN_NOISE,
     Cell,
     DetailRow,
@@ -380,13 +382,28 @@ def published_legend(
     return [*lines, ""]
 
 
-def table_caption(job_set: JobSet, ground_truth: Mapping[str, str] | None = None) -> str:
+def paired_rule_sentence(block: int = DEFAULT_BLOCK) -> str:
+    """The ≈ rule (:func:`locbench.statistics.mark_within_noise`) in one sentence."""
+    return (
+        "Bold: the row's lowest median translation error; ≈: a cell whose difference to "
+        "the bold one has a paired bootstrap 95% interval that contains 0 (both cells "
+        f"resampled at the same queries, in blocks of {block} consecutive frames within "
+        "each test walk; a cell's median is the mean of its per-seed medians; Average: the "
+        "mean of the per-scene differences, only when every scene has a result), so the "
+        "table cannot tell the two apart; failed cells and inf medians are never marked."
+    )
+
+
+def table_caption(
+    job_set: JobSet, ground_truth: Mapping[str, str] | None = None, block: int = DEFAULT_BLOCK
+) -> str:
     """What the paper table's cells mean (the footnote under Markdown, the LaTeX caption).
 
     Args:
         job_set: the table's jobs.
         ground_truth: scene -> the ground truth that scored it, for scenes not scored
             with the dataset's own poses (``run.json``'s ``ground_truth``).
+        block: the moving-block length (frames) of the ≈ rule.
     """
     text = (
         f"{job_set.dataset}: median translation and rotation error over all test queries "
@@ -409,22 +426,7 @@ def table_caption(job_set: JobSet, ground_truth: Mapping[str, str] | None = None
             "[k/n seeds] marks cells where fewer seeds succeeded."
         )
     if len(job_set.localizers) > 1:
-        interval = (
-            "; with several seeds, the union of its seeds' intervals (lowest lower bound to "
-            "highest upper bound), which spans both the test-sample noise and the seed-to-seed "
-            "spread"
-            if len(job_set.seeds) > 1
-            else ""
-        )
-        text += (
-            " Bold: the lowest median translation error of the row; ≈: within noise of it, "
-            "i.e. the cell's interval overlaps the bold cell's. A cell's interval is the "
-            f"bootstrap 95% interval of its median translation error{interval}. An Average "
-            "cell's interval is the mean over scenes of the scenes' "
-            "bounds, and it is marked only when every scene has a result. Failed cells and inf "
-            "medians are never marked; overlapping intervals mean the table cannot tell the "
-            "two apart, not that they are equal."
-        )
+        text += " " + paired_rule_sentence(block)
     return text
 
 

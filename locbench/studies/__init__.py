@@ -20,6 +20,11 @@ STUDIES = {
     "delta": "locbench.studies.delta",
 }
 PRESETS = ("full", "miniature")
+# Seeds a study runs unless told otherwise: a finding is stated only when the paired rule
+# separates it (locbench.statistics.paired_difference), and one training run cannot tell
+# training noise from an effect; the miniature preset is a smoke test, its numbers mean
+# nothing.
+DEFAULT_SEEDS = {"full": 3, "miniature": 1}
 
 
 def load_study(name: str) -> ModuleType:
@@ -37,7 +42,8 @@ def run_study(name: str, assignments: Mapping[str, Any], context_args: Mapping[s
         assignments: ``--set`` values; keys the study declares configure it, the
             rest are localizer options.
         context_args: :class:`~locbench.studies.common.StudyContext` fields
-            (``preset`` selects the study preset, default ``full``).
+            (``preset`` selects the study preset, default ``full``; ``seeds`` absent or
+            None: :data:`DEFAULT_SEEDS` of the preset).
     """
     from locbench.studies.common import StudyContext, resolve_conf
 
@@ -49,6 +55,7 @@ def run_study(name: str, assignments: Mapping[str, Any], context_args: Mapping[s
         )
     preset = str(context_args.get("preset", "full"))
     conf, localizer_options = resolve_conf(study.default_conf, study.presets, preset, assignments)
-    context = StudyContext(**{**context_args, "preset": preset,
+    seeds = context_args.get("seeds") or tuple(range(DEFAULT_SEEDS.get(preset, 3)))
+    context = StudyContext(**{**context_args, "preset": preset, "seeds": tuple(seeds),
                               "localizer_options": localizer_options})  # fmt: skip
     return study.main(conf, context)

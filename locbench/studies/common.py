@@ -93,18 +93,21 @@ class StudyContext:
         executor: where the jobs run (:mod:`locbench.executors`; None: this process).
         reference: published numbers to set beside the study's tables (``--reference``,
             a key of :data:`locbench.report.literature.REFERENCES`), or None.
+        block: moving-block length (frames) of the paired rule behind the ≈ marks and
+            the findings (``--block``; None: the variant folders', else the default).
     """
 
     out: Path
     workdir: Path
     device: str = "auto"
-    seeds: tuple[int, ...] = (0,)
+    seeds: tuple[int, ...] = (0, 1, 2)
     preset: str = "full"
     localizer_options: Mapping[str, Any] | None = None
     overwrite: bool = False
     command: str = ""
     executor: Any = None
     reference: str | None = None
+    block: int | None = None
 
 
 def resolve_conf(
@@ -211,6 +214,7 @@ def variant_runner(
             overwrite=context.overwrite,
             command=context.command,
             reference=context.reference,
+            block=context.block,
         )
     )
 
@@ -233,7 +237,8 @@ def run_variants(context: StudyContext, runners: Sequence[Runner]) -> list[RunRe
             results = []
             for runner in runners:
                 invocation = runner.invocation(started)
-                scored = {r["job_id"]: r for r in aggregate(runner.run_dir, invocation).records}
+                found = aggregate(runner.run_dir, invocation, block=runner.config.block)
+                scored = {r["job_id"]: r for r in found.records}
                 records = [scored[j] for j in invocation.jobs if j in scored]
                 results.append(RunResult(runner.run_dir, records))
     for result in results:
@@ -412,46 +417,108 @@ def format_pair(t_m: float, r_deg: float) -> str:
     return f"{t_m:.2f} m, {r_deg:.2f}°"
 
 
-def median_interval(metrics: pd.DataFrame, localizer: str, scene: str) -> tuple[float, float]:
-    """The noise band of a cell's median translation error (m), as the run tables mark
-    it: :func:`locbench.statistics.noise_interval`."""
-    return statistics.noise_interval(metrics, localizer, scene)
+def cell_errors(
+    run_dir: Path, localizer: str, scene: str, queries: Sequence[str] = ()
+) -> statistics.QueryErrors | None:
+    """The per-query translation errors of one cell of a variant, one row per seed: the
+    finished jobs' predictions, and for a failed job a row of failures (inf m) over the
+    cell's queries (else ``queries``). None when the cell has no job, or no query to
+    count failures on."""
+    from locbench.report.render import load_run, run_query_errors
+
+    run = load_run(run_dir)
+    rows = run.metrics[(run.metrics["localizer"] == localizer) & (run.metrics["scene"] == scene)]
+    if not len(rows):
+        return None
+    dataset = str(rows["dataset"].iloc[0])
+    job_set = statistics.JobSet(
+        dataset, (scene,), (localizer,), tuple(int(s) for s in rows["seed"])
+    )
+    found = run_query_errors(run, job_set).get((scene, localizer))
+    failed = sorted({int(s) for s in rows.loc[rows["status"] != "done", "seed"]})
+    if not failed:
+        return found
+    names = found.queries if found is not None else tuple(queries)
+    if not names:
+        return None
+    sequences = found.sequences if found is not None else tuple(q.split("/")[0] for q in names)
+    errors = [
+        *(found.errors if found is not None else []),
+        *[np.full(len(names), np.inf)] * len(failed),
+    ]
+    seeds = (*(found.seeds if found is not None else ()), *failed)
+    return statistics.QueryErrors(tuple(names), tuple(sequences), seeds, np.vstack(errors))
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Cell b against cell a by the paired rule (:func:`locbench.statistics.paired_difference`).
+
+    Attributes:
+        median_a_m, median_b_m: each cell's mean over seeds of its median translation
+            error (a failed job counts as inf).
+        difference: the paired bootstrap of b - a; None when the cells cannot be paired
+            (no predictions, different queries): then nothing is separated.
+    """
+
+    median_a_m: float
+    median_b_m: float
+    difference: statistics.PairedDifference | None
+
+    @property
+    def separated(self) -> bool:
+        return self.difference is not None and self.difference.separated
 
 
 def compare_cells(
-    metrics: pd.DataFrame,
-    a: tuple[str, str],
-    b: tuple[str, str],
-    metrics_b: pd.DataFrame | None = None,
-) -> tuple[float, float, bool]:
-    """(median of a, median of b, whether the difference is outside the noise): cells
-    are ``(localizer, scene)``, b's taken from ``metrics_b`` when given (another variant);
-    a difference is outside the noise when the two :func:`median_interval` bands do not
-    overlap, or when one cell failed and the other did not."""
-    other = metrics if metrics_b is None else metrics_b
-    ma = float(np.mean(seed_medians(metrics, a[0], a[1])))
-    mb = float(np.mean(seed_medians(other, b[0], b[1])))
-    la, ha = median_interval(metrics, *a)
-    lb, hb = median_interval(other, *b)
-    finite_a, finite_b = np.isfinite([la, ha]).all(), np.isfinite([lb, hb]).all()
-    if finite_a and finite_b:
-        separated = bool(ha < lb or hb < la)
-    else:  # a failed cell is worse than any result, and two failures do not differ
-        separated = bool(finite_a != finite_b)
-    return ma, mb, separated
+    run_a: Path, a: tuple[str, str], b: tuple[str, str], run_b: Path | None = None
+) -> Comparison:
+    """Cell b (``(localizer, scene)``, of the variant folder ``run_b``, default ``run_a``)
+    against cell a, by the paired moving-block bootstrap of the difference of their
+    medians on the queries they share (the block length of ``run_a``'s tables). A failed
+    cell is worse than any result and two failed cells do not differ, as the rule gives."""
+    from locbench.report.render import load_run, run_block
+
+    other = run_a if run_b is None else run_b
+    ma = float(np.mean(seed_medians(read_metrics(run_a), a[0], a[1])))
+    mb = float(np.mean(seed_medians(read_metrics(other), b[0], b[1])))
+    errors_a = cell_errors(run_a, *a)
+    errors_b = cell_errors(other, *b, queries=errors_a.queries if errors_a else ())
+    if errors_a is None and errors_b is not None:
+        errors_a = cell_errors(run_a, *a, queries=errors_b.queries)
+    if errors_a is None or errors_b is None:
+        return Comparison(ma, mb, None)
+    difference = statistics.paired_difference(errors_a, errors_b, block=run_block(load_run(run_a)))
+    return Comparison(ma, mb, difference)
 
 
-def verdict(separated: bool) -> str:
-    return "outside the noise" if separated else "within the noise"
+def verdict(comparison: Comparison) -> str:
+    """The paired rule's verdict on a comparison, with its interval, for a finding."""
+    d = comparison.difference
+    if d is None:
+        return "not compared (the two cells share no queries): no finding"
+    interval = f"paired 95% interval of the difference [{d.low_m:.2f}, {d.high_m:.2f}] m"
+    if d.separated:
+        return f"separated by the paired rule ({interval} excludes 0)"
+    return f"not separated by the paired rule ({interval} contains 0): no finding"
 
+
+PAIRED_RULE = (
+    "A finding is stated only when the paired rule separates it: both cells resampled at "
+    "the same test queries, in blocks of consecutive frames within each test walk, and "
+    "the 95% bootstrap interval of the difference of their medians (each the mean of its "
+    "per-seed medians) excludes 0."
+)
 
 CELL_NOTE = (
     "Cells: median translation and rotation error over all test queries (a query that was "
     "not localized counts as inf m, 180°), the localized fraction in parentheses when below "
     "100%; with several seeds, mean ± standard deviation of the per-seed medians. Average: "
     "the mean over rows of the per-row medians (the paper's convention). Bold: the row's "
-    "lowest median translation error; ≈: a cell whose noise band (bootstrap interval of "
-    "the median, widened over seeds) overlaps the bold one's."
+    "lowest median translation error; ≈: a cell whose difference to the bold one has a "
+    "paired bootstrap 95% interval that contains 0 (both resampled at the same queries, in "
+    "blocks of consecutive frames within each test walk; Average: the mean of the per-row "
+    "differences), so the table cannot tell the two apart."
 )
 
 

@@ -133,13 +133,14 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     ]
     baseline = 0.0 if 0.0 in runs else min(deltas)
     if best != baseline:
-        mb, m0, separated = common.compare_cells(
-            common.read_metrics(runs[best].run_dir),
-            (LOCALIZER, scene),
-            (LOCALIZER, scene),
-            common.read_metrics(runs[baseline].run_dir),
+        # The finding "δ helps" is stated only when the paired rule separates it.
+        compared = common.compare_cells(
+            runs[best].run_dir, (LOCALIZER, scene), (LOCALIZER, scene), runs[baseline].run_dir
         )
-        found[0] += f", {m0 - mb:.2f} m below δ = {baseline:g}, {common.verdict(separated)}"
+        gap = compared.median_b_m - compared.median_a_m
+        found[0] += f", {gap:.2f} m below δ = {baseline:g}, {common.verdict(compared)}"
+        if compared.separated:
+            found.insert(0, f"δ = {best:g} lowers the error against δ = {baseline:g}")
     found.append(
         f"jitter: {means.loc[baseline, 'jitter_m']:.2f} m at δ = {baseline:g}, "
         f"{means.loc[max(deltas), 'jitter_m']:.2f} m at δ = {max(deltas):g}"
@@ -157,7 +158,8 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
             "## Errors and jitter against δ\n",
             md,
             common.CELL_NOTE + " Jitter: median over consecutive frames of the distance "
-            "between the estimated and the true frame-to-frame motion (m).\n",
+            "between the estimated and the true frame-to-frame motion (m). "
+            f"{common.PAIRED_RULE}\n",
             *[f"- {line}" for line in found],
             *[f"- failed: {line}" for line in common.failed_notes(results)],
             "\n![errors and jitter against δ](plots/delta_sweep.png)\n",

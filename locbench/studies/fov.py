@@ -20,6 +20,7 @@ from locbench import statistics
 from locbench.datasets.synthetic import CAMERAS, WORLDS
 from locbench.report import literature, tables
 from locbench.report.plots import localizer_color
+from locbench.report.render import load_run, run_block, run_query_errors
 from locbench.studies import common
 
 name = "fov"
@@ -65,8 +66,11 @@ def world_table(
     conf: Mapping[str, Any],
     seeds: Sequence[int],
     reference: str | None = None,
+    errors: statistics.CellErrors | None = None,
+    block: int = statistics.DEFAULT_BLOCK,
 ) -> tuple[statistics.JobSet, pd.DataFrame, list[str]]:
-    """The paper table of one world: cameras as rows (then Average), localizers as columns.
+    """The paper table of one world: cameras as rows (then Average), localizers as columns,
+    ≈ marked by the paired rule from the cells' per-query ``errors``.
 
     With ``reference`` the published columns of that world (the paper's Table 3 for
     the urban canyon, Table 4 indoors, matched by world and lens) sit next to their
@@ -82,7 +86,7 @@ def world_table(
         job_set = statistics.JobSet(
             job_set.dataset, scenes, tables.paper_order(job_set.localizers), job_set.seeds
         )
-    summary = statistics.summarize(metrics, job_set)
+    summary = statistics.summarize(metrics, job_set, errors, block=block)
     table = tables.paper_table(summary, published=published, order_given=given)
     labels = {common.scene_name(world, c): camera_label(c) for c in conf["cameras"]}
     table["Scene"] = [labels.get(s, s) for s in table["Scene"]]
@@ -93,10 +97,12 @@ def world_table(
     return job_set, table.rename(columns={"Scene": "Camera"}), legend
 
 
-def findings(metrics: pd.DataFrame, conf: Mapping[str, Any]) -> list[str]:
-    """Per world and localizer: the best camera and its margin, judged against the noise
-    (:func:`common.compare_cells`), over the runner-up and, when a fisheye lens wins,
-    over the perspective lens (the paper's question)."""
+def findings(run_dir: Path, conf: Mapping[str, Any]) -> list[str]:
+    """Per world and localizer: the camera with the lowest median and its margin over the
+    runner-up and, when a fisheye lens has it, over the perspective lens (the paper's
+    question), each judged by the paired rule (:func:`common.compare_cells`); a camera is
+    called best, or a fisheye said to help, only when the rule separates it."""
+    metrics = common.read_metrics(run_dir)
     lines = []
     perspective = "perspective-90"
     for world in conf["worlds"]:
@@ -118,20 +124,28 @@ def findings(metrics: pd.DataFrame, conf: Mapping[str, Any]) -> list[str]:
             others = [ranked[1]]
             if ranked[0] != perspective and perspective in ranked[2:]:
                 others.append(perspective)
-            parts = []
+            parts, apart = [], []
             for other in others:
-                mb, mo, separated = common.compare_cells(
-                    metrics,
+                found = common.compare_cells(
+                    run_dir,
                     (localizer, common.scene_name(world, ranked[0])),
                     (localizer, common.scene_name(world, other)),
                 )
+                apart.append(found.separated)
                 parts.append(
-                    f"{mo - mb:.3g} m below {camera_label(other)} ({mo:.3g} m), "
-                    f"{common.verdict(separated)}"
+                    f"{found.median_b_m - found.median_a_m:.3g} m below {camera_label(other)} "
+                    f"({found.median_b_m:.3g} m), {common.verdict(found)}"
                 )
+            best = camera_label(ranked[0])
+            if apart[0]:
+                head = f"best {best}"
+            else:
+                head = f"no camera separated; lowest median with {best}"
+            if len(others) > 1:
+                helps = "helps" if apart[1] else "is not shown to help"
+                head += f"; the fisheye lens {helps} against Perspective 90°"
             lines.append(
-                f"{world}, {localizer}: best {camera_label(ranked[0])} "
-                f"({medians[ranked[0]]:.3g} m), " + "; ".join(parts)
+                f"{world}, {localizer}: {head} ({medians[ranked[0]]:.3g} m), " + "; ".join(parts)
             )
     return lines
 
@@ -171,12 +185,19 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     result = common.run_variant(
         context, "all", scenes=scenes, localizers=conf["localizers"], scene_conf=conf["scene"]
     )
-    metrics = common.read_metrics(result.run_dir)
+    run = load_run(result.run_dir)
+    metrics, block = run.metrics, run_block(run)
     md, tex, csv, legends = [], [], [], []
     for world in conf["worlds"]:
-        job_set, table, legend = world_table(metrics, world, conf, context.seeds, context.reference)
-        caption = f"{world}: " + tables.table_caption(job_set)
-        summary = statistics.summarize(metrics, job_set).to_frame()
+        scenes = tuple(common.scene_names([world], conf["cameras"]))
+        errors = run_query_errors(
+            run, statistics.JobSet("synthetic", scenes, tuple(conf["localizers"]), context.seeds)
+        )
+        job_set, table, legend = world_table(
+            metrics, world, conf, context.seeds, context.reference, errors, block
+        )
+        caption = f"{world}: " + tables.table_caption(job_set, block=block)
+        summary = statistics.summarize(metrics, job_set, errors, block=block).to_frame()
         if context.reference:
             published = literature.published("synthetic", job_set.scenes, context.reference)
             note = tables.published_note("synthetic", job_set.scenes, published, context.reference)
@@ -189,7 +210,7 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
             md.append(f"### {world}\n\n{common.markdown_table(table)}")
         tex.append(common.latex_table(table, caption, f"tab:fov-{world}"))
         csv.append(summary)
-    found = findings(metrics, conf)
+    found = findings(result.run_dir, conf)
     readme = "\n".join(
         [
             common.readme_header(
@@ -205,8 +226,7 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
             "## Findings\n",
             "Which camera gives each localizer its lowest median translation error, and "
             "whether its margin over the runner-up (and over the perspective lens when a "
-            "fisheye wins) is outside the noise: the two cells' bands, the bootstrap "
-            "interval of the median widened over seeds, do not overlap.\n",
+            f"fisheye has it) is separated. {common.PAIRED_RULE}\n",
             *[f"- {line}" for line in found],
             "",
             *[f"- failed: {line}" for line in common.failed_notes([result])],

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +26,7 @@ from locbench.errors import ConfigError, LocbenchError
 from locbench.jobs import job_id
 from locbench.report import tables
 from locbench.report.plots import localizer_color
+from locbench.report.render import load_run, run_block, run_query_errors
 from locbench.studies import common
 
 name = "occlusion"
@@ -89,6 +90,78 @@ def occlusion_table(
             row["median input gate, occluded / clear"] = "—"
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+PAPER_GATE = (
+    "The paper (its qualitative analysis of KingsCollege sequence 2, frames 33 and 34, and "
+    "its input-gate figure) observes that while a passing car fills the view the LSTM's "
+    "input gate produces an unusually *high* median activation, so it 'admits' more data "
+    "than usual where the optimal reaction would admit none; having compared the features "
+    "of its ImageNet-pretrained GoogLeNet with those of a network trained from scratch, it "
+    "blames the pretraining (the backbone was conditioned on car-like concepts that "
+    "confuse the LSTM)."
+)
+
+
+def gate_findings(
+    predictions: Mapping[str, Mapping[int, pd.DataFrame]],
+    occluded: set[str],
+    weights: Mapping[str, str],
+) -> list[str]:
+    """Per localizer with an input gate: the median gate on occluded and on clear frames
+    (mean over seeds), how many seeds have it higher while occluded, set against the
+    paper's observation, and whether its backbone can test the paper's explanation.
+
+    Args:
+        predictions: localizer -> seed -> predictions table.
+        occluded: the occluded frames' names.
+        weights: localizer -> its backbone weights as the run notes them.
+    """
+    lines = []
+    for localizer, by_seed in predictions.items():
+        pairs = []
+        for frame in by_seed.values():
+            gate, mask = gates(frame), frame["frame"].isin(occluded).to_numpy()
+            if np.isfinite(gate).any() and mask.any() and not mask.all():
+                pairs.append((np.nanmedian(gate[mask]), np.nanmedian(gate[~mask])))
+        if not pairs:
+            continue
+        on, off = np.mean(pairs, axis=0)
+        higher = sum(a > b for a, b in pairs)
+        if higher == len(pairs) and len(pairs) >= 3:
+            agree = "higher while occluded in every seed, the direction the paper observed"
+        elif higher == 0 and len(pairs) >= 3:
+            agree = "lower while occluded in every seed, the opposite of the paper's observation"
+        else:
+            agree = (
+                f"higher while occluded in {higher} of {len(pairs)} seed(s): no consistent "
+                "direction, so neither the paper's observation nor its opposite is reproduced"
+            )
+        line = (
+            f"{localizer}: median input gate {on:.3f} on occluded against {off:.3f} on clear "
+            f"frames (mean over {len(pairs)} seed(s)); {agree}."
+        )
+        source = weights.get(localizer, "")
+        if "random" in source:
+            line += (
+                " Its backbone is randomly initialized, so this run cannot test the paper's "
+                "explanation, which is about ImageNet pretraining."
+            )
+        elif source:
+            line += f" Backbone: {source}; the paper's from-scratch comparison is not run here."
+        lines.append(line)
+    return lines
+
+
+def _backbone_weights(notes: Sequence[str]) -> dict[str, str]:
+    """localizer -> its ``backbone_weights`` note in ``run.json`` (what weights it used)."""
+    out = {}
+    for note in notes:
+        localizer, _, rest = str(note).partition(": ")
+        key, _, value = rest.partition(": ")
+        if key == "backbone_weights":
+            out[localizer] = value
+    return out
 
 
 def _ratio(frame: pd.DataFrame, mask: np.ndarray) -> str:
@@ -160,18 +233,24 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     occluded_by_walk = info.get("occluded_frames") or {}
     occluded = {f for frames in occluded_by_walk.values() for f in frames}
     seed = context.seeds[0]
-    predictions = {}
+    by_seed: dict[str, dict[int, pd.DataFrame]] = {}
     for localizer in localizers:
-        frame = common.read_job_predictions(
-            result.run_dir, job_id("synthetic", scene, localizer, seed)
-        )
-        if frame is not None and not frame.empty:
-            predictions[localizer] = frame
+        for s in context.seeds:
+            frame = common.read_job_predictions(
+                result.run_dir, job_id("synthetic", scene, localizer, s)
+            )
+            if frame is not None and not frame.empty:
+                by_seed.setdefault(localizer, {})[s] = frame
+    predictions = {name: f[seed] for name, f in by_seed.items() if seed in f}
     if not predictions:
         raise LocbenchError("occlusion study: no localizer produced predictions")
-    metrics = common.read_metrics(result.run_dir)
+    run = load_run(result.run_dir)
     job_set = statistics.JobSet("synthetic", (scene,), tuple(localizers), tuple(context.seeds))
-    overall = tables.paper_table(statistics.summarize(metrics, job_set))
+    errors = run_query_errors(run, job_set)
+    overall = tables.paper_table(
+        statistics.summarize(run.metrics, job_set, errors, block=run_block(run))
+    )
+    found = gate_findings(by_seed, occluded, _backbone_weights(run.manifest.get("notes") or []))
     split = occlusion_table(predictions, occluded, localizers)
     md = (
         f"{common.markdown_table(overall)}\n{common.CELL_NOTE}\n\n"
@@ -191,8 +270,11 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
             md,
             *[f"- failed: {line}" for line in common.failed_notes([result])],
             "\n## Errors and input gate over time\n",
-            "The LSTM's input gate i_t decides how much of frame t enters its memory; the "
-            "paper reports that it drops while the view is occluded.\n",
+            "The LSTM's input gate i_t decides how much of frame t enters its memory. "
+            f"{PAPER_GATE}\n",
+            "Measured here:\n",
+            *[f"- {line}" for line in found],
+            "",
             "![errors and input gate over time](plots/occlusion_timeline.png)\n",
         ]
     )
@@ -211,6 +293,7 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
         results=[result],
         variants={"occluded": "runs/occluded"},
         extra={
+            "findings": found,
             "occluded_frames": occluded_by_walk,
             "occluder_coverage": info.get("occluder_coverage", {}),
         },

@@ -142,14 +142,14 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     reference = 3 if 3 in windows else windows[0]  # the paper's T
     for localizer in conf["localizers"]:
         best = min(windows, key=lambda w: np.mean(common.seed_medians(per_window[w], localizer)))
-        mb, mr, separated = common.compare_cells(
-            per_window[best], (localizer, scene), (localizer, scene), per_window[reference]
+        found_t = common.compare_cells(
+            run_dirs[best], (localizer, scene), (localizer, scene), run_dirs[reference]
         )
+        mb, mr = found_t.median_a_m, found_t.median_b_m
         line = f"{localizer}: lowest median translation error at T = {best} ({mb:.2f} m)"
-        if best != reference:
-            line += (
-                f", {mr - mb:.2f} m below T = {reference} ({mr:.2f} m), {common.verdict(separated)}"
-            )
+        if best != reference:  # a finding only when the paired rule separates it
+            line += f", {mr - mb:.2f} m below T = {reference} ({mr:.2f} m), "
+            line += common.verdict(found_t)
         found.append(line)
     md = common.markdown_table(table)
     readme = "\n".join(
@@ -163,7 +163,7 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
             ),
             "## Errors against T\n",
             md,
-            common.CELL_NOTE + "\n",
+            f"{common.CELL_NOTE} {common.PAIRED_RULE}\n",
             *[f"- {line}" for line in found],
             *[f"- failed: {line}" for line in common.failed_notes(results)],
             "\n![errors against T](plots/errors_by_window.png)\n",

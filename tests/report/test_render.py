@@ -78,22 +78,36 @@ def test_markdown_table_matches_independent_medians(rendered_run):
     t, r = rendered_run.median(other, "lstm_reg", 0)
     fraction = rendered_run.fraction(other, "lstm_reg", 0)
     assert table["Average"]["lstm_reg"] == expected_cell(t, r, fraction) + " [1/2 scenes]"
-    # Within-noise marks, recomputed from metrics.csv's bootstrap intervals (one seed).
+    # Within-noise marks: the paired rule on the errors the fixture drew (not read back
+    # from the folder), with the run's default block.
+    from locbench import statistics
+
+    frames = {}
+    for scene in SCENES:
+        # The fixture's walks: 11 and 12 frames, named <walk>/frame<i>.png from 1.
+        walks = [(w, n) for w, n in zip(rendered_run.sequences[scene], (11, 12), strict=True)]
+        names = tuple(f"{w}/frame{i + 1:05d}.png" for w, n in walks for i in range(n))
+        labels = tuple(w for w, n in walks for _ in range(n))
+        for localizer in LOCALIZERS:
+            if (scene, localizer) == FAILED_JOB:
+                continue
+            t, _, localized = rendered_run.errors[scene, localizer, 0]
+            frames[scene, localizer] = statistics.QueryErrors(
+                names, labels, (0,), np.where(localized, t, np.inf)[None]
+            )
     metrics = pd.read_csv(rendered_run.run_dir / "metrics.csv", dtype={"scene": str})
     done = metrics[metrics["status"] == "done"].set_index(["scene", "localizer"])
     for scene in SCENES:
         rows = done.loc[scene]
         finite = rows[np.isfinite(rows["median_translation_m"])]
         best = finite["median_translation_m"].idxmin()
-        low, high = finite["median_translation_ci_low_m"], finite["median_translation_ci_high_m"]
         for localizer in finite.index:
             cell = table[scene][localizer]
             if localizer == best:
                 assert cell.startswith("**") and cell.endswith("**")
-            elif low[localizer] <= high[best] and low[best] <= high[localizer]:
-                assert cell.startswith("≈ ")
-            else:
-                assert cell == unmark(cell)
+                continue
+            d = statistics.paired_difference(frames[scene, best], frames[scene, localizer])
+            assert cell.startswith("≈ ") == (not d.separated), (scene, localizer)
         for localizer in set(rows.index) - set(finite.index):
             assert table[scene][localizer] == unmark(table[scene][localizer])  # inf: no mark
     # lstm_reg's Average lacks a scene: it is not compared, the complete ones are.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -171,7 +172,113 @@ def test_centimetre_results_keep_a_significant_digit():
     assert got["b", "x"] == "0.00m, 0.00°"
 
 
-# --- within-noise marking ---------------------------------------------------------------------
+# --- within-noise marking (the paired rule) -----------------------------------------------
+
+
+def scored(cells: dict[tuple[str, str], np.ndarray]):
+    """metrics.csv rows and per-query errors of ``{(scene, localizer): errors (S, N)}``,
+    N queries in walks of 20 frames; a row of all inf is a failed job."""
+    from locbench import metrics as scoring
+
+    rows, errors = [], {}
+    for (scene, localizer), values in cells.items():
+        values = np.atleast_2d(values)
+        n = values.shape[1]
+        names = tuple(f"seq{i // 20}/frame{i:05d}.png" for i in range(n))
+        walks = tuple(name.split("/")[0] for name in names)
+        for seed, row in enumerate(values):
+            if np.isinf(row).all():
+                rows.append({"scene": scene, "localizer": localizer, "seed": seed,
+                             "status": "failed", "median_translation_m": math.nan})  # fmt: skip
+                continue
+            summary = scoring.summarize(np.c_[row, np.full(n, 2.0)], np.isfinite(row))
+            rows.append({"scene": scene, "localizer": localizer, "seed": seed, **summary})
+        done = [s for s, row in enumerate(values) if not np.isinf(row).all()]
+        if done:
+            errors[(scene, localizer)] = statistics.QueryErrors(
+                names, walks, tuple(done), values[done]
+            )
+    return metrics_frame(rows), errors
+
+
+def marks(summary: pd.DataFrame) -> dict[tuple[str, str], str]:
+    return {(r["scene"], r["localizer"]): r["mark"] for r in summary.to_dict("records")}
+
+
+def spread(rng, centre: float, n: int = 200, seeds: int = 1) -> np.ndarray:
+    return centre * np.exp(0.3 * rng.normal(size=(seeds, n)))
+
+
+def test_one_seed_marks_best_and_the_indistinguishable_not_the_clearly_worse():
+    rng = np.random.default_rng(0)
+    x = spread(rng, 1.0)
+    metrics, errors = scored(
+        {
+            ("a", "x"): x,
+            ("a", "y"): x * 1.01,  # 1% worse on every query
+            ("a", "v"): rng.permutation(x, axis=1),  # x's errors on other queries
+            ("a", "z"): spread(rng, 3.0),
+            ("a", "w"): np.full((1, 200), np.inf),
+        }
+    )
+    js = job_set(scenes=("a",), localizers=("x", "y", "v", "z", "w"))
+    summary = statistics.summarize(metrics, js, errors)
+    got = marks(summary.to_frame())
+    # Paired, a constant 1% is told apart: same queries, the difference never changes sign.
+    assert got["a", "x"] == "best" and got["a", "y"] == "" and got["a", "v"] == "within_noise"
+    assert got["a", "z"] == "" and got["a", "w"] == ""
+    y, v = summary.cell("a", "y"), summary.cell("a", "v")
+    assert y.difference_low_m > 0 and v.difference_low_m <= 0 <= v.difference_high_m
+    text = tables.paper_table(summary).set_index("Scene")
+    assert text.loc["a", "x"].startswith("**") and text.loc["a", "v"].startswith("≈ ")
+    assert not text.loc["a", "z"].startswith(("≈", "**"))
+    assert text.loc["a", "w"] == "failed"
+    assert got["Average", "x"] == "best" and got["Average", "v"] == "within_noise"
+
+
+def test_average_averages_the_scene_differences_and_needs_every_scene():
+    rng = np.random.default_rng(1)
+    xa, xb = spread(rng, 1.0), spread(rng, 3.0)
+    # y is clearly worse in a and clearly better in b by the same amount: on average equal.
+    metrics, errors = scored(
+        {("a", "x"): xa, ("b", "x"): xb, ("a", "y"): xa + 0.5, ("b", "y"): xb - 0.5}
+    )
+    summary = statistics.summarize(metrics, job_set(), errors)
+    got = marks(summary.to_frame())
+    assert got["a", "x"] == "best" and got["a", "y"] == ""
+    assert got["b", "y"] == "best" and got["b", "x"] == ""
+    assert got["Average", "y"] == "within_noise"
+    assert summary.cell("Average", "y").difference_to_best_m == pytest.approx(0.0, abs=1e-12)
+    # y without scene b: its Average covers another set of scenes and is not compared.
+    partial = metrics[~((metrics["scene"] == "b") & (metrics["localizer"] == "y"))]
+    got = marks(statistics.summarize(partial, job_set(), errors).to_frame())
+    assert got["Average", "y"] == "" and got["Average", "x"] == ""  # one contender left
+
+
+def test_no_marks_without_per_query_errors_and_never_for_inf_medians():
+    rng = np.random.default_rng(2)
+    metrics, errors = scored({("a", "x"): spread(rng, 1.0), ("a", "y"): spread(rng, 5.0)})
+    js = job_set(scenes=("a",))
+    assert set(marks(statistics.summarize(metrics, js).to_frame()).values()) == {""}
+    # An inf median never wins, even with the lowest rotation error.
+    mostly_failed = spread(rng, 0.1)
+    mostly_failed[0, :120] = np.inf
+    metrics, errors = scored(
+        {("a", "x"): mostly_failed, ("a", "y"): spread(rng, 5.0), ("a", "z"): spread(rng, 5.0)}
+    )
+    js = job_set(scenes=("a",), localizers=("x", "y", "z"))
+    got = marks(statistics.summarize(metrics, js, errors).to_frame())
+    assert got["a", "x"] == "" and "best" in (got["a", "y"], got["a", "z"])
+    # errors on other queries than the best's cannot be paired: the row is not marked
+    other = dataclasses.replace(errors[("a", "z")], queries=tuple(f"q{i}" for i in range(200)))
+    got = marks(statistics.summarize(metrics, js, {**errors, ("a", "z"): other}).to_frame())
+    assert set(got.values()) == {""}
+
+
+def test_caption_states_the_paired_rule_and_its_block():
+    caption = tables.table_caption(job_set(), block=7)
+    assert "paired bootstrap 95% interval that contains 0" in caption
+    assert "blocks of 7 consecutive frames" in caption and "overlap" not in caption
 
 
 def noisy(scene, localizer, seed, t, low, high, **extra) -> dict:
@@ -185,105 +292,6 @@ def noisy(scene, localizer, seed, t, low, high, **extra) -> dict:
         "median_translation_ci_high_m": high,
         **extra,
     }
-
-
-def marks(summary: pd.DataFrame) -> dict[tuple[str, str], str]:
-    return {(r["scene"], r["localizer"]): r["mark"] for r in summary.to_dict("records")}
-
-
-def test_one_seed_marks_best_and_overlapping_not_the_clearly_worse():
-    metrics = metrics_frame(
-        [
-            noisy("a", "x", 0, 1.0, 0.8, 1.2),
-            noisy("a", "y", 0, 1.1, 0.9, 1.4),  # overlaps x: within noise
-            noisy("a", "z", 0, 3.0, 2.5, 3.5),  # clearly worse
-            noisy("a", "w", 0, math.nan, math.nan, math.nan, status="failed"),
-        ]
-    )
-    js = job_set(scenes=("a",), localizers=("x", "y", "z", "w"))
-    summary = statistics.summarize(metrics, js).to_frame()
-    got = marks(summary)
-    assert got["a", "x"] == "best" and got["a", "y"] == "within_noise"
-    assert got["a", "z"] == "" and got["a", "w"] == ""
-    text = cells(metrics, js)
-    assert text["a", "x"] == "**1.00m, 2.00°**"
-    assert text["a", "y"] == "≈ 1.10m, 2.00°"
-    assert text["a", "z"] == "3.00m, 2.00°"
-    assert text["a", "w"] == "failed"
-    # One scene: the Average row repeats the comparison.
-    assert got["Average", "x"] == "best" and got["Average", "z"] == ""
-
-
-def test_three_seeds_use_the_union_of_the_seed_intervals():
-    rows = []
-    for seed, (t, low, high) in enumerate([(1.0, 0.9, 1.1), (1.2, 1.1, 1.3), (0.8, 0.7, 0.9)]):
-        rows.append(noisy("a", "x", seed, t, low, high))
-    # y: every seed's median is worse than every x seed, but its third seed is noisy
-    # enough to reach x's interval [0.7, 1.3].
-    for seed, (t, low, high) in enumerate([(1.6, 1.5, 1.7), (1.7, 1.6, 1.8), (1.5, 1.25, 1.9)]):
-        rows.append(noisy("a", "y", seed, t, low, high))
-    for seed, t in enumerate([4.0, 4.2, 3.8]):  # z: far off
-        rows.append(noisy("a", "z", seed, t, t - 0.3, t + 0.3))
-    js = job_set(scenes=("a",), localizers=("x", "y", "z"), seeds=(0, 1, 2))
-    summary = (
-        statistics.summarize(metrics_frame(rows), js).to_frame().set_index(["scene", "localizer"])
-    )
-    assert summary.loc[("a", "x"), "median_translation_noise_low_m"] == 0.7
-    assert summary.loc[("a", "x"), "median_translation_noise_high_m"] == 1.3
-    assert summary.loc[("a", "y"), "median_translation_noise_low_m"] == 1.25
-    assert summary.loc[("a", "x"), "mark"] == "best"
-    assert summary.loc[("a", "y"), "mark"] == "within_noise"
-    assert summary.loc[("a", "z"), "mark"] == ""
-    # Without the noisy seed, y is clearly worse.
-    narrow = [r for r in rows if not (r["localizer"] == "y" and r["seed"] == 2)]
-    again = marks(statistics.summarize(metrics_frame(narrow), js).to_frame())
-    assert again["a", "x"] == "best" and again["a", "y"] == ""
-
-
-def test_average_is_marked_only_when_complete_and_from_mean_bounds():
-    metrics = metrics_frame(
-        [
-            noisy("a", "x", 0, 1.0, 0.9, 1.1),
-            noisy("b", "x", 0, 3.0, 2.9, 3.1),
-            noisy("a", "y", 0, 1.5, 1.4, 1.6),
-            noisy("b", "y", 0, 2.9, 2.0, 3.2),
-        ]
-    )
-    summary = statistics.summarize(metrics, job_set()).to_frame().set_index(["scene", "localizer"])
-    # Average: x 2.0 in [1.9, 2.1], y 2.2 in [1.7, 2.4]: overlap.
-    assert summary.loc[("Average", "x"), "median_translation_noise_low_m"] == pytest.approx(1.9)
-    assert summary.loc[("Average", "y"), "median_translation_noise_high_m"] == pytest.approx(2.4)
-    assert summary.loc[("Average", "x"), "mark"] == "best"
-    assert summary.loc[("Average", "y"), "mark"] == "within_noise"
-    assert summary.loc[("a", "x"), "mark"] == "best" and summary.loc[("a", "y"), "mark"] == ""
-    assert summary.loc[("b", "y"), "mark"] == "best"
-    # y without scene b: its Average covers another set of scenes and is not compared.
-    partial = metrics[~((metrics["scene"] == "b") & (metrics["localizer"] == "y"))]
-    got = marks(statistics.summarize(partial, job_set()).to_frame())
-    assert got["Average", "y"] == "" and got["Average", "x"] == ""  # one contender left
-
-
-def test_no_marks_without_intervals_or_with_inf_medians():
-    # metrics.csv of an older run, without interval columns: nothing to judge noise by.
-    plain = metrics_frame(
-        [
-            {"scene": "a", "localizer": "x", "seed": 0, "median_translation_m": 1.0},
-            {"scene": "a", "localizer": "y", "seed": 0, "median_translation_m": 5.0},
-        ]
-    )
-    assert set(marks(statistics.summarize(plain, job_set()).to_frame()).values()) == {""}
-    # An inf median never wins, even with the lowest rotation error.
-    metrics = metrics_frame(
-        [
-            noisy("a", "x", 0, math.inf, 3.0, math.inf, median_rotation_deg=180.0),
-            noisy("a", "y", 0, 5.0, 4.0, 6.0),
-            noisy("a", "z", 0, 6.0, 5.5, 8.0),
-        ]
-    )
-    got = marks(
-        statistics.summarize(metrics, job_set(scenes=("a",), localizers=("x", "y", "z"))).to_frame()
-    )
-    assert got["a", "x"] == "" and got["a", "y"] == "best" and got["a", "z"] == "within_noise"
 
 
 def test_latex_turns_marks_into_textbf_and_approx():
