@@ -17,7 +17,7 @@ import pytest
 
 from locbench.errors import ConfigError
 from locbench.studies import STUDIES, load_study, run_study
-from locbench.studies.common import compare_cells, median_interval, options_for, resolve_conf
+from locbench.studies.common import compare_cells, options_for, resolve_conf, verdict
 from locbench.studies.delta import jitter_m
 
 
@@ -82,7 +82,7 @@ def test_fov_one_table_per_world_with_an_average_row_and_the_papers_tables(tmp_p
     text = _run("fov", tmp_path / "fov", workdir, reference="paper")
     assert "### urban-canyon" in text and "### indoor" in text
     assert text.count("| Average") == 2 and "Fisheye 180°" in text and "Perspective 90°" in text
-    assert "## Findings" in text and "noise" in text
+    assert "## Findings" in text and "paired rule" in text
     summary = pd.read_csv(tmp_path / "fov" / "table.csv")
     assert set(summary["scene"]) >= {"indoor-fisheye-180", "urban-canyon-perspective-90"}
     # Tables 3 and 4 beside the measured cells, matched by world and lens, next to the twin.
@@ -137,21 +137,93 @@ def test_jitter_is_zero_for_a_constant_offset_and_grows_with_noise():
     assert jitter_m(frame) > 0.5
 
 
-def test_noise_bands_decide_separation():
-    rows = []
-    for localizer, median, half in (("a", 1.0, 0.1), ("b", 3.0, 0.1), ("c", 1.1, 0.2)):
-        rows.append({"dataset": "synthetic", "scene": "s", "localizer": localizer, "seed": 0,
-                     "status": "done", "median_translation_m": median, "median_rotation_deg": 1.0,
-                     "localized_fraction": 1.0, "median_translation_ci_low_m": median - half,
-                     "median_translation_ci_high_m": median + half})  # fmt: skip
-    metrics = pd.DataFrame(rows)
-    assert compare_cells(metrics, ("a", "s"), ("b", "s"))[2]
-    assert not compare_cells(metrics, ("a", "s"), ("c", "s"))[2]
-    assert median_interval(metrics, "c", "s") == pytest.approx((0.9, 1.3))
-    failed = metrics.assign(status=np.where(metrics["localizer"] == "b", "failed", "done"))
-    assert median_interval(failed, "b", "s") == (np.inf, np.inf)
-    assert compare_cells(failed, ("a", "s"), ("b", "s"))[2]  # a failure is not noise
-    assert not compare_cells(failed, ("b", "s"), ("b", "s"))[2]
+def write_variant(run_dir: Path, cells: dict[str, np.ndarray]) -> Path:
+    """A run folder with one scene ``s``: localizer -> per-seed errors (S, 40), two walks
+    of 20 frames; a seed whose errors are all inf is a failed job."""
+    from locbench import evaluation, store
+    from locbench.aggregate import aggregate
+
+    names = [f"seq{i // 20}/frame{i:05d}.png" for i in range(40)]
+    for localizer, errors in cells.items():
+        for seed, row in enumerate(np.atleast_2d(errors)):
+            job = f"synthetic__s__{localizer}__seed{seed}"
+            base = {"dataset": "synthetic", "scene": "s", "localizer": localizer, "seed": seed}
+            if np.isinf(row).all():
+                record = {**base, "status": "failed", "message": "JobFailed: x", "metrics": {}}
+                store.write_json(store.job_dir(run_dir, job) / store.JOB_FILE, record)
+                continue
+            frame = pd.DataFrame(np.nan, index=range(40), columns=store.PREDICTION_COLUMNS)
+            frame = frame.assign(sequence=[n.split("/")[0] for n in names], frame=names,
+                                 localized=np.isfinite(row), translation_error_m=row,
+                                 rotation_error_deg=1.0, info="{}")  # fmt: skip
+            summary = evaluation.score(frame)
+            record = {**base, "status": "done", "message": "", "metrics": summary}
+            store.write_job(store.job_dir(run_dir, job), frame, summary, record)
+    aggregate(run_dir)
+    return run_dir
+
+
+def test_the_paired_rule_decides_separation(tmp_path):
+    rng = np.random.default_rng(0)
+    a = np.exp(0.3 * rng.normal(size=(3, 40)))
+    run = write_variant(tmp_path / "one", {"a": a, "b": a + 0.08, "c": rng.permutation(a, axis=1)})
+    worse = compare_cells(run, ("a", "s"), ("b", "s"))
+    assert worse.separated and worse.difference.low_m == pytest.approx(0.08)
+    assert "separated by the paired rule" in verdict(worse)
+    same = compare_cells(run, ("a", "s"), ("c", "s"))
+    assert not same.separated and "no finding" in verdict(same)
+    # across variants: b of another folder, paired by query name
+    other = write_variant(tmp_path / "two", {"a": a + 0.08})
+    assert compare_cells(run, ("a", "s"), ("a", "s"), other).separated
+    failed = write_variant(tmp_path / "failed", {"a": a[:1], "b": np.full((1, 40), np.inf)})
+    assert compare_cells(failed, ("a", "s"), ("b", "s")).separated  # a failure is not noise
+    assert not compare_cells(failed, ("b", "s"), ("b", "s")).separated
+    assert json.loads((run / "run.json").read_text())["bootstrap_block"] == 10
+
+
+def test_occlusion_states_the_papers_gate_observation_the_right_way_round():
+    from locbench.studies.occlusion import PAPER_GATE, gate_findings
+
+    assert "unusually *high*" in PAPER_GATE and "ImageNet" in PAPER_GATE
+    frames = ["f0", "f1", "f2", "f3"]
+
+    def table(on: float, off: float) -> pd.DataFrame:
+        infos = [json.dumps({"input_gate_median": g}) for g in (off, on, on, off)]
+        return pd.DataFrame({"frame": frames, "info": infos})
+
+    random = {"lstm": "random initialization (no ImageNet weights found at x)"}
+    lower = gate_findings({"lstm": {s: table(0.2, 0.3) for s in range(3)}}, {"f1", "f2"}, random)
+    assert "opposite of the paper's observation" in lower[0]
+    assert "cannot test the paper's explanation" in lower[0]
+    higher = gate_findings({"lstm": {s: table(0.4, 0.3) for s in range(3)}}, {"f1", "f2"}, {})
+    assert "the direction the paper observed" in higher[0]
+    one = gate_findings({"lstm": {0: table(0.4, 0.3)}}, {"f1", "f2"}, {})
+    assert "no consistent direction" in one[0]  # one seed establishes nothing
+
+
+def test_studies_run_three_seeds_by_default(tmp_path, monkeypatch):
+    from locbench import studies
+
+    seen = {}
+    monkeypatch.setattr(studies, "load_study", lambda name: _Recorder(seen))
+    run_study("delta", {}, {"out": tmp_path, "workdir": tmp_path})
+    assert seen["seeds"] == (0, 1, 2)
+    run_study("delta", {}, {"out": tmp_path, "workdir": tmp_path, "preset": "miniature"})
+    assert seen["seeds"] == (0,)
+
+
+class _Recorder:
+    """A stand-in study that records the context it is run with."""
+
+    default_conf: dict = {}
+    presets = {"full": {}, "miniature": {}}
+
+    def __init__(self, seen: dict):
+        self.seen = seen
+
+    def main(self, conf, context):
+        self.seen["seeds"] = context.seeds
+        return Path(context.out) / "README.md"
 
 
 def test_cli_study_errors_are_one_line(tmp_path):
