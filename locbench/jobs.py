@@ -151,6 +151,10 @@ def cap_threads(cpus: int) -> None:
         sys.modules["torch"].set_num_threads(cpus)
     if "cv2" in sys.modules:
         sys.modules["cv2"].setNumThreads(cpus)
+    os.environ["NUMBA_NUM_THREADS"] = str(cpus)  # read when numba is first imported
+    if "numba" in sys.modules:
+        numba = sys.modules["numba"]
+        numba.set_num_threads(max(1, min(cpus, numba.config.NUMBA_NUM_THREADS)))
 
 
 def job_key(scene: Scene, spec: JobSpec) -> str:

@@ -1,4 +1,4 @@
-"""A vectorized ray caster for worlds of axis-aligned boxes, planes and a sky.
+"""A ray caster for worlds of axis-aligned boxes, planes and a sky.
 
 Every pixel is sampled ``s x s`` times (supersampled anti-aliasing); every
 sample is one ray through the camera model (:meth:`Camera.unproject`, pixel
@@ -8,13 +8,13 @@ for boxes, plane equations for the ground and ceiling); colour comes from a
 mip-mapped texture atlas fetched trilinearly, lit by an ambient term and a
 directional light.
 
-Speed without per-pixel Python loops: samples are stored tile by tile (16 x 16
-pixels); four planes through the camera centre bound each tile's rays, and a
-box is slab-tested only against the rays of the tiles whose planes it is not
-entirely outside of. Boxes are visited front to back, and a tile whose rays all
-hit something nearer than a box skips that box. Arrays are one per component
-(x, y, z) in float32 and int32, because numpy is several times faster on
-contiguous 1-D arrays than on strided columns or int64.
+This module holds the data: the rays of a camera tile by tile (16 x 16
+pixels, :class:`RayLayout`, computed once per camera), the boxes, the atlas.
+The per-frame work is one compiled loop over the tiles
+(:func:`locbench.datasets.synthetic.kernels.render_tiles`, numba): four planes
+through the camera centre bound each tile's rays, so a tile slab-tests only the
+boxes not entirely outside them, front to back, and a ray stops at the first
+box farther than its current hit.
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ from locbench.cameras import Camera, EquidistantFisheyeCamera
 from locbench.geometry import Pose
 
 TILE = 16  # pixels per tile side
-SKY, GROUND, CEILING = -1, -2, -3  # hit codes below zero; >= 0 is a box index
 F32 = np.float32
 
 
@@ -113,61 +112,6 @@ class Atlas:
             np.array(widths, np.int64),
             *(np.ascontiguousarray(rect[:, k]) for k in range(4)),
         )
-
-    def fetch(
-        self, tex: np.ndarray, tu: np.ndarray, tv: np.ndarray, lod: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Trilinear texture lookup.
-
-        Args:
-            tex: (N,) int32 texture index.
-            tu, tv: (N,) float32 level-0 texel coordinates (column, row; texel
-                centres at +0.5).
-            lod: (N,) float32 level of detail: log2 of the footprint in level-0 texels.
-        Returns:
-            r, g, b: (N,) float32 in [0, 255].
-        """
-        lod = np.minimum(np.maximum(lod, F32(0.0)), F32(self.levels - 1.001))
-        level = lod.astype(np.int32)
-        frac = lod - level
-        x0 = np.take(self.x0, tex)
-        y0 = np.take(self.y0, tex)
-        w = np.take(self.width, tex)
-        h = np.take(self.height, tex)
-        near = self._bilinear(x0, y0, w, h, tu, tv, level)
-        far = self._bilinear(x0, y0, w, h, tu, tv, level + 1)
-        return tuple(a + frac * (b - a) for a, b in zip(near, far, strict=True))
-
-    def _bilinear(self, x0, y0, w, h, tu, tv, level):
-        scale = np.ldexp(F32(1.0), -level)
-        x0, y0 = x0 >> level, y0 >> level
-        w_max = np.maximum(w >> level, 1) - 1
-        h_max = np.maximum(h >> level, 1) - 1
-        fu = tu * scale - F32(0.5)
-        fv = tv * scale - F32(0.5)
-        iu, iv = np.floor(fu), np.floor(fv)
-        au, av = fu - iu, fv - iv
-        iu, iv = iu.astype(np.int32), iv.astype(np.int32)
-        # Clamp inside the texture; its border in the atlas replicates the edge as well.
-        u0 = np.minimum(np.maximum(iu, 0), w_max) + x0
-        u1 = np.minimum(np.maximum(iu + 1, 0), w_max) + x0
-        base = np.take(self.level_base, level)
-        stride = np.take(self.level_width, level)
-        row0 = (np.minimum(np.maximum(iv, 0), h_max) + y0) * stride + base
-        row1 = (np.minimum(np.maximum(iv + 1, 0), h_max) + y0) * stride + base
-        corners = [
-            np.take(self.data, row0 + u0),
-            np.take(self.data, row0 + u1),
-            np.take(self.data, row1 + u0),
-            np.take(self.data, row1 + u1),
-        ]
-        out = []
-        for shift in (0, 8, 16):
-            c00, c01, c10, c11 = (((c >> shift) & 255).astype(F32) for c in corners)
-            top = c00 + au * (c01 - c00)
-            bottom = c10 + au * (c11 - c10)
-            out.append(top + av * (bottom - top))
-        return out
 
 
 # --------------------------------------------------------------------------- scene content
@@ -290,7 +234,8 @@ class RayLayout:
         rays: camera-frame unit rays, three (M,) float32 arrays (x right, y down, z forward).
         log2_spacing: (M,) float32 log2 of the angle to the neighbouring sample (rad).
         valid: (M,) bool: inside the image and inside the image circle.
-        tile_axis_cam: (T, 3) unit axis of each tile's ray cone; ``tile_half_angle`` (T,) rad.
+        tile_active: (T,) bool: the tile has a valid sample.
+        tile_planes_cam, tile_plane_slack: (T, 4, 3) and (T, 4), see :meth:`_tile_planes`.
         coverage: (H, W) float32 fraction of each pixel's samples that are valid.
     """
 
@@ -330,15 +275,7 @@ class RayLayout:
         tile_rays = rays.reshape(n_tiles, self.tile_samples, 3)
         tile_valid = valid.reshape(n_tiles, self.tile_samples)
         self.tile_active = tile_valid.any(axis=1)
-        axis = (tile_rays * tile_valid[..., None]).sum(axis=1)
-        norm = np.linalg.norm(axis, axis=1, keepdims=True)
-        axis = np.where(norm > 1e-9, axis / np.maximum(norm, 1e-12), [0.0, 0.0, 1.0])
-        cos = np.where(tile_valid, np.einsum("tkc,tc->tk", tile_rays, axis), 1.0)
-        self.tile_axis_cam = axis
-        # The margin covers float32 rounding of the rays.
-        self.tile_half_angle = np.arccos(np.clip(cos.min(axis=1), -1.0, 1.0)) + 1e-4
         self.tile_planes_cam, self.tile_plane_slack = self._tile_planes(tile_rays, tile_valid)
-        self.active = np.repeat(self.tile_active, self.tile_samples) & valid
         self.coverage = self.resolve(valid.astype(F32))
 
     def _tile_planes(self, tile_rays, tile_valid):
@@ -450,293 +387,64 @@ class Renderer:
         self.geometry = geometry
         self.camera = camera
         self.layout = RayLayout(camera, supersample, circle_deg)
-        self.tested = 0  # box-ray slab tests so far (a work counter for benchmarks)
-        self._tex_w = geometry.atlas.width.astype(F32)
-        self._tex_h = geometry.atlas.height.astype(F32)
+        atlas = geometry.atlas
+        self._atlas = (atlas.data, atlas.level_base, atlas.level_width,
+                       atlas.x0, atlas.y0, atlas.width, atlas.height)  # fmt: skip
+        planes = np.zeros((2, 7))
+        for q, plane in enumerate((geometry.ground, geometry.ceiling)):
+            if plane is not None:
+                planes[q] = (1.0, plane.height, plane.tex, *plane.origin, *plane.size)
+        self._planes = planes
+        self._rays = np.stack(self.layout.rays)  # (3, M) float32
 
     def render(
         self, cam_from_world: Pose, lighting: Lighting, extra: Boxes | None = None
     ) -> RenderResult:
         """Render one frame; ``extra`` boxes (dynamic objects, markers) join the world."""
+        from locbench.datasets.synthetic.kernels import render_tiles
+
         geometry, layout = self.geometry, self.layout
         boxes = geometry.boxes
         if extra is not None and len(extra):
             boxes = Boxes.concat(boxes, extra)
-        rotation = np.asarray(cam_from_world.R, np.float64)
-        origin = cam_from_world.centre
-        rx, ry, rz = layout.rays
-        # World ray d = R^T d_cam, one component at a time.
-        r32 = rotation.astype(F32)
-        dirs = tuple(r32[0, k] * rx + r32[1, k] * ry + r32[2, k] * rz for k in range(3))
-        n = len(rx)
-        t_best = np.full(n, np.inf, F32)
-        hit = np.full(n, SKY, np.int32)
-        face = np.zeros(n, np.int8)
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            inv = tuple(F32(1.0) / d for d in dirs)
-            for code, plane in ((GROUND, geometry.ground), (CEILING, geometry.ceiling)):
-                if plane is None:
-                    continue
-                t_plane = F32(plane.height - origin[2]) * inv[2]
-                sel = np.flatnonzero(t_plane > 0)
-                t_best[sel] = t_plane[sel]
-                hit[sel] = code
-            # Samples outside the image circle: t = 0, so no box test accepts them.
-            t_best[~layout.valid] = 0.0
-            self._intersect(boxes, origin, rotation, dirs, inv, t_best, hit, face)
-        channels = self._shade(boxes, origin, dirs, t_best, hit, face, lighting)
-        image = np.stack(channels, axis=-1)
-        np.clip(image, 0.0, 255.0, out=image)
-        return RenderResult(image, layout.coverage, self._tag_fractions(boxes, hit))
-
-    def _intersect(self, boxes, origin, rotation, dirs, inv, t_best, hit, face):
-        layout = self.layout
-        if not len(boxes):
-            return
-        ts = layout.tile_samples
-        # A box is culled for a tile when all its corners lie outside one of the tile's
-        # planes (outside = n . v + e |v| < 0, a convex set, so the box is outside too).
-        box_ids = np.arange(len(boxes))
-        n_boxes = len(boxes)
-        corners = (
-            np.concatenate(
-                [
-                    np.where(np.array(bits)[None, :] == 1, boxes.hi, boxes.lo)
-                    for bits in _CORNER_BITS
-                ]
-            )
-            - origin
-        )  # (8 * B, 3), corner-major
-        lengths = np.linalg.norm(corners, axis=1).astype(F32)
-        planes = (layout.tile_planes_cam.reshape(-1, 3) @ rotation).astype(F32)  # R^T n
-        f = planes @ corners.astype(F32).T  # (4T, 8B)
-        f += layout.tile_plane_slack.reshape(-1, 1).astype(F32) * lengths[None, :]
-        f = f.reshape(len(planes), 8, n_boxes)
-        nearest_corner = f[:, 0].copy()
-        for k in range(1, 8):
-            np.maximum(nearest_corner, f[:, k], out=nearest_corner)
-        outside = nearest_corner.reshape(-1, 4, n_boxes) < 0  # (T, 4, B)
-        candidate = ~(outside[:, 0] | outside[:, 1] | outside[:, 2] | outside[:, 3])
-        candidate &= layout.tile_active[:, None]  # (T, B)
-        candidate = np.ascontiguousarray(candidate.T)
-        lo, hi = boxes.lo[box_ids], boxes.hi[box_ids]
-        nearest = np.linalg.norm(np.maximum(np.maximum(lo - origin, origin - hi), 0.0), axis=1)
-        tile_far = t_best.reshape(-1, ts).max(axis=1)
-        tile_far[~layout.tile_active] = -np.inf
-        local = np.arange(ts)
-        o32 = origin.astype(F32)
-        neg_bits = (dirs[0] < 0).astype(np.int8)
-        neg_bits |= (dirs[1] < 0).astype(np.int8) << 1
-        neg_bits |= (dirs[2] < 0).astype(np.int8) << 2
-        for j in np.argsort(nearest, kind="stable"):
-            tiles = np.flatnonzero(candidate[j] & (tile_far > nearest[j]))
-            if not len(tiles):
-                continue
-            b = int(box_ids[j])
-            idx = (tiles[:, None] * ts + local).ravel()
-            self.tested += len(idx)
-            near_axes = []
-            t_near = t_far = None
-            for k in range(3):
-                inv_k = np.take(inv[k], idx)
-                t1 = F32(lo[j, k] - o32[k]) * inv_k
-                t2 = F32(hi[j, k] - o32[k]) * inv_k
-                entry, leave = np.minimum(t1, t2), np.maximum(t1, t2)
-                near_axes.append(entry)
-                t_near = entry if t_near is None else np.maximum(t_near, entry)
-                t_far = leave if t_far is None else np.minimum(t_far, leave)
-            current = np.take(t_best, idx)
-            ok = np.flatnonzero((t_near <= t_far) & (t_near > 0) & (t_near < current))
-            if not len(ok):
-                continue
-            target = idx[ok]
-            t_hit = t_near[ok]
-            t_best[target] = t_hit
-            hit[target] = b
-            # The entry face is on the axis whose slab was entered last.
-            ex, ey, ez = (a[ok] for a in near_axes)
-            axis = np.where((ey >= ex) & (ey >= ez), 1, np.where((ez >= ex) & (ez > ey), 2, 0))
-            negative = (np.take(neg_bits, target) >> axis) & 1
-            face[target] = axis * 2 + negative  # a ray going -axis enters the + face
-            current[ok] = t_hit
-            tile_far[tiles] = current.reshape(-1, ts).max(axis=1)
-
-    def _shade(self, boxes, origin, dirs, t_best, hit, face, lighting: Lighting):
-        geometry, layout, atlas = self.geometry, self.layout, self.geometry.atlas
-        n = len(t_best)
-        active = layout.active
-        sun = np.asarray(lighting.sun_dir, np.float64)
-        sun_rgb = np.asarray(lighting.sun_rgb, np.float64)
-        ambient = np.asarray(lighting.ambient_rgb, np.float64)
-        # Light per surface class: six box faces, ground, ceiling, sky.
-        normals = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1],
-                            [0, 0, 1], [0, 0, -1]], np.float64)  # fmt: skip
-        light_table = ambient + np.maximum(normals @ sun, 0.0)[:, None] * sun_rgb
-        light_table = np.vstack([light_table, lighting.sky_rgb]).astype(F32)  # (9, 3)
-        light_class = np.full(n, 8, np.int32)
-        tex = np.zeros(n, np.int32)
-        tu = np.zeros(n, F32)
-        tv = np.zeros(n, F32)
-        lod = np.zeros(n, F32)
-        o32 = origin.astype(F32)
-        log2_spacing = layout.log2_spacing
-
-        sky = np.flatnonzero(active & (hit == SKY))
-        if len(sky):  # equirectangular upper hemisphere: columns azimuth, rows elevation down
-            k = geometry.sky_tex
-            w, h = int(atlas.width[k]), int(atlas.height[k])
-            dx, dy, dz = (np.take(d, sky) for d in dirs)
-            tex[sky] = k
-            tu[sky] = (np.arctan2(dy, dx) * F32(1 / (2 * np.pi)) + F32(0.5)) * F32(w)
-            elevation = np.arcsin(np.minimum(np.maximum(dz, F32(0.0)), F32(1.0)))
-            tv[sky] = (F32(1.0) - elevation * F32(2 / np.pi)) * F32(h)
-            lod[sky] = np.take(log2_spacing, sky) + F32(np.log2(w / (2 * np.pi)))
-
-        for code, plane, cls in ((GROUND, geometry.ground, 6), (CEILING, geometry.ceiling, 7)):
-            if plane is None:
-                continue
-            sel = np.flatnonzero(active & (hit == code))
-            if not len(sel):
-                continue
-            t = np.take(t_best, sel)
-            dz = np.take(dirs[2], sel)
-            px = o32[0] + t * np.take(dirs[0], sel)
-            py = o32[1] + t * np.take(dirs[1], sel)
-            ppm_u = atlas.width[plane.tex] / plane.size[0]
-            ppm_v = atlas.height[plane.tex] / plane.size[1]
-            tex[sel] = plane.tex
-            tu[sel] = (px - F32(plane.origin[0])) * F32(ppm_u)
-            tv[sel] = (py - F32(plane.origin[1])) * F32(ppm_v)
-            lod[sel] = _lod(t, np.take(log2_spacing, sel), F32(math.sqrt(ppm_u * ppm_v)), dz)
-            light_class[sel] = cls
-
-        on_box = active & (hit >= 0)
-        flat_mask = np.zeros(n, bool)
-        if on_box.any():
-            lo32, hi32 = boxes.lo.astype(F32), boxes.hi.astype(F32)
-            for f in range(6):
-                sel = np.flatnonzero(on_box & (face == f))
-                if not len(sel):
-                    continue
-                axis = f // 2
-                u_axis, v_axis = _U_AXIS[axis], _V_AXIS[axis]
-                b = np.take(hit, sel)
-                t = np.take(t_best, sel)
-                pu = o32[u_axis] + t * np.take(dirs[u_axis], sel)
-                pv = o32[v_axis] + t * np.take(dirs[v_axis], sel)
-                u_lo, u_hi = np.take(lo32[:, u_axis], b), np.take(hi32[:, u_axis], b)
-                v_lo, v_hi = np.take(lo32[:, v_axis], b), np.take(hi32[:, v_axis], b)
-                u = (u_hi - pu) if _FLIP_U[f] else (pu - u_lo)
-                v = (v_hi - pv) if axis < 2 else (pv - v_lo)
-                k = np.take(boxes.face_tex[:, f], b)
-                ppm_u = np.take(self._tex_w, k) / np.maximum(u_hi - u_lo, F32(1e-6))
-                ppm_v = np.take(self._tex_h, k) / np.maximum(v_hi - v_lo, F32(1e-6))
-                tex[sel] = k
-                tu[sel] = u * ppm_u
-                tv[sel] = v * ppm_v
-                cos = np.take(dirs[axis], sel)
-                lod[sel] = _lod(t, np.take(log2_spacing, sel), np.sqrt(ppm_u * ppm_v), cos)
-                light_class[sel] = f
-            flat_mask[on_box] = np.isfinite(boxes.emissive[hit[on_box], 0])
-
-        return self._fetch_and_light(tex, tu, tv, lod, light_class, flat_mask, hit, face,
-                                     t_best, boxes, light_table, lighting)  # fmt: skip
-
-    def _fetch_and_light(self, tex, tu, tv, lod, light_class, flat_mask, hit, face, t_best,
-                         boxes, light_table, lighting):  # fmt: skip
-        """Texture and light the samples; returns the (H, W) r, g, b pixel images.
-
-        Geometry is resolved per sample, texture per pixel where it can be (as
-        multisample anti-aliasing does): a pixel whose samples all hit the same
-        face is textured once, at the mean of its samples' texture coordinates
-        (the pixel centre, the mapping being affine to well below a texel across
-        a pixel) with the footprint of the whole pixel. Other pixels (edges, the
-        image-circle border) average their samples' own colours.
-        """
-        layout = self.layout
-        s2 = layout.supersample**2
-        n_tiles = layout.tiles_x * layout.tiles_y
-        per_tile = TILE * TILE
-        active = layout.active
-
-        def blocks(a):
-            return a.reshape(n_tiles, s2, per_tile)
-
-        uniform = blocks(active)[:, 0] & ~blocks(flat_mask)[:, 0]
-        h0, f0 = blocks(hit)[:, 0], blocks(face)[:, 0]
-        u_min = u_max = blocks(tu)[:, 0]
-        v_min = v_max = blocks(tv)[:, 0]
-        for k in range(1, s2):
-            uniform &= blocks(active)[:, k] & (blocks(hit)[:, k] == h0)
-            uniform &= blocks(face)[:, k] == f0
-            u_min, u_max = np.minimum(u_min, blocks(tu)[:, k]), np.maximum(u_max, blocks(tu)[:, k])
-            v_min, v_max = np.minimum(v_min, blocks(tv)[:, k]), np.maximum(v_max, blocks(tv)[:, k])
-        # A pixel spanning many texels (the sky's azimuth seam) is not uniform.
-        uniform &= (u_max - u_min < 64) & (v_max - v_min < 64)
-        uniform_pix = np.flatnonzero(uniform.ravel())  # index into (n_tiles * per_tile)
-        # Samples of the other pixels, textured one by one.
-        sample_mask = active & ~flat_mask & ~np.tile(uniform[:, None, :], (1, s2, 1)).ravel()
-        samples = np.flatnonzero(sample_mask)
-        tile_of, pix_of = np.divmod(uniform_pix, per_tile)
-        first = tile_of * (s2 * per_tile) + pix_of  # sample 0 of each uniform pixel
-
-        def mean_over_pixel(a):
-            total = np.take(a, first).astype(F32)
-            for k in range(1, s2):
-                total += np.take(a, first + k * per_tile)
-            return total * F32(1.0 / s2)
-
-        lod_pix = mean_over_pixel(lod) + F32(math.log2(layout.supersample))
-        q_tex = np.concatenate([np.take(tex, first), np.take(tex, samples)])
-        q_tu = np.concatenate([mean_over_pixel(tu), np.take(tu, samples)])
-        q_tv = np.concatenate([mean_over_pixel(tv), np.take(tv, samples)])
-        q_lod = np.concatenate([lod_pix, np.take(lod, samples)])
-        q_cls = np.concatenate([np.take(light_class, first), np.take(light_class, samples)])
-        albedo = self.geometry.atlas.fetch(q_tex, q_tu, q_tv, q_lod)
-        fog_keep = None
-        if lighting.fog_m > 0:
-            t_min = F32(1e6)
-            q_t = np.concatenate([mean_over_pixel(np.minimum(t_best, t_min)),
-                                  np.minimum(np.take(t_best, samples), t_min)])  # fmt: skip
-            fog_keep = np.exp(q_t * F32(-1.0 / lighting.fog_m))
-        flat = np.flatnonzero(flat_mask)
-        emissive = boxes.emissive[hit[flat]] if len(flat) else None
-        n_pix = len(uniform_pix)
-        out = []
-        for c in range(3):
-            shaded = albedo[c] * np.take(light_table[:, c], q_cls)
-            if fog_keep is not None:
-                fog = F32(lighting.fog_rgb[c])
-                shaded = fog + fog_keep * (shaded - fog)
-            per_sample = np.zeros(len(t_best), F32)
-            per_sample[samples] = shaded[n_pix:]
-            if emissive is not None:
-                per_sample[flat] = emissive[:, c]
-            image = layout.resolve(per_sample)  # non-uniform pixels: mean of their samples
-            pixels = np.zeros(n_tiles * per_tile, F32)
-            pixels[uniform_pix] = shaded[:n_pix]
-            image += layout.resolve_pixels(pixels)
-            out.append(image)
-        return out
-
-    def _tag_fractions(self, boxes: Boxes, hit: np.ndarray) -> dict[int, float]:
-        active = self.layout.active
-        total = max(int(active.sum()), 1)
-        on_box = hit[active & (hit >= 0)]
-        counts = np.bincount(boxes.tag[on_box], minlength=1)
-        return {int(t): float(c) / total for t, c in enumerate(counts) if t and c}
+        rotation = np.ascontiguousarray(cam_from_world.R, np.float64)
+        origin = np.ascontiguousarray(cam_from_world.centre, np.float64)
+        # Boxes front to back by the distance to their nearest point; a ray stops
+        # testing at the first box farther than its current hit.
+        nearest = np.linalg.norm(
+            np.maximum(np.maximum(boxes.lo - origin, origin - boxes.hi), 0.0), axis=1
+        )
+        order = np.argsort(nearest, kind="stable")
+        tags = boxes.tag[order].astype(np.int64)
+        n_tags = int(tags.max()) + 1 if len(tags) else 1
+        tag_counts = np.zeros((len(layout.tile_active), n_tags), np.int64)
+        # Tile planes to the world frame: n_world = R^T n_cam.
+        tile_planes = np.ascontiguousarray(layout.tile_planes_cam @ rotation)
+        light_table = _light_table(lighting)
+        image = np.zeros((self.camera.height, self.camera.width, 3), F32)
+        render_tiles(
+            self._rays, layout.valid, layout.log2_spacing, tile_planes,
+            layout.tile_plane_slack, layout.tile_active, rotation, origin,
+            np.ascontiguousarray(boxes.lo[order]), np.ascontiguousarray(boxes.hi[order]),
+            nearest[order], np.ascontiguousarray(boxes.face_tex[order]),
+            boxes.emissive[order].astype(np.float64), tags, self._planes,
+            int(geometry.sky_tex), self._atlas, light_table, float(lighting.fog_m),
+            np.asarray(lighting.fog_rgb, np.float64), layout.supersample, TILE,
+            layout.tiles_x, self.camera.width, self.camera.height, image, tag_counts,
+        )  # fmt: skip
+        total = max(int(layout.valid.sum()), 1)
+        counts = tag_counts.sum(axis=0)
+        fractions = {int(t): float(c) / total for t, c in enumerate(counts) if t and c}
+        return RenderResult(image, layout.coverage, fractions)
 
 
-_CORNER_BITS = [(i & 1, (i >> 1) & 1, (i >> 2) & 1) for i in range(8)]
-
-# For a face on axis a: the world axis along texture columns (u) and rows (v); whether u
-# runs against its axis (so that a face reads left to right from outside).
-_U_AXIS = (1, 0, 0)
-_V_AXIS = (2, 2, 1)
-_FLIP_U = (True, False, False, True, False, False)
-
-
-def _lod(t, log2_spacing, texels_per_m, cos) -> np.ndarray:
-    """log2 of a sample's footprint in texels; 1/sqrt(cos) widens it at grazing angles."""
-    footprint = np.log2(np.maximum(t, F32(1e-6))) + log2_spacing + np.log2(texels_per_m)
-    return footprint - F32(0.5) * np.log2(np.maximum(np.abs(cos), F32(0.02)))
+def _light_table(lighting: Lighting) -> np.ndarray:
+    """(9, 3) light per surface class: box faces -x, +x, -y, +y, -z, +z, ground, ceiling, sky."""
+    sun = np.asarray(lighting.sun_dir, np.float64)
+    normals = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1],
+                        [0, 0, 1], [0, 0, -1]], np.float64)  # fmt: skip
+    table = np.asarray(lighting.ambient_rgb, np.float64) + np.maximum(normals @ sun, 0.0)[
+        :, None
+    ] * np.asarray(lighting.sun_rgb, np.float64)
+    # Rounded through float32 as the lighting always was, so frames keep their colours.
+    return np.vstack([table, lighting.sky_rgb]).astype(F32).astype(np.float64)

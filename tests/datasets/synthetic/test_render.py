@@ -112,3 +112,28 @@ def test_box_faces_and_occlusion_order():
     assert tuple(centre) == (0, 255, 0)
     assert tuple(image[0, 0]) == (7, 7, 7)
     assert (image[..., 0] == 255).any()  # the far box shows around the near one
+
+
+def test_frames_are_byte_identical_across_renders_and_thread_counts():
+    """Every pixel comes from its own samples only: same bytes twice, with 1 or N threads."""
+    import numba
+
+    camera = EquidistantFisheyeCamera.from_fov(96, 64, 130)
+    boxes = [
+        Box((3.0, -0.5, 0.0), (3.5, 0.4, 1.5), (0,) * 6),
+        Box((5.0, 0.2, 0.0), (6.0, 2.0, 3.0), (1,) * 6),
+        Box((2.5, 0.6, 0.9), (2.6, 0.7, 1.0), emissive=(255.0, 0.0, 0.0), tag=1),
+    ]
+    renderer = Renderer(grey_world(boxes), camera, 2, image_circle_deg(camera))
+    pose = look_at([0.0, 0.0, 1.0], [4.0, 0.5, 1.2])
+    first = renderer.render(pose, GREY)
+    again = renderer.render(pose, GREY)
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        single = renderer.render(pose, GREY)
+    finally:
+        numba.set_num_threads(threads)
+    assert first.image.tobytes() == again.image.tobytes() == single.image.tobytes()
+    assert first.tag_fraction == single.tag_fraction
+    assert 0 < first.tag_fraction[1] < 0.05
