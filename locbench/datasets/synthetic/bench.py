@@ -1,8 +1,9 @@
 """``locbench bench render``: renderer throughput, scene generation time, SIFT counts.
 
 Prints, for every world and camera: frames per second at 640x480 with 2x2
-supersampling (wall clock and process CPU time; on a shared machine the CPU
-figure is the steadier one), and the median number of SIFT keypoints
+supersampling (wall clock, and frames per second of process CPU time summed
+over the renderer's threads; on a shared machine the CPU figure is the steadier
+one), and the median number of SIFT keypoints
 (``cv2.SIFT_create()`` defaults) per frame; then the time to generate one
 default scene end to end.
 """
@@ -110,8 +111,12 @@ def main(argv: list[str] | None = None) -> int:
         for path in save_frames(args.save_frames):
             print(path)
         return 0
+    import numba
+
     config = SyntheticConfig(width=args.width, height=args.height, supersample=args.supersample)
-    print(f"render {args.width}x{args.height}, {args.supersample}x{args.supersample} supersampling")
+    s = args.supersample
+    threads = numba.get_num_threads()
+    print(f"render {args.width}x{args.height}, {s}x{s} supersampling, {threads} threads")
     print(f"{'world':14s} {'camera':16s} {'fps wall':>9s} {'fps cpu':>8s} {'SIFT median':>12s}")
     for world in WORLDS:
         for camera in CAMERAS:

@@ -35,7 +35,7 @@ from locbench.datasets.synthetic.world import WORLDS, World, build_world
 from locbench.errors import LocbenchError
 from locbench.store import make_temp_dir
 
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 CAMERAS = ("perspective-90", "fisheye-130", "fisheye-180")
 OCCLUDER_TAG = 1
 

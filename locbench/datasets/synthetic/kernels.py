@@ -25,11 +25,6 @@ UNIFORM_SPAN = 64.0
 
 
 @njit(cache=True, inline="always")
-def _texel(data, index, shift):
-    return float((np.int64(data[index]) >> shift) & 255)
-
-
-@njit(cache=True, inline="always")
 def _bilinear(atlas_data, level_base, level_width, x0, y0, w, h, tu, tv, level, rgb, weight):
     """Add ``weight`` times the bilinear RGB at ``level`` of one texture into ``rgb``."""
     scale = 1.0 / (1 << level)
@@ -48,12 +43,14 @@ def _bilinear(atlas_data, level_base, level_width, x0, y0, w, h, tu, tv, level, 
     base = level_base[level]
     r0 = (min(max(iv, 0), h_max) + by) * stride + base
     r1 = (min(max(iv + 1, 0), h_max) + by) * stride + base
+    q00, q01 = np.int64(atlas_data[r0 + u0]), np.int64(atlas_data[r0 + u1])
+    q10, q11 = np.int64(atlas_data[r1 + u0]), np.int64(atlas_data[r1 + u1])
     for c in range(3):
         shift = 8 * c
-        c00 = _texel(atlas_data, r0 + u0, shift)
-        c01 = _texel(atlas_data, r0 + u1, shift)
-        c10 = _texel(atlas_data, r1 + u0, shift)
-        c11 = _texel(atlas_data, r1 + u1, shift)
+        c00 = float((q00 >> shift) & 255)
+        c01 = float((q01 >> shift) & 255)
+        c10 = float((q10 >> shift) & 255)
+        c11 = float((q11 >> shift) & 255)
         top = c00 + au * (c01 - c00)
         bottom = c10 + au * (c11 - c10)
         rgb[c] += weight * (top + av * (bottom - top))
