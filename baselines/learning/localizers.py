@@ -63,7 +63,7 @@ from .data import (
     random_offsets,
     resized_shape,
 )
-from .losses import auto_beta, hemisphere_mean_quat
+from .losses import auto_beta, mean_quat
 from .models import LstmHead, PoseNetHead, PoseNetwork, PoseRegressor
 from .train import (
     LR_SCHEDULES,
@@ -365,7 +365,7 @@ class _LearningLocalizer(Localizer):
             centres, quats = targets[:, :3], targets[:, 3:]
             beta = conf["loss"]["beta"]
             self._beta = float(beta) if beta is not None else auto_beta(centres, quats)
-            head = self._head(centres, hemisphere_mean_quat(quats))
+            head = self._head(centres, mean_quat(quats))
             network = self._network_for(trainable, head)
 
             sequences, offset = [], 0

@@ -23,7 +23,7 @@ from locbench.errors import JobFailed
 from locbench.store import write_bytes
 
 from .data import epoch_windows
-from .losses import pose_loss
+from .losses import pose_loss, quat_distance
 from .models import LstmHead, PoseNetwork
 
 
@@ -187,7 +187,7 @@ def _sequence_features(setup: TrainSetup, frames: np.ndarray, chunk: int = 64) -
 def validate(setup: TrainSetup) -> dict:
     """Validation errors on the held-back sequences (network in eval mode).
 
-    Returns mean translation error (m), mean quaternion distance, median
+    Returns mean translation error (m), mean quaternion distance (sign-invariant), median
     translation error (m), median rotation error (deg) and the selection
     score (median translation + β median quaternion distance: the loss
     without the temporal term, taken as medians like every reported figure, so
@@ -203,7 +203,7 @@ def validate(setup: TrainSetup) -> dict:
         target = setup.targets[frames]
         q = poses[:, 3:] / poses[:, 3:].norm(dim=1, keepdim=True).clamp_min(1e-12)
         pos.append((poses[:, :3] - target[:, :3]).norm(dim=1))
-        quat.append((q - target[:, 3:]).norm(dim=1))
+        quat.append(quat_distance(q, target[:, 3:]))  # either sign of the label
         dot = (q * target[:, 3:]).sum(dim=1).abs().clamp(max=1.0)
         angle.append(torch.rad2deg(2 * torch.acos(dot)))
     p, d, a = torch.cat(pos), torch.cat(quat), torch.cat(angle)
