@@ -74,6 +74,7 @@ from .train import (
     save_file,
     set_threads,
     split_validation,
+    validation_used,
 )
 from .train import train as run_training
 
@@ -131,7 +132,9 @@ _COMMON_CONF: dict[str, Any] = {
         "lr_schedule": "constant",  # constant (the paper) | cosine (decay to 0 over epochs)
         "select": "best",  # best: the best validation epoch | last: the final epoch
         "patience": 20,  # epochs without validation improvement before stopping
-        "val_fraction": 0.2,  # of the training sequences, held back for validation
+        # of the training sequences, held back for validation; none when validation decides
+        # nothing (select = last and patience >= epochs - 1: train.validation_used)
+        "val_fraction": 0.2,
         "num_threads": 0,  # CPU threads; 0: all cores
     },
     "inference_batch": 32,
@@ -368,13 +371,17 @@ class _LearningLocalizer(Localizer):
             head = self._head(centres, mean_quat(quats))
             network = self._network_for(trainable, head)
 
+            tc = conf["train"]
             sequences, offset = [], 0
             for s in train:
                 sequences.append(np.arange(offset, offset + len(s)))
                 offset += len(s)
             split_rng = np.random.default_rng([self.context.seed, 2])
+            held = validation_used(str(tc["select"]), int(tc["patience"]), int(tc["epochs"]))
             fit_seqs, val_seqs = split_validation(
-                [s for s in sequences if len(s)], float(conf["train"]["val_fraction"]), split_rng
+                [s for s in sequences if len(s)],
+                float(tc["val_fraction"]) if held else 0.0,
+                split_rng,
             )
             # A checkpoint with this digest is continued (see resume_options).
             resumable = ["train.num_threads"]
@@ -407,6 +414,9 @@ class _LearningLocalizer(Localizer):
                     self.context.environment,
                     float(targets.astype(np.float64).sum()),
                     len(targets),
+                    # which walks are fitted (more epochs may start using validation)
+                    [len(f) for f in fit_seqs],
+                    [len(v) for v in val_seqs],
                 ),
             )
             self._result = run_training(setup, Path(workdir) / "checkpoints", log=logger.info)

@@ -93,6 +93,15 @@ class TrainResult:
     selected_epoch: int = 0
 
 
+def validation_used(select: str, patience: int, epochs: int) -> bool:
+    """Whether a held-back validation walk would decide anything: the best epoch is
+    selected (``select = best``), or early stopping can fire within ``epochs`` (it
+    stops after more than ``patience`` epochs without improvement, and epoch 1 always
+    improves, so it can only when ``patience < epochs - 1``). When it decides nothing,
+    every training walk is fitted, as the non-learned baselines use all of them."""
+    return select == "best" or patience < epochs - 1
+
+
 def split_validation(
     sequences: list[np.ndarray], fraction: float, rng: np.random.Generator
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:

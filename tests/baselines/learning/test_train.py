@@ -142,7 +142,8 @@ def test_cosine_schedule_decays_from_lr_towards_zero():
 def test_select_keeps_the_best_validation_epoch_or_the_last(
     tiny_scene, tmp_path, tiny_conf, select
 ):
-    extra = {"train": {"epochs": 5, "val_fraction": 0.5, "patience": 10, "select": select}}
+    # patience 3 < epochs - 1: early stopping could fire, so validation runs for `last` too
+    extra = {"train": {"epochs": 5, "val_fraction": 0.5, "patience": 3, "select": select}}
     loc = _loc(PoseNetLocalizer, tiny_conf, 5, extra)
     loc.fit(tiny_scene.train, tmp_path)
     result = loc._result
@@ -158,3 +159,32 @@ def test_select_keeps_the_best_validation_epoch_or_the_last(
         _loc(PoseNetLocalizer, tiny_conf, 5, {"train": {"select": "median"}}).fit(
             tiny_scene.train, tmp_path / "bad"
         )
+
+
+@pytest.mark.parametrize(
+    ("select", "patience", "held_back"),
+    [("last", 5, False), ("last", 4, False), ("last", 3, True), ("best", 50, True)],
+)
+def test_a_walk_is_held_back_only_when_validation_decides_something(
+    scene_factory, tmp_path, tiny_conf, monkeypatch, select, patience, held_back
+):
+    # four training walks, as the synthetic scenes; 5 epochs: stopping needs patience < 4
+    scene = scene_factory(tmp_path / "scene", lengths=(4, 4, 4, 4), size=32)
+    seen = []
+
+    def record(setup, checkpoint_dir, log=None):
+        seen.append(setup)
+        return train_module.TrainResult()
+
+    monkeypatch.setattr("baselines.learning.localizers.run_training", record)
+    extra = {"train": {"epochs": 5, "val_fraction": 0.25, "patience": patience, "select": select}}
+    _loc(PoseNetLocalizer, tiny_conf, 5, extra).fit(scene.train, tmp_path / "fit")
+    (setup,) = seen
+    fitted = sorted(np.concatenate(setup.train_sequences).tolist())
+    if held_back:
+        assert len(setup.train_sequences) == 3 and len(setup.val_sequences) == 1
+        assert len(fitted) == 12
+    else:  # nothing is selected or stopped on validation: every walk is fitted
+        assert len(setup.train_sequences) == 4 and setup.val_sequences == []
+        assert fitted == list(range(16))
+    assert train_module.validation_used(select, patience, 5) == held_back
