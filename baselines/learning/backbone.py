@@ -15,7 +15,9 @@ Weights (``backbone.weights``), loaded the way torchvision users get them:
   or ``LOCBENCH_OFFLINE=1``) the network starts from random initialization, one
   warning line says so, and :func:`load_backbone`'s description (the run's
   ``run.json`` and report) too.
-- ``imagenet``: the same, but weights that cannot be had are an error.
+- ``imagenet`` (the learners' ``paper`` preset): the same, but weights that cannot be
+  had are a one-line error saying where to put them (:func:`how_to_get_weights`),
+  raised before any job runs (:func:`weights_problem`).
 - ``random``: torchvision's random initialization, without trying.
 - a path: a state-dict file of torchvision's GoogLeNet.
 """
@@ -223,7 +225,7 @@ def load_backbone(weights: str | None = None) -> tuple[GoogLeNetTrunk, BackboneI
             if weights == IMAGENET:
                 raise LocbenchError(
                     f"backbone.weights imagenet: the ImageNet GoogLeNet weights cannot be had: "
-                    f"{exc}"
+                    f"{exc}; {how_to_get_weights()}"
                 ) from None
             if not _warned:
                 logger.warning(
@@ -247,21 +249,42 @@ def load_backbone(weights: str | None = None) -> tuple[GoogLeNetTrunk, BackboneI
     return GoogLeNetTrunk(net), BackboneInfo(True, f"ImageNet weights from {where}", str(path))
 
 
+def how_to_get_weights() -> str:
+    """One sentence: where the ImageNet weights go, and what runs without them."""
+    return (
+        f"put torchvision's {imagenet_weights().url} at {default_weights_path()}, "
+        "or run without them: --preset quick (random initialization when they are "
+        "missing) or --set backbone.weights=random"
+    )
+
+
 def weights_problem(weights: str | None) -> str | None:
-    """Why ``backbone.weights`` cannot work, found without loading or downloading
-    anything (a file that does not exist; ``imagenet`` when the weights are not cached
-    and ``LOCBENCH_OFFLINE`` forbids the download), else None. Whether a download
-    succeeds is found only when it is tried."""
+    """Why ``backbone.weights`` cannot work, found without loading anything (a file that
+    does not exist; ``imagenet`` when the weights are not in the hub cache and cannot be
+    downloaded now: ``LOCBENCH_OFFLINE`` is set or the server does not answer within
+    ``CONNECT_TIMEOUT_S``), else None. One line naming the cause and the remedy."""
     if weights is None or weights == RANDOM:
         return None
     if weights == IMAGENET:
         cached = default_weights_path()
-        if not cached.is_file() and os.environ.get(OFFLINE_ENV, "") not in ("", "0"):
-            return (
-                f"imagenet: the ImageNet GoogLeNet weights cannot be had: not in the torch "
-                f"hub cache ({cached}) and {OFFLINE_ENV} is set"
-            )
-        return None
+        if cached.is_file():
+            return None
+        url = imagenet_weights().url
+        if os.environ.get(OFFLINE_ENV, "") not in ("", "0"):
+            reason = f"{OFFLINE_ENV} is set"
+        elif url in _FAILED_DOWNLOADS:
+            reason = _FAILED_DOWNLOADS[url]
+        else:
+            try:  # bounded: a machine without network answers within the timeout
+                _reachable(url, CONNECT_TIMEOUT_S)
+                return None
+            except WeightsUnavailable as exc:
+                _FAILED_DOWNLOADS[url] = f"not in the torch hub cache ({cached}); {exc}"
+                reason = str(exc)
+        return (
+            f"imagenet: the ImageNet GoogLeNet weights are not in the torch hub cache and "
+            f"cannot be downloaded ({reason}); {how_to_get_weights()}"
+        )
     path = Path(weights).expanduser()
     return None if path.is_file() else f"weights file {path} does not exist"
 

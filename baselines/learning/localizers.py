@@ -8,14 +8,18 @@ They differ in the head (per-frame FC vs LSTM over T frames), the temporal
 term δ, and Bayesian PoseNet's Monte Carlo dropout at test time.
 
 Presets: ``paper`` (224 crops, the paper's hyperparameters; ``default_conf``
-equals it) and ``quick`` (CPU-friendly: 112 crops, a frozen lower backbone
-whose features are computed once and cached, a smaller LSTM, fewer epochs, a
-cosine learning-rate decay that ends with the final epoch's network; for the
-LSTMs also 7 windows per batch and centres regressed z-scored per axis,
-``head.centre_scale = axis``). ``head.centre_scale``, ``train.lr_schedule =
-cosine`` and ``train.select = last`` are options that are not in the paper.
-:meth:`default_preset` tells the runner which one to pick for a device:
-``quick`` on a machine without a GPU, ``paper`` with one.
+equals it but for ``backbone.weights``: the preset requires the ImageNet weights,
+``imagenet``, and stops with a one-line error before any job when they cannot be
+had, as a random-init run is not the paper's) and ``quick`` (CPU-friendly: 112
+crops, a frozen lower backbone whose features are computed once and cached, a
+smaller LSTM, fewer epochs, a cosine learning-rate decay that ends with the final
+epoch's network; for the LSTMs also 7 windows per batch and centres regressed
+z-scored per axis, ``head.centre_scale = axis``; ImageNet weights when they can
+be had, else random initialization with a warning). ``head.centre_scale``,
+``train.lr_schedule = cosine`` and ``train.select = last`` are options that are
+not in the paper. :meth:`default_preset` tells the runner which one to pick for
+a device: ``quick`` on a machine without a GPU, ``paper`` with one (so a GPU
+machine without the weights is told to use ``--preset quick`` or to place them).
 """
 
 from __future__ import annotations
@@ -210,7 +214,8 @@ class _LearningLocalizer(Localizer):
 
     temporal: ClassVar[bool] = False
     default_conf = _COMMON_CONF
-    presets = {"paper": {}, "quick": _QUICK}
+    # paper: the ImageNet weights or a one-line error (quick may start from random weights)
+    presets = {"paper": {"backbone": {"weights": "imagenet"}}, "quick": _QUICK}
     # More epochs continue a fit from its last checkpoint (constant learning rate only:
     # a cosine decay depends on the epoch count, so such a fit starts over).
     resume_options = ("train.epochs",)

@@ -1,12 +1,19 @@
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
 import torch
 from torchvision.models import GoogLeNet_Weights, resnet18
 from torchvision.models.googlenet import GoogLeNet
 
+from baselines.learning import PoseNetLocalizer
 from baselines.learning import backbone as bb
-from locbench.errors import LocbenchError
+from locbench.config import merge
+from locbench.errors import ConfigError, LocbenchError
+from locbench.localizer import RunContext
 
 
 @pytest.fixture
@@ -145,3 +152,47 @@ def test_calibration_makes_random_features_informative_and_fusion_is_exact(no_hu
     assert after.std(dim=0).mean() > 0.05
     assert float((fused - after).abs().max()) < 1e-3 * float(after.abs().max())
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in trunk.modules())
+
+
+def test_the_paper_preset_needs_the_imagenet_weights(no_hub_weights, tmp_path):
+    conf = PoseNetLocalizer.resolve_conf(preset="paper")  # offline: tests/conftest.py
+    with pytest.raises(ConfigError) as caught:
+        PoseNetLocalizer.validate_conf(conf)
+    message = str(caught.value)
+    assert message.startswith("option ") and "backbone.weights: imagenet: " in message
+    assert str(tmp_path / "absent.pth") in message  # where to put them
+    assert "--preset quick" in message and "\n" not in message
+    # the quick preset goes on (the fit starts from random weights, with a warning)
+    PoseNetLocalizer.validate_conf(PoseNetLocalizer.resolve_conf(preset="quick"))
+
+
+def test_the_paper_preset_without_weights_is_a_one_line_cli_error(cambridge_scene, tmp_path):
+    environ = {**os.environ, "TORCH_HOME": str(tmp_path / "torch"), bb.OFFLINE_ENV: "1"}
+    tests = Path(__file__).parents[2]
+    environ["PYTHONPATH"] = os.pathsep.join([str(tests), environ.get("PYTHONPATH", "")])
+    out = subprocess.run(
+        [sys.executable, "-m", "locbench", "compare", "--dataset", "cambridge",
+         "--root", str(cambridge_scene.root), "--localizers", "posenet,lstm",
+         "--preset", "paper", "--out", str(tmp_path / "r"), "--workdir", str(tmp_path / "w")],
+        capture_output=True, text=True, env=environ, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
+    assert "backbone.weights" in out.stderr and "--preset quick" in out.stderr
+    assert str(tmp_path / "torch" / "hub" / "checkpoints") in out.stderr
+    assert not (tmp_path / "r").exists()  # stopped before any job or folder
+
+
+def test_quick_fits_from_random_weights_saying_so(
+    no_hub_weights, tiny_scene, tiny_conf, tmp_path, monkeypatch, caplog
+):
+    monkeypatch.setattr(bb, "_warned", [])
+    conf = merge(
+        PoseNetLocalizer.resolve_conf(preset="quick"), merge(tiny_conf, {"train": {"epochs": 1}})
+    )
+    assert conf["backbone"]["weights"] is None
+    loc = PoseNetLocalizer(conf, RunContext(seed=0))
+    with caplog.at_level("WARNING"):
+        loc.fit(tiny_scene.train, tmp_path / "fit")
+    assert "starts from random initialization" in caplog.text
+    assert loc.runtime_info()["backbone_weights"].startswith("random initialization")

@@ -155,7 +155,9 @@ def test_presets_and_registration(tiny_conf):
     assert LstmLocalizer.default_preset("cuda") == "paper"
     for cls in ALL:
         paper = cls.resolve_conf(preset="paper")
-        assert paper == cls.resolve_conf()  # default_conf is the paper's setting
+        # default_conf is the paper's setting, but for requiring the ImageNet weights
+        assert paper["backbone"]["weights"] == "imagenet"
+        assert paper == merge(cls.resolve_conf(), {"backbone": {"weights": "imagenet"}})
         assert paper["input"]["crop"] == 224 and paper["train"]["weight_decay"] == 2e-4
         assert paper["head"]["centre_scale"] == "none"  # the paper regresses metres
         assert paper["train"]["lr_schedule"] == "constant" and paper["train"]["batch_size"] == 20
