@@ -85,7 +85,9 @@ def bench_model(
 ) -> dict[str, float]:
     """Training and inference ms/frame of one model with the ``paper`` architecture."""
     cls = MODELS[name]
-    conf = cls.resolve_conf({"input": {"resize": size, "crop": size}}, preset="paper")
+    # Timing does not depend on the weights: random ones, so that it runs offline.
+    sizes = {"input": {"resize": size, "crop": size}, "backbone": {"weights": "random"}}
+    conf = cls.resolve_conf(sizes, preset="paper")
     loc = cls(conf)
     trunk, _ = load_backbone(None)
     frozen, trainable = trunk.split("none")
