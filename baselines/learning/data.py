@@ -53,6 +53,36 @@ def epoch_windows(lengths: SequenceType[int], steps: int, rng: np.random.Generat
     return out
 
 
+def sampled_windows(
+    lengths: SequenceType[int], steps: int, count: int, rng: np.random.Generator
+) -> list[Window]:
+    """``count`` training windows of ``steps`` frames at stride-1 starts, drawn uniformly.
+
+    Every start from which a whole window fits (a sequence shorter than ``steps``
+    gives its one shorter window) is equally likely, so every frame can appear and
+    an epoch is ``count`` windows whatever T: the number of Adam steps per epoch
+    does not depend on T (``train.windows_per_epoch``). Drawn without replacement
+    when ``count`` does not exceed the number of starts, else with.
+
+    Args:
+        lengths: number of frames of each sequence.
+        steps: T, the window length (>= 1).
+        count: windows to draw (>= 1).
+    """
+    if steps < 1:
+        raise LocbenchError(f"window length T must be >= 1, got {steps}")
+    starts = [
+        Window(s, start, min(steps, n))
+        for s, n in enumerate(lengths)
+        if n > 0
+        for start in range(max(n - steps, 0) + 1)
+    ]
+    if not starts:
+        return []
+    picks = rng.choice(len(starts), size=count, replace=count > len(starts))
+    return [starts[i] for i in picks]
+
+
 def resized_shape(frame: Frame, resize: int) -> tuple[int, int]:
     """(height, width) with the shorter side ``resize``, from the frame's camera."""
     w, h = frame.camera.width, frame.camera.height

@@ -131,6 +131,9 @@ _COMMON_CONF: dict[str, Any] = {
     "train": {
         "epochs": 200,
         "batch_size": 20,  # windows (T frames each) per batch
+        # windows per epoch: 0 (the paper) non-overlapping ones covering the walks once,
+        # about frames / T; N > 0: N stride-1 windows drawn at random, whatever T
+        "windows_per_epoch": 0,
         "lr": 1e-4,
         "weight_decay": 2e-4,  # γ
         "lr_schedule": "constant",  # constant (the paper) | cosine (decay to 0 over epochs)
@@ -279,6 +282,10 @@ class _LearningLocalizer(Localizer):
                 raise cls.conf_error(
                     f"train.{option}", f"must be >= 1, got {conf['train'][option]}"
                 )
+        if (count := conf["train"]["windows_per_epoch"]) < 0:
+            raise cls.conf_error(
+                "train.windows_per_epoch", f"must be >= 0 (0: non-overlapping), got {count}"
+            )
         if not 0 <= conf["train"]["val_fraction"] < 1:
             raise cls.conf_error(
                 "train.val_fraction", f"must be in [0, 1), got {conf['train']['val_fraction']}"
@@ -407,6 +414,7 @@ class _LearningLocalizer(Localizer):
                 lr=float(conf["train"]["lr"]),
                 lr_schedule=str(conf["train"]["lr_schedule"]),
                 select=str(conf["train"]["select"]),
+                windows_per_epoch=int(conf["train"]["windows_per_epoch"]),
                 weight_decay=float(conf["train"]["weight_decay"]),
                 patience=int(conf["train"]["patience"]),
                 device=device,

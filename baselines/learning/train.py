@@ -22,7 +22,7 @@ from torch import nn
 from locbench.errors import JobFailed
 from locbench.store import write_bytes
 
-from .data import epoch_windows
+from .data import epoch_windows, sampled_windows
 from .losses import pose_loss, quat_distance
 from .models import LstmHead, PoseNetwork
 
@@ -55,6 +55,10 @@ class TrainSetup:
         select: which network the run ends with: ``best`` (the epoch with the best
             validation score) or ``last`` (the final epoch; validation still drives
             early stopping and is recorded).
+        windows_per_epoch: 0: each epoch partitions the fitting sequences into
+            non-overlapping windows (:func:`~.data.epoch_windows`, about frames / T);
+            N > 0: N stride-1 windows drawn at random (:func:`~.data.sampled_windows`),
+            so that runs with different T take as many Adam steps per epoch.
         name: the localizer's name, for messages.
         digest: identifies the configuration; a checkpoint with another digest is not resumed.
     """
@@ -78,6 +82,7 @@ class TrainSetup:
     digest: str
     lr_schedule: str = "constant"
     select: str = "best"
+    windows_per_epoch: int = 0
 
 
 @dataclass
@@ -308,7 +313,10 @@ def train(
         for group in optimizer.param_groups:  # a function of the epoch: resumes exactly
             group["lr"] = epoch_lr(setup.lr, setup.lr_schedule, epoch, setup.epochs)
         network.train()
-        windows = epoch_windows(lengths, setup.steps, rng)
+        if setup.windows_per_epoch > 0:
+            windows = sampled_windows(lengths, setup.steps, setup.windows_per_epoch, rng)
+        else:
+            windows = epoch_windows(lengths, setup.steps, rng)
         order = rng.permutation(len(windows))
         total, seen = 0.0, 0
         for start in range(0, len(order), setup.batch_size):

@@ -6,6 +6,7 @@ from baselines.learning.data import (
     epoch_windows,
     random_offsets,
     resized_shape,
+    sampled_windows,
 )
 from locbench.cameras import PinholeCamera
 from locbench.datasets.base import Frame
@@ -78,3 +79,23 @@ def test_random_offsets_stay_inside():
     rng = np.random.default_rng(0)
     offsets = random_offsets(200, (10, 14), 8, rng)
     assert offsets[:, 0].max() <= 2 and offsets[:, 1].max() <= 6 and offsets.min() >= 0
+
+
+def test_sampled_windows_give_the_same_count_for_every_t_and_reach_every_frame():
+    lengths = [23, 17, 3]
+    counts = {}
+    for steps in (1, 2, 4, 10):
+        rng = np.random.default_rng(0)
+        seen = [np.zeros(n, dtype=bool) for n in lengths]
+        for _ in range(40):  # epochs
+            windows = sampled_windows(lengths, steps, 30, rng)
+            counts.setdefault(steps, set()).add(len(windows))
+            for w in windows:
+                n = lengths[w.sequence]
+                assert w.length == min(steps, n) and 0 <= w.start <= n - w.length
+                seen[w.sequence][w.start : w.start + w.length] = True
+        assert all(s.all() for s in seen), steps  # every frame, walk ends included
+    assert all(c == {30} for c in counts.values())
+    # more windows than starts: drawn with replacement; without starts: none
+    assert len(sampled_windows([3], 2, 9, np.random.default_rng(1))) == 9
+    assert sampled_windows([0], 2, 5, np.random.default_rng(1)) == []

@@ -188,3 +188,34 @@ def test_a_walk_is_held_back_only_when_validation_decides_something(
         assert len(setup.train_sequences) == 4 and setup.val_sequences == []
         assert fitted == list(range(16))
     assert train_module.validation_used(select, patience, 5) == held_back
+
+
+def test_windows_per_epoch_holds_the_adam_steps_per_epoch_across_t(
+    scene_factory, tmp_path, tiny_conf, monkeypatch
+):
+    from baselines.learning import LstmLocalizer
+
+    scene = scene_factory(tmp_path / "scene", lengths=(12, 9), size=32)
+    steps_taken = []
+    original = torch.optim.Adam.step
+
+    def counted(self, *args, **kwargs):
+        steps_taken[-1] += 1
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", counted)
+    per_t = {}
+    for per_epoch in (0, 10):
+        for window in (2, 5):
+            steps_taken.append(0)
+            extra = {"window": window, "train": {"epochs": 2, "windows_per_epoch": per_epoch}}
+            _loc(LstmLocalizer, tiny_conf, 2, extra).fit(
+                scene.train, tmp_path / f"{per_epoch}{window}"
+            )
+            per_t[per_epoch, window] = steps_taken[-1]
+    # batch_size 4: 10 windows are 3 batches per epoch whatever T
+    assert per_t[10, 2] == per_t[10, 5] == 2 * 3
+    # the partition into non-overlapping windows gives T = 2 more steps than T = 5
+    assert per_t[0, 2] > per_t[0, 5]
+    with pytest.raises(Exception, match="train.windows_per_epoch"):
+        _loc(LstmLocalizer, tiny_conf, 2, {"train": {"windows_per_epoch": -1}})
