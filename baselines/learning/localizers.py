@@ -72,6 +72,7 @@ from .models import LstmHead, PoseNetHead, PoseNetwork, PoseRegressor
 from .train import (
     LR_SCHEDULES,
     SELECTIONS,
+    TEST_WINDOWS,
     TrainResult,
     TrainSetup,
     predict_features_with_gates,
@@ -564,8 +565,9 @@ class _LearningLocalizer(Localizer):
     def _head_outputs(self, features: torch.Tensor) -> tuple[torch.Tensor, dict[str, np.ndarray]]:
         """Poses (n, 7) from features (n, 1024) and per-frame extra info arrays."""
         head = self._network.head.to(features.device).eval()
+        windows = str(self.conf["test_windows"]) if self.temporal else "sliding"
         with torch.inference_mode():
-            poses, gates = predict_features_with_gates(head, features, self.steps)
+            poses, gates = predict_features_with_gates(head, features, self.steps, windows)
         extra = {}
         if gates is not None:
             extra["input_gate_median"] = gates.float().median(dim=1).values.cpu().numpy()
@@ -778,15 +780,31 @@ class BayesianPoseNetLocalizer(_LearningLocalizer):
 class LstmLocalizer(_LearningLocalizer):
     """The paper's LSTM: GoogLeNet features of T frames -> LSTM -> dropout -> FC 7.
 
-    Causal at test time: frame i is predicted from the window that ends at it
-    (shorter windows at the start of a sequence), so it runs online. Each
-    prediction carries ``input_gate_median``, the median input-gate activation
-    of the LSTM at that frame.
+    Causal at test time. ``test_windows`` (a query option: one fitted model serves
+    both) says which frames a prediction sees: ``sliding`` (the default) predicts
+    frame i from the window that ends at it (shorter windows at the start of a
+    sequence), so it runs online; ``blocks`` cuts each test sequence into
+    consecutive blocks of T frames and resets the state at each block's start,
+    which is what the paper seems to have done (its Fig. 6: "grey lines indicate
+    the beginning of a new sequence"). Each prediction carries
+    ``input_gate_median``, the median input-gate activation of the LSTM at that
+    frame. Validation during training uses ``sliding``.
     """
 
     description = "LSTM pose regression over T consecutive frames (Chen et al., FishNet)"
     temporal = True
-    default_conf = {"window": 3, "head": {"hidden": 1024}}
+    default_conf = {"window": 3, "head": {"hidden": 1024}, "test_windows": "sliding"}
+    query_options = ("test_windows",)  # how queries are windowed: the fit is the same
+
+    @classmethod
+    def validate_conf(cls, conf) -> None:
+        super().validate_conf(conf)
+        if conf["test_windows"] not in TEST_WINDOWS:
+            raise cls.conf_error(
+                "test_windows",
+                f"expected one of {', '.join(TEST_WINDOWS)}, got {conf['test_windows']!r}",
+            )
+
     # Over the learners' quick preset: 7 windows of 3 frames per batch (about PoseNet's 20
     # images, as many Adam steps per epoch), a smaller LSTM, centres z-scored per axis, 60
     # epochs (README, "The quick preset").

@@ -164,17 +164,41 @@ def predict_features(head: nn.Module, features: torch.Tensor, steps: int) -> tor
     return poses
 
 
+TEST_WINDOWS = ("sliding", "blocks")
+
+
 @torch.no_grad()
 def predict_features_with_gates(
-    head: nn.Module, features: torch.Tensor, steps: int
+    head: nn.Module, features: torch.Tensor, steps: int, windows: str = "sliding"
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Poses (n, 7) and, for an LSTM head, input gates (n, hidden) at each window's last step."""
+    """Poses (n, 7) and, for an LSTM head, input gates (n, hidden) of one sequence's
+    features (n, D); ``windows`` (LSTM only) says which frames each prediction sees:
+
+    - ``sliding``: frame i from the causal window max(0, i - T + 1) .. i, the state
+      starting at zero (online: every frame has its T - 1 predecessors).
+    - ``blocks``: the sequence cut into consecutive blocks of T frames (the last one
+      shorter), the state reset at each block's first frame; frame i is the output
+      at its step of its block, so it sees the block's frames up to itself (what
+      the paper's Fig. 6 suggests: "grey lines indicate the beginning of a new
+      sequence").
+    """
     n = features.shape[0]
     if not isinstance(head, LstmHead):
         return head(features[None])[0], None
+    if windows not in TEST_WINDOWS:
+        raise ValueError(f"unknown test windows {windows!r}")
     proj = head.input_projection(features)  # (n, 4H), once per frame, not per window
     out = features.new_empty((n, 7))
     gates = features.new_empty((n, head.lstm.hidden_size))
+    if windows == "blocks":
+        full = (n // steps) * steps
+        if full:  # the whole blocks as one batch (n // T, T, 4H)
+            p, g = head.from_projection(proj[:full].reshape(n // steps, steps, -1))
+            out[:full], gates[:full] = p.reshape(full, 7), g.reshape(full, -1)
+        if full < n:
+            p, g = head.from_projection(proj[None, full:])
+            out[full:], gates[full:] = p[0], g[0]
+        return out, gates
     short = min(steps - 1, n)
     for i in range(short):  # the first frames have shorter windows
         p, g = head.from_projection(proj[None, : i + 1])

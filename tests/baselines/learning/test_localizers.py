@@ -245,3 +245,23 @@ def test_a_saved_model_with_bad_tensors_is_refused(tiny_scene, tmp_path, tiny_co
     torch.save(state, tmp_path / "model" / "model.pt")
     with pytest.raises(LocbenchError, match=rf"saved model .*model.pt.*{message}"):
         PoseNetLocalizer(loc.conf, loc.context).load(tmp_path / "model")
+
+
+def test_test_windows_is_a_query_option_of_the_lstms(scene_factory, tmp_path, tiny_conf):
+    scene = scene_factory(tmp_path / "scene", lengths=(9, 9), size=32)
+    conf = merge(LstmLocalizer.resolve_conf(tiny_conf), {"train": {"epochs": 3}})
+    blocks_conf = merge(conf, {"test_windows": "blocks"})
+    assert LstmLocalizer.fit_conf(blocks_conf) == LstmLocalizer.fit_conf(conf)
+    sliding = LstmLocalizer(conf, RunContext(seed=0))
+    sliding.fit(scene.train, tmp_path / "fit")
+    sliding.save(tmp_path / "model")
+    blocks = LstmLocalizer(blocks_conf, RunContext(seed=0))
+    blocks.load(tmp_path / "model")  # the same fitted model answers both ways
+    a, b = sliding.localize(scene.test[0]), blocks.localize(scene.test[0])
+    centres = [np.array([p.cam_from_world.centre for p in preds]) for preds in (a, b)]
+    # T = 3: frames 0-2 see the same frames either way; frames 3 and 4 do not
+    assert np.allclose(centres[0][:3], centres[1][:3], atol=1e-4)
+    assert not np.allclose(centres[0][3:5], centres[1][3:5], atol=1e-4)
+    assert all("input_gate_median" in p.info for p in b)
+    with pytest.raises(ConfigError, match="test_windows"):
+        LstmLocalizer(merge(conf, {"test_windows": "tiles"}))

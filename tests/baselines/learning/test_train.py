@@ -219,3 +219,23 @@ def test_windows_per_epoch_holds_the_adam_steps_per_epoch_across_t(
     assert per_t[0, 2] > per_t[0, 5]
     with pytest.raises(Exception, match="train.windows_per_epoch"):
         _loc(LstmLocalizer, tiny_conf, 2, {"train": {"windows_per_epoch": -1}})
+
+
+def test_block_test_windows_reset_the_state_at_each_block_start():
+    from baselines.learning.models import LstmHead, PoseRegressor
+    from baselines.learning.train import predict_features_with_gates
+
+    torch.manual_seed(0)
+    head = LstmHead(16, 8, 0.0, PoseRegressor(8, 0.5)).eval()
+    features = torch.randn(11, 16)  # blocks of 4: 0-3, 4-7, 8-10
+    blocks, gates = predict_features_with_gates(head, features, 4, "blocks")
+    sliding, _ = predict_features_with_gates(head, features, 4, "sliding")
+    with torch.no_grad():
+        expected = torch.cat([head(features[None, a:b])[0] for a, b in ((0, 4), (4, 8), (8, 11))])
+    assert torch.allclose(blocks, expected, atol=1e-5) and gates.shape == (11, 8)
+    # the first block is the sliding windows' start; later, the two differ but at block ends
+    assert torch.allclose(blocks[:4], sliding[:4], atol=1e-5)
+    assert torch.allclose(blocks[7], sliding[7], atol=1e-5)
+    assert not torch.allclose(blocks[4:7], sliding[4:7], atol=1e-3)
+    short, _ = predict_features_with_gates(head, features[:3], 4, "blocks")  # one short block
+    assert torch.allclose(short, expected[:3], atol=1e-5)
