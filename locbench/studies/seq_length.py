@@ -1,7 +1,11 @@
 """``locbench study seq-length``: the LSTM models' window length T against accuracy.
 
-One variant per T (``runs/T<k>``): the LSTM and LSTM-Reg trained and tested with
-windows of T frames (causal at test time, shorter windows at a walk's start).
+One variant per T and test windowing (``runs/T<k>``: sliding causal windows, shorter
+at a walk's start; ``runs/T<k>-blocks``: consecutive blocks of T frames, the state
+reset at each, as the paper's Fig. 6 suggests; both from one fitted model): the LSTM
+and LSTM-Reg trained with windows of T frames. Every T is trained on the same number
+of windows per epoch (``windows_per_epoch`` stride-1 windows drawn at random, same
+batch size), so that T does not also change the number of Adam steps.
 The report has errors against T and the top-view trajectories per T (the paper's
 figure on T = 2, 4, 5, 10).
 """
@@ -32,24 +36,32 @@ default_conf: dict[str, Any] = {
     "world": "urban-canyon",
     "camera": "perspective-90",
     "scene": common.STUDY_SCENE,
+    "test_windows": ["sliding", "blocks"],  # the first one's variants carry the findings
+    # training windows per epoch for every T: 4 walks x 40 frames / 3, what T = 3's
+    # non-overlapping windows give (train.windows_per_epoch; 0: those, fewer at larger T)
+    "windows_per_epoch": 53,
 }
 presets: dict[str, dict[str, Any]] = {
     "full": {},
     "miniature": {
-        "conf": {"windows": [2, 4], "scene": common.MINIATURE_SCENE},
+        "conf": {"windows": [2, 4], "scene": common.MINIATURE_SCENE, "windows_per_epoch": 4},
         "localizers": common.MINIATURE_LOCALIZERS,
     },
 }
 
 
-def label(window: int) -> str:
-    return f"T{window}"
+def label(window: int, test_windows: str = "sliding") -> str:
+    return f"T{window}" if test_windows == "sliding" else f"T{window}-{test_windows}"
 
 
 def error_figure(
-    per_window: dict[int, pd.DataFrame], conf: Mapping[str, Any], scene: str
+    per_window: dict[int, pd.DataFrame],
+    conf: Mapping[str, Any],
+    scene: str,
+    dashed: dict[int, pd.DataFrame] | None = None,
 ) -> Figure:
-    """Median translation and rotation error (mean over seeds) against T."""
+    """Median translation and rotation error (mean over seeds) against T; ``dashed``:
+    another test windowing's metrics, drawn dashed."""
     figure = Figure(figsize=(9, 3.4))
     axes = [figure.add_subplot(1, 2, i + 1) for i in range(2)]
     windows = sorted(per_window)
@@ -57,13 +69,17 @@ def error_figure(
         for ax, column, unit in zip(
             axes, ("median_translation_m", "median_rotation_deg"), ("m", "°"), strict=True
         ):
-            values = []
-            for window in windows:
-                rows = per_window[window]
-                rows = rows[(rows["localizer"] == localizer) & (rows["scene"] == scene)]
-                done = rows["status"] == "done"
-                values.append(rows.loc[done, column].mean() if done.all() and len(rows) else np.nan)
-            ax.plot(windows, values, "o-", color=localizer_color(i), label=localizer)
+            for metrics, style, tag in ((per_window, "o-", ""), (dashed, "s--", " (blocks)")):
+                if not metrics:
+                    continue
+                values = []
+                for window in windows:
+                    rows = metrics[window]
+                    rows = rows[(rows["localizer"] == localizer) & (rows["scene"] == scene)]
+                    done = rows["status"] == "done"
+                    mean = rows.loc[done, column].mean() if done.all() and len(rows) else np.nan
+                    values.append(mean)
+                ax.plot(windows, values, style, color=localizer_color(i), label=localizer + tag)
             ax.set_xlabel("window length T (frames)")
             ax.set_ylabel(f"median error ({unit})")
             ax.set_xticks(windows)
@@ -111,31 +127,63 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     if not windows or min(windows) < 1:
         raise ConfigError("option --set windows: needs window lengths >= 1")
     scene = scene_name(conf["world"], conf["camera"])
-    results = common.run_sweep(
-        context,
-        "T",
-        {label(w): {localizer: {"window": w} for localizer in conf["localizers"]} for w in windows},
-        scene=scene,
-        localizers=conf["localizers"],
-        scene_conf=conf["scene"],
+    windowings = list(dict.fromkeys(conf["test_windows"]))
+    if not windowings or set(windowings) - {"sliding", "blocks"}:
+        raise ConfigError("option --set test_windows: a list of sliding and/or blocks")
+    if int(conf["windows_per_epoch"]) < 0:
+        raise ConfigError("option --set windows_per_epoch: must be >= 0")
+    variants = {
+        label(w, tw): {
+            localizer: {
+                "window": w,
+                "test_windows": tw,  # a query option: both windowings share one fit
+                "train": {"windows_per_epoch": int(conf["windows_per_epoch"])},
+            }
+            for localizer in conf["localizers"]
+        }
+        for w in windows
+        for tw in windowings
+    }
+    results = dict(
+        zip(
+            variants,
+            common.run_sweep(
+                context,
+                "T",
+                variants,
+                scene=scene,
+                localizers=conf["localizers"],
+                scene_conf=conf["scene"],
+            ),
+            strict=True,
+        )
     )
-    per_window = {w: common.read_metrics(r.run_dir) for w, r in zip(windows, results, strict=True)}
-    run_dirs = {w: r.run_dir for w, r in zip(windows, results, strict=True)}
+    by_windowing = {
+        tw: {w: common.read_metrics(results[label(w, tw)].run_dir) for w in windows}
+        for tw in windowings
+    }
+    per_window = by_windowing[windowings[0]]
+    run_dirs = {w: results[label(w, windowings[0])].run_dir for w in windows}
+    results = list(results.values())
+    rows = [(w, tw) for tw in windowings for w in windows]
     table = pd.DataFrame(
         {
-            "T": [str(w) for w in windows],
+            "T": [str(w) for w, _ in rows],
+            "test windows": [tw for _, tw in rows],
             **{
                 localizer: [
-                    common.cell_text(per_window[w], scene, localizer, context.seeds)
-                    for w in windows
+                    common.cell_text(by_windowing[tw][w], scene, localizer, context.seeds)
+                    for w, tw in rows
                 ]
                 for localizer in conf["localizers"]
             },
         }
     )
     numbers = pd.concat(
-        [per_window[w].assign(window=w) for w in windows], ignore_index=True
-    )[["window", "scene", "localizer", "seed", "status", "median_translation_m",
+        [by_windowing[tw][w].assign(window=w, test_windows=tw) for w, tw in rows],
+        ignore_index=True,
+    )[["window", "test_windows", "scene", "localizer", "seed", "status",
+       "median_translation_m",
        "median_rotation_deg", "localized_fraction", "median_translation_ci_low_m",
        "median_translation_ci_high_m"]]  # fmt: skip
     found = []
@@ -157,7 +205,12 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
             common.readme_header(
                 "Study: sequence length",
                 f"{description[0].upper()}{description[1:]}, on `{scene}`. Only the window "
-                "length changes between variants (`runs/T<k>`).",
+                "length changes between variants (`runs/T<k>`), and the test windowing "
+                "(`runs/T<k>-blocks`: blocks of T frames, the LSTM state reset at each; "
+                "`runs/T<k>`: sliding causal windows); every T is trained on "
+                f"{conf['windows_per_epoch']} randomly drawn windows per epoch, so on as "
+                "many Adam steps. The findings are for the "
+                f"{windowings[0]} windows.",
                 context,
                 results,
             ),
@@ -183,12 +236,17 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
             "table.csv": numbers.to_csv(index=False, lineterminator="\n"),
         },
         plots={
-            "errors_by_window.png": error_figure(per_window, conf, scene),
+            "errors_by_window.png": error_figure(
+                per_window,
+                conf,
+                scene,
+                by_windowing.get("blocks") if windowings[0] != "blocks" else None,
+            ),
             "trajectories_by_window.png": trajectory_figure(
                 run_dirs, conf, scene, context.seeds[0]
             ),
         },
         results=results,
-        variants={label(w): f"runs/{label(w)}" for w in windows},
+        variants={v: f"runs/{v}" for v in variants},
         extra={"findings": found},
     )

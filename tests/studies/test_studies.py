@@ -59,8 +59,12 @@ def test_seq_length(tmp_path, workdir):
     text = _run("seq-length", tmp_path / "seq", workdir)
     numbers = pd.read_csv(tmp_path / "seq" / "table.csv")
     assert set(numbers["window"]) == {2, 4} and set(numbers["localizer"]) == {"lstm", "lstm-reg"}
-    conf = json.loads((tmp_path / "seq" / "runs" / "T4" / "run.json").read_text())
-    assert conf["localizers"]["lstm"]["conf"]["window"] == 4
+    assert set(numbers["test_windows"]) == {"sliding", "blocks"}
+    for variant, windows in (("T4", "sliding"), ("T4-blocks", "blocks")):
+        conf = json.loads((tmp_path / "seq" / "runs" / variant / "run.json").read_text())
+        lstm = conf["localizers"]["lstm"]["conf"]
+        assert lstm["window"] == 4 and lstm["test_windows"] == windows
+        assert lstm["train"]["windows_per_epoch"] == 4  # the same for every T
     assert "trajectories_by_window.png" in text and "errors_by_window.png" in text
 
 
