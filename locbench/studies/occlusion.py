@@ -4,7 +4,10 @@ The training walks are the default scene's; in the middle of each test walk a
 vehicle crosses close in front of the camera for a few frames. The report shows
 the per-frame translation error over time of every localizer and the LSTM's
 median input-gate activation over time, the occluded frames shaded (the paper's
-gate figure), and the median errors on occluded and on clear frames.
+gate figure), and the median errors on occluded and on clear frames. The LSTMs
+answer twice from one fitted model: with sliding causal windows (``runs/occluded``)
+and with blocks of T frames, the state reset at each (``runs/occluded-blocks``, the
+rows ``<name> (blocks)``), as the paper's Fig. 6 suggests.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from locbench.datasets.synthetic import WORLDS, scene_name
 from locbench.datasets.synthetic.generator import scene_info
 from locbench.errors import ConfigError, LocbenchError
 from locbench.jobs import job_id
+from locbench.localizer import load_localizer_class
 from locbench.report import tables
 from locbench.report.plots import localizer_color
 from locbench.studies import common
@@ -36,6 +40,8 @@ default_conf: dict[str, Any] = {
     "camera": "perspective-90",
     "localizers": ["posenet", "lstm", "lstm-reg", "sfm-sift", "retrieval"],
     "scene": {**common.STUDY_SCENE, "occluder": True, "occluder_frames": 6},
+    # test windowings of the LSTMs (a query option: one fit); the first is the main run's
+    "test_windows": ["sliding", "blocks"],
 }
 presets: dict[str, dict[str, Any]] = {
     "full": {},
@@ -153,9 +159,23 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
         raise ConfigError("option --set scene.occluder: the occlusion study needs True")
     scene = scene_name(conf["world"], conf["camera"])
     localizers = list(conf["localizers"])
-    result = common.run_variant(
-        context, "occluded", scenes=[scene], localizers=localizers, scene_conf=conf["scene"]
-    )
+    windowings = list(dict.fromkeys(conf["test_windows"]))
+    if not windowings or set(windowings) - {"sliding", "blocks"}:
+        raise ConfigError("option --set test_windows: a list of sliding and/or blocks")
+    temporal = [n for n in localizers if "test_windows" in load_localizer_class(n).default_conf]
+    runners = [
+        common.variant_runner(
+            context,
+            "occluded" if k == 0 else f"occluded-{tw}",
+            scenes=[scene],
+            localizers=localizers if k == 0 else temporal,
+            scene_conf=conf["scene"],
+            options={n: {"test_windows": tw} for n in temporal},
+        )
+        for k, tw in enumerate(windowings)
+        if k == 0 or temporal
+    ]
+    result, *others = common.run_variants(context, runners)
     info = scene_info(common.scene_folder(context, conf["scene"], scene)) or {}
     occluded_by_walk = info.get("occluded_frames") or {}
     occluded = {f for frames in occluded_by_walk.values() for f in frames}
@@ -167,12 +187,21 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
         )
         if frame is not None and not frame.empty:
             predictions[localizer] = frame
+    rows = list(localizers)
+    for tw, other in zip(windowings[1:], others, strict=False):
+        for localizer in temporal:  # the other windowing's rows after the main run's
+            frame = common.read_job_predictions(
+                other.run_dir, job_id("synthetic", scene, localizer, seed)
+            )
+            if frame is not None and not frame.empty:
+                predictions[f"{localizer} ({tw})"] = frame
+                rows.append(f"{localizer} ({tw})")
     if not predictions:
         raise LocbenchError("occlusion study: no localizer produced predictions")
     metrics = common.read_metrics(result.run_dir)
     job_set = statistics.JobSet("synthetic", (scene,), tuple(localizers), tuple(context.seeds))
     overall = tables.paper_table(statistics.summarize(metrics, job_set))
-    split = occlusion_table(predictions, occluded, localizers)
+    split = occlusion_table(predictions, occluded, rows)
     md = (
         f"{common.markdown_table(overall)}\n{common.CELL_NOTE}\n\n"
         f"Seed {seed}, occluded against clear test frames:\n\n{common.markdown_table(split)}"
@@ -185,11 +214,11 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
                 f"every test walk ({len(occluded)} occluded frames in all, occluder coverage "
                 "per frame in `study.json`).",
                 context,
-                [result],
+                [result, *others],
             ),
             "## Errors\n",
             md,
-            *[f"- failed: {line}" for line in common.failed_notes([result])],
+            *[f"- failed: {line}" for line in common.failed_notes([result, *others])],
             "\n## Errors and input gate over time\n",
             "The LSTM's input gate i_t decides how much of frame t enters its memory; the "
             "paper reports that it drops while the view is occluded.\n",
@@ -207,9 +236,9 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
             "table.tex": common.latex_table(split, f"{scene}: occluded vs clear", "tab:occ"),
             "table.csv": split.to_csv(index=False, lineterminator="\n"),
         },
-        plots={"occlusion_timeline.png": timeline_figure(predictions, occluded, localizers)},
-        results=[result],
-        variants={"occluded": "runs/occluded"},
+        plots={"occlusion_timeline.png": timeline_figure(predictions, occluded, rows)},
+        results=[result, *others],
+        variants={r.run_dir.name: f"runs/{r.run_dir.name}" for r in [result, *others]},
         extra={
             "occluded_frames": occluded_by_walk,
             "occluder_coverage": info.get("occluder_coverage", {}),

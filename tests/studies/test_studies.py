@@ -74,7 +74,9 @@ def test_occlusion_shades_the_occluded_frames_and_exports_gates(tmp_path, workdi
     occluded = [f for frames in manifest["occluded_frames"].values() for f in frames]
     assert len(occluded) == 2  # occluder_frames of the miniature preset, one test walk
     split = pd.read_csv(tmp_path / "occ" / "table.csv")
-    assert list(split["Localizer"]) == ["posenet", "lstm", "retrieval"]
+    assert list(split["Localizer"]) == ["posenet", "lstm", "retrieval", "lstm (blocks)"]
+    blocks = tmp_path / "occ" / "runs" / "occluded-blocks" / "run.json"
+    assert json.loads(blocks.read_text())["localizers"]["lstm"]["conf"]["test_windows"] == "blocks"
     assert "occlusion_timeline.png" in text and "input gate" in text
     jobs = tmp_path / "occ" / "runs" / "occluded" / "jobs"
     lstm = pd.read_csv(next(jobs.glob("*__lstm__seed0")) / "predictions.csv")
