@@ -8,14 +8,18 @@ They differ in the head (per-frame FC vs LSTM over T frames), the temporal
 term δ, and Bayesian PoseNet's Monte Carlo dropout at test time.
 
 Presets: ``paper`` (224 crops, the paper's hyperparameters; ``default_conf``
-equals it) and ``quick`` (CPU-friendly: 112 crops, a frozen lower backbone
-whose features are computed once and cached, a smaller LSTM, fewer epochs, a
-cosine learning-rate decay that ends with the final epoch's network; for the
-LSTMs also 7 windows per batch and centres regressed z-scored per axis,
-``head.centre_scale = axis``). ``head.centre_scale``, ``train.lr_schedule =
-cosine`` and ``train.select = last`` are options that are not in the paper.
-:meth:`default_preset` tells the runner which one to pick for a device:
-``quick`` on a machine without a GPU, ``paper`` with one.
+equals it but for ``backbone.weights``: the preset requires the ImageNet weights,
+``imagenet``, and stops with a one-line error before any job when they cannot be
+had, as a random-init run is not the paper's) and ``quick`` (CPU-friendly: 112
+crops, a frozen lower backbone whose features are computed once and cached, a
+smaller LSTM, fewer epochs, a cosine learning-rate decay that ends with the final
+epoch's network; for the LSTMs also 7 windows per batch and centres regressed
+z-scored per axis, ``head.centre_scale = axis``; ImageNet weights when they can
+be had, else random initialization with a warning). ``head.centre_scale``,
+``train.lr_schedule = cosine`` and ``train.select = last`` are options that are
+not in the paper. :meth:`default_preset` tells the runner which one to pick for
+a device: ``quick`` on a machine without a GPU, ``paper`` with one (so a GPU
+machine without the weights is told to use ``--preset quick`` or to place them).
 """
 
 from __future__ import annotations
@@ -63,17 +67,19 @@ from .data import (
     random_offsets,
     resized_shape,
 )
-from .losses import auto_beta, hemisphere_mean_quat
+from .losses import auto_beta, mean_quat
 from .models import LstmHead, PoseNetHead, PoseNetwork, PoseRegressor
 from .train import (
     LR_SCHEDULES,
     SELECTIONS,
+    TEST_WINDOWS,
     TrainResult,
     TrainSetup,
     predict_features_with_gates,
     save_file,
     set_threads,
     split_validation,
+    validation_used,
 )
 from .train import train as run_training
 
@@ -126,12 +132,17 @@ _COMMON_CONF: dict[str, Any] = {
     "train": {
         "epochs": 200,
         "batch_size": 20,  # windows (T frames each) per batch
+        # windows per epoch: 0 (the paper) non-overlapping ones covering the walks once,
+        # about frames / T; N > 0: N stride-1 windows drawn at random, whatever T
+        "windows_per_epoch": 0,
         "lr": 1e-4,
         "weight_decay": 2e-4,  # γ
         "lr_schedule": "constant",  # constant (the paper) | cosine (decay to 0 over epochs)
         "select": "best",  # best: the best validation epoch | last: the final epoch
         "patience": 20,  # epochs without validation improvement before stopping
-        "val_fraction": 0.2,  # of the training sequences, held back for validation
+        # of the training sequences, held back for validation; none when validation decides
+        # nothing (select = last and patience >= epochs - 1: train.validation_used)
+        "val_fraction": 0.2,
         "num_threads": 0,  # CPU threads; 0: all cores
     },
     "inference_batch": 32,
@@ -207,7 +218,8 @@ class _LearningLocalizer(Localizer):
 
     temporal: ClassVar[bool] = False
     default_conf = _COMMON_CONF
-    presets = {"paper": {}, "quick": _QUICK}
+    # paper: the ImageNet weights or a one-line error (quick may start from random weights)
+    presets = {"paper": {"backbone": {"weights": "imagenet"}}, "quick": _QUICK}
     # More epochs continue a fit from its last checkpoint (constant learning rate only:
     # a cosine decay depends on the epoch count, so such a fit starts over).
     resume_options = ("train.epochs",)
@@ -271,6 +283,10 @@ class _LearningLocalizer(Localizer):
                 raise cls.conf_error(
                     f"train.{option}", f"must be >= 1, got {conf['train'][option]}"
                 )
+        if (count := conf["train"]["windows_per_epoch"]) < 0:
+            raise cls.conf_error(
+                "train.windows_per_epoch", f"must be >= 0 (0: non-overlapping), got {count}"
+            )
         if not 0 <= conf["train"]["val_fraction"] < 1:
             raise cls.conf_error(
                 "train.val_fraction", f"must be in [0, 1), got {conf['train']['val_fraction']}"
@@ -365,16 +381,20 @@ class _LearningLocalizer(Localizer):
             centres, quats = targets[:, :3], targets[:, 3:]
             beta = conf["loss"]["beta"]
             self._beta = float(beta) if beta is not None else auto_beta(centres, quats)
-            head = self._head(centres, hemisphere_mean_quat(quats))
+            head = self._head(centres, mean_quat(quats))
             network = self._network_for(trainable, head)
 
+            tc = conf["train"]
             sequences, offset = [], 0
             for s in train:
                 sequences.append(np.arange(offset, offset + len(s)))
                 offset += len(s)
             split_rng = np.random.default_rng([self.context.seed, 2])
+            held = validation_used(str(tc["select"]), int(tc["patience"]), int(tc["epochs"]))
             fit_seqs, val_seqs = split_validation(
-                [s for s in sequences if len(s)], float(conf["train"]["val_fraction"]), split_rng
+                [s for s in sequences if len(s)],
+                float(tc["val_fraction"]) if held else 0.0,
+                split_rng,
             )
             # A checkpoint with this digest is continued (see resume_options).
             resumable = ["train.num_threads"]
@@ -395,6 +415,7 @@ class _LearningLocalizer(Localizer):
                 lr=float(conf["train"]["lr"]),
                 lr_schedule=str(conf["train"]["lr_schedule"]),
                 select=str(conf["train"]["select"]),
+                windows_per_epoch=int(conf["train"]["windows_per_epoch"]),
                 weight_decay=float(conf["train"]["weight_decay"]),
                 patience=int(conf["train"]["patience"]),
                 device=device,
@@ -407,6 +428,9 @@ class _LearningLocalizer(Localizer):
                     self.context.environment,
                     float(targets.astype(np.float64).sum()),
                     len(targets),
+                    # which walks are fitted (more epochs may start using validation)
+                    [len(f) for f in fit_seqs],
+                    [len(v) for v in val_seqs],
                 ),
             )
             self._result = run_training(setup, Path(workdir) / "checkpoints", log=logger.info)
@@ -541,8 +565,9 @@ class _LearningLocalizer(Localizer):
     def _head_outputs(self, features: torch.Tensor) -> tuple[torch.Tensor, dict[str, np.ndarray]]:
         """Poses (n, 7) from features (n, 1024) and per-frame extra info arrays."""
         head = self._network.head.to(features.device).eval()
+        windows = str(self.conf["test_windows"]) if self.temporal else "sliding"
         with torch.inference_mode():
-            poses, gates = predict_features_with_gates(head, features, self.steps)
+            poses, gates = predict_features_with_gates(head, features, self.steps, windows)
         extra = {}
         if gates is not None:
             extra["input_gate_median"] = gates.float().median(dim=1).values.cpu().numpy()
@@ -755,15 +780,31 @@ class BayesianPoseNetLocalizer(_LearningLocalizer):
 class LstmLocalizer(_LearningLocalizer):
     """The paper's LSTM: GoogLeNet features of T frames -> LSTM -> dropout -> FC 7.
 
-    Causal at test time: frame i is predicted from the window that ends at it
-    (shorter windows at the start of a sequence), so it runs online. Each
-    prediction carries ``input_gate_median``, the median input-gate activation
-    of the LSTM at that frame.
+    Causal at test time. ``test_windows`` (a query option: one fitted model serves
+    both) says which frames a prediction sees: ``sliding`` (the default) predicts
+    frame i from the window that ends at it (shorter windows at the start of a
+    sequence), so it runs online; ``blocks`` cuts each test sequence into
+    consecutive blocks of T frames and resets the state at each block's start,
+    which is what the paper seems to have done (its Fig. 6: "grey lines indicate
+    the beginning of a new sequence"). Each prediction carries
+    ``input_gate_median``, the median input-gate activation of the LSTM at that
+    frame. Validation during training uses ``sliding``.
     """
 
     description = "LSTM pose regression over T consecutive frames (Chen et al., FishNet)"
     temporal = True
-    default_conf = {"window": 3, "head": {"hidden": 1024}}
+    default_conf = {"window": 3, "head": {"hidden": 1024}, "test_windows": "sliding"}
+    query_options = ("test_windows",)  # how queries are windowed: the fit is the same
+
+    @classmethod
+    def validate_conf(cls, conf) -> None:
+        super().validate_conf(conf)
+        if conf["test_windows"] not in TEST_WINDOWS:
+            raise cls.conf_error(
+                "test_windows",
+                f"expected one of {', '.join(TEST_WINDOWS)}, got {conf['test_windows']!r}",
+            )
+
     # Over the learners' quick preset: 7 windows of 3 frames per batch (about PoseNet's 20
     # images, as many Adam steps per epoch), a smaller LSTM, centres z-scored per axis, 60
     # epochs (README, "The quick preset").

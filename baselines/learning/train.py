@@ -22,8 +22,8 @@ from torch import nn
 from locbench.errors import JobFailed
 from locbench.store import write_bytes
 
-from .data import epoch_windows
-from .losses import pose_loss
+from .data import epoch_windows, sampled_windows
+from .losses import pose_loss, quat_distance
 from .models import LstmHead, PoseNetwork
 
 
@@ -55,6 +55,10 @@ class TrainSetup:
         select: which network the run ends with: ``best`` (the epoch with the best
             validation score) or ``last`` (the final epoch; validation still drives
             early stopping and is recorded).
+        windows_per_epoch: 0: each epoch partitions the fitting sequences into
+            non-overlapping windows (:func:`~.data.epoch_windows`, about frames / T);
+            N > 0: N stride-1 windows drawn at random (:func:`~.data.sampled_windows`),
+            so that runs with different T take as many Adam steps per epoch.
         name: the localizer's name, for messages.
         digest: identifies the configuration; a checkpoint with another digest is not resumed.
     """
@@ -78,6 +82,7 @@ class TrainSetup:
     digest: str
     lr_schedule: str = "constant"
     select: str = "best"
+    windows_per_epoch: int = 0
 
 
 @dataclass
@@ -91,6 +96,15 @@ class TrainResult:
     stopped_early: bool = False
     resumed_from: int | None = None
     selected_epoch: int = 0
+
+
+def validation_used(select: str, patience: int, epochs: int) -> bool:
+    """Whether a held-back validation walk would decide anything: the best epoch is
+    selected (``select = best``), or early stopping can fire within ``epochs`` (it
+    stops after more than ``patience`` epochs without improvement, and epoch 1 always
+    improves, so it can only when ``patience < epochs - 1``). When it decides nothing,
+    every training walk is fitted, as the non-learned baselines use all of them."""
+    return select == "best" or patience < epochs - 1
 
 
 def split_validation(
@@ -150,17 +164,41 @@ def predict_features(head: nn.Module, features: torch.Tensor, steps: int) -> tor
     return poses
 
 
+TEST_WINDOWS = ("sliding", "blocks")
+
+
 @torch.no_grad()
 def predict_features_with_gates(
-    head: nn.Module, features: torch.Tensor, steps: int
+    head: nn.Module, features: torch.Tensor, steps: int, windows: str = "sliding"
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Poses (n, 7) and, for an LSTM head, input gates (n, hidden) at each window's last step."""
+    """Poses (n, 7) and, for an LSTM head, input gates (n, hidden) of one sequence's
+    features (n, D); ``windows`` (LSTM only) says which frames each prediction sees:
+
+    - ``sliding``: frame i from the causal window max(0, i - T + 1) .. i, the state
+      starting at zero (online: every frame has its T - 1 predecessors).
+    - ``blocks``: the sequence cut into consecutive blocks of T frames (the last one
+      shorter), the state reset at each block's first frame; frame i is the output
+      at its step of its block, so it sees the block's frames up to itself (what
+      the paper's Fig. 6 suggests: "grey lines indicate the beginning of a new
+      sequence").
+    """
     n = features.shape[0]
     if not isinstance(head, LstmHead):
         return head(features[None])[0], None
+    if windows not in TEST_WINDOWS:
+        raise ValueError(f"unknown test windows {windows!r}")
     proj = head.input_projection(features)  # (n, 4H), once per frame, not per window
     out = features.new_empty((n, 7))
     gates = features.new_empty((n, head.lstm.hidden_size))
+    if windows == "blocks":
+        full = (n // steps) * steps
+        if full:  # the whole blocks as one batch (n // T, T, 4H)
+            p, g = head.from_projection(proj[:full].reshape(n // steps, steps, -1))
+            out[:full], gates[:full] = p.reshape(full, 7), g.reshape(full, -1)
+        if full < n:
+            p, g = head.from_projection(proj[None, full:])
+            out[full:], gates[full:] = p[0], g[0]
+        return out, gates
     short = min(steps - 1, n)
     for i in range(short):  # the first frames have shorter windows
         p, g = head.from_projection(proj[None, : i + 1])
@@ -187,7 +225,7 @@ def _sequence_features(setup: TrainSetup, frames: np.ndarray, chunk: int = 64) -
 def validate(setup: TrainSetup) -> dict:
     """Validation errors on the held-back sequences (network in eval mode).
 
-    Returns mean translation error (m), mean quaternion distance, median
+    Returns mean translation error (m), mean quaternion distance (sign-invariant), median
     translation error (m), median rotation error (deg) and the selection
     score (median translation + β median quaternion distance: the loss
     without the temporal term, taken as medians like every reported figure, so
@@ -203,7 +241,7 @@ def validate(setup: TrainSetup) -> dict:
         target = setup.targets[frames]
         q = poses[:, 3:] / poses[:, 3:].norm(dim=1, keepdim=True).clamp_min(1e-12)
         pos.append((poses[:, :3] - target[:, :3]).norm(dim=1))
-        quat.append((q - target[:, 3:]).norm(dim=1))
+        quat.append(quat_distance(q, target[:, 3:]))  # either sign of the label
         dot = (q * target[:, 3:]).sum(dim=1).abs().clamp(max=1.0)
         angle.append(torch.rad2deg(2 * torch.acos(dot)))
     p, d, a = torch.cat(pos), torch.cat(quat), torch.cat(angle)
@@ -299,7 +337,10 @@ def train(
         for group in optimizer.param_groups:  # a function of the epoch: resumes exactly
             group["lr"] = epoch_lr(setup.lr, setup.lr_schedule, epoch, setup.epochs)
         network.train()
-        windows = epoch_windows(lengths, setup.steps, rng)
+        if setup.windows_per_epoch > 0:
+            windows = sampled_windows(lengths, setup.steps, setup.windows_per_epoch, rng)
+        else:
+            windows = epoch_windows(lengths, setup.steps, rng)
         order = rng.permutation(len(windows))
         total, seen = 0.0, 0
         for start in range(0, len(order), setup.batch_size):

@@ -142,7 +142,8 @@ def test_cosine_schedule_decays_from_lr_towards_zero():
 def test_select_keeps_the_best_validation_epoch_or_the_last(
     tiny_scene, tmp_path, tiny_conf, select
 ):
-    extra = {"train": {"epochs": 5, "val_fraction": 0.5, "patience": 10, "select": select}}
+    # patience 3 < epochs - 1: early stopping could fire, so validation runs for `last` too
+    extra = {"train": {"epochs": 5, "val_fraction": 0.5, "patience": 3, "select": select}}
     loc = _loc(PoseNetLocalizer, tiny_conf, 5, extra)
     loc.fit(tiny_scene.train, tmp_path)
     result = loc._result
@@ -158,3 +159,83 @@ def test_select_keeps_the_best_validation_epoch_or_the_last(
         _loc(PoseNetLocalizer, tiny_conf, 5, {"train": {"select": "median"}}).fit(
             tiny_scene.train, tmp_path / "bad"
         )
+
+
+@pytest.mark.parametrize(
+    ("select", "patience", "held_back"),
+    [("last", 5, False), ("last", 4, False), ("last", 3, True), ("best", 50, True)],
+)
+def test_a_walk_is_held_back_only_when_validation_decides_something(
+    scene_factory, tmp_path, tiny_conf, monkeypatch, select, patience, held_back
+):
+    # four training walks, as the synthetic scenes; 5 epochs: stopping needs patience < 4
+    scene = scene_factory(tmp_path / "scene", lengths=(4, 4, 4, 4), size=32)
+    seen = []
+
+    def record(setup, checkpoint_dir, log=None):
+        seen.append(setup)
+        return train_module.TrainResult()
+
+    monkeypatch.setattr("baselines.learning.localizers.run_training", record)
+    extra = {"train": {"epochs": 5, "val_fraction": 0.25, "patience": patience, "select": select}}
+    _loc(PoseNetLocalizer, tiny_conf, 5, extra).fit(scene.train, tmp_path / "fit")
+    (setup,) = seen
+    fitted = sorted(np.concatenate(setup.train_sequences).tolist())
+    if held_back:
+        assert len(setup.train_sequences) == 3 and len(setup.val_sequences) == 1
+        assert len(fitted) == 12
+    else:  # nothing is selected or stopped on validation: every walk is fitted
+        assert len(setup.train_sequences) == 4 and setup.val_sequences == []
+        assert fitted == list(range(16))
+    assert train_module.validation_used(select, patience, 5) == held_back
+
+
+def test_windows_per_epoch_holds_the_adam_steps_per_epoch_across_t(
+    scene_factory, tmp_path, tiny_conf, monkeypatch
+):
+    from baselines.learning import LstmLocalizer
+
+    scene = scene_factory(tmp_path / "scene", lengths=(12, 9), size=32)
+    steps_taken = []
+    original = torch.optim.Adam.step
+
+    def counted(self, *args, **kwargs):
+        steps_taken[-1] += 1
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", counted)
+    per_t = {}
+    for per_epoch in (0, 10):
+        for window in (2, 5):
+            steps_taken.append(0)
+            extra = {"window": window, "train": {"epochs": 2, "windows_per_epoch": per_epoch}}
+            _loc(LstmLocalizer, tiny_conf, 2, extra).fit(
+                scene.train, tmp_path / f"{per_epoch}{window}"
+            )
+            per_t[per_epoch, window] = steps_taken[-1]
+    # batch_size 4: 10 windows are 3 batches per epoch whatever T
+    assert per_t[10, 2] == per_t[10, 5] == 2 * 3
+    # the partition into non-overlapping windows gives T = 2 more steps than T = 5
+    assert per_t[0, 2] > per_t[0, 5]
+    with pytest.raises(Exception, match="train.windows_per_epoch"):
+        _loc(LstmLocalizer, tiny_conf, 2, {"train": {"windows_per_epoch": -1}})
+
+
+def test_block_test_windows_reset_the_state_at_each_block_start():
+    from baselines.learning.models import LstmHead, PoseRegressor
+    from baselines.learning.train import predict_features_with_gates
+
+    torch.manual_seed(0)
+    head = LstmHead(16, 8, 0.0, PoseRegressor(8, 0.5)).eval()
+    features = torch.randn(11, 16)  # blocks of 4: 0-3, 4-7, 8-10
+    blocks, gates = predict_features_with_gates(head, features, 4, "blocks")
+    sliding, _ = predict_features_with_gates(head, features, 4, "sliding")
+    with torch.no_grad():
+        expected = torch.cat([head(features[None, a:b])[0] for a, b in ((0, 4), (4, 8), (8, 11))])
+    assert torch.allclose(blocks, expected, atol=1e-5) and gates.shape == (11, 8)
+    # the first block is the sliding windows' start; later, the two differ but at block ends
+    assert torch.allclose(blocks[:4], sliding[:4], atol=1e-5)
+    assert torch.allclose(blocks[7], sliding[7], atol=1e-5)
+    assert not torch.allclose(blocks[4:7], sliding[4:7], atol=1e-3)
+    short, _ = predict_features_with_gates(head, features[:3], 4, "blocks")  # one short block
+    assert torch.allclose(short, expected[:3], atol=1e-5)
