@@ -40,10 +40,9 @@ from .localizers import (
     LstmLocalizer,
     LstmRegLocalizer,
     PoseNetLocalizer,
-    _autocast,
 )
 from .losses import pose_loss
-from .train import set_threads
+from .train import autocast, set_threads
 
 MODELS = {
     "posenet": PoseNetLocalizer,
@@ -113,7 +112,7 @@ def bench_model(
 
     def train_step() -> None:
         network.train()
-        with _autocast(device):
+        with autocast(device):
             out = network(x_train)
         loss = pose_loss(out.float(), target, beta=100.0, delta=delta).total
         optimizer.zero_grad(set_to_none=True)
@@ -126,7 +125,7 @@ def bench_model(
     infer_trunk = loc._inference_trunk(device)
 
     def infer() -> None:
-        with torch.inference_mode(), _autocast(device):
+        with torch.inference_mode(), autocast(device):
             features = infer_trunk(x).float()
         loc._head_outputs(features)
 

@@ -71,10 +71,13 @@ from .losses import auto_beta, mean_quat
 from .models import LstmHead, PoseNetHead, PoseNetwork, PoseRegressor
 from .train import (
     LR_SCHEDULES,
+    PRECISIONS,
     SELECTIONS,
     TEST_WINDOWS,
     TrainResult,
     TrainSetup,
+    autocast,
+    channels_last,
     predict_features_with_gates,
     save_file,
     set_threads,
@@ -146,14 +149,20 @@ _COMMON_CONF: dict[str, Any] = {
         "num_threads": 0,  # CPU threads; 0: all cores
     },
     "inference_batch": 32,
+    # auto: bfloat16 autocast on cuda, float32 on the CPU; bf16 or fp32 everywhere
+    # (bf16 about halves a CPU training step where the CPU has AVX512-BF16 or AMX)
+    "precision": "auto",
 }
 
 # The CPU preset, sized on the synthetic default (300 training / 100 test frames) on a
 # 2-core CPU; why it ends with the last epoch of a cosine decay: README, "The quick preset".
+# All four learners get the same treatment of what is not their method's difference:
+# inputs, frozen stages, centres z-scored per axis, epochs, schedule, precision.
 _QUICK: dict[str, Any] = {
     "backbone": {"freeze_until": "inception4a", "cached_crops": 4, "calibration_frames": 128},
     "input": {"resize": 128, "crop": 112},
-    "head": {"hidden": 512},
+    "head": {"hidden": 512, "centre_scale": "axis"},
+    "precision": "bf16",
     "train": {
         "epochs": 50,
         "lr": 1e-3,
@@ -224,6 +233,8 @@ class _LearningLocalizer(Localizer):
     # a cosine decay depends on the epoch count, so such a fit starts over).
     resume_options = ("train.epochs",)
     uses_gpu: ClassVar[bool] = True
+    # The class whose fit this one's is, in the training digest (see fit_shared_with).
+    _fit_qualname: ClassVar[str] = ""
 
     @classmethod
     def declared_resources(cls, device: str, conf=None) -> Resources:
@@ -257,6 +268,10 @@ class _LearningLocalizer(Localizer):
         return "paper" if device == "cuda" else "quick"
 
     @property
+    def _precision(self) -> str:
+        return str(self.conf["precision"])
+
+    @property
     def steps(self) -> int:
         return int(self.conf["window"]) if self.temporal else 1
 
@@ -271,6 +286,7 @@ class _LearningLocalizer(Localizer):
             ("head.centre_scale", conf["head"]["centre_scale"], CENTRE_SCALES),
             ("train.lr_schedule", conf["train"]["lr_schedule"], LR_SCHEDULES),
             ("train.select", conf["train"]["select"], SELECTIONS),
+            ("precision", conf["precision"], PRECISIONS),
         ):
             if value not in choices:
                 raise cls.conf_error(option, f"expected one of {', '.join(choices)}, got {value!r}")
@@ -350,8 +366,8 @@ class _LearningLocalizer(Localizer):
                     sl = slice(start, start + chunk)
                     part_masks = None if masks is None else masks[sl]
                     x = self._normalizer(images[sl], part_masks, offs[sl], crop)
-                    with _autocast(device):
-                        y = fused(_to_device(x, device)).float().cpu()
+                    with autocast(device, self._precision):
+                        y = fused(_to_device(x, device, self._precision)).float().cpu()
                     if out is None:
                         # float16 keeps large spatial caches in memory; pool5 vectors stay float32
                         dtype = torch.float16 if y[0].numel() > 4096 else torch.float32
@@ -416,6 +432,7 @@ class _LearningLocalizer(Localizer):
                 lr_schedule=str(conf["train"]["lr_schedule"]),
                 select=str(conf["train"]["select"]),
                 windows_per_epoch=int(conf["train"]["windows_per_epoch"]),
+                precision=self._precision,
                 weight_decay=float(conf["train"]["weight_decay"]),
                 patience=int(conf["train"]["patience"]),
                 device=device,
@@ -423,7 +440,7 @@ class _LearningLocalizer(Localizer):
                 name=self.name or type(self).__name__,
                 digest=digest(
                     train_conf,
-                    type(self).__qualname__,
+                    type(self)._fit_qualname or type(self).__qualname__,
                     self.context.seed,
                     self.context.environment,
                     float(targets.astype(np.float64).sum()),
@@ -502,6 +519,7 @@ class _LearningLocalizer(Localizer):
             self.context.seed,  # random initialization depends on it
             thaw(conf["backbone"]),
             thaw(conf["input"]),
+            conf["precision"],
             conf["inference_batch"],  # batch composition of the BatchNorm calibration
             device,
             torch.__version__,
@@ -525,7 +543,7 @@ class _LearningLocalizer(Localizer):
             x = self._normalizer(
                 images[sl], None if masks is None else masks[sl], offsets[sl], crop
             )
-            yield _to_device(x, device)
+            yield _to_device(x, device, self._precision)
 
     # --- inference -----------------------------------------------------------------
 
@@ -539,7 +557,7 @@ class _LearningLocalizer(Localizer):
             trunk = copy.deepcopy(nn.Sequential(self._frozen, self._network.trunk)).eval()
             self._infer = fuse_for_inference(trunk)
         self._infer.to(device)
-        if device == "cuda":
+        if channels_last(device, self._precision):
             self._infer.to(memory_format=torch.channels_last)
         return self._infer
 
@@ -554,8 +572,8 @@ class _LearningLocalizer(Localizer):
             part = frames[start : start + chunk]
             images, masks = load_frames(part, self._shape)
             offsets = np.tile(centre_offset(self._shape, crop), (len(part), 1))
-            x = _to_device(self._normalizer(images, masks, offsets, crop), device)
-            with torch.inference_mode(), _autocast(device):
+            x = _to_device(self._normalizer(images, masks, offsets, crop), device, self._precision)
+            with torch.inference_mode(), autocast(device, self._precision):
                 feats.append(trunk(x).float())
             if device == "cuda":
                 torch.cuda.synchronize()
@@ -717,15 +735,10 @@ class _LearningLocalizer(Localizer):
         return info
 
 
-def _autocast(device: str):
-    if device == "cuda":
-        return torch.autocast("cuda", dtype=torch.bfloat16)
-    return torch.autocast("cpu", enabled=False)
-
-
-def _to_device(x: torch.Tensor, device: str) -> torch.Tensor:
-    if device == "cuda":
-        return x.to(device, non_blocking=True).contiguous(memory_format=torch.channels_last)
+def _to_device(x: torch.Tensor, device: str, precision: str) -> torch.Tensor:
+    x = x.to(device, non_blocking=True) if device == "cuda" else x
+    if channels_last(device, precision):
+        return x.contiguous(memory_format=torch.channels_last)
     return x
 
 
@@ -748,6 +761,14 @@ class BayesianPoseNetLocalizer(_LearningLocalizer):
     description = "Bayesian PoseNet (Kendall & Cipolla 2016): PoseNet with Monte Carlo dropout"
     default_conf = {"mc_samples": 40}
     query_options = ("mc_samples",)  # sampled at test time: the fitted network is PoseNet's
+    # PoseNet's fit (the same code on the same data): jobs of the two share one model.
+    fit_shared_with = "posenet"
+    _fit_qualname = "PoseNetLocalizer"
+
+    @classmethod
+    def fit_conf(cls, conf) -> dict[str, Any]:
+        """PoseNet's fit configuration: the options without ``mc_samples``."""
+        return drop(super().fit_conf(conf), cls.query_options)
 
     @classmethod
     def validate_conf(cls, conf) -> None:
@@ -806,14 +827,9 @@ class LstmLocalizer(_LearningLocalizer):
             )
 
     # Over the learners' quick preset: 7 windows of 3 frames per batch (about PoseNet's 20
-    # images, as many Adam steps per epoch), a smaller LSTM, centres z-scored per axis, 60
-    # epochs (README, "The quick preset").
-    presets = {
-        "quick": {
-            "head": {"hidden": 256, "centre_scale": "axis"},
-            "train": {"batch_size": 7, "epochs": 60, "patience": 60},
-        }
-    }
+    # images, as many Adam steps per epoch) and an LSTM a quarter of the paper preset's, as
+    # PoseNet's FC is (README, "The quick preset").
+    presets = {"quick": {"head": {"hidden": 256}, "train": {"batch_size": 7}}}
 
 
 class LstmRegLocalizer(LstmLocalizer):

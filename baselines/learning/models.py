@@ -172,7 +172,8 @@ class PoseNetwork(nn.Module):
         """inputs (B, T, ...) -> features (B, T, 1024)."""
         batch, steps = inputs.shape[:2]
         flat = inputs.reshape(batch * steps, *inputs.shape[2:])
-        if flat.dim() == 4 and flat.is_cuda:
+        # cuDNN's and (under bf16 autocast) oneDNN's fast convolutions want channels-last
+        if flat.dim() == 4 and (flat.is_cuda or torch.is_autocast_enabled("cpu")):
             flat = flat.contiguous(memory_format=torch.channels_last)
         return self.trunk(flat).reshape(batch, steps, -1)
 

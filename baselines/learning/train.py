@@ -55,6 +55,7 @@ class TrainSetup:
         select: which network the run ends with: ``best`` (the epoch with the best
             validation score) or ``last`` (the final epoch; validation still drives
             early stopping and is recorded).
+        precision: ``auto`` | ``fp32`` | ``bf16`` (:func:`uses_bf16`).
         windows_per_epoch: 0: each epoch partitions the fitting sequences into
             non-overlapping windows (:func:`~.data.epoch_windows`, about frames / T);
             N > 0: N stride-1 windows drawn at random (:func:`~.data.sampled_windows`),
@@ -83,6 +84,7 @@ class TrainSetup:
     lr_schedule: str = "constant"
     select: str = "best"
     windows_per_epoch: int = 0
+    precision: str = "auto"
 
 
 @dataclass
@@ -133,10 +135,30 @@ def split_validation(
     return [only[:cut]], [only[cut:]]
 
 
-def _autocast(device: str):
-    if device == "cuda":
-        return torch.autocast("cuda", dtype=torch.bfloat16)
-    return torch.autocast("cpu", enabled=False)
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def uses_bf16(device: str, precision: str) -> bool:
+    """Whether the networks run under bfloat16 autocast: ``bf16``, or ``auto`` on cuda.
+
+    On a CPU with native bfloat16 (AVX512-BF16, AMX) this about halves the cost of a
+    training step of the convolutional trunk; elsewhere it is emulated, and slower.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}")
+    return precision == "bf16" or (precision == "auto" and device == "cuda")
+
+
+def autocast(device: str, precision: str = "auto"):
+    """The autocast context of ``precision`` on ``device`` (see :func:`uses_bf16`)."""
+    kind = "cuda" if device == "cuda" else "cpu"
+    return torch.autocast(kind, dtype=torch.bfloat16, enabled=uses_bf16(device, precision))
+
+
+def channels_last(device: str, precision: str = "auto") -> bool:
+    """Whether 4-D activations are kept channels-last: on cuda and under bf16 on the CPU,
+    where oneDNN's and cuDNN's fast convolutions want that layout."""
+    return device == "cuda" or uses_bf16(device, precision)
 
 
 def _window_batch(
@@ -216,7 +238,7 @@ def _sequence_features(setup: TrainSetup, frames: np.ndarray, chunk: int = 64) -
     parts = []
     for start in range(0, len(frames), chunk):
         x = setup.inputs.batch(frames[start : start + chunk], False, rng).to(setup.device)
-        with _autocast(setup.device):
+        with autocast(setup.device, setup.precision):
             parts.append(network.features(x[:, None]).float()[:, 0])
     return torch.cat(parts)
 
@@ -286,7 +308,7 @@ def train(
     """
     log = log or (lambda _msg: None)
     network = setup.network.to(setup.device)
-    if setup.device == "cuda":
+    if channels_last(setup.device, setup.precision):
         network = network.to(memory_format=torch.channels_last)
     params = [p for p in network.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(params, lr=setup.lr, weight_decay=setup.weight_decay)
@@ -349,7 +371,7 @@ def train(
             x = setup.inputs.batch(indices.ravel(), True, rng)
             x = x.reshape(*indices.shape, *x.shape[1:]).to(setup.device, non_blocking=True)
             target = setup.targets[indices].to(setup.device)
-            with _autocast(setup.device):
+            with autocast(setup.device, setup.precision):
                 predicted = network(x)
             parts = pose_loss(
                 predicted.float(),

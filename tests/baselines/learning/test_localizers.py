@@ -169,6 +169,76 @@ def test_presets_and_registration(tiny_conf):
     assert BayesianPoseNetLocalizer.resolve_conf()["mc_samples"] == 40
 
 
+def test_quick_presets_differ_only_in_the_methods_differences():
+    """What is not the method's difference is the same for all four quick learners."""
+    quick = {cls: cls.resolve_conf(preset="quick") for cls in ALL}
+    shared = ("backbone", "input", "precision", "inference_batch")
+    for cls, conf in quick.items():
+        for key in shared:
+            assert conf[key] == quick[PoseNetLocalizer][key], (cls.__name__, key)
+        assert conf["head"]["centre_scale"] == "axis"
+        for key in ("epochs", "lr", "lr_schedule", "select", "patience", "windows_per_epoch"):
+            assert conf["train"][key] == quick[PoseNetLocalizer]["train"][key], (cls, key)
+    lstm, posenet = quick[LstmLocalizer], quick[PoseNetLocalizer]
+    # about as many frames per Adam step: 7 windows of T = 3 against 20 images
+    assert abs(lstm["train"]["batch_size"] * lstm["window"] - posenet["train"]["batch_size"]) <= 1
+    # each head a quarter of its paper size
+    for cls in (PoseNetLocalizer, LstmLocalizer):
+        assert quick[cls]["head"]["hidden"] * 4 == cls.resolve_conf()["head"]["hidden"]
+
+
+def test_bayesian_posenet_shares_posenets_fit():
+    assert BayesianPoseNetLocalizer.fit_shared_with == "posenet"
+    for preset in ("quick", "paper"):
+        posenet = PoseNetLocalizer.resolve_conf(preset=preset)
+        bayesian = BayesianPoseNetLocalizer.resolve_conf({"mc_samples": 7}, preset=preset)
+        assert BayesianPoseNetLocalizer.fit_conf(bayesian) == PoseNetLocalizer.fit_conf(posenet)
+    other = BayesianPoseNetLocalizer.resolve_conf({"head": {"dropout": 0.2}}, preset="quick")
+    assert BayesianPoseNetLocalizer.fit_conf(other) != PoseNetLocalizer.fit_conf(
+        PoseNetLocalizer.resolve_conf(preset="quick")
+    )
+
+
+def test_a_model_saved_by_posenet_serves_bayesian_posenet(tiny_scene, tmp_path, tiny_conf):
+    extra = {"train": {"epochs": 2}}
+    loc = _fit(PoseNetLocalizer, tiny_scene, tmp_path / "work", tiny_conf, extra)
+    loc.save(tmp_path / "model")
+    bayesian = BayesianPoseNetLocalizer(
+        merge(BayesianPoseNetLocalizer.resolve_conf(tiny_conf), {"mc_samples": 5, **extra}),
+        loc.context,
+    )
+    bayesian.load(tmp_path / "model")
+    predictions = bayesian.localize(tiny_scene.test[0])
+    assert all(p.localized and "uncertainty_m" in p.info for p in predictions)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_precisions_train_and_predict(precision, tiny_scene, tmp_path, tiny_conf):
+    extra = {"precision": precision, "train": {"epochs": 2}}
+    loc = _fit(LstmLocalizer, tiny_scene, tmp_path / precision, tiny_conf, extra)
+    predictions = loc.localize(tiny_scene.test[0])
+    assert all(p.localized for p in predictions)
+    bad = merge(PoseNetLocalizer.resolve_conf(tiny_conf), {"precision": "fp16"})
+    with pytest.raises(ConfigError, match="option PoseNetLocalizer.precision: expected one of"):
+        PoseNetLocalizer.validate_conf(bad)
+
+
+def test_autocast_follows_the_precision():
+    from baselines.learning.train import autocast, channels_last, uses_bf16
+
+    assert uses_bf16("cuda", "auto") and not uses_bf16("cpu", "auto")
+    assert uses_bf16("cpu", "bf16") and not uses_bf16("cuda", "fp32")
+    with autocast("cpu", "bf16"):
+        assert torch.is_autocast_enabled("cpu")
+        y = torch.nn.functional.linear(torch.ones(2, 3), torch.ones(4, 3))
+    assert y.dtype == torch.bfloat16
+    with autocast("cpu", "auto"):
+        assert not torch.is_autocast_enabled("cpu")
+    assert channels_last("cpu", "bf16") and not channels_last("cpu", "fp32")
+    with pytest.raises(ValueError, match="unknown precision"):
+        uses_bf16("cpu", "fp16")
+
+
 def test_environment_sets_the_regressor_init(tiny_scene, tiny_conf):
     stds = {}
     for env in ("outdoor", "indoor"):
