@@ -123,6 +123,31 @@ class VocabularyTree:
         return out
 
 
+def word_means(
+    descriptors: np.ndarray, descriptor_point: np.ndarray, word: np.ndarray, words: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One descriptor per (point, word) pair: the rounded mean of the pair's descriptors.
+
+    Args:
+        descriptors: (D, 128) uint8; descriptor_point, word: (D,) int64 each one's point
+            and visual word; words: the vocabulary's size.
+
+    Returns:
+        (K, 128) uint8 means, (K,) int64 their points and (K,) int64 their words, for
+        the K distinct pairs, ordered by (point, word).
+    """
+    key = np.asarray(descriptor_point, np.int64) * words + np.asarray(word, np.int64)
+    pairs, group = np.unique(key, return_inverse=True)
+    one_hot = sparse.csr_matrix(
+        (np.ones(len(key), np.float64), (group.reshape(-1), np.arange(len(key)))),
+        shape=(len(pairs), len(key)),
+    )
+    sums = np.asarray(one_hot @ np.asarray(descriptors, np.float64))
+    counts = np.bincount(group.reshape(-1), minlength=len(pairs))
+    means = np.rint(sums / counts[:, None]).astype(np.uint8)
+    return means, pairs // words, pairs % words
+
+
 @dataclass
 class MapIndex:
     """3D points and their descriptors sorted by visual word.
@@ -154,13 +179,24 @@ class MapIndex:
         words: int,
         rng: np.random.Generator,
         iterations: int = 10,
+        word_mean: bool = False,
     ) -> MapIndex:
-        """Fit the vocabulary on the map's descriptors and sort them into an inverted file."""
+        """Fit the vocabulary on the map's descriptors and sort them into an inverted file.
+
+        With ``word_mean`` a point keeps one descriptor per visual word its descriptors
+        fall into, their integer mean (Sattler et al.'s ACG-Localizer), filed under that
+        word; otherwise every descriptor is kept.
+        """
         if len(descriptors) == 0:
             raise ValueError("MapIndex.build: the map has no descriptors")
         unit = normalized_descriptors(descriptors)
         vocabulary = VocabularyTree.fit(unit, words, rng, iterations)
-        return cls.from_vocabulary(points_world, descriptors, descriptor_point, vocabulary)
+        word = vocabulary.assign(unit)
+        if word_mean:
+            descriptors, descriptor_point, word = word_means(
+                descriptors, descriptor_point, word, vocabulary.words
+            )
+        return cls.from_vocabulary(points_world, descriptors, descriptor_point, vocabulary, word)
 
     @classmethod
     def from_vocabulary(
@@ -169,8 +205,12 @@ class MapIndex:
         descriptors: np.ndarray,
         descriptor_point: np.ndarray,
         vocabulary: VocabularyTree,
+        word: np.ndarray | None = None,
     ) -> MapIndex:
-        word = vocabulary.assign(normalized_descriptors(descriptors))
+        """The inverted file of (D, 128) uint8 descriptors; ``word`` (D,) their words
+        (None: assigned by ``vocabulary``)."""
+        if word is None:
+            word = vocabulary.assign(normalized_descriptors(descriptors))
         order = np.argsort(word, kind="stable")
         counts = np.bincount(word, minlength=vocabulary.words)
         word_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -83,7 +84,10 @@ class SfmSiftLocalizer(Localizer):
 
     Per-frame info: ``inliers``, ``correspondences``, ``features``, ``time_features_s``
     (image loading + SIFT), ``time_matching_s`` (word assignment + search),
-    ``time_ransac_s`` and ``time_s`` (their sum).
+    ``time_ransac_s`` and ``time_s`` (their sum). :meth:`runtime_info` states the map:
+    ``vocabulary_words`` is the realized word count (the tree's rounding and empty
+    clusters move it from ``vocabulary_words_target``), ``index_descriptors`` the
+    descriptors searched (fewer than ``map_descriptors`` with per-word means).
     """
 
     description = "Structure-based: pycolmap SfM, prioritized SIFT 2D-3D matching, RANSAC"
@@ -93,13 +97,31 @@ class SfmSiftLocalizer(Localizer):
         "vocabulary_words": 0,  # 0: the paper's 10k outdoor / 1k indoor (capped, see below)
         "min_descriptors_per_word": 50,  # caps the vocabulary of a small map
         "kmeans_iterations": 10,
+        # "all": a point keeps every track descriptor | "word_mean": one per visual word
+        # its descriptors fall into, their mean (ACG-Localizer's per-word mean)
+        "point_descriptors": "all",
         "ratio_test": 0.7,
         "max_correspondences": 100,  # early stop of the prioritized search
         "pose_solver": "p3p",  # "p3p": pycolmap LO-RANSAC + refinement | "dlt": 6-point DLT
-        "ransac_max_error_px": 4.0,
+        "ransac_max_error_px": 4.0,  # reprojection error of an inlier
         "ransac_max_trials": 10000,
         "dlt_refine": True,  # non-linear refinement after the DLT RANSAC
         "min_inliers": 12,  # the acceptance gate
+    }
+    # ``paper``: close to the released code the paper ran (Sattler's ACG-Localizer):
+    # the paper's vocabulary sizes uncapped, a per-word mean descriptor per point, RANSAC
+    # over the 6-point DLT with ACG's inlier rule (squared reprojection error below
+    # 10 px^2) and no refinement, the same 12-inlier gate.
+    presets = {
+        "paper": {
+            "vocabulary_words": 0,
+            "min_descriptors_per_word": 1,
+            "point_descriptors": "word_mean",
+            "pose_solver": "dlt",
+            "ransac_max_error_px": math.sqrt(10.0),
+            "dlt_refine": False,
+            "min_inliers": 12,
+        }
     }
 
     # Options that change only how queries are answered: a cached map stays valid.
@@ -125,9 +147,15 @@ class SfmSiftLocalizer(Localizer):
         for key, choices in (
             ("mapping", ("triangulate", "incremental")),
             ("pose_solver", ("p3p", "dlt")),
+            ("feature_backend", ("opencv", "pycolmap")),
+            ("point_descriptors", ("all", "word_mean")),
         ):
             if conf[key] not in choices:
                 raise cls.conf_error(key, f"{' or '.join(map(repr, choices))}, got {conf[key]!r}")
+        if not conf["ransac_max_error_px"] > 0:
+            raise cls.conf_error(
+                "ransac_max_error_px", f"must be > 0, got {conf['ransac_max_error_px']}"
+            )
         for key in ("ratio_test", "match_max_ratio"):
             if not 0 < conf[key] <= 1:
                 raise cls.conf_error(key, f"must be in (0, 1], got {conf[key]}")
@@ -207,13 +235,16 @@ class SfmSiftLocalizer(Localizer):
             words,
             rng,
             self.conf["kmeans_iterations"],
+            word_mean=self.conf["point_descriptors"] == "word_mean",
         )
         self.fit_info = {
             **model.info,
             "train_images": len(frames),
             "mean_features_per_image": float(np.mean([len(f) for f in features])),
             "vocabulary_words": int(self.index.vocabulary.words),
+            "vocabulary_words_target": int(words),
             "map_descriptors": int(len(descriptors)),
+            "index_descriptors": int(len(self.index.descriptors)),
             "fit_features_s": features_s,
             "fit_sfm_s": model_s,
             "fit_vocabulary_s": time.perf_counter() - index_start,

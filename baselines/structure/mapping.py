@@ -23,6 +23,7 @@ is pycolmap's two-view geometry estimation.
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -338,8 +339,10 @@ def build_model(
         conf["spatial_max_angle_deg"],
     )
     camera_ids, pycolmap_cameras = _pycolmap_cameras(cameras)
+    start = time.perf_counter()
     verified = verify_pairs(features, camera_ids, pycolmap_cameras, pairs, conf, seed)
     info: dict[str, Any] = {
+        "fit_matching_s": time.perf_counter() - start,
         "pairs": int(len(pairs)),
         "verified_pairs": len(verified),
         "mean_verified_matches": float(
@@ -352,6 +355,7 @@ def build_model(
             f"verified SIFT matches ({sum(len(f) for f in features)} features in "
             f"{len(features)} images): the training images do not reconstruct"
         )
+    start = time.perf_counter()
     database = workdir / "database.db"
     database.unlink(missing_ok=True)
     _write_database(database, names, features, camera_ids, pycolmap_cameras, verified)
@@ -381,6 +385,7 @@ def build_model(
             raise JobFailed("sfm-sift: incremental SfM registered no image pair")
         reconstruction = max(models.values(), key=lambda r: r.num_reg_images())
         info.update(align_to_poses(reconstruction, cam_from_world, conf["sim3_max_error_m"]))
+    info["fit_reconstruction_s"] = time.perf_counter() - start
     model = _model_from_reconstruction(reconstruction, image_index)
     info["points3D"] = int(len(model.points_world))
     info["observations"] = int(len(model.obs_point))

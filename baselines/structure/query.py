@@ -8,7 +8,8 @@ nearest descriptor of a *different* 3D point; a 3D point keeps only its closest
 query feature; the search stops at 100 correspondences. The pose comes from
 RANSAC: pycolmap's LO-RANSAC with P3P and non-linear refinement (default), or the
 paper's 6-point DLT (numpy, on bearing vectors, so it also works for rays beyond
-90° off axis). A query is localized only with at least ``min_inliers`` inliers.
+90° off axis, scored by reprojection error in pixels as ACG-Localizer scores it). A
+query is localized only with at least ``min_inliers`` inliers.
 """
 
 from __future__ import annotations
@@ -247,6 +248,16 @@ def _rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     return quat_to_rotmat(np.r_[math.cos(half), math.sin(half) * axis])
 
 
+def reprojection_errors(
+    pose: Pose, points2d: np.ndarray, points3d: np.ndarray, camera: Camera
+) -> np.ndarray:
+    """(M,) pixel distance between each 2D point and its 3D point projected by ``camera``
+    (inf where the camera cannot project it, e.g. behind a pinhole)."""
+    uv, valid = camera.project(pose.transform(points3d))
+    error = np.linalg.norm(uv - points2d, axis=1)
+    return np.where(valid & np.isfinite(error), error, np.inf)
+
+
 def estimate_pose_dlt(
     points2d: np.ndarray,
     points3d: np.ndarray,
@@ -257,21 +268,24 @@ def estimate_pose_dlt(
     confidence: float = 0.9999,
     refine: bool = True,
 ) -> PoseEstimate:
-    """RANSAC over 6-point DLT minimal samples (the paper's solver), scored on rays.
+    """RANSAC over 6-point DLT minimal samples (the paper's solver).
 
-    The inlier threshold is ``max_error_px`` converted to an angle by the camera's
-    mean focal length (exact for the equidistant fisheye, first order for pinhole).
-    The best model is re-estimated by DLT on its inliers and, with ``refine``,
-    polished by non-linear least squares on the inliers.
+    A correspondence is an inlier when its reprojection error through ``camera`` is
+    below ``max_error_px`` (ACG-Localizer's rule is a squared error below 10 px^2, so
+    ``sqrt(10)``). The number of trials adapts to the best inlier ratio at
+    ``confidence``. The best model is re-estimated by DLT on its inliers and, with
+    ``refine``, polished by non-linear least squares on them (ray residuals).
+
+    Args:
+        points2d: (M, 2) pixels (COLMAP convention); points3d: (M, 3) metres.
     """
     m = len(points2d)
     none = PoseEstimate(None, np.zeros(m, bool))
     if m < 6:
         return none
-    rays = camera.unproject(np.asarray(points2d, np.float64))
+    uv = np.asarray(points2d, np.float64)
+    rays = camera.unproject(uv)
     x = np.asarray(points3d, np.float64)
-    focal = float(np.mean([getattr(camera, n) for n in ("fx", "fy", "f") if hasattr(camera, n)]))
-    threshold = max_error_px / focal
     rng = np.random.default_rng(seed)
     best_mask, best_count, trials, needed = None, 0, 0, max_trials
     while trials < min(needed, max_trials):
@@ -280,12 +294,11 @@ def estimate_pose_dlt(
         pose = dlt_pose(rays[sample], x[sample])
         if pose is None:
             continue
-        mask = angular_errors(pose, rays, x) < threshold
+        mask = reprojection_errors(pose, uv, x, camera) < max_error_px
         count = int(mask.sum())
         if count > best_count:
             best_mask, best_count = mask, count
-            inlier_ratio = count / m
-            fail = 1.0 - inlier_ratio**6
+            fail = 1.0 - (count / m) ** 6
             needed = (
                 trials
                 if fail <= 0
@@ -298,5 +311,5 @@ def estimate_pose_dlt(
         return none
     if refine:
         pose = _refine(pose, rays[best_mask], x[best_mask])
-    mask = angular_errors(pose, rays, x) < threshold
+    mask = reprojection_errors(pose, uv, x, camera) < max_error_px
     return PoseEstimate(pose, mask)

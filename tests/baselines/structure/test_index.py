@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from baselines.structure.features import normalized_descriptors
-from baselines.structure.index import MapIndex, VocabularyTree
+from baselines.structure.index import MapIndex, VocabularyTree, word_means
 from baselines.structure.localizer import vocabulary_size
 
 
@@ -50,3 +50,31 @@ def test_vocabulary_size_follows_environment_and_map_size():
     assert vocabulary_size(0, "indoor", 10_000_000, 50) == 1_000
     assert vocabulary_size(0, "outdoor", 20_000, 50) == 400  # small map: coarser
     assert vocabulary_size(64, "outdoor", 20_000, 50) == 64
+
+
+def test_word_means_average_each_points_descriptors_within_a_word():
+    descriptors = np.array([[10] * 128, [20] * 128, [31] * 128, [200] * 128], np.uint8)
+    point = np.array([4, 4, 4, 1])
+    word = np.array([2, 2, 0, 2])
+    means, mean_point, mean_word = word_means(descriptors, point, word, words=3)
+    # Pairs ordered by (point, word): (1, 2), (4, 0), (4, 2).
+    np.testing.assert_array_equal(mean_point, [1, 4, 4])
+    np.testing.assert_array_equal(mean_word, [2, 0, 2])
+    np.testing.assert_array_equal(means[:, 0], [200, 31, 15])  # (10 + 20) / 2
+
+
+def test_map_index_with_word_means_keeps_one_descriptor_per_point_and_word():
+    rng = np.random.default_rng(2)
+    descriptors = clustered(rng)
+    point = np.arange(len(descriptors)) // 3  # three observations of each point
+    xyz = rng.random((point.max() + 1, 3))
+    full = MapIndex.build(xyz, descriptors, point, 20, np.random.default_rng(5))
+    index = MapIndex.build(xyz, descriptors, point, 20, np.random.default_rng(5), word_mean=True)
+    # The same vocabulary (same seed); one mean per distinct (point, word) pair.
+    np.testing.assert_array_equal(index.vocabulary.leaves, full.vocabulary.leaves)
+    word_of = full.vocabulary.assign(normalized_descriptors(descriptors))
+    pairs = len(np.unique(point * full.vocabulary.words + word_of))
+    assert len(index.descriptors) == pairs < len(descriptors)
+    keys = index.descriptor_point * index.vocabulary.words
+    keys += np.repeat(np.arange(index.vocabulary.words), index.word_cost)
+    assert len(np.unique(keys)) == len(keys)  # a point appears once per word

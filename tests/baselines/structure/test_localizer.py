@@ -59,6 +59,33 @@ def test_dlt_solver_localizes_too(fitted, pinhole_street):
     assert np.median(err[:, 0]) < 0.05 and np.median(err[:, 1]) < 0.5
 
 
+def test_paper_preset_localizes_with_per_word_means_and_the_paper_vocabulary(
+    pinhole_street, tmp_path
+):
+    conf = SfmSiftLocalizer.resolve_conf(preset="paper")
+    assert conf["pose_solver"] == "dlt" and conf["ransac_max_error_px"] ** 2 == pytest.approx(10)
+    assert conf["min_inliers"] == 12
+    indoor = RunContext(seed=0, environment="indoor", scene="test/street")
+    localizer = SfmSiftLocalizer(conf, context=indoor)
+    localizer.fit(pinhole_street.train, tmp_path)
+    info = localizer.runtime_info()
+    # The paper's 1k words indoors (uncapped: the small map has ~17 descriptors a word).
+    assert info["vocabulary_words_target"] == 1_000
+    assert 900 <= info["vocabulary_words"] <= 1_100  # realized: the tree rounds per branch
+    assert info["index_descriptors"] < info["map_descriptors"]  # one mean per (point, word)
+    err = errors(localizer.localize(pinhole_street.test), pinhole_street.test)
+    assert len(err) == len(pinhole_street.test)
+    assert np.median(err[:, 0]) < 0.1 and np.median(err[:, 1]) < 1.0
+
+
+def test_pycolmap_backend_builds_a_map_that_localizes(pinhole_street, tmp_path):
+    localizer = SfmSiftLocalizer({"feature_backend": "pycolmap"}, context=CONTEXT)
+    localizer.fit(pinhole_street.train, tmp_path)
+    err = errors(localizer.localize(pinhole_street.test), pinhole_street.test)
+    assert len(err) == len(pinhole_street.test)
+    assert np.median(err[:, 0]) < 0.05 and np.median(err[:, 1]) < 0.5
+
+
 def test_saved_map_reloads_and_bad_caches_raise(fitted, pinhole_street, tmp_path):
     fitted.save(tmp_path / "model")
     loaded = SfmSiftLocalizer(context=CONTEXT)
@@ -104,6 +131,10 @@ def test_registered_entry_point_and_bad_options():
         SfmSiftLocalizer({"pose_solver": "epnp"})
     with pytest.raises(ConfigError):
         SfmSiftLocalizer({"mapping": "exhaustive"})
+    with pytest.raises(ConfigError, match="feature_backend"):
+        SfmSiftLocalizer({"feature_backend": "orb"})
+    with pytest.raises(ConfigError, match="point_descriptors"):
+        SfmSiftLocalizer({"point_descriptors": "median"})
 
 
 @pytest.mark.slow

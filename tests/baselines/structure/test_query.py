@@ -12,6 +12,7 @@ from baselines.structure.query import (
     estimate_pose_p3p,
     passes_gate,
     prioritized_search,
+    reprojection_errors,
 )
 from locbench.cameras import EquidistantFisheyeCamera, PinholeCamera
 from locbench.geometry import Pose, look_at, rotation_error_deg, translation_error_m
@@ -83,6 +84,41 @@ def test_dlt_handles_rays_beyond_90_degrees():
     uv, _ = camera.project(POSE.transform(points3d))
     estimate = estimate_pose_dlt(uv, points3d, camera, 2.0, seed=0)
     assert estimate.inliers == 40  # every ray, including those more than 90° off axis
+
+
+def test_dlt_recovers_the_pose_exactly_from_six_pinhole_points():
+    rng = np.random.default_rng(7)
+    points3d, uv = visible_points(POSE, CAMERA, 6, rng)  # the minimal sample
+    pose = dlt_pose(CAMERA.unproject(uv), points3d)
+    assert translation_error_m(pose, POSE) < 1e-8
+    assert rotation_error_deg(pose, POSE) < 1e-6
+    assert reprojection_errors(pose, uv, points3d, CAMERA).max() < 1e-6
+    # Far from the origin (Hartley normalization keeps the system conditioned).
+    shift = np.array([500.0, -300.0, 40.0])
+    moved = Pose(POSE.R, POSE.t - POSE.R @ shift)
+    pose = dlt_pose(CAMERA.unproject(uv), points3d + shift)
+    assert translation_error_m(pose, moved) < 1e-6
+
+
+def test_dlt_ransac_with_the_paper_threshold_rejects_outliers():
+    rng = np.random.default_rng(8)
+    points3d, uv = visible_points(POSE, CAMERA, 40, rng)
+    uv = uv + rng.normal(0, 0.5, uv.shape)  # half-pixel noise on the true matches
+    points3d, uv = with_outliers(points3d, uv, 60, rng)  # 60 % outliers
+    estimate = estimate_pose_dlt(uv, points3d, CAMERA, np.sqrt(10.0), seed=0, refine=False)
+    assert translation_error_m(estimate.cam_from_world, POSE) < 0.05
+    assert rotation_error_deg(estimate.cam_from_world, POSE) < 0.5
+    assert estimate.inlier_mask[:40].sum() >= 38  # nearly every true match ...
+    assert estimate.inlier_mask[40:].sum() <= 1  # ... and (almost) no outlier
+    error = reprojection_errors(estimate.cam_from_world, uv, points3d, CAMERA)
+    np.testing.assert_array_equal(estimate.inlier_mask, error**2 < 10.0)  # ACG's rule
+
+
+def test_reprojection_errors_reject_points_behind_a_pinhole():
+    points3d, uv = visible_points(POSE, CAMERA, 5, np.random.default_rng(9))
+    behind = POSE.inverse().transform(-POSE.transform(points3d))  # mirrored through the centre
+    error = reprojection_errors(POSE, np.vstack([uv, uv]), np.vstack([points3d, behind]), CAMERA)
+    assert error[:5].max() < 1e-6 and np.all(np.isinf(error[5:]))
 
 
 def test_prioritized_search_ratio_test_uniqueness_and_early_stop():
