@@ -1,10 +1,19 @@
 """Benchmark of ``sfm-sift`` on the synthetic scenes: accuracy, mapping and query time.
 
 ``locbench bench structure`` (or ``python -m baselines.structure.bench``) renders the
-requested synthetic scenes (cached under ``--data``), maps each from its training
-walks, localizes every test frame, and prints one Markdown row per scene: localized
-fraction, median errors, mapping time, and per-query time split into feature
-extraction and the rest (search + RANSAC). ``--json`` also writes the rows.
+requested synthetic scenes (cached under ``--data``; by default the default scene,
+300 training and 100 test frames at 640x480), maps each from its training walks,
+localizes every test frame, and prints two Markdown tables, one row per scene:
+
+- accuracy and mapping: localized fraction, median errors, mapping time split into
+  SIFT, matching + verification, triangulation and vocabulary, 3D points and words;
+- per-query time (medians over the test frames): SIFT (image loading included),
+  search + RANSAC, their total, OpenCV's SIFT (``cv2.SIFT_create()`` defaults,
+  detection and description only) on the same frame in the same run, and the median
+  per-frame ratio of the total to it.
+
+The process's numeric thread pools are capped to the localizer's declared CPUs, as a
+job's are. ``--json`` also writes the rows.
 """
 
 from __future__ import annotations
@@ -23,6 +32,8 @@ import numpy as np
 
 WORLDS = ("urban-canyon", "indoor")
 CAMERAS = ("perspective-90", "fisheye-130", "fisheye-180")
+DEFAULT_WORLDS = ("urban-canyon",)  # the default scene; the others on request
+DEFAULT_CAMERAS = ("perspective-90",)
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
@@ -51,22 +62,32 @@ def scene_dir(data: Path, world: str, camera: str, config) -> Path:
     return folder
 
 
-def run_scene(folder: Path, conf: dict[str, Any], seed: int = 0) -> dict[str, Any]:
+def run_scene(
+    folder: Path, conf: dict[str, Any], seed: int = 0, preset: str | None = None
+) -> dict[str, Any]:
     """Fit and evaluate sfm-sift on one scene folder; returns the row of figures."""
+    import cv2
+
     from baselines.structure import SfmSiftLocalizer
     from locbench.datasets.cambridge import CambridgeDataset
     from locbench.errors import JobFailed
     from locbench.geometry import rotation_error_deg, translation_error_m
+    from locbench.jobs import cap_threads
     from locbench.localizer import RunContext
 
     scene = CambridgeDataset().load_scene(folder.parent, folder.name)
-    context = RunContext(seed, "cpu", scene.environment, f"synthetic/{scene.name}")
-    localizer = SfmSiftLocalizer(conf, context)
+    resolved = SfmSiftLocalizer.resolve_conf(conf, preset)
+    cpus = SfmSiftLocalizer.declared_resources("cpu", resolved).cpus
+    cap_threads(cpus)  # as a job's pools are capped (BLAS, OpenCV)
+    context = RunContext(seed, "cpu", scene.environment, f"synthetic/{scene.name}", cpus)
+    localizer = SfmSiftLocalizer(resolved, context)
     row: dict[str, Any] = {
         "scene": scene.name,
         "environment": scene.environment,
+        "preset": preset,
         "train": len(scene.train_frames),
         "test": len(scene.test_frames),
+        "cpus": cpus,
     }
     with tempfile.TemporaryDirectory() as work:
         start = time.perf_counter()
@@ -76,28 +97,37 @@ def run_scene(folder: Path, conf: dict[str, Any], seed: int = 0) -> dict[str, An
             return {**row, "failed": str(exc)}
         row["mapping_s"] = time.perf_counter() - start
     info = localizer.runtime_info()
-    row.update(
-        {k: info[k] for k in ("points3D", "vocabulary_words", "verified_pairs") if k in info}
-    )
     for key in (
+        "points3D",
+        "vocabulary_words",
+        "vocabulary_words_target",
+        "index_descriptors",
+        "verified_pairs",
         "alignment_residual_median_m",
         "registered_images",
         "pairs",
         "mean_features_per_image",
         "fit_features_s",
-        "fit_sfm_s",
+        "fit_matching_s",
+        "fit_reconstruction_s",
         "fit_vocabulary_s",
     ):
         if key in info:
             row[key] = info[key]
+    anchor = cv2.SIFT_create()  # the issue's reference: OpenCV's defaults
     translation, rotation, times = [], [], []
     for sequence in scene.test:
         for frame, prediction in zip(sequence, localizer.localize(sequence), strict=True):
+            grey = cv2.cvtColor(frame.load_image(), cv2.COLOR_RGB2GRAY)
+            tick = time.perf_counter()
+            anchor.detectAndCompute(grey, None)
+            opencv_s = time.perf_counter() - tick
             times.append(
                 [
                     prediction.info[k]
                     for k in ("time_features_s", "time_matching_s", "time_ransac_s")
                 ]
+                + [opencv_s]
             )
             if prediction.localized:
                 translation.append(
@@ -108,6 +138,7 @@ def run_scene(folder: Path, conf: dict[str, Any], seed: int = 0) -> dict[str, An
                 translation.append(np.inf)
                 rotation.append(180.0)
     times = np.array(times)
+    total = times[:, :3].sum(1)
     translation, rotation = np.array(translation), np.array(rotation)
     localized = np.isfinite(translation)
     row.update(
@@ -121,35 +152,59 @@ def run_scene(folder: Path, conf: dict[str, Any], seed: int = 0) -> dict[str, An
         median_after_features_ms=1000 * float(np.median(times[:, 1] + times[:, 2])),
         median_matching_ms=1000 * float(np.median(times[:, 1])),
         median_ransac_ms=1000 * float(np.median(times[:, 2])),
+        median_total_ms=1000 * float(np.median(total)),
+        median_opencv_sift_ms=1000 * float(np.median(times[:, 3])),
+        median_ratio_to_opencv=float(np.median(total / times[:, 3])),
     )
     return row
 
 
 def markdown(rows: list[dict[str, Any]]) -> str:
-    head = (
-        "| scene | train/test | localized | median t (cm) | median R (°) | mapping (s) "
-        "| SIFT (ms) | search+RANSAC (ms) | search (ms) | RANSAC (ms) | 3D points |"
-    )
-    lines = [head, "|" + "---|" * 11]
+    """Two Markdown tables: accuracy and mapping, then per-query time."""
+    accuracy = [
+        "| scene | preset | train/test | localized | median t (cm) | median R (°) "
+        "| mapping (s) | SIFT / match / triangulate / vocabulary (s) | 3D points | words |",
+        "|" + "---|" * 10,
+    ]
+    speed = [
+        "| scene | preset | SIFT (ms) | search + RANSAC (ms) | search (ms) | RANSAC (ms) "
+        "| total (ms) | OpenCV SIFT (ms) | total / OpenCV SIFT |",
+        "|" + "---|" * 9,
+    ]
     for r in rows:
+        name = f"| {r['scene']} | {r.get('preset') or 'default'} "
         if "failed" in r:
-            lines.append(f"| {r['scene']} | {r['train']}/{r['test']} | failed: {r['failed']} |")
+            accuracy.append(f"{name}| {r['train']}/{r['test']} | failed: {r['failed']} |")
             continue
-        lines.append(
-            f"| {r['scene']} | {r['train']}/{r['test']} | {100 * r['localized_fraction']:.1f}% "
-            f"| {100 * r['median_translation_m']:.2f} | {r['median_rotation_deg']:.3f} "
-            f"| {r['mapping_s']:.1f} | {r['median_features_ms']:.0f} "
-            f"| {r['median_after_features_ms']:.1f} | {r['median_matching_ms']:.1f} "
-            f"| {r['median_ransac_ms']:.1f} | {r.get('points3D', 0)} |"
+        split = " / ".join(
+            f"{r[k]:.1f}" if k in r else "-"
+            for k in (
+                "fit_features_s",
+                "fit_matching_s",
+                "fit_reconstruction_s",
+                "fit_vocabulary_s",
+            )
         )
-    return "\n".join(lines)
+        accuracy.append(
+            f"{name}| {r['train']}/{r['test']} | {100 * r['localized_fraction']:.1f}% "
+            f"| {100 * r['median_translation_m']:.2f} | {r['median_rotation_deg']:.3f} "
+            f"| {r['mapping_s']:.1f} | {split} | {r.get('points3D', 0)} "
+            f"| {r.get('vocabulary_words', 0)} |"
+        )
+        speed.append(
+            f"{name}| {r['median_features_ms']:.1f} | {r['median_after_features_ms']:.1f} "
+            f"| {r['median_matching_ms']:.1f} | {r['median_ransac_ms']:.1f} "
+            f"| {r['median_total_ms']:.1f} | {r['median_opencv_sift_ms']:.1f} "
+            f"| {r['median_ratio_to_opencv']:.2f} |"
+        )
+    return "\n".join(accuracy) + "\n\n" + "\n".join(speed)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point; returns the exit status."""
     parser = argparse.ArgumentParser(prog="locbench bench structure", description=__doc__)
-    parser.add_argument("--worlds", nargs="+", default=list(WORLDS))
-    parser.add_argument("--cameras", nargs="+", default=list(CAMERAS))
+    parser.add_argument("--worlds", nargs="+", default=list(DEFAULT_WORLDS), choices=WORLDS)
+    parser.add_argument("--cameras", nargs="+", default=list(DEFAULT_CAMERAS), choices=CAMERAS)
     parser.add_argument("--data", type=Path, default=Path("bench_data/structure"))
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
@@ -165,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="KEY=VALUE",
         help="sfm-sift option, e.g. --set mapping=incremental",
     )
+    parser.add_argument("--preset", help="an sfm-sift preset (paper); default: none")
     parser.add_argument("--json", type=Path, help="also write the rows to this file")
     args = parser.parse_args(argv)
 
@@ -190,8 +246,8 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
                 flush=True,
             )
-            rows.append(run_scene(folder, conf, args.seed))
-            print(markdown(rows[-1:]).splitlines()[-1], file=sys.stderr, flush=True)
+            rows.append(run_scene(folder, conf, args.seed, args.preset))
+            print(markdown(rows[-1:]), file=sys.stderr, flush=True)
     print(markdown(rows))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -149,6 +149,7 @@ class SfmSiftLocalizer(Localizer):
             ("pose_solver", ("p3p", "dlt")),
             ("feature_backend", ("opencv", "pycolmap")),
             ("point_descriptors", ("all", "word_mean")),
+            ("verification", ("known_poses", "two_view")),
         ):
             if conf[key] not in choices:
                 raise cls.conf_error(key, f"{' or '.join(map(repr, choices))}, got {conf[key]!r}")

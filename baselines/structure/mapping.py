@@ -16,8 +16,10 @@ Pairs are chosen for scale, not exhaustively: each image is paired with the next
 training cameras (by centre distance, among cameras whose optical axes differ by
 less than ``spatial_max_angle_deg``). Descriptor matching is numpy (COLMAP's rule:
 angle between RootSIFT vectors, ratio test, cross-check; pycolmap's CPU matcher costs
-~150 ms per pair here against ~3 ms for one BLAS product); geometric verification
-is pycolmap's two-view geometry estimation.
+~150 ms per pair here against ~3 ms for one BLAS product). Geometric verification uses
+the known training poses (``verification = known_poses``, the epipolar error of each
+match, as hloc's triangulation does; ~30x faster than a RANSAC per pair) or pycolmap's
+two-view geometry estimation (``two_view``, always for ``incremental``).
 """
 
 from __future__ import annotations
@@ -46,7 +48,11 @@ MAPPING_DEFAULTS: Mapping[str, Any] = {
     "match_max_ratio": 0.8,  # COLMAP's SIFT matching defaults
     "match_max_distance": 0.7,  # angle between RootSIFT unit vectors, radians
     "match_cross_check": True,
-    "verify_max_error_px": 4.0,  # two-view RANSAC threshold
+    # "known_poses" (triangulate only): a match is verified when its rays meet the
+    # epipolar geometry of the known training poses | "two_view": pycolmap's two-view
+    # geometry RANSAC (incremental mapping always uses it: it knows no poses).
+    "verification": "known_poses",
+    "verify_max_error_px": 4.0,  # epipolar / two-view RANSAC threshold
     "min_pair_inliers": 15,  # verified matches for a pair to count
     "ignore_two_view_tracks": False,  # with known poses, two-view points are trustworthy
     "min_points": 50,  # fewer triangulated points: the scene does not reconstruct
@@ -140,21 +146,20 @@ def match_descriptors(
     if len(descriptors1) < 2 or len(descriptors2) < 2:
         return empty
     similarity = normalized_descriptors(descriptors1) @ normalized_descriptors(descriptors2).T
-
-    def best_two(sim: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        top = np.argpartition(-sim, 1, axis=1)[:, :2]
-        values = np.take_along_axis(sim, top, axis=1)
-        order = np.argsort(-values, axis=1)
-        top = np.take_along_axis(top, order, axis=1)
-        values = np.take_along_axis(values, order, axis=1)
-        angles = np.arccos(np.clip(values, -1.0, 1.0))
-        return top[:, 0], angles[:, 0], angles[:, 1]
-
-    best12, d1, d2 = best_two(similarity)
+    rows = np.arange(len(similarity))
+    best12 = np.argmax(similarity, axis=1)
+    first = similarity[rows, best12]
+    # The second best: the row maximum once the best is masked (argpartition is ~3x slower).
+    saved = first.copy()
+    similarity[rows, best12] = -np.inf
+    second = similarity.max(axis=1)
+    similarity[rows, best12] = saved
+    d1 = np.arccos(np.clip(first, -1.0, 1.0))
+    d2 = np.arccos(np.clip(second, -1.0, 1.0))
     keep = (d1 < max_distance) & (d1 < max_ratio * d2)
     if cross_check:
         best21 = np.argmax(similarity, axis=0)
-        keep &= best21[best12] == np.arange(len(best12))
+        keep &= best21[best12] == rows
     idx1 = np.flatnonzero(keep)
     return np.stack([idx1, best12[idx1]], axis=1).astype(np.uint32)
 
@@ -176,6 +181,27 @@ def _pycolmap_cameras(cameras: list[Camera]) -> tuple[list[int], dict[int, Any]]
     return per_image, out
 
 
+def epipolar_errors(
+    rays1: np.ndarray, rays2: np.ndarray, cam1_from_world: Pose, cam2_from_world: Pose
+) -> np.ndarray:
+    """(M,) symmetric epipolar error of ray pairs under known poses, radians.
+
+    The larger of two angles: ray 2 to the epipolar plane through the baseline and
+    ray 1, and ray 1 to the plane through the baseline and ray 2. Rays (M, 3) are
+    unit vectors in their cameras, so any lens model (and rays beyond 90°) works.
+    """
+    rotation = cam2_from_world.R @ cam1_from_world.R.T  # cam2_from_cam1
+    baseline = cam2_from_world.t - rotation @ cam1_from_world.t  # camera 1's centre in 2
+    ray1 = rays1 @ rotation.T  # in camera 2
+    out = np.zeros(len(rays1))
+    for a, b in ((ray1, rays2), (rays2, ray1)):
+        normal = np.cross(baseline, a)
+        norm = np.linalg.norm(normal, axis=1)
+        sin = np.abs(np.einsum("ij,ij->i", normal, b)) / np.maximum(norm, 1e-12)
+        out = np.maximum(out, np.where(norm > 1e-12, np.arcsin(np.minimum(sin, 1.0)), np.pi))
+    return out
+
+
 def verify_pairs(
     features: list[ImageFeatures],
     camera_ids: list[int],
@@ -183,8 +209,16 @@ def verify_pairs(
     pairs: np.ndarray,
     conf: Mapping[str, Any],
     seed: int,
+    cam_from_world: list[Pose] | None = None,
+    lenses: list[Camera] | None = None,
 ) -> dict[tuple[int, int], Any]:
-    """Match and verify every pair; returns ``(i, j) -> pycolmap.TwoViewGeometry``."""
+    """Match and verify every pair; returns ``(i, j) -> pycolmap.TwoViewGeometry``.
+
+    With ``cam_from_world`` and ``lenses`` (N known poses and intrinsics) a match is
+    kept when its epipolar error is below ``verify_max_error_px`` (as an angle: over
+    the mean focal length), as hloc verifies matches for triangulation from known
+    poses; otherwise pycolmap estimates each pair's two-view geometry by RANSAC.
+    """
     import pycolmap
 
     options = pycolmap.TwoViewGeometryOptions()
@@ -196,16 +230,32 @@ def verify_pairs(
         pycolmap.TwoViewGeometryConfiguration.DEGENERATE,
         pycolmap.TwoViewGeometryConfiguration.WATERMARK,
     }
+    known = cam_from_world is not None and lenses is not None
+    unit = [normalized_descriptors(f.descriptors) for f in features]  # once per image
+    rays = [lens.unproject(f.xy) for lens, f in zip(lenses, features, strict=True)] if known else []
     verified = {}
     for i, j in pairs.tolist():
         matches = match_descriptors(
-            features[i].descriptors,
-            features[j].descriptors,
+            unit[i],
+            unit[j],
             conf["match_max_ratio"],
             conf["match_max_distance"],
             conf["match_cross_check"],
         )
         if len(matches) < options.min_num_inliers:
+            continue
+        if known:
+            focal = 0.5 * (_focal(lenses[i]) + _focal(lenses[j]))
+            error = epipolar_errors(
+                rays[i][matches[:, 0]], rays[j][matches[:, 1]], cam_from_world[i], cam_from_world[j]
+            )
+            inliers = matches[error < conf["verify_max_error_px"] / focal]
+            if len(inliers) < options.min_num_inliers:
+                continue
+            geometry = pycolmap.TwoViewGeometry()
+            geometry.config = pycolmap.TwoViewGeometryConfiguration.CALIBRATED
+            geometry.inlier_matches = np.ascontiguousarray(inliers, dtype=np.uint32)
+            verified[(i, j)] = geometry
             continue
         geometry = pycolmap.estimate_two_view_geometry(
             cameras[camera_ids[i]],
@@ -219,6 +269,11 @@ def verify_pairs(
             continue
         verified[(i, j)] = geometry
     return verified
+
+
+def _focal(camera: Camera) -> float:
+    """Mean focal length of a lens model, pixels."""
+    return float(np.mean([getattr(camera, n) for n in ("fx", "fy", "f") if hasattr(camera, n)]))
 
 
 def _write_database(
@@ -340,7 +395,17 @@ def build_model(
     )
     camera_ids, pycolmap_cameras = _pycolmap_cameras(cameras)
     start = time.perf_counter()
-    verified = verify_pairs(features, camera_ids, pycolmap_cameras, pairs, conf, seed)
+    known = conf["mapping"] == "triangulate" and conf["verification"] == "known_poses"
+    verified = verify_pairs(
+        features,
+        camera_ids,
+        pycolmap_cameras,
+        pairs,
+        conf,
+        seed,
+        cam_from_world if known else None,
+        cameras if known else None,
+    )
     info: dict[str, Any] = {
         "fit_matching_s": time.perf_counter() - start,
         "pairs": int(len(pairs)),

@@ -146,3 +146,41 @@ def test_prioritized_search_ratio_test_uniqueness_and_early_stop():
     assert set(by_point) == {0, 1, 2, 3}
     stopped = prioritized_search(unit, words, index, ratio=0.7, max_correspondences=2)
     assert len(stopped) == 2
+
+
+def serial_search(unit, words, index, ratio, max_correspondences):
+    """The search one feature at a time, as the paper states it (the reference)."""
+    cost = index.word_cost[words]
+    order = np.argsort(cost, kind="stable")
+    best = {}
+    for feature in order[cost[order] >= 2].tolist():
+        lo, hi = index.word_start[words[feature]], index.word_start[words[feature] + 1]
+        dist = 2 - 2 * (index.unit_descriptors[lo:hi] @ unit[feature])
+        points = index.descriptor_point[lo:hi]
+        point = int(points[np.argmin(dist)])
+        others = dist[points != point]
+        if len(others) == 0 or dist.min() >= ratio**2 * others.min():
+            continue
+        if point not in best or dist.min() < best[point][0]:
+            best[point] = (dist.min(), feature)
+        if max_correspondences and len(best) >= max_correspondences:
+            break
+    return {p: f for p, (_, f) in best.items()}
+
+
+@pytest.mark.parametrize("stop", [0, 25])
+def test_blocked_search_equals_the_serial_search(stop):
+    rng = np.random.default_rng(4)
+    centres = rng.normal(size=(8, 128))
+    map_desc = np.repeat(centres, 40, 0) + 0.6 * rng.normal(size=(320, 128))
+    map_desc = np.clip(40 * (map_desc - map_desc.min()), 0, 255).astype(np.uint8)
+    point = rng.integers(0, 120, 320)
+    index = MapIndex.build(rng.random((120, 3)), map_desc, point, 12, rng)
+    queries = index.unit_descriptors[rng.choice(320, 150)] + 0.005 * rng.normal(size=(150, 128))
+    queries = (queries / np.linalg.norm(queries, axis=1, keepdims=True)).astype(np.float32)
+    words = index.vocabulary.assign(queries)
+    expected = serial_search(queries, words, index, 0.8, stop)
+    assert len(expected) > 10
+    for chunk in (1, 7, 64):
+        found = prioritized_search(queries, words, index, 0.8, stop, chunk=chunk)
+        assert dict(zip(found.point.tolist(), found.feature.tolist(), strict=True)) == expected
