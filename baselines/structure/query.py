@@ -50,7 +50,6 @@ def prioritized_search(
     index: MapIndex,
     ratio: float = 0.7,
     max_correspondences: int = 100,
-    chunk: int = 64,
 ) -> Correspondences:
     """Sattler's vocabulary-based prioritized search.
 
@@ -62,7 +61,6 @@ def prioritized_search(
             of another point in the same word (features whose word has one point only
             cannot be tested and are skipped).
         max_correspondences: stop once this many distinct points are matched (0: never).
-        chunk: features searched per numpy block (speed only: results do not depend on it).
 
     Returns:
         The correspondences, one per 3D point (the closer query feature wins).
@@ -73,57 +71,30 @@ def prioritized_search(
     ratio_sq = ratio * ratio
     best: dict[int, tuple[float, int]] = {}  # point -> (squared distance, feature)
     searched = 0
-    done = False
-    # Features are tested in blocks (numpy over the block's word slices at once), then
-    # accepted one by one in priority order, so the early stop is exactly the serial one.
-    for block_start in range(0, len(order), chunk):
-        block = order[block_start : block_start + chunk]
-        d1, d2, point = _nearest_two_points(unit_descriptors[block], words[block], index)
-        for feature, first, second, p in zip(
-            block.tolist(), d1.tolist(), d2.tolist(), point.tolist(), strict=True
-        ):
-            searched += 1
-            # No other point in the word (nothing to test against), or ambiguous.
-            if second == math.inf or not first < ratio_sq * second:
-                continue
-            previous = best.get(p)
-            if previous is None or first < previous[0]:
-                best[p] = (first, feature)
-            if max_correspondences and len(best) >= max_correspondences:
-                done = True
-                break
-        if done:
+    for feature in order.tolist():
+        searched += 1
+        w = words[feature]
+        lo, hi = index.word_start[w], index.word_start[w + 1]
+        # Squared Euclidean distance between unit vectors: 2 - 2 cos.
+        dist_sq = 2.0 - 2.0 * (index.unit_descriptors[lo:hi] @ unit_descriptors[feature])
+        points = index.descriptor_point[lo:hi]
+        first = int(np.argmin(dist_sq))
+        point = int(points[first])
+        others = dist_sq[points != point]
+        if len(others) == 0:
+            continue
+        d1, d2 = float(dist_sq[first]), float(others.min())
+        if d1 >= ratio_sq * d2:
+            continue
+        previous = best.get(point)
+        if previous is None or d1 < previous[0]:
+            best[point] = (d1, feature)
+        if max_correspondences and len(best) >= max_correspondences:
             break
     points = np.array(sorted(best), dtype=np.int64)
     feature = np.array([best[p][1] for p in points.tolist()], dtype=np.int64)
     distance = np.sqrt(np.maximum([best[p][0] for p in points.tolist()], 0.0)).astype(np.float32)
     return Correspondences(feature, points, distance.reshape(-1), searched)
-
-
-def _nearest_two_points(
-    queries: np.ndarray, words: np.ndarray, index: MapIndex
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Linear search of each query (B, 128) in its word's descriptors (each word >= 1).
-
-    Returns (B,) squared distance to the nearest descriptor, (B,) squared distance to
-    the nearest descriptor of another point (inf when the word has one point) and (B,)
-    the nearest descriptor's point.
-    """
-    lo = index.word_start[words]
-    length = index.word_start[words + 1] - lo
-    starts = np.concatenate([[0], np.cumsum(length)[:-1]])
-    owner = np.repeat(np.arange(len(words)), length)
-    rows = lo[owner] + (np.arange(len(owner)) - starts[owner])  # each word's slice, in turn
-    # Squared Euclidean distance between unit vectors: 2 - 2 cos.
-    dist_sq = 2.0 - 2.0 * np.einsum("ij,ij->i", index.unit_descriptors[rows], queries[owner])
-    points = index.descriptor_point[rows]
-    d1 = np.minimum.reduceat(dist_sq, starts)
-    # The first position of each block's minimum (the serial argmin's tie rule).
-    at_min = np.flatnonzero(dist_sq == d1[owner])
-    first = at_min[np.unique(owner[at_min], return_index=True)[1]]
-    point = points[first]
-    others = np.where(points != point[owner], dist_sq, np.inf)
-    return d1, np.minimum.reduceat(others, starts), point
 
 
 @dataclass(frozen=True)
