@@ -220,7 +220,11 @@ def main(argv: list[str] | None = None) -> int:
         metavar="KEY=VALUE",
         help="sfm-sift option, e.g. --set mapping=incremental",
     )
-    parser.add_argument("--preset", help="an sfm-sift preset (paper); default: none")
+    from baselines.structure import SfmSiftLocalizer
+
+    parser.add_argument(
+        "--preset", choices=sorted(SfmSiftLocalizer.presets), help="an sfm-sift preset"
+    )
     parser.add_argument("--json", type=Path, help="also write the rows to this file")
     args = parser.parse_args(argv)
 
