@@ -251,7 +251,24 @@ class SfmSiftLocalizer(Localizer):
             "fit_vocabulary_s": time.perf_counter() - index_start,
             "fit_s": time.perf_counter() - start,
         }
+        self.fit_info["vocabulary"] = self._vocabulary_note(words, len(descriptors))
         log.info("sfm-sift map: %s", self.fit_info)
+
+    def _vocabulary_note(self, target: int, descriptors: int) -> str:
+        """The realized vocabulary in words (a string: reports print it as a note)."""
+        c, env = self.conf, self.context.environment
+        paper = PAPER_WORDS.get(env, PAPER_WORDS["outdoor"])
+        if c["vocabulary_words"] > 0:
+            asked = f"{c['vocabulary_words']:,} asked"
+        else:
+            asked = f"the paper's {paper:,} for {env}"
+        if target < (c["vocabulary_words"] or paper):
+            asked += f", capped at {c['min_descriptors_per_word']} descriptors a word"
+        where = f" on {self.context.scene}" if self.context.scene else ""
+        return (
+            f"{self.index.vocabulary.words:,} visual words{where} ({asked}; "
+            f"{descriptors:,} map descriptors)"
+        )
 
     def _pycolmap_camera(self, camera: Camera):
         if camera not in self._cameras:

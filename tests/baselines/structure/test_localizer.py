@@ -49,6 +49,7 @@ def test_round_trip_recovers_query_poses(fitted, pinhole_street):
         assert p.info["time_s"] == pytest.approx(split)
     info = fitted.runtime_info()
     assert info["points3D"] > 200 and info["registered_images"] == 16
+    assert "the paper's 10,000 for outdoor, capped at 50 descriptors a word" in info["vocabulary"]
 
 
 def test_dlt_solver_localizes_too(fitted, pinhole_street):
@@ -72,6 +73,8 @@ def test_paper_preset_localizes_with_per_word_means_and_the_paper_vocabulary(
     # The paper's 1k words indoors (uncapped: the small map has ~17 descriptors a word).
     assert info["vocabulary_words_target"] == 1_000
     assert 900 <= info["vocabulary_words"] <= 1_100  # realized: the tree rounds per branch
+    assert info["vocabulary"].startswith(f"{info['vocabulary_words']:,} visual words on test/")
+    assert "the paper's 1,000 for indoor" in info["vocabulary"]
     assert info["index_descriptors"] < info["map_descriptors"]  # one mean per (point, word)
     err = errors(localizer.localize(pinhole_street.test), pinhole_street.test)
     assert len(err) == len(pinhole_street.test)
