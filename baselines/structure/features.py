@@ -5,8 +5,9 @@ by ``backend``:
 
 - ``opencv`` (default): OpenCV's SIFT (``cv2.SIFT_create``), its descriptors converted
   to RootSIFT (L1 normalization, square root) and quantized as COLMAP quantizes them.
-  It upsamples the image once, as COLMAP's ``first_octave = -1`` does, and on the
-  default scene found as many keypoints as COLMAP's at a third of its time.
+  It upsamples the image once, as COLMAP's ``first_octave = -1`` does; on the default
+  scene it found nearly as many keypoints (1,200 a frame against 1,370) in about a
+  third of COLMAP's time.
 - ``pycolmap``: ``pycolmap.FeatureExtractor`` (COLMAP's CPU SIFT, VLFeat's).
 
 Descriptors are RootSIFT unit vectors stored as uint8 (COLMAP's database format).
