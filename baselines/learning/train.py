@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import math
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,8 @@ from locbench.store import write_bytes
 from .data import epoch_windows, sampled_windows
 from .losses import pose_loss, quat_distance
 from .models import LstmHead, PoseNetwork
+
+CHECKPOINT_SECONDS = 30.0  # the longest stretch of training an interruption can lose
 
 
 class NonFiniteLoss(JobFailed):
@@ -311,7 +314,10 @@ def train(
     if channels_last(setup.device, setup.precision):
         network = network.to(memory_format=torch.channels_last)
     params = [p for p in network.parameters() if p.requires_grad]
-    optimizer = torch.optim.Adam(params, lr=setup.lr, weight_decay=setup.weight_decay)
+    # One fused kernel per step instead of a loop over the parameters (CPU and cuda).
+    optimizer = torch.optim.Adam(
+        params, lr=setup.lr, weight_decay=setup.weight_decay, fused=bool(params)
+    )
     rng = np.random.default_rng(setup.seed)
     result = TrainResult()
     best_score, bad_epochs, start_epoch, finished = math.inf, 0, 0, False
@@ -332,7 +338,15 @@ def train(
         result.resumed_from = start_epoch
         log(f"{setup.name}: resuming from epoch {start_epoch} ({last_path})")
 
-    def checkpoint(epoch: int) -> None:
+    saved_at, saved_epoch = time.monotonic(), start_epoch
+
+    def checkpoint(epoch: int, force: bool = False) -> None:
+        """Write ``last.pt``; between the first and the final epoch at most every
+        :data:`CHECKPOINT_SECONDS`, so an interrupted fit loses at most that much."""
+        nonlocal saved_at, saved_epoch
+        if not force and time.monotonic() - saved_at < CHECKPOINT_SECONDS:
+            return
+        saved_at, saved_epoch = time.monotonic(), epoch
         save_file(
             last_path,
             {
@@ -351,7 +365,7 @@ def train(
         )
 
     if state is None or state.get("digest") != setup.digest:
-        checkpoint(0)  # so that a divergence in epoch 1 still leaves a good checkpoint
+        checkpoint(0, force=True)  # so that a divergence in epoch 1 leaves a good checkpoint
     lengths = [len(s) for s in setup.train_sequences]
     epoch = start_epoch
     while not finished and epoch < setup.epochs:
@@ -383,7 +397,7 @@ def train(
             )
             loss = parts.total
             if not torch.isfinite(loss):
-                kept = epoch - 1
+                kept = saved_epoch
                 raise NonFiniteLoss(
                     f"{setup.name}: training loss became {float(loss.detach())} in epoch {epoch} "
                     f"(batch {start // setup.batch_size + 1}); likely cause: the learning rate "
@@ -404,14 +418,16 @@ def train(
         if improved:
             best_score = record.get("val_score", -epoch)
             result.best_epoch, bad_epochs = epoch, 0
-            save_file(
-                best_path, {"digest": setup.digest, "epoch": epoch, "network": network.state_dict()}
-            )
+            if setup.select == "best":  # the only use of best.pt
+                save_file(
+                    best_path,
+                    {"digest": setup.digest, "epoch": epoch, "network": network.state_dict()},
+                )
         else:
             bad_epochs += 1
         result.history.append(record)
         result.stopped_early = finished = bad_epochs > setup.patience
-        checkpoint(epoch)
+        checkpoint(epoch, force=finished or epoch == setup.epochs)
         log(
             f"{setup.name}: epoch {epoch} loss {record['train_loss']:.4g}"
             + (f" val {record['val_median_m']:.3g} m" if "val_median_m" in record else "")
