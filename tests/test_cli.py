@@ -210,7 +210,7 @@ def test_explicit_imagenet_weights_that_cannot_be_had_are_a_one_line_error(tmp_p
     assert out.returncode == 2, out.stderr
     (line,) = out.stderr.strip().splitlines()
     assert "option posenet.backbone.weights: imagenet" in line
-    assert "cannot be had" in line and not (tmp_path / "run").exists()
+    assert "cannot be downloaded" in line and not (tmp_path / "run").exists()
 
 
 def test_compare_with_published_reference_and_seeds(tmp_path):

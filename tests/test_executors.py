@@ -168,6 +168,7 @@ def test_slurm_script_has_the_array_resources_and_directives(cambridge_scene, tm
         [sys.executable, "-m", "locbench", "compare", "--dataset", "cambridge",
          "--root", str(cambridge_scene.root), "--localizers", "mean-pose,posenet",
          "--seeds", "2", "--out", str(tmp_path / "run"), "--workdir", str(tmp_path / "cache"),
+         "--set", "posenet.backbone.weights=random",  # cuda jobs take the paper preset
          "--executor", "slurm", "--partition", "gpu", "--gpus-per-job", "1", "--time-limit", "90",
          "--array-parallelism", "3", "--sbatch", "account=lab", "--detach"],
         capture_output=True, text=True, env=env, timeout=300,

@@ -93,6 +93,7 @@ def test_non_finite_loss_stops_with_the_epoch_and_keeps_the_last_checkpoint(
     real = train_module.pose_loss
     calls = {"n": 0}
     batches_per_epoch = 3  # 12 frames, batch size 4, T = 1
+    monkeypatch.setattr(train_module, "CHECKPOINT_SECONDS", 0.0)  # a checkpoint every epoch
 
     def failing(*args, **kwargs):
         calls["n"] += 1
@@ -109,8 +110,25 @@ def test_non_finite_loss_stops_with_the_epoch_and_keeps_the_last_checkpoint(
     assert "epoch 3" in message and "learning rate" in message and "β" in message
     assert "train.lr = 0.5" in message
     state = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=True)
-    assert state["epoch"] == 2
+    assert state["epoch"] == 2 and "(epoch 2)" in message
     assert all(torch.isfinite(v).all() for v in state["network"].values() if v.is_floating_point())
+
+
+def test_checkpoints_are_written_at_most_every_checkpoint_seconds(tiny_scene, tmp_path, tiny_conf):
+    """A short fit writes last.pt at its start and its end only, and the end's is whole."""
+    writes = []
+    real = train_module.save_file
+
+    def counting(path, payload):
+        writes.append((path.name, payload.get("epoch")))
+        real(path, payload)
+
+    loc = _loc(PoseNetLocalizer, tiny_conf, 10, {"train": {"epochs": 4, "select": "last"}})
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train_module, "save_file", counting)
+        loc.fit(tiny_scene.train, tmp_path)
+    assert [w for w in writes if w[0] == "last.pt"] == [("last.pt", 0), ("last.pt", 4)]
+    assert not any(name == "best.pt" for name, _ in writes)  # select = last never reads it
 
 
 def test_validation_comes_from_held_back_training_sequences():
