@@ -6,8 +6,14 @@ BIN := $(VENV)/bin
 
 .PHONY: demo test reports format clean
 
+# The demo needs the package alone; the tests also the dev tools and both executors'
+# engines (about 25 s more to install on a fresh clone).
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet -e .
+	touch $@
+
+$(BIN)/.installed-dev: $(BIN)/.installed
 	$(BIN)/python -m pip install --quiet -e '.[dev,ray,slurm]'
 	touch $@
 
@@ -27,12 +33,12 @@ reports: $(BIN)/.installed
 	$(BIN)/locbench bench render --save-frames reports/synthetic
 	$(BIN)/python -m locbench.report.reference_table
 
-test: $(BIN)/.installed
+test: $(BIN)/.installed-dev
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -q
 
-format: $(BIN)/.installed
+format: $(BIN)/.installed-dev
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
