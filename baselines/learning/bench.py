@@ -137,17 +137,25 @@ def bench_model(
     }
 
 
-def bench_fits(names: list[str], device: str, seed: int = 0) -> dict[str, dict[str, float]]:
-    """Seconds of the shared feature pass and of each learner's fit and localization on
-    the synthetic default scene, with the learner's default preset for ``device``."""
+def default_scene():
+    """The synthetic default scene (rendered into the dataset cache when missing)."""
     from locbench.datasets import get_dataset
-    from locbench.localizer import RunContext
     from locbench.runner import dataset_root
 
     dataset = get_dataset("synthetic")
     root = dataset_root(dataset, None)
-    scene_name = dataset.default_scenes(dataset.scene_names(root))[0]
-    scene = dataset.load_scene(root, scene_name)
+    return dataset.load_scene(root, dataset.default_scenes(dataset.scene_names(root))[0])
+
+
+def bench_fits(
+    names: list[str], device: str, scene, seed: int = 0, overrides: dict | None = None
+) -> dict[str, dict[str, float]]:
+    """Seconds of the shared feature pass and of each learner's fit and localization on
+    ``scene``, with the learner's default preset for ``device`` (and ``overrides``), as a
+    run does them: a learner that shares another's fit (Bayesian PoseNet) loads its model.
+    """
+    from locbench.localizer import RunContext
+
     frames = [f for s in scene.train for f in s]
     rows: dict[str, dict[str, float]] = {}
     with tempfile.TemporaryDirectory(prefix="locbench-bench-") as tmp:
@@ -155,7 +163,7 @@ def bench_fits(names: list[str], device: str, seed: int = 0) -> dict[str, dict[s
 
         def build(name: str):
             cls = MODELS[name]
-            return cls(cls.resolve_conf(preset=cls.default_preset(device)), context)
+            return cls(cls.resolve_conf(overrides, preset=cls.default_preset(device)), context)
 
         # The pass the first learner of a run makes and the others read back.
         first = build(names[0])
@@ -168,10 +176,17 @@ def bench_fits(names: list[str], device: str, seed: int = 0) -> dict[str, dict[s
             with cache.lock:
                 first._trunk_inputs(frames, frozen.to(device), device, cache)
         rows["feature pass"] = {"seconds": time.perf_counter() - t0, "frames": len(frames)}
-        for name in names:
+        # Fitted first: the learners whose fit another one loads.
+        order = sorted(names, key=lambda n: MODELS[n].fit_shared_with is not None)
+        for name in order:
             localizer = build(name)
+            owner = MODELS[name].fit_shared_with
             t0 = time.perf_counter()
-            localizer.fit(scene.train, Path(tmp) / "scratch" / name)
+            if owner in names:
+                localizer.load(Path(tmp) / "models" / owner)
+            else:
+                localizer.fit(scene.train, Path(tmp) / "scratch" / name)
+                localizer.save(Path(tmp) / "models" / name)
             fit_s = time.perf_counter() - t0
             t0 = time.perf_counter()
             queries = sum(len(localizer.localize(s)) for s in scene.test)
@@ -179,8 +194,9 @@ def bench_fits(names: list[str], device: str, seed: int = 0) -> dict[str, dict[s
                 "fit_s": fit_s,
                 "localize_ms": 1000 * (time.perf_counter() - t0) / max(queries, 1),
                 "epochs": float(localizer.runtime_info().get("epochs_run", 0)),
+                "shared": owner if owner in names else "",
             }
-    return rows
+    return {k: rows[k] for k in ["feature pass", *names]}
 
 
 def print_fits(rows: dict[str, dict[str, float]], where: str) -> None:
@@ -192,7 +208,8 @@ def print_fits(rows: dict[str, dict[str, float]], where: str) -> None:
     )
     print(f"{'model':<18}{'fit s':>10}{'epochs':>10}{'localize ms/frame':>20}")
     for name, r in rows.items():
-        print(f"{name:<18}{r['fit_s']:>10.1f}{r['epochs']:>10.0f}{r['localize_ms']:>20.1f}")
+        shared = f"  (loads {r['shared']}'s fitted model)" if r["shared"] else ""
+        print(f"{name:<18}{r['fit_s']:>10.1f}{r['epochs']:>10.0f}{r['localize_ms']:>20.1f}{shared}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -258,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.fit:
         previous = set_threads(args.threads)
         try:
-            fits = bench_fits(names, device)
+            fits = bench_fits(names, device, default_scene())
         finally:
             torch.set_num_threads(previous)
         print_fits(fits, where)
