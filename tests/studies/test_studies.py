@@ -78,6 +78,8 @@ def test_occlusion_shades_the_occluded_frames_and_exports_gates(tmp_path, workdi
     blocks = tmp_path / "occ" / "runs" / "occluded-blocks" / "run.json"
     assert json.loads(blocks.read_text())["localizers"]["lstm"]["conf"]["test_windows"] == "blocks"
     assert "occlusion_timeline.png" in text and "input gate" in text
+    assert "lstm, blocks of T frames against sliding windows (same fits)" in text
+    assert "paired rule" in text.split("blocks of T frames against sliding windows")[1]
     jobs = tmp_path / "occ" / "runs" / "occluded" / "jobs"
     lstm = pd.read_csv(next(jobs.glob("*__lstm__seed0")) / "predictions.csv")
     gates = [json.loads(info)["input_gate_median"] for info in lstm["info"]]
