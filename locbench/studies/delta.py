@@ -132,15 +132,19 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
         f"({means.loc[best, 'median_translation_m']:.2f} m)"
     ]
     baseline = 0.0 if 0.0 in runs else min(deltas)
-    if best != baseline:
-        # The finding "δ helps" is stated only when the paired rule separates it.
+    # Every δ against the baseline; "δ helps" or "δ hurts" only when the paired rule
+    # separates the two.
+    for delta in deltas:
+        if delta == baseline:
+            continue
         compared = common.compare_cells(
-            runs[best].run_dir, (LOCALIZER, scene), (LOCALIZER, scene), runs[baseline].run_dir
+            runs[baseline].run_dir, (LOCALIZER, scene), (LOCALIZER, scene), runs[delta].run_dir
         )
         gap = compared.median_b_m - compared.median_a_m
-        found[0] += f", {gap:.2f} m below δ = {baseline:g}, {common.verdict(compared)}"
+        line = f"δ = {delta:g} against δ = {baseline:g}: {gap:+.2f} m, {common.verdict(compared)}"
         if compared.separated:
-            found.insert(0, f"δ = {best:g} lowers the error against δ = {baseline:g}")
+            line = f"δ = {delta:g} {'lowers' if gap < 0 else 'raises'} the error: " + line
+        found.append(line)
     found.append(
         f"jitter: {means.loc[baseline, 'jitter_m']:.2f} m at δ = {baseline:g}, "
         f"{means.loc[max(deltas), 'jitter_m']:.2f} m at δ = {max(deltas):g}"

@@ -53,6 +53,10 @@ def test_delta_sweep(tmp_path, workdir):
     assert np.isfinite(numbers["median_translation_m"]).all() and (numbers["jitter_m"] >= 0).all()
     assert "0.0002" in text
     assert "plots/delta_sweep.png" in text
+    # every δ judged against δ = 0 by the paired rule
+    for delta in ("0.0002", "0.02"):
+        line = next(x for x in text.splitlines() if f"δ = {delta} against δ = 0:" in x)
+        assert "paired 95% interval of the difference" in line
 
 
 def test_seq_length(tmp_path, workdir):
