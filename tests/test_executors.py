@@ -199,7 +199,7 @@ def test_ctrl_c_during_a_ray_run_keeps_finished_jobs_and_a_rerun_does_the_rest(
         sys.executable, "-m", "locbench", "compare", "--dataset", "cambridge",
         "--root", str(cambridge_scene.root),
         "--localizers", "executor_plugins:GpuRecorderLocalizer",
-        "--set", f"trace_dir={tmp_path}", "--set", "sleep_s=2", "--device", "cpu", "--seeds", "6",
+        "--set", f"trace_dir={tmp_path}", "--set", "sleep_s=3", "--device", "cpu", "--seeds", "6",
         "--out", str(run_dir), "--workdir", str(tmp_path / "cache"),
         "--executor", "ray", "--workers", "1",
     ]  # fmt: skip
