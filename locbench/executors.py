@@ -202,7 +202,9 @@ class RayExecutor:
         records, pending = [], list(refs)
         try:
             while pending:
-                ready, pending = ray.wait(pending, num_returns=1)
+                # A timeout hands control back to Python every second, where a Ctrl-C
+                # becomes KeyboardInterrupt; a wait blocked in Ray's core may miss it.
+                ready, pending = ray.wait(pending, num_returns=1, timeout=1.0)
                 for ref in ready:
                     spec, submitted = refs[ref]
                     try:
