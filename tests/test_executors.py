@@ -204,7 +204,15 @@ def test_ctrl_c_during_a_ray_run_keeps_finished_jobs_and_a_rerun_does_the_rest(
         "--executor", "ray", "--workers", "1",
     ]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(TESTS)}
-    process = subprocess.Popen(args, stderr=subprocess.PIPE, text=True, env=env)
+    # A child inherits an ignored SIGINT (an earlier test's engine may leave it so), and
+    # Python then installs no KeyboardInterrupt handler: restore the default, as a shell has.
+    process = subprocess.Popen(
+        args,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.time() + 240
     while not list(run_dir.glob("jobs/*/job.json")) and time.time() < deadline:
         time.sleep(0.2)
