@@ -193,7 +193,7 @@ def _status(n_done: int, n_expected: int, n_present: int) -> str:
     return "done" if n_done >= n_expected else "partial"
 
 
-def _average_status(scene_rows: Sequence[Any]) -> str:
+def _average_status(scene_rows: Sequence[RowIdentity]) -> str:
     """Average is done when every scene is, failed/missing when no scene has a result."""
     if all(row.status == "done" for row in scene_rows) and scene_rows:
         return "done"
@@ -436,14 +436,35 @@ def average_paired_difference(
 
 
 @dataclass(frozen=True)
-class Cell:
-    """One (scene or Average, localizer) cell of the paper table.
+class RowIdentity:
+    """What names one (scene or Average, localizer) row of a table, and how complete it is.
 
     Attributes:
         status: ``done``, ``partial`` (some seeds or scenes have no result), ``failed``
             or ``missing``.
         seeds, seeds_done: seeds planned and finished (Average: the fewest of its scenes).
         scenes, scenes_done: 1 and whether it has a result (Average: scenes, with one).
+    """
+
+    dataset: str
+    scene: str
+    localizer: str
+    status: str
+    seeds: int
+    seeds_done: int
+    scenes: int
+    scenes_done: int
+
+    def fields(self) -> dict[str, Any]:
+        """The identity's fields by name (to build a :class:`Cell` or :class:`DetailRow`)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(RowIdentity)}
+
+
+@dataclass(frozen=True)
+class Cell(RowIdentity):
+    """One (scene or Average, localizer) cell of the paper table (its identity first).
+
+    Attributes:
         median_translation_m, median_rotation_deg: mean over seeds of the medians
             over all queries (Average: mean over scenes).
         median_translation_std_m, median_rotation_std_deg: their spread across seeds.
@@ -455,14 +476,6 @@ class Cell:
         mark: ``best``, ``within_noise`` or empty (:func:`mark_within_noise`).
     """
 
-    dataset: str
-    scene: str
-    localizer: str
-    status: str
-    seeds: int
-    seeds_done: int
-    scenes: int
-    scenes_done: int
     median_translation_m: float
     median_translation_std_m: float
     median_rotation_deg: float
@@ -497,18 +510,35 @@ class Summary:
 
 def _identity(
     job_set: JobSet, scene: str, localizer: str, n_seeds: int, n_jobs: int, n_done: int
-) -> dict[str, Any]:
-    """The fields naming one (scene, localizer) cell and how many of its seeds finished."""
-    return {
-        "dataset": job_set.dataset,
-        "scene": scene,
-        "localizer": localizer,
-        "status": _status(n_done, n_seeds, n_jobs),
-        "seeds": n_seeds,
-        "seeds_done": n_done,
-        "scenes": 1,
-        "scenes_done": int(n_done > 0),
-    }
+) -> RowIdentity:
+    """One (scene, localizer) row's identity and how many of its seeds finished."""
+    return RowIdentity(
+        job_set.dataset,
+        scene,
+        localizer,
+        _status(n_done, n_seeds, n_jobs),
+        n_seeds,
+        n_done,
+        scenes=1,
+        scenes_done=int(n_done > 0),
+    )
+
+
+def _average_identity(
+    job_set: JobSet, localizer: str, n_seeds: int, scene_rows: Sequence[RowIdentity]
+) -> RowIdentity:
+    """The Average row's identity over one localizer's scene rows."""
+    with_values = [r for r in scene_rows if r.scenes_done]
+    return RowIdentity(
+        job_set.dataset,
+        AVERAGE,
+        localizer,
+        _average_status(scene_rows),
+        n_seeds,
+        min((r.seeds_done for r in with_values), default=0),
+        scenes=len(job_set.scenes),
+        scenes_done=len(with_values),
+    )
 
 
 CellErrors = Mapping[tuple[str, str], QueryErrors]  # (scene, localizer) -> its errors
@@ -543,7 +573,7 @@ def summarize(
             some = bool(len(done))
             scene_cells.append(
                 Cell(
-                    **_identity(job_set, scene, localizer, n_seeds, len(jobs), len(done)),
+                    **_identity(job_set, scene, localizer, n_seeds, len(jobs), len(done)).fields(),
                     median_translation_m=mean(done[_T]) if some else math.nan,
                     median_translation_std_m=std(done[_T]) if some else math.nan,
                     median_rotation_deg=mean(done[_R]) if some else math.nan,
@@ -553,20 +583,14 @@ def summarize(
             )
         cells.extend(scene_cells)
         with_values = [c for c in scene_cells if c.scenes_done]
-        status = _average_status(scene_cells)
+        identity = _average_identity(job_set, localizer, n_seeds, scene_cells)
         # The spread of the Average is that of the per-seed averages, so each seed must
         # cover every scene; otherwise it is left out rather than mixing scene subsets.
-        averages = [np.mean(v, axis=0) for v in per_seed.values()] if status == "done" else []
+        done_all = identity.status == "done"
+        averages = [np.mean(v, axis=0) for v in per_seed.values()] if done_all else []
         cells.append(
             Cell(
-                dataset=job_set.dataset,
-                scene=AVERAGE,
-                localizer=localizer,
-                status=status,
-                seeds=n_seeds,
-                seeds_done=min((c.seeds_done for c in with_values), default=0),
-                scenes=len(job_set.scenes),
-                scenes_done=len(with_values),
+                **identity.fields(),
                 median_translation_m=mean(c.median_translation_m for c in with_values),
                 median_translation_std_m=std(a[0] for a in averages),
                 median_rotation_deg=mean(c.median_rotation_deg for c in with_values),
@@ -651,8 +675,8 @@ def mean_over_scenes(values: Mapping[str, tuple[float, float]], scenes: Sequence
 
 
 @dataclass(frozen=True)
-class DetailRow:
-    """One (scene or Average, localizer) row of the wide table.
+class DetailRow(RowIdentity):
+    """One (scene or Average, localizer) row of the wide table (its identity first).
 
     Every value is the mean over the job's successful seeds, except the bootstrap 95%
     interval bounds of the all-queries medians: with several seeds they are the lowest
@@ -661,14 +685,6 @@ class DetailRow:
     ``recall``: (threshold, fraction of all queries) pairs; ``median_time_ms`` per frame.
     """
 
-    dataset: str
-    scene: str
-    localizer: str
-    status: str
-    seeds: int
-    seeds_done: int
-    scenes: int
-    scenes_done: int
     localized_fraction: float
     median_translation_m: float
     median_rotation_deg: float
@@ -719,10 +735,10 @@ def details(
     n_seeds = max(len(job_set.seeds), 1)
     rows: list[DetailRow] = []
 
-    def row_of(identity: dict[str, Any], values: dict[str, float]) -> DetailRow:
+    def row_of(identity: RowIdentity, values: dict[str, float]) -> DetailRow:
         recall = tuple((t, values[t.key]) for t in thresholds)
         plain = {c: values[c] for c in (*_VALUE_COLUMNS, *_TIME_COLUMNS)}
-        return DetailRow(**identity, **plain, recall=recall)
+        return DetailRow(**identity.fields(), **plain, recall=recall)
 
     for localizer in job_set.localizers:
         scene_rows, with_values = [], []
@@ -738,18 +754,9 @@ def details(
                 values[low] = _extreme(done, low, np.min)
                 values[high] = _extreme(done, high, np.max)
             scene_rows.append(row_of(identity, values))
-            if identity["scenes_done"]:
+            if identity.scenes_done:
                 with_values.append(values)
         rows.extend(scene_rows)
-        identity = {
-            "dataset": job_set.dataset,
-            "scene": AVERAGE,
-            "localizer": localizer,
-            "status": _average_status(scene_rows),
-            "seeds": n_seeds,
-            "seeds_done": min((r.seeds_done for r in scene_rows if r.scenes_done), default=0),
-            "scenes": len(job_set.scenes),
-            "scenes_done": len(with_values),
-        }
+        identity = _average_identity(job_set, localizer, n_seeds, scene_rows)
         rows.append(row_of(identity, {c: mean(v[c] for v in with_values) for c in columns}))
     return Details(job_set, thresholds, tuple(_scene_major(rows, job_set)))

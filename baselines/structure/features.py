@@ -33,9 +33,11 @@ FEATURE_DEFAULTS: Mapping[str, Any] = {
     "feature_backend": "opencv",  # "opencv" (RootSIFT from cv2.SIFT) | "pycolmap"
     "max_num_features": 4096,  # SIFT features per image (COLMAP keeps the larger scales)
     "max_image_size": 1600,  # longer side, pixels; larger images are downscaled for SIFT
-    # COLMAP's default DoG peak threshold (image in [0, 1]); OpenCV's contrastThreshold
-    # is the same test times its 3 layers per octave, so 0.02 for this value.
-    "peak_threshold": 0.0066667,
+    # DoG peak threshold (image in [0, 1]); OpenCV's contrastThreshold is the same test
+    # times its 3 layers per octave (0.025 here). COLMAP's default, 0.0066667, found 17%
+    # more keypoints at 1.15-1.23x the query time, and medians the paired rule could not
+    # tell from these on the default scene and its fisheye variants.
+    "peak_threshold": 0.0083333,
     "first_octave": -1,  # pycolmap only: -1 upsamples once (OpenCV always does)
     # A keypoint is kept only when every pixel within mask_margin_scale * scale + 2 px of
     # it is valid in the frame's mask: its descriptor must not see the fisheye border.
@@ -119,6 +121,8 @@ class SiftExtractor:
         self.max_image_size = int(conf["max_image_size"])
         self.mask_margin_scale = float(conf["mask_margin_scale"])
         self.num_threads = int(conf["num_threads"])
+        # The last mask's distance map: a camera's frames share one (read-only) mask.
+        self._support: tuple[np.ndarray, np.ndarray] | None = None
         if self.backend == "opencv":
             self._sift = cv2.SIFT_create(
                 nfeatures=int(conf["max_num_features"]),
@@ -189,10 +193,20 @@ class SiftExtractor:
 
     def _inside(self, mask: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
         """(N,) bool: the keypoint's support lies inside the valid pixels."""
-        # Distance (px) from each valid pixel to the nearest invalid one (~1 ms at VGA).
-        distance = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 5)
         h, w = mask.shape
+        distance = self._distance_to_invalid(mask)
         cols = np.clip(keypoints[:, 0].astype(int), 0, w - 1)
         rows = np.clip(keypoints[:, 1].astype(int), 0, h - 1)
         margin = self.mask_margin_scale * keypoints[:, 2] + 2.0
         return distance[rows, cols] > margin
+
+    def _distance_to_invalid(self, mask: np.ndarray) -> np.ndarray:
+        """(H, W) float32 distance (px) from each valid pixel to the nearest invalid one
+        (2 ms at VGA), kept for the next call when ``mask`` is a read-only array (it
+        cannot change under the cache): then the same object gets the same map."""
+        if self._support is not None and self._support[0] is mask:
+            return self._support[1]
+        distance = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 5)
+        if not mask.flags.writeable:
+            self._support = (mask, distance)
+        return distance

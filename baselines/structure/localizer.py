@@ -138,6 +138,7 @@ class SfmSiftLocalizer(Localizer):
     def __init__(self, conf: Mapping[str, Any] | None = None, context=None):
         super().__init__(conf, context)
         self._extractor: SiftExtractor | None = None
+        self._masks: dict[Path, np.ndarray | None] = {}
         self.index: MapIndex | None = None
         self.fit_info: dict[str, Any] = {}
         self._cameras: dict[Camera, Any] = {}
@@ -184,7 +185,20 @@ class SfmSiftLocalizer(Localizer):
         return self._extractor
 
     def _features(self, frame: Frame) -> ImageFeatures:
-        return self.extractor(frame.load_image(), frame.load_mask())
+        return self.extractor(frame.load_image(), self._mask(frame))
+
+    def _mask(self, frame: Frame) -> np.ndarray | None:
+        """The frame's valid-pixel mask, read once per mask file (a camera's frames share
+        one) and read-only, so the extractor can keep its distance map too."""
+        if frame.mask_path is None:
+            return None
+        path = Path(frame.mask_path)
+        if path not in self._masks:
+            mask = frame.load_mask()
+            if mask is not None:
+                mask.setflags(write=False)
+            self._masks[path] = mask
+        return self._masks[path]
 
     def fit(self, train: tuple[Sequence, ...], workdir: Path) -> None:
         with quiet_pycolmap():

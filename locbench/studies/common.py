@@ -17,6 +17,7 @@ from those folders' files::
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -492,15 +493,62 @@ def compare_cells(
     return Comparison(ma, mb, difference)
 
 
+def metres(value: float, signed: bool = False) -> str:
+    """A length in metres for a finding: two decimals from 0.1 m up, below it two
+    significant digits (sfm-sift's differences are millimetres); ``signed``: with + or -."""
+    sign = "+" if signed else ""
+    if value == 0 or not math.isfinite(value) or abs(value) >= 0.1:
+        return f"{value:{sign}.2f}"
+    return f"{value:{sign}.2g}"
+
+
 def verdict(comparison: Comparison) -> str:
     """The paired rule's verdict on a comparison, with its interval, for a finding."""
     d = comparison.difference
     if d is None:
         return "not compared (the two cells share no queries): no finding"
-    interval = f"paired 95% interval of the difference [{d.low_m:.2f}, {d.high_m:.2f}] m"
+    bounds = f"[{metres(d.low_m)}, {metres(d.high_m)}] m"
+    interval = f"paired 95% interval of the difference {bounds}"
     if d.separated:
         return f"separated by the paired rule ({interval} excludes 0)"
     return f"not separated by the paired rule ({interval} contains 0): no finding"
+
+
+def brief_verdict(comparison: Comparison) -> str:
+    """The paired rule's verdict in a few words: the difference b - a, its interval, and
+    whether it is separated (a finding) or not."""
+    d = comparison.difference
+    if d is None:
+        return "not compared: no shared queries"
+    word = "separated" if d.separated else "not separated"
+    bounds = f"[{metres(d.low_m)}, {metres(d.high_m)}] m"
+    return f"{metres(d.difference_m, signed=True)} m, paired 95% interval {bounds}, {word}"
+
+
+WINDOWINGS = {"sliding": "sliding windows", "blocks": "blocks of T frames"}
+
+
+def windowing_findings(
+    base_run: Path,
+    other_runs: Mapping[str, Path],
+    localizers: Sequence[str],
+    scene: str,
+    base: str = "sliding",
+    prefix: str = "",
+) -> list[str]:
+    """Each LSTM answering in another test windowing (name -> its variant folder) against
+    the ``base`` windowing (``base_run``), from the same fits, by the paired rule over all
+    test queries and the study's seeds; ``prefix`` starts each line."""
+    lines = []
+    for windows, other_run in other_runs.items():
+        for localizer in localizers:
+            c = compare_cells(base_run, (localizer, scene), (localizer, scene), other_run)
+            lines.append(
+                f"{prefix}{localizer}, {WINDOWINGS[windows]} against {WINDOWINGS[base]} "
+                f"(same fits): {c.median_b_m:.2f} m against {c.median_a_m:.2f} m, "
+                f"{verdict(c)}."
+            )
+    return lines
 
 
 PAIRED_RULE = (

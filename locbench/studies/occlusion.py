@@ -109,24 +109,6 @@ PAPER_GATE = (
 )
 
 
-def windowing_findings(
-    sliding_run: Path, other_runs: Mapping[str, Any], temporal: list[str], scene: str
-) -> list[str]:
-    """Each LSTM answering in another windowing (``blocks``) against its sliding windows,
-    by the paired rule, over all test queries and the study's seeds."""
-    lines = []
-    for windows, other in other_runs.items():
-        for localizer in temporal:
-            c = common.compare_cells(
-                sliding_run, (localizer, scene), (localizer, scene), run_b=other.run_dir
-            )
-            lines.append(
-                f"{localizer}, {windows} of T frames against sliding windows (same fits): "
-                f"{c.median_b_m:.2f} m against {c.median_a_m:.2f} m, {common.verdict(c)}."
-            )
-    return lines
-
-
 def gate_findings(
     predictions: Mapping[str, Mapping[int, pd.DataFrame]],
     occluded: set[str],
@@ -299,8 +281,10 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     )
     found = gate_findings(by_seed, occluded, _backbone_weights(run.manifest.get("notes") or []))
     split = occlusion_table(predictions, occluded, rows)
-    by_windows = dict(zip(windowings[1:], others, strict=False))  # no others: no LSTM asked
-    found += windowing_findings(result.run_dir, by_windows, temporal, scene)
+    by_windows = {tw: o.run_dir for tw, o in zip(windowings[1:], others, strict=False)}
+    found += common.windowing_findings(
+        result.run_dir, by_windows, temporal, scene, base=windowings[0]
+    )
     md = (
         f"{common.markdown_table(overall)}\n{common.CELL_NOTE}\n\n"
         f"Seed {seed}, occluded against clear test frames:\n\n{common.markdown_table(split)}"

@@ -164,7 +164,6 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     }
     per_window = by_windowing[windowings[0]]
     run_dirs = {w: results[label(w, windowings[0])].run_dir for w in windows}
-    results = list(results.values())
     rows = [(w, tw) for tw in windowings for w in windows]
     table = pd.DataFrame(
         {
@@ -190,16 +189,29 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     reference = 3 if 3 in windows else windows[0]  # the paper's T
     for localizer in conf["localizers"]:
         best = min(windows, key=lambda w: np.mean(common.seed_medians(per_window[w], localizer)))
-        found_t = common.compare_cells(
-            run_dirs[best], (localizer, scene), (localizer, scene), run_dirs[reference]
+        against = []
+        for w in windows:
+            if w != reference:
+                c = common.compare_cells(
+                    run_dirs[reference], (localizer, scene), (localizer, scene), run_dirs[w]
+                )
+                against.append(f"T = {w} {c.median_b_m:.2f} m ({common.brief_verdict(c)})")
+                base = c.median_a_m
+        line = f"{localizer}: lowest median translation error at T = {best}"
+        if against:  # a finding only where the paired rule separates it
+            line += f"; against the paper's T = {reference} ({base:.2f} m): " + "; ".join(against)
+        found.append(line + ".")
+    for w in windows:  # the other windowings against the findings' one, per T
+        found += common.windowing_findings(
+            run_dirs[w],
+            {tw: results[label(w, tw)].run_dir for tw in windowings[1:]},
+            conf["localizers"],
+            scene,
+            base=windowings[0],
+            prefix=f"T = {w}, ",
         )
-        mb, mr = found_t.median_a_m, found_t.median_b_m
-        line = f"{localizer}: lowest median translation error at T = {best} ({mb:.2f} m)"
-        if best != reference:  # a finding only when the paired rule separates it
-            line += f", {mr - mb:.2f} m below T = {reference} ({mr:.2f} m), "
-            line += common.verdict(found_t)
-        found.append(line)
     md = common.markdown_table(table)
+    results = list(results.values())
     readme = "\n".join(
         [
             common.readme_header(

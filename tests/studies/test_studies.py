@@ -17,7 +17,14 @@ import pytest
 
 from locbench.errors import ConfigError
 from locbench.studies import STUDIES, load_study, run_study
-from locbench.studies.common import compare_cells, options_for, resolve_conf, verdict
+from locbench.studies.common import (
+    brief_verdict,
+    compare_cells,
+    metres,
+    options_for,
+    resolve_conf,
+    verdict,
+)
 from locbench.studies.delta import jitter_m
 
 
@@ -70,6 +77,16 @@ def test_seq_length(tmp_path, workdir):
         assert lstm["window"] == 4 and lstm["test_windows"] == windows
         assert lstm["train"]["windows_per_epoch"] == 4  # the same for every T
     assert "trajectories_by_window.png" in text and "errors_by_window.png" in text
+    assert "- lstm: lowest median translation error at T = " in text
+    assert "against the paper's T = 2" in text  # the miniature has no T = 3: its first T
+    assert "T = 4 " in text.split("against the paper's T = 2")[1].splitlines()[0]
+    for window in (2, 4):  # each T's blocks against its sliding windows, by the paired rule
+        line = next(
+            line
+            for line in text.splitlines()
+            if line.startswith(f"- T = {window}, lstm, blocks of T frames against sliding")
+        )
+        assert "paired rule" in line
 
 
 def test_occlusion_shades_the_occluded_frames_and_exports_gates(tmp_path, workdir):
@@ -191,6 +208,19 @@ def test_the_paired_rule_decides_separation(tmp_path):
     assert compare_cells(failed, ("a", "s"), ("b", "s")).separated  # a failure is not noise
     assert not compare_cells(failed, ("b", "s"), ("b", "s")).separated
     assert json.loads((run / "run.json").read_text())["bootstrap_block"] == 10
+    assert brief_verdict(worse).startswith("+0.08 m, paired 95% interval [0.08, ")
+    assert brief_verdict(worse).endswith(" m, separated")
+    assert brief_verdict(same).endswith(" m, not separated")
+    # millimetre differences keep two significant digits instead of rounding to 0.00
+    mm = write_variant(tmp_path / "mm", {"a": a / 100, "b": a / 100 + 0.0045})
+    assert "[0.0045, 0.0045] m excludes 0" in verdict(compare_cells(mm, ("a", "s"), ("b", "s")))
+
+
+def test_metres_keeps_two_decimals_or_two_significant_digits():
+    assert [metres(v) for v in (1.234, 0.1, 0.0456, -0.0012, 0.0, float("inf"))] == [
+        "1.23", "0.10", "0.046", "-0.0012", "0.00", "inf"
+    ]  # fmt: skip
+    assert metres(0.25, signed=True) == "+0.25" and metres(-0.003, signed=True) == "-0.003"
 
 
 def test_occlusion_states_the_papers_gate_observation_the_right_way_round():

@@ -94,6 +94,32 @@ def test_mask_drops_keypoints_whose_support_leaves_the_valid_pixels():
         extractor(image, mask[:-1])
 
 
+def test_a_read_only_mask_keeps_its_distance_map_and_an_edited_one_is_seen(monkeypatch):
+    import cv2
+
+    from baselines.structure import features
+
+    calls = []
+    transform = cv2.distanceTransform
+    monkeypatch.setattr(
+        features.cv2, "distanceTransform", lambda *a: calls.append(1) or transform(*a)
+    )
+    image = blob_image()
+    mask = np.ones(image.shape, bool)
+    mask[:, : WIDTH // 2] = False
+    extractor = SiftExtractor(FEATURE_DEFAULTS)
+    left = extractor(image, mask).keypoints
+    mask[:, :] = True  # a writable mask edited in place: the next call must see it
+    mask[:, WIDTH // 2 :] = False
+    right = extractor(image, mask).keypoints
+    assert np.all(left[:, 0] > WIDTH // 2) and np.all(right[:, 0] < WIDTH // 2)
+    assert len(calls) == 2
+    mask.setflags(write=False)  # a camera's shared mask: one distance map for its frames
+    for _ in range(3):
+        np.testing.assert_array_equal(extractor(image, mask).keypoints, right)
+    assert len(calls) == 3
+
+
 def test_unknown_backend_is_an_error():
     with pytest.raises(ValueError, match="feature_backend"):
         SiftExtractor({**FEATURE_DEFAULTS, "feature_backend": "orb"})

@@ -108,13 +108,19 @@ def test_saved_map_reloads_and_bad_caches_raise(fitted, pinhole_street, tmp_path
         SfmSiftLocalizer(context=CONTEXT).load(tmp_path / "model")
 
 
-def test_fisheye_180_queries_localize(fisheye_street, tmp_path):
+def test_fisheye_180_queries_localize_reading_the_shared_mask_once(
+    fisheye_street, tmp_path, monkeypatch
+):
+    reads = []
+    load_mask = Frame.load_mask
+    monkeypatch.setattr(Frame, "load_mask", lambda frame: reads.append(1) or load_mask(frame))
     localizer = SfmSiftLocalizer(context=CONTEXT)
     localizer.fit(fisheye_street.train, tmp_path)
     predictions = localizer.localize(fisheye_street.test)
     err = errors(predictions, fisheye_street.test)
     assert len(err) == len(fisheye_street.test)
     assert np.median(err[:, 0]) < 0.05 and np.median(err[:, 1]) < 0.5
+    assert len(reads) == 1  # every frame of the street shares one mask file
 
 
 def test_untextured_training_images_raise_job_failed(tmp_path, pinhole_street):
