@@ -34,7 +34,6 @@ import torch
 from torchvision.models.googlenet import GoogLeNet
 
 from .backbone import count_parameters, load_backbone
-from .data import resized_shape
 from .localizers import (
     BayesianPoseNetLocalizer,
     LstmLocalizer,
@@ -166,15 +165,8 @@ def bench_fits(
             return cls(cls.resolve_conf(overrides, preset=cls.default_preset(device)), context)
 
         # The pass the first learner of a run makes and the others read back.
-        first = build(names[0])
-        trunk, first._backbone = load_backbone(first.conf["backbone"]["weights"])
-        frozen, _ = trunk.split(str(first.conf["backbone"]["freeze_until"]))
-        first._shape = resized_shape(frames[0], int(first.conf["input"]["resize"]))
         t0 = time.perf_counter()
-        cache = first._feature_cache(frames, device)
-        if len(frozen) and cache is not None:
-            with cache.lock:
-                first._trunk_inputs(frames, frozen.to(device), device, cache)
+        build(names[0])._frozen_pass(frames, device)
         rows["feature pass"] = {"seconds": time.perf_counter() - t0, "frames": len(frames)}
         # Fitted first: the learners whose fit another one loads.
         order = sorted(names, key=lambda n: MODELS[n].fit_shared_with is not None)

@@ -282,12 +282,15 @@ class _LearningLocalizer(Localizer):
             raise cls.conf_error("input.crop", f"{crop} must not exceed input.resize ({resize})")
         if crop < 32:
             raise cls.conf_error("input.crop", f"must be at least 32 pixels, got {crop}")
-        for option, value, choices in (
+        choice_options = [
             ("head.centre_scale", conf["head"]["centre_scale"], CENTRE_SCALES),
             ("train.lr_schedule", conf["train"]["lr_schedule"], LR_SCHEDULES),
             ("train.select", conf["train"]["select"], SELECTIONS),
             ("precision", conf["precision"], PRECISIONS),
-        ):
+        ]
+        if cls.temporal:
+            choice_options.append(("test_windows", conf["test_windows"], TEST_WINDOWS))
+        for option, value, choices in choice_options:
             if value not in choices:
                 raise cls.conf_error(option, f"expected one of {', '.join(choices)}, got {value!r}")
         if cls.temporal and conf["window"] < 1:
@@ -385,14 +388,7 @@ class _LearningLocalizer(Localizer):
         conf = self.conf
         with _threads(self._thread_count(conf)), torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.context.seed)
-            self._shape = resized_shape(frames[0], int(conf["input"]["resize"]))
-            trunk, self._backbone = load_backbone(conf["backbone"]["weights"])
-            frozen, trainable = trunk.split(str(conf["backbone"]["freeze_until"]))
-            frozen.requires_grad_(False)
-            frozen.to(device)
-            cache = self._feature_cache(frames, device) if len(frozen) > 0 else None
-            with cache.lock if cache else contextlib.nullcontext():
-                inputs = self._trunk_inputs(frames, frozen, device, cache)
+            frozen, trainable, inputs = self._frozen_pass(frames, device)
             targets = pose_targets(frames)
             centres, quats = targets[:, :3], targets[:, 3:]
             beta = conf["loss"]["beta"]
@@ -453,6 +449,22 @@ class _LearningLocalizer(Localizer):
             self._result = run_training(setup, Path(workdir) / "checkpoints", log=logger.info)
             self._frozen, self._network = frozen.cpu(), network.cpu()
             self._infer = None
+
+    def _frozen_pass(self, frames: list[Frame], device: str) -> tuple[nn.Module, nn.Module, Any]:
+        """The backbone split at ``freeze_until`` and the training inputs: the frozen
+        trunk's pass over ``frames``, shared through the feature cache (the first learner
+        of a run computes it, the others read it back; :meth:`_trunk_inputs`). Returns
+        (frozen, trainable, inputs)."""
+        conf = self.conf
+        self._shape = resized_shape(frames[0], int(conf["input"]["resize"]))
+        trunk, self._backbone = load_backbone(conf["backbone"]["weights"])
+        frozen, trainable = trunk.split(str(conf["backbone"]["freeze_until"]))
+        frozen.requires_grad_(False)
+        frozen.to(device)
+        cache = self._feature_cache(frames, device) if len(frozen) > 0 else None
+        with cache.lock if cache else contextlib.nullcontext():
+            inputs = self._trunk_inputs(frames, frozen, device, cache)
+        return frozen, trainable, inputs
 
     def _feature_cache(self, frames: list[Frame], device: str) -> _FeatureCache | None:
         """Where the frozen trunk's outputs for these frames are kept on disk, shared by
@@ -816,15 +828,6 @@ class LstmLocalizer(_LearningLocalizer):
     temporal = True
     default_conf = {"window": 3, "head": {"hidden": 1024}, "test_windows": "sliding"}
     query_options = ("test_windows",)  # how queries are windowed: the fit is the same
-
-    @classmethod
-    def validate_conf(cls, conf) -> None:
-        super().validate_conf(conf)
-        if conf["test_windows"] not in TEST_WINDOWS:
-            raise cls.conf_error(
-                "test_windows",
-                f"expected one of {', '.join(TEST_WINDOWS)}, got {conf['test_windows']!r}",
-            )
 
     # Over the learners' quick preset: 7 windows of 3 frames per batch (about PoseNet's 20
     # images, as many Adam steps per epoch) and an LSTM a quarter of the paper preset's, as
