@@ -22,12 +22,11 @@ median is the mean over its seeds of the per-seed medians, so the interval cover
 test sample and the seeds' medians enter as measured. The Average row's interval
 averages the per-scene differences inside each replicate and is made only when both
 cells have a result in every scene. Failed cells and inf medians never take part, and
-a row with a contender whose per-query errors are unknown is not marked. This
-replaces an older rule (a cell was ≈ when its bootstrap interval, joined over seeds,
-overlapped the best one's), which marked real differences as noise, the more so the
-more seeds were run: the overlap of two 95% intervals is a far stricter test than
-5%, it ignored that both cells are scored on the same queries, and the i.i.d.
-bootstrap ignored that consecutive frames are correlated.
+a row with a contender whose per-query errors are unknown is not marked. Why not
+the overlap of two cells' intervals: it marks real differences as noise (the overlap
+of two 95% intervals is a far stricter test than 5%, more so as intervals joined over
+seeds widen), ignores that both cells are scored on the same queries, and an i.i.d.
+bootstrap ignores that consecutive frames are correlated.
 
 Recall thresholds are data (:class:`Threshold`): the three defaults plus those a run
 records in ``run.json`` (:func:`recall_thresholds`).
@@ -640,9 +639,8 @@ def mark_within_noise(
             a, b = out[best].localizer, out[i].localizer
             if row == AVERAGE:
                 pairs = [(errors.get((s, a)), errors.get((s, b))) for s in scenes]
-                if any(x is None or y is None for x, y in pairs):
-                    break
-                found = average_paired_difference(pairs, block=block)
+                missing = any(x is None or y is None for x, y in pairs)
+                found = None if missing else average_paired_difference(pairs, block=block)
             elif (row, a) in errors and (row, b) in errors:
                 found = paired_difference(errors[(row, a)], errors[(row, b)], block=block)
             else:

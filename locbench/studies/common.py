@@ -419,15 +419,14 @@ def format_pair(t_m: float, r_deg: float) -> str:
 
 
 def cell_errors(
-    run_dir: Path, localizer: str, scene: str, queries: Sequence[str] = ()
+    run: Any, localizer: str, scene: str, queries: Sequence[str] = ()
 ) -> statistics.QueryErrors | None:
-    """The per-query translation errors of one cell of a variant, one row per seed: the
-    finished jobs' predictions, and for a failed job a row of failures (inf m) over the
-    cell's queries (else ``queries``). None when the cell has no job, or no query to
-    count failures on."""
-    from locbench.report.render import load_run, run_query_errors
+    """The per-query translation errors of one cell of a variant (its loaded run folder,
+    :func:`locbench.report.render.load_run`), one row per seed: the finished jobs'
+    predictions, and for a failed job a row of failures (inf m) over the cell's queries
+    (else ``queries``). None when the cell has no job, or no query to count failures on."""
+    from locbench.report.render import run_query_errors
 
-    run = load_run(run_dir)
     rows = run.metrics[(run.metrics["localizer"] == localizer) & (run.metrics["scene"] == scene)]
     if not len(rows):
         return None
@@ -480,16 +479,17 @@ def compare_cells(
     cell is worse than any result and two failed cells do not differ, as the rule gives."""
     from locbench.report.render import load_run, run_block
 
-    other = run_a if run_b is None else run_b
-    ma = float(np.mean(seed_medians(read_metrics(run_a), a[0], a[1])))
-    mb = float(np.mean(seed_medians(read_metrics(other), b[0], b[1])))
-    errors_a = cell_errors(run_a, *a)
+    first = load_run(run_a)
+    other = first if run_b is None else load_run(run_b)
+    ma = float(np.mean(seed_medians(first.metrics, a[0], a[1])))
+    mb = float(np.mean(seed_medians(other.metrics, b[0], b[1])))
+    errors_a = cell_errors(first, *a)
     errors_b = cell_errors(other, *b, queries=errors_a.queries if errors_a else ())
     if errors_a is None and errors_b is not None:
-        errors_a = cell_errors(run_a, *a, queries=errors_b.queries)
+        errors_a = cell_errors(first, *a, queries=errors_b.queries)
     if errors_a is None or errors_b is None:
         return Comparison(ma, mb, None)
-    difference = statistics.paired_difference(errors_a, errors_b, block=run_block(load_run(run_a)))
+    difference = statistics.paired_difference(errors_a, errors_b, block=run_block(first))
     return Comparison(ma, mb, difference)
 
 
@@ -526,6 +526,15 @@ def brief_verdict(comparison: Comparison) -> str:
 
 
 WINDOWINGS = {"sliding": "sliding windows", "blocks": "blocks of T frames"}
+
+
+def test_windowings(conf: Mapping[str, Any]) -> list[str]:
+    """A study's ``test_windows`` option: the LSTMs' test windowings, in order, once each;
+    the first is the one its findings are stated for."""
+    windowings = list(dict.fromkeys(conf["test_windows"]))
+    if not windowings or set(windowings) - set(WINDOWINGS):
+        raise ConfigError(f"option --set test_windows: a list of {' and/or '.join(WINDOWINGS)}")
+    return windowings
 
 
 def windowing_findings(

@@ -68,15 +68,15 @@ def world_table(
     reference: str | None = None,
     errors: statistics.CellErrors | None = None,
     block: int = statistics.DEFAULT_BLOCK,
-) -> tuple[statistics.JobSet, pd.DataFrame, list[str]]:
+) -> tuple[statistics.Summary, pd.DataFrame, list[str]]:
     """The paper table of one world: cameras as rows (then Average), localizers as columns,
     ≈ marked by the paired rule from the cells' per-query ``errors``.
 
     With ``reference`` the published columns of that world (the paper's Table 3 for
     the urban canyon, Table 4 indoors, matched by world and lens) sit next to their
     measured twins; the columns keep the order of ``localizers`` when the user set
-    it, else the paper's. Returns the job set, the table and the README legend of the
-    published columns (empty without them).
+    it, else the paper's. Returns the cells (their ``job_set`` in the table's order), the
+    table and the README legend of the published columns (empty without them).
     """
     scenes = tuple(common.scene_names([world], conf["cameras"]))
     job_set = statistics.JobSet("synthetic", scenes, tuple(conf["localizers"]), tuple(seeds))
@@ -94,7 +94,7 @@ def world_table(
     legend = (
         tables.published_legend(published, job_set, reference, intro=first) if reference else []
     )
-    return job_set, table.rename(columns={"Scene": "Camera"}), legend
+    return summary, table.rename(columns={"Scene": "Camera"}), legend
 
 
 def findings(run_dir: Path, conf: Mapping[str, Any]) -> list[str]:
@@ -193,11 +193,11 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
         errors = run_query_errors(
             run, statistics.JobSet("synthetic", scenes, tuple(conf["localizers"]), context.seeds)
         )
-        job_set, table, legend = world_table(
+        cells, table, legend = world_table(
             metrics, world, conf, context.seeds, context.reference, errors, block
         )
+        job_set, summary = cells.job_set, cells.to_frame()
         caption = f"{world}: " + tables.table_caption(job_set, block=block)
-        summary = statistics.summarize(metrics, job_set, errors, block=block).to_frame()
         if context.reference:
             published = literature.published("synthetic", job_set.scenes, context.reference)
             note = tables.published_note("synthetic", job_set.scenes, published, context.reference)

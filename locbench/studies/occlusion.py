@@ -232,9 +232,7 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
         raise ConfigError("option --set scene.occluder: the occlusion study needs True")
     scene = scene_name(conf["world"], conf["camera"])
     localizers = list(conf["localizers"])
-    windowings = list(dict.fromkeys(conf["test_windows"]))
-    if not windowings or set(windowings) - {"sliding", "blocks"}:
-        raise ConfigError("option --set test_windows: a list of sliding and/or blocks")
+    windowings = common.test_windowings(conf)
     temporal = [n for n in localizers if "test_windows" in load_localizer_class(n).default_conf]
     runners = [
         common.variant_runner(

@@ -127,9 +127,7 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     if not windows or min(windows) < 1:
         raise ConfigError("option --set windows: needs window lengths >= 1")
     scene = scene_name(conf["world"], conf["camera"])
-    windowings = list(dict.fromkeys(conf["test_windows"]))
-    if not windowings or set(windowings) - {"sliding", "blocks"}:
-        raise ConfigError("option --set test_windows: a list of sliding and/or blocks")
+    windowings = common.test_windowings(conf)
     if int(conf["windows_per_epoch"]) < 0:
         raise ConfigError("option --set windows_per_epoch: must be >= 0")
     variants = {
@@ -188,7 +186,8 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     found = []
     reference = 3 if 3 in windows else windows[0]  # the paper's T
     for localizer in conf["localizers"]:
-        best = min(windows, key=lambda w: np.mean(common.seed_medians(per_window[w], localizer)))
+        medians = {w: np.mean(common.seed_medians(per_window[w], localizer)) for w in windows}
+        best = min(windows, key=medians.__getitem__)
         against = []
         for w in windows:
             if w != reference:
@@ -196,9 +195,9 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
                     run_dirs[reference], (localizer, scene), (localizer, scene), run_dirs[w]
                 )
                 against.append(f"T = {w} {c.median_b_m:.2f} m ({common.brief_verdict(c)})")
-                base = c.median_a_m
         line = f"{localizer}: lowest median translation error at T = {best}"
         if against:  # a finding only where the paired rule separates it
+            base = medians[reference]
             line += f"; against the paper's T = {reference} ({base:.2f} m): " + "; ".join(against)
         found.append(line + ".")
     for w in windows:  # the other windowings against the findings' one, per T
