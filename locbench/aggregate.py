@@ -14,13 +14,14 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 from locbench import __version__, evaluation, store
-from locbench.errors import LocbenchError
+from locbench.errors import ConfigError, LocbenchError
+from locbench.records import DamagedRecord, RunManifest
 from locbench.statistics import DEFAULT_BLOCK
 
 log = logging.getLogger(__name__)
@@ -44,6 +45,7 @@ class Invocation:
         versions: :func:`locbench.runner.package_versions`.
         preset: the ``--preset`` given.
         reference: ``--reference``.
+        scored_on: scene -> what it is scored on (:func:`scene_scored_on`).
 
     ``device``, ``machine``, ``versions``, ``preset`` and ``reference`` left None keep
     what the folder's manifest says (``locbench evaluate`` fits nothing).
@@ -62,6 +64,7 @@ class Invocation:
     versions: Mapping[str, str] | None = None
     preset: str | None = None
     reference: str | None = None
+    scored_on: Mapping[str, Mapping[str, str]] = field(default_factory=dict)
 
 
 @dataclass
@@ -79,18 +82,21 @@ class Aggregate:
     manifest: dict
 
 
-def read_manifest(run_dir: Path) -> dict:
-    """``run.json`` of a run folder, ``{}`` when there is none."""
+def read_manifest(run_dir: Path, tx: store.Transaction | None = None) -> dict:
+    """``run.json`` of a run folder (checked as a :class:`~locbench.records.RunManifest`;
+    read through ``tx``'s staged files when given), ``{}`` when there is none.
+
+    Raises:
+        DamagedRecord: it does not parse or holds a bad field (exit code 1).
+    """
     path = Path(run_dir) / store.RUN_FILE
-    if not path.is_file():
+    source = tx.source(path) if tx is not None else path
+    if source is None or not source.is_file():
         return {}
     try:
-        manifest = store.read_json(path)
-    except ValueError as exc:  # json.JSONDecodeError is a ValueError
-        raise LocbenchError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(manifest, dict):
-        raise LocbenchError(f"{path}: not a run manifest (a JSON object)")
-    return manifest
+        return RunManifest.read(source).to_json()
+    except DamagedRecord as exc:  # named by its place in the run folder
+        raise DamagedRecord(str(exc).replace(str(source), str(path), 1)) from None
 
 
 def check_dataset(run_dir: Path, dataset: str, option: str = "--out") -> None:
@@ -103,19 +109,132 @@ def check_dataset(run_dir: Path, dataset: str, option: str = "--out") -> None:
         )
 
 
+def scene_scored_on(scene, ground_truth: str, root: str) -> dict[str, str]:
+    """What a scene's jobs are scored on, as ``run.json``'s ``scored_on`` records it: the
+    scene's content ``fingerprint`` (frames, poses, cameras: it changes with the ground
+    truth and with another root's scene of the same name), the ``ground_truth`` name
+    (``--gt``), its ``description`` ("" for the dataset's own poses) and the ``root``."""
+    return {
+        "fingerprint": scene.fingerprint(),
+        "ground_truth": ground_truth,
+        "description": scene.ground_truth or "",
+        "root": str(root),
+    }
+
+
+def _scored_text(facts: Mapping[str, Any]) -> str:
+    what = facts.get("description") or "the dataset's own poses"
+    return f"{what} (--gt {facts.get('ground_truth', 'dataset')}, root {facts.get('root', '?')})"
+
+
+def check_scored_on(run_dir: Path, scored_on: Mapping[str, Mapping[str, str]], options) -> None:
+    """One ground truth per table: every scene this command scores is scored on what the
+    run folder's jobs of that scene were scored on (same ``--gt``, same scene content);
+    else a LocbenchError naming the option. A folder written before ``scored_on`` was kept
+    is checked on its per-scene ground truth."""
+    manifest = read_manifest(run_dir)
+    held = manifest.get("scored_on") or {}
+    legacy = manifest.get("ground_truth") or {}
+    scenes = set(manifest.get("scenes") or []) if manifest.get("jobs") else set()
+    for scene, facts in scored_on.items():
+        old = held.get(scene)
+        if old is None and scene in scenes:  # an older folder: its ground truth only
+            if legacy.get(scene, "") != facts["description"]:
+                old = {"description": legacy.get(scene, ""), "ground_truth": "?", "root": "?"}
+            else:
+                continue
+        if old is None:
+            continue
+        if (
+            old.get("ground_truth") != facts["ground_truth"]
+            or old.get("description", "") != facts["description"]
+        ):
+            raise ConfigError(
+                f"option --gt {facts['ground_truth']}: the run folder {run_dir} scores "
+                f"{scene} on {_scored_text(old)}, not on {_scored_text(facts)}; one ground "
+                "truth per table: choose another --out"
+            )
+        if old.get("fingerprint") != facts["fingerprint"]:
+            raise ConfigError(
+                f"option --root {getattr(options, 'root', None) or facts['root']}: scene "
+                f"{scene} there differs from the one the run folder {run_dir} was scored on "
+                f"({_scored_text(old)}: other frames, poses or images); one ground truth per "
+                "table: choose another --out"
+            )
+
+
+@dataclass(frozen=True)
+class PlannedJob:
+    """A job a command is about to write: its folder and what it measures."""
+
+    job_id: str
+    dataset: str
+    scene: str
+    localizer: str
+    seed: int
+    identity: str
+
+
+def check_jobs(run_dir: Path, planned: Sequence[PlannedJob], overwrite: bool, option: str) -> None:
+    """One identity per job, before anything is written.
+
+    Two planned jobs never share a folder; a planned job never takes the folder of
+    another (scene, localizer, seed); and it never replaces a job of another localizer
+    identity under the same name (a plug-in class declaring a built-in's name, computed
+    against evaluated columns, another results file), unless ``overwrite``. Each is a
+    ConfigError naming both. A damaged job record is left for the job to redo.
+    """
+    from locbench.jobs import record_identity
+
+    seen: dict[str, PlannedJob] = {}
+    for job in planned:
+        other = seen.setdefault(job.job_id, job)
+        if other is not job and other != job:
+            raise ConfigError(
+                f"option {option}: {other.localizer!r} and {job.localizer!r} map to one job "
+                f"folder ({job.job_id}); rename one"
+            )
+    for job in seen.values():
+        directory = store.job_dir(run_dir, job.job_id)
+        try:
+            record = store.read_job(directory)
+        except LocbenchError:
+            continue
+        if record is None:
+            continue
+        held = (record["dataset"], record["scene"], record["localizer"], int(record["seed"]))
+        if held != (job.dataset, job.scene, job.localizer, job.seed):
+            raise ConfigError(
+                f"option {option}: job folder {directory} holds {held[2]!r} on {held[1]} "
+                f"(seed {held[3]}), not {job.localizer!r} on {job.scene} (seed {job.seed}); "
+                "rename the localizer"
+            )
+        identity = record_identity(record)
+        if identity != job.identity and not overwrite:
+            raise ConfigError(
+                f"option {option}: the run folder {run_dir} already has a column "
+                f"{job.localizer!r} from {identity}, not from {job.identity}; choose another "
+                "name or --out, or give --overwrite to replace it"
+            )
+
+
 def _ordered_unique(*iterables) -> list:
     return list(dict.fromkeys(item for iterable in iterables for item in iterable))
 
 
 def score_job(
-    run_dir: Path, job_id: str, record: dict, thresholds: Sequence[tuple[float, float]]
+    run_dir: Path,
+    job_id: str,
+    record: dict,
+    thresholds: Sequence[tuple[float, float]],
+    tx: store.Transaction | None = None,
 ) -> dict:
     """A done job's summary, re-computed from its predictions file (checked first).
 
     Raises:
         store.UnusableJob: the predictions file does not match the record.
     """
-    frame = store.load_predictions(store.job_dir(run_dir, job_id), record)
+    frame = store.load_predictions(store.job_dir(run_dir, job_id), record, tx)
     return evaluation.score(frame, thresholds, bootstrap_seed=int(record.get("seed", 0)))
 
 
@@ -134,6 +253,7 @@ def aggregate(
     *,
     thresholds: Sequence[tuple[float, float]] | None = None,
     block: int | None = None,
+    tx: store.Transaction | None = None,
 ) -> Aggregate:
     """Re-score every finished job of a run folder and write its aggregate files.
 
@@ -143,49 +263,57 @@ def aggregate(
         thresholds: extra recall thresholds (metres, degrees); None keeps the run's.
         block: the moving-block length (frames) of the report's ≈ rule, recorded as
             ``bootstrap_block``; None keeps the run's.
+        tx: the transaction to write through (its staged files are read too); None: one
+            of its own, committed at the end, so a failure changes nothing.
     Returns:
         The records, the unusable job folders and the manifest written.
     """
     run_dir = Path(run_dir)
-    with store.run_lock(run_dir):
-        previous = read_manifest(run_dir)
-        if thresholds is None:
-            thresholds = [tuple(t) for t in previous.get("thresholds") or []]
-        on_disk = store.job_ids_on_disk(run_dir)
-        planned = invocation.jobs if invocation else ()
-        order = [
-            j
-            for j in _ordered_unique(previous.get("jobs") or [], planned, on_disk)
-            if j in set(on_disk)
-        ]
-        records, unusable = [], []
-        for job_id in order:
-            directory = store.job_dir(run_dir, job_id)
-            record = store.read_job(directory)
-            if record is None:
-                unusable.append((job_id, f"{directory / store.JOB_FILE} does not parse"))
+    if tx is None:
+        with store.Transaction(run_dir) as own:
+            return aggregate(run_dir, invocation, thresholds=thresholds, block=block, tx=own)
+    previous = read_manifest(run_dir, tx)
+    if thresholds is None:
+        thresholds = [tuple(t) for t in previous.get("thresholds") or []]
+    on_disk = store.job_ids_on_disk(run_dir, tx)
+    planned = invocation.jobs if invocation else ()
+    order = [
+        j
+        for j in _ordered_unique(previous.get("jobs") or [], planned, on_disk)
+        if j in set(on_disk)
+    ]
+    records, unusable = [], []
+    for job_id in order:
+        directory = store.job_dir(run_dir, job_id)
+        try:
+            record = store.read_job(directory, tx)
+        except DamagedRecord as exc:
+            unusable.append((job_id, str(exc)))
+            continue
+        if record is None:
+            continue
+        if record.get("status") == "done":
+            try:
+                summary = score_job(run_dir, job_id, record, thresholds, tx)
+            except store.UnusableJob as exc:
+                unusable.append((job_id, str(exc)))
                 continue
-            if record.get("status") == "done":
-                try:
-                    summary = score_job(run_dir, job_id, record, thresholds)
-                except store.UnusableJob as exc:
-                    unusable.append((job_id, str(exc)))
-                    continue
-                record = {**record, "metrics": summary}
-                store.write_json(directory / store.METRICS_FILE, summary)
-            records.append({**record, "job_id": job_id})
-        for job_id, reason in unusable:
-            log.warning("job %s is unusable and left out: %s", job_id, reason)
-        manifest = _manifest(previous, invocation, records, unusable, thresholds)
-        # Recorded always, so a later re-render marks with the same blocks.
-        manifest["bootstrap_block"] = int(
-            block if block is not None else previous.get("bootstrap_block") or DEFAULT_BLOCK
-        )
-        if invocation is not None:  # every job it planned has a record now
-            manifest["finished"] = set(invocation.jobs) <= {r["job_id"] for r in records}
-        store.write_csv(run_dir / store.RUN_METRICS_FILE, store.metrics_table(records))
-        store.write_json(run_dir / store.RUN_FILE, manifest)
-    return Aggregate(records, unusable, manifest)
+            record = {**record, "metrics": summary}
+            tx.write_json(directory / store.METRICS_FILE, summary)
+        records.append({**record, "job_id": job_id})
+    for job_id, reason in unusable:
+        log.warning("job %s is unusable and left out: %s", job_id, reason)
+    manifest = _manifest(previous, invocation, records, unusable, thresholds)
+    # Recorded always, so a later re-render marks with the same blocks.
+    manifest["bootstrap_block"] = int(
+        block if block is not None else previous.get("bootstrap_block") or DEFAULT_BLOCK
+    )
+    if invocation is not None:  # every job it planned has a record now
+        manifest["finished"] = set(invocation.jobs) <= {r["job_id"] for r in records}
+    manifest = RunManifest.from_json(store.json_safe(manifest), run_dir / store.RUN_FILE)
+    tx.write_csv(run_dir / store.RUN_METRICS_FILE, store.metrics_table(records))
+    tx.write_json(run_dir / store.RUN_FILE, manifest.to_json())
+    return Aggregate(records, unusable, manifest.to_json())
 
 
 def _manifest(
@@ -214,6 +342,11 @@ def _manifest(
                 "wall_s": time.time() - invocation.started,  # this command's
             }
         )
+        if invocation.scored_on:
+            manifest["scored_on"] = {
+                **(previous.get("scored_on") or {}),
+                **{scene: dict(facts) for scene, facts in invocation.scored_on.items()},
+            }
         for key in ("preset", "device", "machine", "versions", "reference"):
             value = getattr(invocation, key)
             if value is not None:

@@ -272,6 +272,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_threshold_option(evaluate, "extra recall threshold")
     _add_block_option(evaluate)
     evaluate.add_argument("--reference", choices=REFERENCES, help="as for compare")
+    evaluate.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace columns of the same name computed by a localizer or another results file",
+    )
 
     study = sub.add_parser("study", help="the paper's studies, one command and one report each")
     study.add_argument("name", choices=list(STUDIES), help="which study")
@@ -326,7 +331,7 @@ def _optional_module(module: str, attr: str, *args):
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from locbench.runner import RunConfig, run
-    from locbench.store import check_output_folder, default_cache_dir
+    from locbench.store import Transaction, check_output_folder, default_cache_dir
 
     out = check_output_folder(args.out or Path("runs") / args.dataset, "--out")
     workdir = check_output_folder(args.workdir or default_cache_dir(), "--workdir")
@@ -350,28 +355,30 @@ def cmd_compare(args: argparse.Namespace) -> int:
         command=_command_line(),
     )
     executor = _executor(args, config.out)
-    result = run(config, executor)
-    if getattr(executor, "detach", False):
-        print(
-            f"submitted {len(executor.submitted)} job(s); `locbench report {config.out}` "
-            "writes the tables when they have finished"
-        )
-        return 0
-    return _finish(result)
+    with Transaction(config.out) as tx:  # the aggregate files and the report: all or nothing
+        result = run(config, executor, tx)
+        if not getattr(executor, "detach", False):
+            return _finish(result, tx)
+    print(
+        f"submitted {len(executor.submitted)} job(s); `locbench report {config.out}` "
+        "writes the tables when they have finished"
+    )
+    return 0
 
 
 def _command_line() -> str:
     return shlex.join(["locbench", *sys.argv[1:]])
 
 
-def _finish(result) -> int:
-    """Render the run folder's report, print its table; exit 1 when a job failed."""
+def _finish(result, tx) -> int:
+    """Render the run folder's report through ``tx``, print its table; exit 1 when a job
+    failed."""
     from locbench.report import format_markdown_table, render_report
-    from locbench.store import run_lock
 
-    with run_lock(result.run_dir):
-        written = render_report(result.run_dir)
-        print(format_markdown_table(result.run_dir))
+    written = render_report(result.run_dir, tx)
+    table = format_markdown_table(result.run_dir, tx)
+    tx.commit()
+    print(table)
     readme = next((p for p in written if p.name == "README.md"), result.run_dir)
     print(f"\nreport: {readme}")
     if result.failed:
@@ -382,7 +389,7 @@ def _finish(result) -> int:
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from locbench.evaluate import EvaluateConfig, evaluate
-    from locbench.store import check_output_folder
+    from locbench.store import Transaction, check_output_folder
 
     config = EvaluateConfig(
         dataset=args.dataset,
@@ -396,9 +403,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         thresholds=tuple(args.thresholds),
         block=args.block,
         reference=args.reference,
+        overwrite=args.overwrite,
         command=_command_line(),
     )
-    return _finish(evaluate(config))
+    with Transaction(config.out) as tx:  # the job folders and the report: all or nothing
+        return _finish(evaluate(config, tx), tx)
 
 
 def cmd_study(args: argparse.Namespace) -> int:
@@ -433,40 +442,41 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    from locbench.aggregate import aggregate
     from locbench.report import format_markdown_table, render_report
-    from locbench.store import RUN_FILE
+    from locbench.store import RUN_FILE, Transaction
 
     study_file = args.run_dir / "study.json"
     if study_file.is_file() and not (args.run_dir / RUN_FILE).is_file():
         # A study folder: its variants are run folders; the study's own tables come from
         # its command, which reuses every finished job.
-        from locbench.aggregate import aggregate
-        from locbench.store import read_json
+        from locbench.studies.common import read_study_variants
 
-        study = read_json(study_file)
-        for relative in study.get("variants", {}).values():
-            aggregate(
-                args.run_dir / relative,
-                thresholds=tuple(args.thresholds) or None,
-                block=args.block,
-            )
-            render_report(args.run_dir / relative)
+        study, variants = read_study_variants(args.run_dir)
+        for variant in variants:  # each all or nothing
+            with Transaction(variant) as tx:
+                aggregate(
+                    variant, thresholds=tuple(args.thresholds) or None, block=args.block, tx=tx
+                )
+                render_report(variant, tx)
         print(
-            f"re-rendered {len(study.get('variants', {}))} variant run folder(s) under "
-            f"{args.run_dir}; rerun `{study.get('command')}` to rewrite the study's tables "
+            f"re-rendered {len(variants)} variant run folder(s) under "
+            f"{args.run_dir}; rerun `{study.command}` to rewrite the study's tables "
             "(finished jobs are reused)"
         )
         return 0
     if not (args.run_dir / RUN_FILE).is_file():
         raise LocbenchError(f"{args.run_dir}: not a run directory (no {RUN_FILE})")
-    from locbench.aggregate import aggregate
-    from locbench.store import run_lock
 
-    # Re-scored from every job folder's predictions: no fit, no localization.
-    result = aggregate(args.run_dir, thresholds=tuple(args.thresholds) or None, block=args.block)
-    with run_lock(args.run_dir):
-        written = render_report(args.run_dir)
-        print(format_markdown_table(args.run_dir))
+    # Re-scored from every job folder's predictions: no fit, no localization. The
+    # aggregate files and the report are one transaction: all or nothing.
+    with Transaction(args.run_dir) as tx:
+        result = aggregate(
+            args.run_dir, thresholds=tuple(args.thresholds) or None, block=args.block, tx=tx
+        )
+        written = render_report(args.run_dir, tx)
+        table = format_markdown_table(args.run_dir, tx)
+    print(table)
     print(f"\nwrote {len(written)} files under {args.run_dir}")
     if result.unusable:
         print(
@@ -555,7 +565,7 @@ def main(argv: list[str] | None = None) -> int:
         return COMMANDS[args.command](args)
     except LocbenchError as exc:
         print(f"locbench: error: {exc}", file=sys.stderr)
-        return 2
+        return getattr(exc, "exit_code", 2)  # 1: a damaged run folder
     except BrokenPipeError:  # output piped into `head` and the like: not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0

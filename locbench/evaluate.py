@@ -16,17 +16,27 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
+import numpy as np
+
 from locbench import __version__, evaluation, store
-from locbench.aggregate import Invocation, aggregate, check_dataset
+from locbench.aggregate import (
+    Invocation,
+    PlannedJob,
+    aggregate,
+    check_dataset,
+    check_jobs,
+    check_scored_on,
+    scene_scored_on,
+)
 from locbench.config import digest
 from locbench.errors import ConfigError, LocbenchError
-from locbench.jobs import job_id, open_dataset, scene_facts
+from locbench.jobs import RESULTS_SPEC, job_id, open_dataset, results_identity, scene_facts
 from locbench.results import read_pose_file
 from locbench.runner import RunResult, dataset_root, select_scenes
 
 log = logging.getLogger(__name__)
 
-RESULTS_SPEC = "results file"
+_POSE_COLUMNS = ["qw", "qx", "qy", "qz", "tx", "ty", "tz", "cx", "cy", "cz"]
 
 
 @dataclass(frozen=True)
@@ -46,6 +56,8 @@ class EvaluateConfig:
         block: moving-block length (frames) of the report's ≈ rule; None keeps the run
             folder's.
         reference: a bundled table of published numbers, or None.
+        overwrite: replace jobs of the same name that another localizer or results file
+            wrote (else that is an error).
         command: the command line, for the manifest.
     """
 
@@ -60,6 +72,7 @@ class EvaluateConfig:
     thresholds: tuple[tuple[float, float], ...] = ()
     block: int | None = None
     reference: str | None = None
+    overwrite: bool = False
     command: str = ""
 
 
@@ -73,13 +86,21 @@ def _check_names(config: EvaluateConfig) -> None:
         raise ConfigError(f"option --name: a name is given twice ({', '.join(config.names)})")
 
 
-def evaluate(config: EvaluateConfig) -> RunResult:
+def evaluate(config: EvaluateConfig, tx: store.Transaction | None = None) -> RunResult:
     """Score results files against a dataset's test queries; see the module docstring.
 
+    Args:
+        config: what to score.
+        tx: the transaction to write through (the CLI renders the report in the same
+            one); None: one of its own, committed at the end.
     Raises:
         LocbenchError: a bad option, or a results file line that is malformed, names
-            no test query or repeats one (file and line named); nothing is written.
+            no test query, repeats one or overflows (file and line named); a job that
+            would replace another localizer's column; nothing is written.
     """
+    if tx is None:
+        with store.Transaction(Path(config.out)) as own:
+            return evaluate(config, own)
     started = time.time()
     _check_names(config)
     dataset = open_dataset(config.dataset, config.ground_truth, config.gt_root)
@@ -102,60 +123,81 @@ def evaluate(config: EvaluateConfig) -> RunResult:
     if config.scenes is None:  # the scenes the files speak of, in the dataset's order
         touched = {scene for _, _, matched, _ in files for scene in matched.scenes}
         scenes = [scene for scene in scenes if scene.name in touched]
+    resolved_root = str(Path(root).resolve())
+    scored_on = {
+        scene.name: scene_scored_on(scene, config.ground_truth, resolved_root) for scene in scenes
+    }
+    check_scored_on(run_dir, scored_on, config)
 
     jobs, localizers = [], {}
     for path, name, matched, sha256 in files:
         localizers[name] = {"spec": RESULTS_SPEC, "source": str(path.resolve()), "sha256": sha256}
         for scene in scenes:
             jid = job_id(scene.dataset, scene.name, name, 0)
-            previous = store.read_job(store.job_dir(run_dir, jid))
-            if previous and previous.get("spec") != RESULTS_SPEC:
-                raise ConfigError(
-                    f"option --name {name}: the run folder {run_dir} already has a localizer "
-                    "of that name; choose another name"
-                )
             jobs.append((scene, name, path, sha256, matched.poses.get(scene.name, {}), jid))
+    check_jobs(
+        run_dir,
+        [
+            PlannedJob(jid, scene.dataset, scene.name, name, 0, results_identity(sha256))
+            for scene, name, _, sha256, _, jid in jobs
+        ],  # fmt: skip
+        config.overwrite,
+        "--name",
+    )
 
+    # Every table scored before anything is written: a value that overflows once
+    # converted (a quaternion component of 1e308) is found here, in any file.
+    prepared = []
     for scene, name, path, sha256, poses, jid in jobs:
         key = digest("results", scene.dataset, scene.name, scene.fingerprint(), name, sha256)
-        directory = store.job_dir(run_dir, jid)
-        with store.job_lock(run_dir, jid):
-            previous = store.read_job(directory)
-            if previous and previous.get("key") == key:
-                continue
-            table = evaluation.results_table(scene, poses)
-            record = {
-                "job_id": jid,
-                "dataset": scene.dataset,
-                "scene": scene.name,
-                "localizer": name,
-                "seed": 0,
-                "key": key,
-                "spec": RESULTS_SPEC,
-                "preset": None,
-                "conf": {},
-                "source": {"path": str(path.resolve()), "sha256": sha256},
-                **scene_facts(scene),
-                "locbench_version": __version__,
-                "status": "done",
-                "message": "",
-                "fit_s": 0.0,
-                "localize_s": 0.0,
-                "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            }
+        previous = _previous(run_dir, jid, tx)
+        if previous and previous.get("key") == key and not config.overwrite:
+            continue
+        try:
+            with np.errstate(over="raise", invalid="raise"):
+                table = evaluation.results_table(scene, poses)
+            _check_finite(table, path)
             summary = evaluation.score(table, config.thresholds)
-            store.write_job(directory, table, summary, record)
-            log.info(
-                "%s %s: median %.3g m, %.3g°, localized %.0f%% (%d of %d queries in %s)",
-                scene.name,
-                name,
-                summary["median_translation_m"],
-                summary["median_rotation_deg"],
-                100 * summary["localized_fraction"],
-                summary["localized"],
-                summary["queries"],
-                path,
-            )
+        except (ValueError, ArithmeticError) as exc:
+            raise LocbenchError(
+                f"{path}: a pose of scene {scene.name} cannot be scored ({exc}); "
+                "nothing was written"
+            ) from None
+        prepared.append((scene, name, path, sha256, jid, key, table, summary))
+
+    for scene, name, path, sha256, jid, key, table, summary in prepared:
+        record = {
+            "job_id": jid,
+            "dataset": scene.dataset,
+            "scene": scene.name,
+            "localizer": name,
+            "seed": 0,
+            "key": key,
+            "spec": RESULTS_SPEC,
+            "identity": results_identity(sha256),
+            "preset": None,
+            "conf": {},
+            "source": {"path": str(path.resolve()), "sha256": sha256},
+            **scene_facts(scene),
+            "locbench_version": __version__,
+            "status": "done",
+            "message": "",
+            "fit_s": 0.0,
+            "localize_s": 0.0,
+            "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        }
+        store.write_job(store.job_dir(run_dir, jid), table, summary, record, tx)
+        log.info(
+            "%s %s: median %.3g m, %.3g°, localized %.0f%% (%d of %d queries in %s)",
+            scene.name,
+            name,
+            summary["median_translation_m"],
+            summary["median_rotation_deg"],
+            100 * summary["localized_fraction"],
+            summary["localized"],
+            summary["queries"],
+            path,
+        )
     invocation = Invocation(
         command=config.command,
         started=started,
@@ -166,9 +208,30 @@ def evaluate(config: EvaluateConfig) -> RunResult:
         seeds=(0,),
         jobs=tuple(jid for *_, jid in jobs),
         reference=config.reference,
+        scored_on=scored_on,
     )
     result = aggregate(
-        run_dir, invocation, thresholds=config.thresholds or None, block=config.block
+        run_dir, invocation, thresholds=config.thresholds or None, block=config.block, tx=tx
     )
     planned = set(invocation.jobs)
     return RunResult(run_dir, [r for r in result.records if r["job_id"] in planned])
+
+
+def _previous(run_dir: Path, jid: str, tx: store.Transaction) -> dict | None:
+    """The job's record in the folder, None when it has none or a damaged one (redone)."""
+    try:
+        return store.read_job(store.job_dir(run_dir, jid), tx)
+    except LocbenchError:
+        return None
+
+
+def _check_finite(table, path: Path) -> None:
+    """Every localized pose of a results table is finite after conversion (a centre
+    ``-R^T t`` of huge values can overflow although each number is finite)."""
+    done = table[table["localized"].astype(bool)]
+    values = done[_POSE_COLUMNS].to_numpy(dtype=np.float64)
+    errors = done[["translation_error_m", "rotation_error_deg"]].to_numpy(dtype=np.float64)
+    if not (np.all(np.isfinite(values)) and np.all(np.isfinite(errors))):
+        bad = done.index[~(np.isfinite(values).all(axis=1) & np.isfinite(errors).all(axis=1))]
+        frame = done.loc[bad[0], "frame"]
+        raise ValueError(f"query {frame}: the pose is not finite once converted")

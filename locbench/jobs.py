@@ -34,7 +34,7 @@ import pandas as pd
 from locbench import __version__, evaluation, store
 from locbench.config import digest, thaw
 from locbench.datasets import Dataset, Scene, get_dataset
-from locbench.errors import DatasetError, JobFailed
+from locbench.errors import DatasetError, JobFailed, LocbenchError
 from locbench.localizer import Localizer, RunContext, check_predictions, load_localizer_class
 
 log = logging.getLogger(__name__)
@@ -67,6 +67,7 @@ class JobSpec:
         gt_root: the folder holding that ground truth.
         overwrite: redo the job and refit its model.
         thresholds: extra recall thresholds for the score the job logs.
+        identity: the localizer's identity (:func:`class_identity`), recorded in job.json.
     """
 
     job_id: str
@@ -87,6 +88,7 @@ class JobSpec:
     gt_root: str | None = None
     overwrite: bool = False
     thresholds: tuple[tuple[float, float], ...] = ()
+    identity: str = ""
 
     def to_json(self) -> dict[str, Any]:
         """The spec as plain JSON data (:meth:`from_json` reads it back)."""
@@ -106,9 +108,47 @@ class JobSpec:
         return store.job_dir(Path(self.run_dir), self.job_id)
 
 
+RESULTS_SPEC = "results file"  # the spec of a job `locbench evaluate` wrote
+
+
 def job_id(dataset: str, scene: str, localizer: str, seed: int) -> str:
-    safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in localizer)
+    """The job's folder name under ``<run>/jobs``: one name per (dataset, scene, localizer,
+    seed). A localizer name that is not a safe file name (``a/b``, ``my method``) is
+    written safely and suffixed with a digest of the name itself, so two names never share
+    a folder (``a/b`` and ``a_b``); a safe name is kept as it is."""
+    safe = "".join(
+        ch if ch.isascii() and (ch.isalnum() or ch in "-_.") else "_" for ch in localizer
+    )
+    if safe != localizer or safe in ("", ".", ".."):
+        safe = f"{safe}-{digest('localizer', localizer, length=8)}"
     return f"{dataset}__{scene}__{safe}__seed{seed}"
+
+
+def class_identity(cls: type) -> str:
+    """A localizer class's identity: its import path ``module:QualifiedName``."""
+    return f"class {cls.__module__}:{cls.__qualname__}"
+
+
+def results_identity(sha256: str) -> str:
+    """The identity of an evaluated results file: its content's digest."""
+    return f"results file sha256 {sha256}"
+
+
+def record_identity(record: Mapping[str, Any]) -> str:
+    """The localizer identity of a job record (:func:`class_identity` or
+    :func:`results_identity`); a record written before identities were kept gets its
+    spec's class, or its spec when that no longer loads."""
+    if record.get("identity"):
+        return str(record["identity"])
+    spec = str(record.get("spec") or record.get("localizer"))
+    if spec == RESULTS_SPEC:
+        source = record.get("source")
+        sha = source.get("sha256") if isinstance(source, Mapping) else None
+        return results_identity(str(sha))
+    try:
+        return class_identity(load_localizer_class(spec))
+    except Exception:  # noqa: BLE001 (a plug-in that is gone or broken: its spec names it)
+        return f"spec {spec}"
 
 
 def open_dataset(name: str, ground_truth: str = "dataset", gt_root: Path | None = None) -> Dataset:
@@ -199,11 +239,17 @@ def reusable(spec: JobSpec, key: str) -> tuple[dict, pd.DataFrame] | None:
     """The finished record of ``spec``'s folder and its predictions, if it has ``key``
     and its predictions match it; a job whose files were damaged is redone, with a
     warning."""
-    previous = store.read_job(spec.directory)
+    try:
+        previous = store.read_job(spec.directory)
+    except LocbenchError as exc:
+        log.warning("redoing job %s: %s", spec.job_id, exc)
+        return None
     if spec.overwrite or not previous:
         return None
     if previous.get("key") != key or previous.get("status") != "done":
         return None
+    if spec.identity and record_identity(previous) != spec.identity:
+        return None  # another class under the same name: never its result
     try:
         return previous, store.load_predictions(spec.directory, previous)
     except store.UnusableJob as exc:
@@ -242,6 +288,7 @@ def _base_record(spec: JobSpec) -> dict:
         "spec": spec.spec,
         "preset": spec.preset,
         "conf": thaw(spec.conf),
+        **({"identity": spec.identity} if spec.identity else {}),
         "device": spec.device,
         "locbench_version": __version__,
         "fit_s": 0.0,
@@ -271,6 +318,8 @@ def write_failure(spec: JobSpec, exc: BaseException | str, record: dict | None =
     """Record ``spec`` as failed with the exception's message; its traceback (when there
     is one) goes into the job folder's ``log.txt``."""
     record = {**(record or _base_record(spec))}
+    if not isinstance(record.get("runtime_info", {}), Mapping):  # not a record field's type
+        record.pop("runtime_info")
     if isinstance(exc, BaseException):
         message = str(exc) if isinstance(exc, JobFailed) else f"{type(exc).__name__}: {exc}"
         trace = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))

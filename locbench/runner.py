@@ -28,10 +28,18 @@ from pathlib import Path
 from typing import Any
 
 from locbench import __version__, store
-from locbench.aggregate import Invocation, aggregate, check_dataset
+from locbench.aggregate import (
+    Invocation,
+    PlannedJob,
+    aggregate,
+    check_dataset,
+    check_jobs,
+    check_scored_on,
+    scene_scored_on,
+)
 from locbench.datasets import Dataset
 from locbench.errors import ConfigError, LocbenchError
-from locbench.jobs import JobSpec, job_id, load_scene, open_dataset
+from locbench.jobs import JobSpec, class_identity, job_id, load_scene, open_dataset
 from locbench.localizer import Localizer, list_localizers, load_localizer_class
 
 log = logging.getLogger(__name__)
@@ -235,6 +243,8 @@ class Runner:
             raise ConfigError("option --seeds: at least one seed is needed")
         self.run_dir = Path(config.out)
         self.workdir = Path(config.workdir)
+        # scene -> what its jobs are scored on (run.json's scored_on), filled by plan()
+        self.scored_on: dict[str, dict[str, str]] = {}
 
     # -- the run -------------------------------------------------------------
 
@@ -261,6 +271,7 @@ class Runner:
             versions=package_versions(),
             preset=self.config.preset,
             reference=self.config.reference,
+            scored_on=dict(self.scored_on),
         )
 
     def plan(self, executor=None) -> list[JobSpec]:
@@ -284,7 +295,8 @@ class Runner:
         for scene in self.scenes:
             # A bad split file or image is the user's to fix before any job runs (and a
             # synthetic scene is rendered once, here, not by racing workers).
-            load_scene(self.dataset.name, root, scene, self.config.ground_truth, gt_root)
+            loaded = load_scene(self.dataset.name, root, scene, self.config.ground_truth, gt_root)
+            self.scored_on[scene] = scene_scored_on(loaded, self.config.ground_truth, root)
             for index, setup in enumerate(self.setups):
                 device = self.device
                 if self.config.device == "auto":
@@ -316,6 +328,7 @@ class Runner:
                             gt_root=gt_root,
                             overwrite=self.config.overwrite,
                             thresholds=tuple(self.config.thresholds),
+                            identity=class_identity(chosen.cls),
                         )
                     )
         return specs
@@ -328,31 +341,63 @@ class Runner:
             [s.spec for s in self.setups], self.config.preset, self.config.overrides, device
         )
 
-    def run(self, executor=None) -> RunResult:
-        """Plan, execute through ``executor`` (default: serial), aggregate."""
+    def check_folder(self, specs: Sequence[JobSpec]) -> None:
+        """Before anything is written: the run folder's scenes are scored on what this run
+        scores them on (one ground truth per table), and no planned job would replace a
+        job of another localizer identity (unless ``--overwrite``) or share a folder."""
+        check_scored_on(self.run_dir, self.scored_on, self.config)
+        check_jobs(
+            self.run_dir,
+            [
+                PlannedJob(s.job_id, s.dataset, s.scene, s.localizer, s.seed, s.identity)
+                for s in specs
+            ],  # fmt: skip
+            self.config.overwrite,
+            "--localizers",
+        )
+
+    def run(self, executor=None, tx: store.Transaction | None = None) -> RunResult:
+        """Plan, execute through ``executor`` (default: serial), aggregate.
+
+        Nothing is written before every check passed and the executor started its jobs;
+        a run that ends before any job finished (a failed start, Ctrl-C at once) leaves
+        the folder as it was (a new one is removed). The aggregate files are written
+        through ``tx`` (default: a transaction of their own).
+        """
         from locbench.executors import SerialExecutor
 
         started = time.time()
         check_dataset(self.run_dir, self.dataset.name)
         executor = executor or SerialExecutor()
         records: list[dict] = []
+        existed = self.run_dir.exists()
         with executor:
             specs = self.plan(executor)
-            self.run_dir.mkdir(parents=True, exist_ok=True)
+            self.check_folder(specs)
+            before = store.job_states(self.run_dir)
             try:
                 records = executor.run(specs)
-            finally:
-                result = aggregate(
-                    self.run_dir,
-                    self.invocation(started),
-                    thresholds=self.config.thresholds or None,
-                    block=self.config.block,
-                )
+            except BaseException:
+                if store.job_states(self.run_dir) != before:  # finished jobs are counted
+                    self._aggregate(started, None)
+                elif not existed:
+                    store.remove_new_folder(self.run_dir)
+                raise
+        result = self._aggregate(started, tx)
         # this run's records, scored as the folder now scores them
         scored = {r["job_id"]: r for r in result.records}
         return RunResult(self.run_dir, [{**r, **scored.get(r["job_id"], {})} for r in records])
 
+    def _aggregate(self, started: float, tx: store.Transaction | None):
+        return aggregate(
+            self.run_dir,
+            self.invocation(started),
+            thresholds=self.config.thresholds or None,
+            block=self.config.block,
+            tx=tx,
+        )
 
-def run(config: RunConfig, executor=None) -> RunResult:
+
+def run(config: RunConfig, executor=None, tx: store.Transaction | None = None) -> RunResult:
     """Run a comparison; see :class:`Runner`."""
-    return Runner(config).run(executor)
+    return Runner(config).run(executor, tx)

@@ -153,6 +153,237 @@ def write_bytes(path: Path, data: bytes) -> None:
     _write_atomic(path, data)
 
 
+def check_inside(root: Path, path: Path) -> Path:
+    """``path`` resolved (symbolic links followed), when it lies inside the folder ``root``
+    (resolved too); else a LocbenchError naming both: a run folder is a closed world."""
+    base = Path(root).resolve()
+    target = Path(path).resolve()
+    if target != base and base not in target.parents:
+        raise LocbenchError(
+            f"{path}: resolves to {target}, outside the run folder {base}; nothing was written"
+        )
+    return target
+
+
+STAGE_PREFIX = "locbench-stage"
+_LAST = {Path(RUN_FILE), Path("study.json")}  # moved in after the work they describe
+
+
+class Transaction:
+    """All or nothing: the writes and deletions of one command into a folder.
+
+    Every write goes into a hidden staging folder inside ``root`` (so on the same file
+    system) and every deletion is noted; :meth:`commit` moves the staged files into place
+    (a missing folder is moved in whole, so a new job folder appears complete) and
+    ``run.json`` last, then deletes. A command that fails before its commit (a late bad
+    value, a full disk) calls :meth:`abort`: the folder is left byte for byte as it was,
+    and a folder the transaction created is removed again. Paths must resolve inside
+    ``root`` (:func:`check_inside`), so no write follows a symbolic link out of it.
+
+    The run folder's lock (:func:`run_lock`) is taken at the first read or write through
+    the transaction and held until it ends, so what it read is what it replaces. Use it as
+    a context manager: commit on success, abort on an exception.
+    """
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        # the highest folder this transaction may create (removed again on abort)
+        self._created: Path | None = None
+        missing = self.root.absolute()
+        while not missing.exists() and missing.parent != missing:
+            self._created, missing = missing, missing.parent
+        self._stage: Path | None = None
+        self._lock = None
+        self._files: dict[Path, Path] = {}  # relative -> staged file, in writing order
+        self._deleted: set[Path] = set()
+        self._new_locks: list[Path] = []
+
+    def __enter__(self) -> Transaction:
+        return self
+
+    def __exit__(self, kind, value, trace) -> None:
+        if kind is None:
+            self.commit()
+        else:
+            self.abort()
+
+    # -- paths ----------------------------------------------------------------------
+
+    def _begin(self) -> None:
+        if self._lock is None:
+            lock_path = self.root / LOCK_FILE
+            if not lock_path.exists():
+                self._new_locks.append(lock_path)
+            self._lock = run_lock(self.root)
+            self._lock.acquire()
+
+    def relative(self, path: Path) -> Path:
+        """``path`` (absolute, or relative to the root) relative to the resolved root.
+
+        Raises:
+            LocbenchError: it resolves outside the root.
+        """
+        path = Path(path)
+        full = path if path.is_absolute() else self.root / path
+        target = check_inside(self.root, full)
+        return target.relative_to(self.root.resolve())
+
+    def source(self, path: Path) -> Path | None:
+        """Where the current content of ``path`` is read: its staged file, the file in the
+        folder, or None when the transaction deleted it."""
+        self._begin()
+        relative = self.relative(path)
+        if relative in self._deleted:
+            return None
+        return self._files.get(relative, self.root.resolve() / relative)
+
+    def is_file(self, path: Path) -> bool:
+        source = self.source(path)
+        return source is not None and source.is_file()
+
+    def listdir(self, path: Path) -> list[str]:
+        """Names in the folder ``path``, on disk or staged (hidden staging folders left out)."""
+        self._begin()
+        relative = self.relative(path)
+        names = set()
+        on_disk = self.root.resolve() / relative
+        if on_disk.is_dir():
+            names |= {p.name for p in on_disk.iterdir()}
+        depth = len(relative.parts)
+        names |= {
+            staged.parts[depth]
+            for staged in self._files
+            if len(staged.parts) > depth and staged.parts[:depth] == relative.parts
+        }
+        if not relative.parts:
+            names = {n for n in names if not n.startswith(f".{STAGE_PREFIX}.")}
+        return sorted(names)
+
+    # -- writes ---------------------------------------------------------------------
+
+    def write_bytes(self, path: Path, data: bytes) -> None:
+        """Stage ``data`` as the new content of ``path``.
+
+        Raises:
+            LocbenchError: ``path`` resolves outside the root, or the disk is full
+                (nothing of the folder has changed).
+        """
+        self._begin()
+        relative = self.relative(path)
+        current = self.root.resolve() / relative
+        if relative not in self._files and relative not in self._deleted and _holds(current, data):
+            return  # the same bytes are there already: nothing to move in
+        if self._stage is None:
+            self._stage = self._guard(self.root, lambda: make_temp_dir(self.root, STAGE_PREFIX))
+        staged = self._stage / relative
+        self._guard(path, lambda: _write_staged(staged, data))
+        self._files.pop(relative, None)
+        self._files[relative] = staged
+        self._deleted.discard(relative)
+
+    def write_text(self, path: Path, text: str) -> None:
+        self.write_bytes(path, text.encode("utf-8"))
+
+    def write_json(self, path: Path, value: Any) -> None:
+        self.write_text(path, dumps_json(value))
+
+    def write_csv(self, path: Path, frame: pd.DataFrame) -> None:
+        self.write_text(path, csv_text(frame))
+
+    def delete(self, path: Path) -> None:
+        """Delete ``path`` at the commit (a file only)."""
+        self._begin()
+        relative = self.relative(path)
+        staged = self._files.pop(relative, None)
+        if staged is not None:
+            staged.unlink(missing_ok=True)
+        self._deleted.add(relative)
+
+    def note_lock(self, path: Path) -> None:
+        """A lock file this command is about to create (removed again on abort)."""
+        if not Path(path).exists():
+            self._new_locks.append(Path(path))
+
+    @staticmethod
+    def _guard(path: Path, action):
+        try:
+            return action()
+        except OSError as exc:
+            raise LocbenchError(
+                f"{path}: cannot write ({exc.strerror or exc}); the run folder is left as it was"
+            ) from None
+
+    # -- the end --------------------------------------------------------------------
+
+    def commit(self) -> None:
+        """Move every staged file into place (``run.json`` last), then delete."""
+        try:
+            base = self.root.resolve()
+            order = sorted(self._files, key=lambda r: r in _LAST)
+            moved: list[Path] = []
+            for relative in order:
+                if any(m in relative.parents for m in moved):
+                    continue  # inside a folder already moved in whole
+                top = relative
+                while not (base / top.parent).is_dir():
+                    top = top.parent
+                os.replace(self._stage / top, base / top)  # type: ignore[operator]
+                if top != relative:
+                    moved.append(top)
+            for relative in sorted(self._deleted):
+                (base / relative).unlink(missing_ok=True)
+        finally:
+            self._cleanup()
+
+    def abort(self) -> None:
+        """Forget every staged write: the folder is as it was (a new one is removed)."""
+        self._cleanup()
+        for lock in reversed(self._new_locks):
+            lock.unlink(missing_ok=True)
+            _remove_empty(lock.parent, self.root)
+        if self._created is not None:
+            _remove_empty(self.root.absolute(), self._created.parent)
+
+    def _cleanup(self) -> None:
+        if self._stage is not None:
+            import shutil
+
+            shutil.rmtree(self._stage, ignore_errors=True)
+            self._stage = None
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+        self._files.clear()
+        self._deleted.clear()
+
+
+def _holds(path: Path, data: bytes) -> bool:
+    try:
+        return path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data
+    except OSError:
+        return False
+
+
+def _write_staged(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | _O_BINARY, 0o666)
+    with os.fdopen(fd, "wb") as handle:
+        handle.write(data)
+        handle.flush()
+        os.fsync(handle.fileno())
+
+
+def _remove_empty(folder: Path, stop: Path) -> None:
+    """Remove ``folder`` and its empty parents up to (not including) ``stop``, if empty."""
+    folder, stop = Path(folder), Path(stop)
+    while folder != stop and stop in folder.parents:
+        try:
+            folder.rmdir()
+        except OSError:
+            return
+        folder = folder.parent
+
+
 def json_safe(value: Any) -> Any:
     """JSON has no inf/nan: store them as the strings "inf", "-inf", "nan"."""
     if isinstance(value, float) and not math.isfinite(value):
@@ -221,12 +452,32 @@ def job_dir(run_dir: Path, job_id: str) -> Path:
     return Path(run_dir) / "jobs" / job_id
 
 
-def job_ids_on_disk(run_dir: Path) -> list[str]:
-    """Job folders of a run that hold a job.json, sorted by name."""
+def job_ids_on_disk(run_dir: Path, tx: Transaction | None = None) -> list[str]:
+    """Job folders of a run that hold a job.json (staged in ``tx`` or on disk), sorted."""
     jobs = Path(run_dir) / "jobs"
+    if tx is not None:
+        return sorted(name for name in tx.listdir(jobs) if tx.is_file(jobs / name / JOB_FILE))
     if not jobs.is_dir():
         return []
     return sorted(p.name for p in jobs.iterdir() if (p / JOB_FILE).is_file())
+
+
+def job_states(run_dir: Path) -> dict[str, tuple[int, int]]:
+    """job id -> (mtime in ns, size) of its job.json: a change shows that a job finished."""
+    out = {}
+    for job_id in job_ids_on_disk(run_dir):
+        info = (job_dir(run_dir, job_id) / JOB_FILE).stat()
+        out[job_id] = (info.st_mtime_ns, info.st_size)
+    return out
+
+
+def remove_new_folder(run_dir: Path) -> None:
+    """Remove a run folder this command created and that holds no finished job (what a
+    failed start left: lock files, an executor's empty log folders)."""
+    import shutil
+
+    if Path(run_dir).is_dir() and not job_ids_on_disk(run_dir):
+        shutil.rmtree(run_dir, ignore_errors=True)
 
 
 def file_lock(path: Path):
@@ -249,14 +500,25 @@ def job_lock(run_dir: Path, job_id: str):
     return file_lock(Path(run_dir) / JOB_LOCKS_DIR / f"{job_id}.lock")
 
 
-def read_job(directory: Path) -> dict | None:
-    """The job record if the job finished (its job.json exists and parses), else None."""
+def read_job(directory: Path, tx: Transaction | None = None) -> dict | None:
+    """The job record if the job finished (its job.json exists), else None.
+
+    Raises:
+        locbench.records.DamagedRecord: job.json does not parse or holds a bad field.
+    """
+    from locbench.records import DamagedRecord, JobRecord
+
     path = Path(directory) / JOB_FILE
-    try:
-        record = read_json(path)
-    except (OSError, json.JSONDecodeError):
+    source = tx.source(path) if tx is not None else path
+    if source is None or not source.is_file():
         return None
-    return record if isinstance(record, dict) else None
+    try:
+        record = JobRecord.read(source)
+    except OSError as exc:
+        raise DamagedRecord(f"{path}: cannot be read ({exc.strerror})") from None
+    except DamagedRecord as exc:  # named by its place in the run folder, not the stage
+        raise DamagedRecord(str(exc).replace(str(source), str(path), 1)) from None
+    return record.to_json()
 
 
 def poses_text(predictions: pd.DataFrame) -> str:
@@ -269,26 +531,47 @@ def poses_text(predictions: pd.DataFrame) -> str:
     return format_pose_lines(zip(done["frame"].astype(str), quats, translations, strict=True))
 
 
-def write_job(directory: Path, predictions: pd.DataFrame, metrics: dict, record: dict) -> dict:
+def write_job(
+    directory: Path,
+    predictions: pd.DataFrame,
+    metrics: dict,
+    record: dict,
+    tx: Transaction | None = None,
+) -> dict:
     """Write a finished job; job.json goes last and marks it complete.
 
+    With ``tx`` the files are staged in the transaction (the folder appears whole at its
+    commit); without, each file is written atomically in place.
+
     Returns:
-        The record as written: ``record`` plus the predictions' row count
-        (``queries``) and ``predictions_sha256``, which :func:`load_predictions`
-        checks before anything trusts the file.
+        The record as written (checked as a :class:`locbench.records.JobRecord`):
+        ``record`` plus the predictions' row count (``queries``) and
+        ``predictions_sha256``, which :func:`load_predictions` checks before anything
+        trusts the file.
     """
+    from locbench.records import JobRecord
+
     directory = Path(directory)
-    (directory / JOB_FILE).unlink(missing_ok=True)
     text = csv_text(predictions[PREDICTION_COLUMNS])
-    write_text(directory / PREDICTIONS_FILE, text)
-    write_text(directory / POSES_FILE, poses_text(predictions))
-    write_json(directory / METRICS_FILE, metrics)
     record = {
         **record,
         "queries": len(predictions),
         "predictions_sha256": hashlib.sha256(text.encode("utf-8")).hexdigest(),
     }
-    write_json(directory / JOB_FILE, record)
+    record = JobRecord.from_json(json_safe(record), directory / JOB_FILE).to_json()
+    files = [
+        (PREDICTIONS_FILE, text),
+        (POSES_FILE, poses_text(predictions)),
+        (METRICS_FILE, dumps_json(metrics)),
+        (JOB_FILE, dumps_json(record)),
+    ]
+    if tx is not None:
+        for name, content in files:
+            tx.write_text(directory / name, content)
+        return record
+    (directory / JOB_FILE).unlink(missing_ok=True)
+    for name, content in files:
+        write_text(directory / name, content)
     return record
 
 
@@ -296,8 +579,9 @@ class UnusableJob(LocbenchError):
     """A job folder whose files do not match its record (deleted, truncated, edited)."""
 
 
-def load_predictions(directory: Path, record: dict) -> pd.DataFrame:
-    """A finished job's predictions, checked against its record.
+def load_predictions(directory: Path, record: dict, tx: Transaction | None = None) -> pd.DataFrame:
+    """A finished job's predictions, checked against its record (read through ``tx``'s
+    staged files when given).
 
     Raises:
         UnusableJob: the file is missing, unreadable, lacks columns, or its row
@@ -305,8 +589,11 @@ def load_predictions(directory: Path, record: dict) -> pd.DataFrame:
             checksums were kept is checked for rows and columns only).
     """
     path = Path(directory) / PREDICTIONS_FILE
+    source = tx.source(path) if tx is not None else path
     try:
-        data = path.read_bytes()
+        if source is None:
+            raise FileNotFoundError(path)
+        data = source.read_bytes()
     except OSError:
         raise UnusableJob(f"{path}: predictions file is missing or unreadable") from None
     expected = record.get("predictions_sha256")
@@ -314,7 +601,7 @@ def load_predictions(directory: Path, record: dict) -> pd.DataFrame:
         raise UnusableJob(f"{path}: predictions file does not match its job.json (sha256)")
     try:
         frame = read_predictions(io.BytesIO(data))
-    except (ValueError, KeyError, pd.errors.ParserError) as exc:
+    except (ValueError, KeyError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
         raise UnusableJob(f"{path}: predictions file does not parse ({exc})") from None
     missing = [c for c in PREDICTION_COLUMNS if c not in frame.columns]
     if missing:

@@ -27,6 +27,7 @@ import pandas as pd
 
 from locbench import statistics, store
 from locbench.errors import LocbenchError
+from locbench.records import DamagedRecord
 from locbench.report import literature, plots, tables
 from locbench.report.readme import PlotLink, TableSection, readme_text
 from locbench.statistics import ordered_unique
@@ -57,12 +58,14 @@ class RunFiles:
         manifest: ``run.json``.
         metrics: ``metrics.csv`` (one row per job), numeric columns as floats.
         jobs: ``(job_id, job.json record)`` of every finished job, in matrix order.
+        tx: the transaction it was read through (its staged files), or None.
     """
 
     run_dir: Path
     manifest: dict[str, Any]
     metrics: pd.DataFrame
     jobs: tuple[tuple[str, dict[str, Any]], ...]
+    tx: store.Transaction | None = None
 
 
 def _read_metrics(path: Path) -> pd.DataFrame:
@@ -86,34 +89,39 @@ def _normalize_metrics(frame: pd.DataFrame) -> pd.DataFrame:
     return frame
 
 
-def load_run(run_dir: Path) -> RunFiles:
-    """Read a run folder.
+def load_run(run_dir: Path, tx: store.Transaction | None = None) -> RunFiles:
+    """Read a run folder (through ``tx``'s staged files when given).
 
     Raises:
-        LocbenchError: the folder has no ``run.json``, or it does not parse.
+        LocbenchError: the folder has no ``run.json``.
+        DamagedRecord: ``run.json`` does not parse or holds a bad field.
     """
+    from locbench.aggregate import read_manifest
+
     run_dir = Path(run_dir)
     manifest_path = run_dir / store.RUN_FILE
-    if not manifest_path.is_file():
+    source = tx.source(manifest_path) if tx is not None else manifest_path
+    if source is None or not source.is_file():
         raise LocbenchError(f"{run_dir}: not a locbench run folder (no {store.RUN_FILE})")
-    try:
-        manifest = store.read_json(manifest_path)
-    except ValueError as error:  # json.JSONDecodeError is a ValueError
-        raise LocbenchError(f"{manifest_path}: not valid JSON ({error})") from error
+    manifest = read_manifest(run_dir, tx)
     job_ids = [str(j) for j in manifest.get("jobs") or []]
-    if not job_ids and (run_dir / "jobs").is_dir():
-        job_ids = sorted(p.name for p in (run_dir / "jobs").iterdir() if p.is_dir())
+    if not job_ids:
+        job_ids = store.job_ids_on_disk(run_dir, tx)
     jobs = []
     for job_id in job_ids:
-        record = store.read_job(store.job_dir(run_dir, job_id))
+        try:
+            record = store.read_job(store.job_dir(run_dir, job_id), tx)
+        except DamagedRecord:  # named among the run's unusable jobs by aggregate
+            continue
         if record is not None:
             jobs.append((job_id, record))
     metrics_path = run_dir / store.RUN_METRICS_FILE
-    if metrics_path.is_file():
-        metrics = _read_metrics(metrics_path)
+    metrics_source = tx.source(metrics_path) if tx is not None else metrics_path
+    if metrics_source is not None and metrics_source.is_file():
+        metrics = _read_metrics(metrics_source)
     else:  # a run interrupted before metrics.csv: the job records hold the same rows
         metrics = _normalize_metrics(store.metrics_table(record for _, record in jobs))
-    return RunFiles(run_dir, manifest, metrics, tuple(jobs))
+    return RunFiles(run_dir, manifest, metrics, tuple(jobs), tx)
 
 
 def localizers_given(manifest: Mapping[str, Any]) -> bool:
@@ -227,9 +235,9 @@ def run_paper_table(
     return PaperTable(summary, table, caption, note, legend)
 
 
-def format_markdown_table(run_dir: Path) -> str:
+def format_markdown_table(run_dir: Path, tx: store.Transaction | None = None) -> str:
     """The paper table(s) of a run as Markdown with their footnotes, e.g. to print at the end."""
-    run = load_run(run_dir)
+    run = load_run(run_dir, tx)
     parts = []
     for job_set in run_job_sets(run):
         paper = run_paper_table(run, job_set)
@@ -248,16 +256,23 @@ def run_thresholds(run: RunFiles) -> tuple[statistics.Threshold, ...]:
 
 
 class _Predictions:
-    """Predictions of finished jobs, read once each."""
+    """Predictions of finished jobs, read once each; a job whose predictions do not match
+    its record (emptied, edited: the run's unusable jobs) has none."""
 
     def __init__(self, run: RunFiles):
         self._run = run
+        self._records = dict(run.jobs)
         self._cache: dict[str, pd.DataFrame | None] = {}
 
     def get(self, job_id: str) -> pd.DataFrame | None:
         if job_id not in self._cache:
-            path = store.job_dir(self._run.run_dir, job_id) / store.PREDICTIONS_FILE
-            frame = store.read_predictions(path) if path.is_file() else None
+            directory = store.job_dir(self._run.run_dir, job_id)
+            try:
+                frame = store.load_predictions(
+                    directory, self._records.get(job_id, {}), self._run.tx
+                )
+            except store.UnusableJob:
+                frame = None
             if frame is not None:
                 frame["sequence"] = frame["sequence"].astype(str)
                 frame["frame"] = frame["frame"].astype(str)
@@ -365,24 +380,29 @@ def _failed_jobs(metrics: pd.DataFrame) -> list[dict[str, Any]]:
     return [{c: row.get(c, "") for c in columns} for row in failed.to_dict("records")]
 
 
-def render_report(run_dir: Path) -> list[Path]:
+def render_report(run_dir: Path, tx: store.Transaction | None = None) -> list[Path]:
     """Write every table, plot and the README.md of a run into its folder.
 
+    Args:
+        run_dir: the run folder.
+        tx: the transaction to write through (and read its staged files); None: one of
+            its own, so that a failure (a full disk) leaves the folder as it was.
     Returns:
         The written paths, in writing order.
     Raises:
-        LocbenchError: the folder is not a run folder.
+        LocbenchError: the folder is not a run folder, or a path to write resolves
+            outside it (a ``plots`` link to another folder).
     """
-    run = load_run(run_dir)
+    if tx is None:
+        with store.Transaction(run_dir) as own:
+            return render_report(run_dir, own)
+    run = load_run(run_dir, tx)
     run_dir = run.run_dir
     written: list[Path] = []
 
     def write(relative: str, data: str | bytes) -> None:
         path = run_dir / relative
-        if isinstance(data, bytes):
-            store.write_bytes(path, data)
-        else:
-            store.write_text(path, data)
+        tx.write_bytes(path, data if isinstance(data, bytes) else data.encode("utf-8"))
         written.append(path)
 
     sets = run_job_sets(run)
@@ -434,7 +454,7 @@ def render_report(run_dir: Path) -> list[Path]:
             for link, png in _scene_plots(run, job_set, scene, predictions, thresholds):
                 write(link.path, png)
                 links.append(link)
-    _remove_stale_plots(run_dir / _PLOTS_DIR, set(written))
+    _remove_stale_plots(tx, run_dir / _PLOTS_DIR, set(written))
 
     readme = readme_text(
         run.manifest,
@@ -453,10 +473,9 @@ def _csv(frame: pd.DataFrame) -> str:
     return frame.to_csv(index=False, float_format="%.17g", lineterminator="\n", na_rep="nan")
 
 
-def _remove_stale_plots(directory: Path, keep: set[Path]) -> None:
+def _remove_stale_plots(tx: store.Transaction, directory: Path, keep: set[Path]) -> None:
     """Drop plots of an earlier render that this one did not write (e.g. a renamed scene)."""
-    if not directory.is_dir():
-        return
-    for path in sorted(directory.glob("*.png")):
-        if path.name.startswith(_PLOT_PREFIXES) and path not in keep:
-            path.unlink()
+    for name in tx.listdir(directory):
+        path = directory / name
+        if name.startswith(_PLOT_PREFIXES) and name.endswith(".png") and path not in keep:
+            tx.delete(path)

@@ -76,6 +76,8 @@ _LATEX_SPECIALS = {
     ">": r"$>$",
     "≈": r"$\approx$",
     "δ": r"$\delta$",
+    "|": r"\textbar{}",  # text-mode | is an em dash in LaTeX's default font encoding
+    "\n": " ",
 }
 _LATEX_RE = re.compile("|".join(re.escape(key) for key in _LATEX_SPECIALS))
 
@@ -417,7 +419,8 @@ def table_caption(
     scored = {s: g for s, g in (ground_truth or {}).items() if s in job_set.scenes and g}
     for description in dict.fromkeys(scored.values()):
         scenes = ", ".join(s for s, g in scored.items() if g == description)
-        text += f" Ground truth of {scenes}: {description}."
+        # a run folder holds one ground truth per scene (locbench.aggregate.check_scored_on)
+        text += f" Ground truth of {scenes}: {description} (every column)."
     if len(job_set.seeds) > 1:
         text += (
             f" {len(job_set.seeds)} seeds ({', '.join(map(str, job_set.seeds))}): mean ± "
@@ -519,10 +522,19 @@ def details_caption(job_set: JobSet) -> str:
 # --- export ---------------------------------------------------------------------------------
 
 
+def markdown_escape(text: str) -> str:
+    """A cell or header for a Markdown table: a ``|`` would end the cell and a line break
+    the row, so they become ``\\|`` and a space."""
+    return str(text).replace("|", "\\|").replace("\r", " ").replace("\n", " ")
+
+
 def to_markdown(table: pd.DataFrame) -> str:
-    """A formatted table as a GitHub Markdown table (cells kept verbatim, not re-parsed)."""
+    """A formatted table as a GitHub Markdown table (cells kept verbatim, not re-parsed,
+    except :func:`markdown_escape`)."""
+    escaped = table.map(markdown_escape)
+    escaped.columns = [markdown_escape(c) for c in table.columns]
     # disable_numparse: tabulate would otherwise re-format cells like "0.10" as numbers.
-    return table.to_markdown(index=False, disable_numparse=True) + "\n"
+    return escaped.to_markdown(index=False, disable_numparse=True) + "\n"
 
 
 def to_latex(table: pd.DataFrame, *, caption: str, label: str) -> str:

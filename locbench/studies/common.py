@@ -34,7 +34,8 @@ from locbench.aggregate import job_seconds as runner_job_seconds
 from locbench.config import digest, freeze, merge, thaw
 from locbench.datasets.synthetic import SyntheticConfig, scene_name
 from locbench.datasets.synthetic.generator import ensure_scene, split_scene_name
-from locbench.errors import ConfigError
+from locbench.errors import ConfigError, LocbenchError
+from locbench.records import StudyManifest
 from locbench.report.plots import figure_png
 from locbench.runner import RunConfig, Runner, RunResult, machine_info, package_versions
 
@@ -229,9 +230,12 @@ def run_variants(context: StudyContext, runners: Sequence[Runner]) -> list[RunRe
     started = time.time()
     executor = context.executor or SerialExecutor()
     with executor:
-        specs = [spec for runner in runners for spec in runner.plan(executor)]
+        specs = []
         for runner in runners:
             check_dataset(runner.run_dir, runner.dataset.name)
+            planned = runner.plan(executor)
+            runner.check_folder(planned)  # identities and ground truth, before any write
+            specs += planned
         try:
             executor.run(specs)
         finally:
@@ -294,9 +298,41 @@ def read_metrics(run_dir: Path) -> pd.DataFrame:
 
 
 def read_job_predictions(run_dir: Path, job_id: str) -> pd.DataFrame | None:
-    """A job's ``predictions.csv`` (one row per test frame), or None if it has none."""
-    path = store.job_dir(run_dir, job_id) / "predictions.csv"
-    return store.read_predictions(path) if path.is_file() else None
+    """A job's ``predictions.csv`` (one row per test frame), or None if it has none or it
+    does not match its job.json (an unusable job)."""
+    directory = store.job_dir(run_dir, job_id)
+    try:
+        record = store.read_job(directory)
+        return store.load_predictions(directory, record) if record is not None else None
+    except LocbenchError:
+        return None
+
+
+def read_study_variants(study_dir: Path) -> tuple[StudyManifest, list[Path]]:
+    """A study folder's ``study.json`` and its variants' run folders, every one checked
+    before anything is written: each a folder below the study (after resolving links)
+    that holds a ``run.json``.
+
+    Raises:
+        DamagedRecord: study.json does not parse, or a variant is not a relative path
+            below the study (exit code 1).
+        LocbenchError: a variant resolves outside the study or is not a run folder.
+    """
+    study_dir = Path(study_dir)
+    path = study_dir / STUDY_FILE
+    manifest = StudyManifest.read(path)
+    folders = []
+    for label, relative in manifest.variants.items():
+        folder = study_dir / relative
+        target = store.check_inside(study_dir, folder)
+        if target == study_dir.resolve():
+            raise LocbenchError(f"{path}: variant {label!r} is the study folder itself")
+        if not (folder / store.RUN_FILE).is_file():
+            raise LocbenchError(
+                f"{path}: variant {label!r}: {folder} is not a run folder (no {store.RUN_FILE})"
+            )
+        folders.append(folder)
+    return manifest, folders
 
 
 def seed_medians(metrics: pd.DataFrame, localizer: str, scene: str | None = None) -> np.ndarray:
@@ -331,11 +367,28 @@ def write_study(
         extra: more facts for ``study.json`` (e.g. the occluded frames).
     """
     out = Path(context.out)
-    for relative, text in tables.items():
-        store.write_text(out / relative, text)
-    for relative, figure in plots.items():
-        store.write_bytes(out / PLOTS_DIR / relative, figure_png(figure))
-    store.write_text(out / "README.md", readme)
+    with store.Transaction(out) as tx:  # all or nothing, never outside the study folder
+        for relative, text in tables.items():
+            tx.write_text(out / relative, text)
+        for relative, figure in plots.items():
+            tx.write_bytes(out / PLOTS_DIR / relative, figure_png(figure))
+        tx.write_text(out / "README.md", readme)
+        tx.write_json(
+            out / STUDY_FILE,
+            _study_manifest(context, name, conf, started, variants, results, extra),
+        )
+    return out / "README.md"
+
+
+def _study_manifest(
+    context: StudyContext,
+    name: str,
+    conf: Mapping[str, Any],
+    started: float,
+    variants: Mapping[str, str],
+    results: Sequence[RunResult],
+    extra: Mapping[str, Any] | None,
+) -> dict[str, Any]:
     manifest = {
         "study": name,
         "locbench_version": __version__,
@@ -355,8 +408,9 @@ def write_study(
         "failed_jobs": failed_notes(results),
         **(extra or {}),
     }
-    store.write_json(out / STUDY_FILE, manifest)
-    return out / "README.md"
+    return StudyManifest.from_json(
+        store.json_safe(manifest), Path(context.out) / STUDY_FILE
+    ).to_json()
 
 
 def check_names(option: str, values: Sequence[str], known: Sequence[str]) -> None:

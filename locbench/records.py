@@ -1,0 +1,392 @@
+"""The run folder's records, typed: ``job.json``, ``run.json`` and ``study.json``.
+
+Each record is a frozen dataclass that both reads and writes its file: ``from_json``
+checks every field it knows (type and range) and keeps the fields it does not know as
+``extra``, so a record round-trips unchanged; ``to_json`` is what is written. A record
+that is not JSON, not an object, or has a missing, mistyped or out-of-range field is a
+:class:`DamagedRecord`: one line naming the file and the field, exit code 1 (a damaged
+run, not a user's option).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+from locbench.errors import LocbenchError
+
+JOB_STATUSES = ("done", "failed")
+
+
+class DamagedRecord(LocbenchError):
+    """A run-folder record that does not parse or holds a bad field (exit code 1)."""
+
+    exit_code = 1
+
+
+# -- field checks: each returns the value (possibly normalized) or raises ValueError -----
+
+
+def _str(value: Any) -> str:
+    if not isinstance(value, str):
+        raise ValueError("expected a string")
+    return value
+
+
+def _opt_str(value: Any) -> str | None:
+    return None if value is None else _str(value)
+
+
+def _int(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError("expected an integer")
+    return value
+
+
+def _non_negative_int(value: Any) -> int:
+    if _int(value) < 0:
+        raise ValueError("expected a non-negative integer")
+    return value
+
+
+def _positive_int(value: Any) -> int:
+    if _int(value) < 1:
+        raise ValueError("expected a positive integer")
+    return value
+
+
+def _seconds(value: Any) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError("expected a number of seconds")
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError("expected a finite, non-negative number of seconds")
+    return value
+
+
+def _bool(value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError("expected true or false")
+    return value
+
+
+def _object(value: Any) -> dict:
+    if not isinstance(value, dict):
+        raise ValueError("expected a JSON object")
+    return value
+
+
+def _opt_object(value: Any) -> dict | None:
+    return None if value is None else _object(value)
+
+
+def _list_of(check: Callable[[Any], Any]) -> Callable[[Any], list]:
+    def run(value: Any) -> list:
+        if not isinstance(value, list):
+            raise ValueError("expected a list")
+        for i, item in enumerate(value):
+            try:
+                check(item)
+            except ValueError as exc:
+                raise ValueError(f"item {i + 1}: {exc}") from None
+        return value
+
+    return run
+
+
+def _map_of(check: Callable[[Any], Any]) -> Callable[[Any], dict]:
+    def run(value: Any) -> dict:
+        for key, item in _object(value).items():
+            try:
+                check(item)
+            except ValueError as exc:
+                raise ValueError(f"entry {key!r}: {exc}") from None
+        return value
+
+    return run
+
+
+def _threshold(value: Any) -> list:
+    if not isinstance(value, list) or len(value) != 2:
+        raise ValueError("expected [metres, degrees]")
+    for number in value:
+        if isinstance(number, bool) or not isinstance(number, int | float):
+            raise ValueError("expected [metres, degrees]")
+        if not (math.isfinite(number) and number > 0):
+            raise ValueError("expected positive finite [metres, degrees]")
+    return value
+
+
+def _command(value: Any) -> str | list:
+    if isinstance(value, list):
+        return _list_of(_str)(value)
+    return _str(value)
+
+
+def _status(value: Any) -> str:
+    if value not in JOB_STATUSES:
+        raise ValueError(f"expected one of {', '.join(JOB_STATUSES)}")
+    return value
+
+
+def variant_path(value: Any) -> str:
+    """A study variant's folder: a relative POSIX path below the study, without ``..``."""
+    text = _str(value)
+    path = PurePosixPath(text)
+    if not text or path.is_absolute() or "\\" in text or ".." in path.parts or text != str(path):
+        raise ValueError("expected a folder below the study (relative, without '..')")
+    if str(path) == ".":
+        raise ValueError("expected a folder below the study, not the study itself")
+    return text
+
+
+# -- the records -------------------------------------------------------------------------
+
+
+def _check(cls, data: Any, path: Path | str) -> dict[str, Any]:
+    """The known fields of ``data`` checked against ``cls.CHECKS``; the unknown in extra."""
+    if not isinstance(data, dict):
+        raise DamagedRecord(f"{path}: not a {cls.WHAT} (a JSON object)")
+    values: dict[str, Any] = {}
+    for name, (check, required) in cls.CHECKS.items():
+        if name not in data:
+            if required:
+                raise DamagedRecord(f"{path}: field {name!r} is missing")
+            continue
+        try:
+            values[name] = check(data[name])
+        except ValueError as exc:
+            raise DamagedRecord(
+                f"{path}: field {name!r}: {exc}, got {_shown(data[name])}"
+            ) from None
+    values["extra"] = {k: v for k, v in data.items() if k not in cls.CHECKS}
+    return values
+
+
+def _shown(value: Any) -> str:
+    text = json.dumps(value) if not isinstance(value, float) else repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+class _Record:
+    CHECKS: dict[str, tuple[Callable[[Any], Any], bool]] = {}
+    WHAT = "record"
+
+    @classmethod
+    def from_json(cls, data: Any, path: Path | str = "<record>"):
+        """The record of parsed JSON ``data`` (``path`` names it in errors).
+
+        Raises:
+            DamagedRecord: not an object, or a field missing, mistyped or out of range.
+        """
+        return cls(**_check(cls, data, path))
+
+    @classmethod
+    def read(cls, path: Path):
+        """The record in the file ``path`` (non-finite floats restored as
+        :func:`locbench.store.read_json` does).
+
+        Raises:
+            DamagedRecord: the file does not parse or is not a valid record.
+            OSError: it cannot be read.
+        """
+        from locbench.store import _json_restore
+
+        try:
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise DamagedRecord(f"{path}: not valid JSON ({_first_line(exc)})") from None
+        return cls.from_json(_json_restore(data), path)
+
+    def to_json(self) -> dict[str, Any]:
+        """The record as written: its known fields that are set, then the extra ones."""
+        out = dict(self.extra)  # type: ignore[attr-defined]
+        for f in fields(self):  # type: ignore[arg-type]
+            if f.name == "extra":
+                continue
+            value = getattr(self, f.name)
+            if value is not _UNSET:
+                out[f.name] = value
+        return out
+
+
+def _first_line(exc: BaseException) -> str:
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+class _Unset:
+    def __repr__(self) -> str:
+        return "UNSET"
+
+
+_UNSET: Any = _Unset()  # a field the file does not have (written back as absent)
+
+
+@dataclass(frozen=True)
+class JobRecord(_Record):
+    """``jobs/<job_id>/job.json``: one finished (``done``) or ``failed`` job.
+
+    Attributes:
+        dataset, scene, localizer: what the job measured (localizer: its column name).
+        seed: the job's seed.
+        status: ``done`` or ``failed``.
+        job_id: the job's folder name.
+        spec: what loaded the localizer (entry point, ``module:Class``, ``results file``).
+        identity: the localizer's identity (:func:`locbench.jobs.localizer_identity`);
+            absent in records written before it was kept.
+        key: the digest of everything the result depends on.
+        queries: rows of ``predictions.csv``; predictions_sha256: its digest.
+        fit_s, localize_s: seconds.
+        runtime_info: the localizer's facts (a JSON object).
+        conf: the resolved configuration; preset: the preset, or None.
+        message: the failure's message ("" when done).
+        extra: every other field, as written.
+    """
+
+    dataset: str
+    scene: str
+    localizer: str
+    seed: int
+    status: str
+    job_id: Any = _UNSET
+    spec: Any = _UNSET
+    identity: Any = _UNSET
+    key: Any = _UNSET
+    queries: Any = _UNSET
+    predictions_sha256: Any = _UNSET
+    fit_s: Any = _UNSET
+    localize_s: Any = _UNSET
+    runtime_info: Any = _UNSET
+    conf: Any = _UNSET
+    preset: Any = _UNSET
+    message: Any = _UNSET
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    WHAT = "job record"
+    CHECKS = {
+        "dataset": (_str, True),
+        "scene": (_str, True),
+        "localizer": (_str, True),
+        "seed": (_int, True),
+        "status": (_status, True),
+        "job_id": (_str, False),
+        "spec": (_str, False),
+        "identity": (_str, False),
+        "key": (_str, False),
+        "queries": (_non_negative_int, False),
+        "predictions_sha256": (_str, False),
+        "fit_s": (_seconds, False),
+        "localize_s": (_seconds, False),
+        "runtime_info": (_object, False),
+        "conf": (_object, False),
+        "preset": (_opt_str, False),
+        "message": (_str, False),
+    }
+
+
+@dataclass(frozen=True)
+class RunManifest(_Record):
+    """``run.json``: what a run folder holds (every field optional: a run made through the
+    API, or before a field was kept, lacks some).
+
+    Attributes:
+        jobs: job folder names in matrix order.
+        thresholds: extra recall thresholds, ``[metres, degrees]`` each (positive).
+        bootstrap_block: the ≈ rule's block length in frames (positive).
+        scored_on: scene -> what its jobs are scored on (``fingerprint``,
+            ``ground_truth``, ``root``): one ground truth per table.
+        extra: every other field, as written.
+    """
+
+    dataset: Any = _UNSET
+    root: Any = _UNSET
+    command: Any = _UNSET
+    history: Any = _UNSET
+    created: Any = _UNSET
+    updated: Any = _UNSET
+    scenes: Any = _UNSET
+    seeds: Any = _UNSET
+    jobs: Any = _UNSET
+    localizers: Any = _UNSET
+    thresholds: Any = _UNSET
+    bootstrap_block: Any = _UNSET
+    notes: Any = _UNSET
+    ground_truth: Any = _UNSET
+    ground_truth_files: Any = _UNSET
+    dropped_frames: Any = _UNSET
+    unusable_jobs: Any = _UNSET
+    scored_on: Any = _UNSET
+    preset: Any = _UNSET
+    device: Any = _UNSET
+    reference: Any = _UNSET
+    machine: Any = _UNSET
+    versions: Any = _UNSET
+    wall_s: Any = _UNSET
+    job_s: Any = _UNSET
+    finished: Any = _UNSET
+    locbench_version: Any = _UNSET
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    WHAT = "run manifest"
+    CHECKS = {
+        "dataset": (_str, False),
+        "root": (_str, False),
+        "command": (_command, False),
+        "history": (_list_of(_object), False),
+        "created": (_str, False),
+        "updated": (_str, False),
+        "scenes": (_list_of(_str), False),
+        "seeds": (_list_of(_int), False),
+        "jobs": (_list_of(_str), False),
+        "localizers": (_map_of(_object), False),
+        "thresholds": (_list_of(_threshold), False),
+        "bootstrap_block": (_positive_int, False),
+        "notes": (_list_of(_str), False),
+        "ground_truth": (_map_of(_str), False),
+        "ground_truth_files": (_map_of(_str), False),
+        "dropped_frames": (_map_of(_map_of(_list_of(_str))), False),
+        "unusable_jobs": (_list_of(_object), False),
+        "scored_on": (_map_of(_object), False),
+        "preset": (_opt_str, False),
+        "device": (_opt_str, False),
+        "reference": (_opt_str, False),
+        "machine": (_opt_object, False),
+        "versions": (_opt_object, False),
+        "wall_s": (_seconds, False),
+        "job_s": (_seconds, False),
+        "finished": (_bool, False),
+        "locbench_version": (_str, False),
+    }
+
+
+@dataclass(frozen=True)
+class StudyManifest(_Record):
+    """``study.json``: a study folder.
+
+    Attributes:
+        study: the study's name.
+        variants: label -> its run folder, a relative path below the study folder.
+        command: the command that wrote it.
+        extra: every other field, as written.
+    """
+
+    study: Any = _UNSET
+    variants: Any = _UNSET
+    command: Any = _UNSET
+    seeds: Any = _UNSET
+    failed_jobs: Any = _UNSET
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    WHAT = "study manifest"
+    CHECKS = {
+        "study": (_str, False),
+        "variants": (_map_of(variant_path), True),
+        "command": (_command, False),
+        "seeds": (_list_of(_int), False),
+        "failed_jobs": (_list_of(_str), False),
+    }

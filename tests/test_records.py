@@ -1,0 +1,114 @@
+"""Typed run-folder records (issue 22, finding 1): a missing, mistyped or out-of-range
+field of job.json, run.json or study.json is one line naming the file and the field."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from runfolders import assert_one_error, call, copy_run, make_run, snapshot
+
+from locbench.records import DamagedRecord, JobRecord, RunManifest, StudyManifest
+
+REPORTS = Path(__file__).parents[1] / "reports"
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    return make_run(tmp_path_factory.mktemp("records"))
+
+
+def _edit(path: Path, change) -> None:
+    data = json.loads(path.read_text())
+    change(data)
+    path.write_text(json.dumps(data))
+
+
+JOB_DAMAGE = [
+    ("seed", lambda d: d.pop("seed"), "field 'seed' is missing"),
+    ("scene", lambda d: d.pop("scene"), "field 'scene' is missing"),
+    ("seed", lambda d: d.update(seed="x"), "field 'seed': expected an integer"),
+    ("queries", lambda d: d.update(queries="x"), "field 'queries': expected a non-negative"),
+    ("runtime_info", lambda d: d.update(runtime_info=[1]), "field 'runtime_info'"),
+]
+
+
+@pytest.mark.parametrize("field, change, message", JOB_DAMAGE)
+def test_a_damaged_job_record_is_one_line_and_the_job_left_out(
+    base, tmp_path, capsys, field, change, message
+):
+    run_dir = copy_run(base[1], tmp_path / "run")
+    (job,) = (run_dir / "jobs").iterdir()
+    _edit(job / "job.json", change)
+    code, out, err = call(capsys, "report", run_dir)
+    assert code == 1 and "Traceback" not in err
+    last = out.splitlines()[-1]
+    assert f"{job / 'job.json'}: {message}" in last, last
+
+
+RUN_DAMAGE = [
+    (lambda d: d.update(jobs=5), "field 'jobs': expected a list"),
+    (lambda d: d.update(thresholds=[[1]]), "field 'thresholds': item 1: expected [metres"),
+    (lambda d: d.update(thresholds="x"), "field 'thresholds': expected a list"),
+    (lambda d: d.update(thresholds=[[-1, 5]]), "field 'thresholds': item 1: expected positive"),
+    (lambda d: d.update(bootstrap_block="x"), "field 'bootstrap_block': expected an integer"),
+    (lambda d: d.update(bootstrap_block=-5), "field 'bootstrap_block': expected a positive"),
+]
+
+
+@pytest.mark.parametrize("change, message", RUN_DAMAGE)
+def test_a_damaged_run_manifest_is_one_line_exit_1_and_changes_nothing(
+    base, tmp_path, capsys, change, message
+):
+    run_dir = copy_run(base[1], tmp_path / "run")
+    _edit(run_dir / "run.json", change)
+    before = snapshot(run_dir)
+    code, _, err = call(capsys, "report", run_dir)
+    assert_one_error(code, err, f"{run_dir / 'run.json'}: {message}", codes=(1,))
+    assert snapshot(run_dir) == before
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[1, 2]", "not a study manifest (a JSON object)"),
+        ("{not json", "not valid JSON"),
+        ('{"variants": 3}', "field 'variants': expected a JSON object"),
+        ('{"variants": {"a": "/abs"}}', "field 'variants': entry 'a': expected a folder below"),
+        ('{"variants": {"a": "../x"}}', "field 'variants': entry 'a': expected a folder below"),
+    ],
+)
+def test_a_damaged_study_manifest_is_one_line(tmp_path, capsys, text, message):
+    study = tmp_path / "study"
+    study.mkdir()
+    (study / "study.json").write_text(text)
+    code, _, err = call(capsys, "report", study)
+    assert_one_error(code, err, f"{study / 'study.json'}: {message}", codes=(1,))
+    assert sorted(p.name for p in study.iterdir()) == ["study.json"]
+
+
+def test_the_records_of_the_committed_reports_round_trip():
+    """Each committed record reads as its dataclass and writes back the same fields."""
+    from locbench import store
+
+    jobs = sorted(REPORTS.glob("*/jobs/*/job.json"))
+    runs = sorted(REPORTS.glob("*/run.json"))
+    studies = sorted(REPORTS.glob("*/study.json"))
+    assert jobs and runs and studies
+    for paths, cls in ((jobs, JobRecord), (runs, RunManifest), (studies, StudyManifest)):
+        for path in paths:
+            assert cls.read(path).to_json() == store.read_json(path), path
+
+
+def test_a_record_that_would_be_written_damaged_is_refused(tmp_path):
+    from locbench import store
+
+    with pytest.raises(DamagedRecord, match="field 'seed'"):
+        store.write_job(
+            tmp_path / "job",
+            store.read_predictions(next(REPORTS.glob("compare/jobs/*/predictions.csv"))),
+            {},
+            {"dataset": "d", "scene": "s", "localizer": "l", "seed": "0", "status": "done"},
+        )
+    assert not (tmp_path / "job").exists()

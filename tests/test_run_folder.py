@@ -1,0 +1,350 @@
+"""What a run folder guarantees (issue 21): a closed world, one identity per job, one
+ground truth per table, all or nothing. Each case is a command a hostile user could type;
+the folders are small mean-pose runs built once and copied."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from runfolders import (
+    assert_one_error,
+    call,
+    copy_run,
+    make_run,
+    snapshot,
+    write_results,
+)
+from testdata import write_cambridge_scene
+
+from locbench import store
+from locbench.errors import ConfigError
+from locbench.runner import RunConfig, Runner
+
+TESTS = Path(__file__).parent
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    """(scene fixture, a rendered mean-pose run folder), built once for the module."""
+    return make_run(tmp_path_factory.mktemp("base"))
+
+
+@pytest.fixture
+def folder(base, tmp_path):
+    """A fresh copy of the base run: (scene fixture, run folder)."""
+    return base[0], copy_run(base[1], tmp_path / "run")
+
+
+def _common(fixture, run_dir):
+    return ["--dataset", "cambridge", "--root", fixture.root, "--out", run_dir]
+
+
+# -- a closed world ------------------------------------------------------------------
+
+
+def _study(tmp_path, run_dir, variant: str) -> Path:
+    study = tmp_path / "study"
+    study.mkdir()
+    (study / "study.json").write_text(json.dumps({"study": "x", "variants": {"a": variant}}))
+    return study
+
+
+@pytest.mark.parametrize("kind", ["absolute", "dotdot", "symlink"])
+def test_study_variants_outside_the_study_are_refused(folder, tmp_path, capsys, kind):
+    _, run_dir = folder
+    outside = snapshot(run_dir)
+    if kind == "absolute":
+        study = _study(tmp_path, run_dir, str(run_dir))
+    elif kind == "dotdot":
+        study = _study(tmp_path, run_dir, "../run")
+    else:
+        study = _study(tmp_path, run_dir, "runs/a")
+        (study / "runs").mkdir()
+        (study / "runs" / "a").symlink_to(run_dir)
+    code, _, err = call(capsys, "report", study, "--threshold", "1,10")
+    assert_one_error(code, err, "study.json" if kind != "symlink" else "outside", codes=(1, 2))
+    assert snapshot(run_dir) == outside
+
+
+def test_a_plots_link_to_another_folder_is_never_written_through(folder, tmp_path, capsys):
+    _, run_dir = folder
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "errors_mine.png").write_bytes(b"not yours")
+    (elsewhere / "trajectory_mine.png").write_bytes(b"not yours either")
+    for png in (run_dir / "plots").iterdir():
+        png.unlink()
+    (run_dir / "plots").rmdir()
+    (run_dir / "plots").symlink_to(elsewhere)
+    before, theirs = snapshot(run_dir), snapshot(elsewhere)
+    code, _, err = call(capsys, "report", run_dir)
+    assert_one_error(code, err, "outside the run folder")
+    assert snapshot(elsewhere) == theirs and snapshot(run_dir) == before
+
+
+@pytest.mark.parametrize("what", ["table", "job"])
+def test_a_table_or_job_folder_link_out_of_the_folder_is_refused(folder, tmp_path, capsys, what):
+    _, run_dir = folder
+    elsewhere = tmp_path / "elsewhere"
+    if what == "table":
+        elsewhere.mkdir()
+        (elsewhere / "table.md").write_text("someone else's table\n")
+        (run_dir / "table.md").unlink()
+        (run_dir / "table.md").symlink_to(elsewhere / "table.md")
+    else:
+        (job,) = (run_dir / "jobs").iterdir()
+        job.rename(elsewhere)
+        job.symlink_to(elsewhere)
+    before, theirs = snapshot(run_dir), snapshot(elsewhere)
+    code, _, err = call(capsys, "report", run_dir, "--threshold", "1,10")
+    assert_one_error(code, err, "outside the run folder")
+    assert snapshot(elsewhere) == theirs and snapshot(run_dir) == before
+
+
+# -- one identity per job --------------------------------------------------------------
+
+
+def test_names_that_map_to_one_folder_keep_both_results(folder, tmp_path, capsys):
+    fixture, run_dir = folder
+    results = write_results(tmp_path / "truth.txt", fixture.test)
+    common = _common(fixture, run_dir)
+    for names in (["my method"], ["my_method"], ["a/b,a_b"]):
+        code, _, err = call(capsys, "evaluate", *common, "--predictions",
+                            ",".join([str(results)] * len(names[0].split(","))),
+                            "--name", names[0])  # fmt: skip
+        assert code == 0, err
+    metrics = store.read_csv(run_dir / "metrics.csv").set_index("localizer")
+    for name in ("my method", "my_method", "a/b", "a_b"):
+        assert metrics.loc[name, "median_translation_m"] == 0.0, name
+    assert len(set(store.read_json(run_dir / "run.json")["jobs"])) == 5
+
+
+def test_a_pipe_in_a_name_is_escaped_in_every_table(folder, tmp_path, capsys):
+    fixture, run_dir = folder
+    results = write_results(tmp_path / "truth.txt", fixture.test)
+    code, _, err = call(
+        capsys, "evaluate", *_common(fixture, run_dir), "--predictions", results,
+        "--name", "a|b",
+    )  # fmt: skip
+    assert code == 0, err
+    rows = [line for line in (run_dir / "table.md").read_text().splitlines() if "|" in line]
+    cells = {line.replace("\\|", "").count("|") for line in rows}
+    assert len(cells) == 1, rows  # every row has as many cells as the header
+    assert "a\\|b" in rows[0]
+    assert r"a\textbar{}b" in (run_dir / "table.tex").read_text()
+    assert "a|b" in set(store.read_csv(run_dir / "table.csv")["localizer"])
+
+
+def test_compare_never_replaces_an_evaluated_column_nor_the_reverse(base, tmp_path, capsys):
+    fixture, _ = base
+    results = write_results(tmp_path / "truth.txt", fixture.test)
+    evaluated = tmp_path / "evaluated"
+    cache = ["--workdir", tmp_path / "cache"]
+    code, _, err = call(
+        capsys, "evaluate", *_common(fixture, evaluated), "--predictions", results,
+        "--name", "mean-pose",
+    )  # fmt: skip
+    assert code == 0, err
+    before = snapshot(evaluated)
+    code, _, err = call(
+        capsys, "compare", *_common(fixture, evaluated), "--localizers", "mean-pose", *cache
+    )
+    line = assert_one_error(code, err, "already has a column 'mean-pose'", "--overwrite")
+    assert "results file" in line and snapshot(evaluated) == before
+    # the reverse order: the same refusal
+    computed = copy_run(base[1], tmp_path / "computed")
+    before = snapshot(computed)
+    code, _, err = call(
+        capsys, "evaluate", *_common(fixture, computed), "--predictions", results,
+        "--name", "mean-pose",
+    )  # fmt: skip
+    line = assert_one_error(code, err, "already has a column 'mean-pose'", "--overwrite")
+    assert "class baselines" in line and snapshot(computed) == before
+    code, _, err = call(
+        capsys, "evaluate", *_common(fixture, computed), "--predictions", results,
+        "--name", "mean-pose", "--overwrite",
+    )  # fmt: skip
+    assert code == 0, err
+    metrics = store.read_csv(computed / "metrics.csv")
+    assert list(metrics["median_translation_m"]) == [0.0]
+
+
+def test_a_plugin_with_a_builtins_name_is_run_or_refused_never_reused(folder, capsys):
+    fixture, run_dir = folder
+    before = snapshot(run_dir)
+    code, _, err = call(
+        capsys, "compare", *_common(fixture, run_dir), "--localizers", "runfolders:Impostor",
+        "--workdir", run_dir.parent / "cache",
+    )  # fmt: skip
+    assert_one_error(code, err, "already has a column 'mean-pose'", "runfolders:Impostor")
+    assert snapshot(run_dir) == before
+
+
+# -- one ground truth per table ----------------------------------------------------------
+
+
+def test_another_root_with_a_scene_of_the_same_name_is_refused(folder, tmp_path, capsys):
+    fixture, run_dir = folder
+    other = write_cambridge_scene(tmp_path / "Other", frames=4, seed=7)
+    results = write_results(tmp_path / "truth.txt", other.test)
+    before = snapshot(run_dir)
+    code, _, err = call(
+        capsys, "evaluate", "--dataset", "cambridge", "--root", other.root, "--out", run_dir,
+        "--predictions", results, "--name", "oracle",
+    )  # fmt: skip
+    assert_one_error(code, err, "option --root", "one ground truth per table")
+    assert snapshot(run_dir) == before
+
+
+def test_a_pseudo_ground_truth_into_a_run_scored_on_the_dataset_is_refused(tmp_path, capsys):
+    from datasets.test_sevenscenes import _write_pgt
+    from testdata import write_seven_scenes
+
+    folder_, truth = write_seven_scenes(tmp_path / "7Scenes", frames=4)
+    moved = _write_pgt(tmp_path / "pgt", folder_, truth)
+    run_dir = tmp_path / "run"
+    common = ["--dataset", "7scenes", "--root", tmp_path / "7Scenes", "--out", run_dir]
+    code, _, err = call(capsys, "compare", *common, "--localizers", "mean-pose",
+                        "--workdir", tmp_path / "cache")  # fmt: skip
+    assert code == 0, err
+    before = snapshot(run_dir)
+    tests = {k: v for k, v in moved.items() if k.startswith("seq-03")}
+    results = write_results(tmp_path / "sfm.txt", tests)
+    code, _, err = call(
+        capsys, "evaluate", *common, "--gt", "sfm", "--gt-root", tmp_path / "pgt",
+        "--predictions", results, "--name", "oracle",
+    )  # fmt: skip
+    assert_one_error(code, err, "option --gt sfm", "the dataset's own poses")
+    assert snapshot(run_dir) == before
+    # into its own folder it is scored, and the caption says so for every column
+    own = tmp_path / "sfm-run"
+    code, _, err = call(
+        capsys, "evaluate", "--dataset", "7scenes", "--root", tmp_path / "7Scenes", "--out", own,
+        "--gt", "sfm", "--gt-root", tmp_path / "pgt", "--predictions", results, "--name", "oracle",
+    )  # fmt: skip
+    assert code == 0, err
+    assert "SfM pseudo ground truth" in (own / "table.md").read_text()
+    assert "(every column)" in (own / "table.md").read_text()
+
+
+# -- all or nothing ----------------------------------------------------------------------
+
+
+def test_an_overflow_in_a_later_file_writes_nothing(folder, tmp_path, capsys):
+    fixture, run_dir = folder
+    good = write_results(tmp_path / "good.txt", fixture.test)
+    big = write_results(tmp_path / "big.txt", fixture.test, big=1e308)
+    before = snapshot(run_dir)
+    files = f"{good},{big}"
+    code, _, err = call(capsys, "evaluate", *_common(fixture, run_dir), "--predictions", files,
+                        "--name", "good,big")  # fmt: skip
+    assert_one_error(code, err, str(big))
+    assert snapshot(run_dir) == before
+    new = tmp_path / "new" / "run"
+    code, _, err = call(capsys, "evaluate", *_common(fixture, new), "--predictions", files,
+                        "--name", "good,big")  # fmt: skip
+    assert_one_error(code, err, str(big))
+    assert not (tmp_path / "new").exists()
+
+
+class _FailingStart:
+    """An executor whose start fails as a missing ``srun`` does, before any job."""
+
+    name = "failing"
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return None
+
+    def gpus(self):
+        return 0
+
+    def resources(self, declared):
+        return declared
+
+    def run(self, specs):
+        raise ConfigError("option --executor slurm: Could not detect slurm (no srun)")
+
+
+def test_a_failed_executor_start_changes_no_run_folder(folder, tmp_path):
+    fixture, run_dir = folder
+    before = snapshot(run_dir)
+    for out in (run_dir, tmp_path / "fresh"):
+        config = RunConfig(dataset="cambridge", root=fixture.root, localizers=("mean-pose",),
+                           out=out, workdir=tmp_path / "cache", device="cpu",
+                           command="locbench compare --executor slurm")  # fmt: skip
+        with pytest.raises(ConfigError, match="srun"):
+            Runner(config).run(_FailingStart())
+    assert snapshot(run_dir) == before
+    assert not (tmp_path / "fresh").exists()
+
+
+_FULL_DISK = """
+import json, os, resource, signal, sys
+from pathlib import Path
+from locbench import cli
+from runfolders import snapshot
+
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG
+unlimited = resource.getrlimit(resource.RLIMIT_FSIZE)
+out = []
+for limit, argv, watched in json.loads(sys.argv[1]):
+    before = snapshot(Path(watched))
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, unlimited[1]))
+    try:
+        code = cli.main(argv)
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, unlimited)
+    after = snapshot(Path(watched))
+    out.append([code, before == after, sorted(set(before) ^ set(after))])
+print("RESULT " + json.dumps(out))
+"""
+
+
+def test_a_full_disk_at_any_point_leaves_the_folder_as_it_was(folder, tmp_path):
+    """A file-size limit (RLIMIT_FSIZE) makes the first write larger than it fail, as a
+    full disk does: at the jobs' metrics, at the run's tables and at the plots."""
+    fixture, run_dir = folder
+    results = write_results(tmp_path / "truth.txt", fixture.test)
+    report = ["report", str(run_dir), "--threshold", "1,10"]
+    new = tmp_path / "new"
+    evaluate = ["evaluate", *map(str, _common(fixture, new)), "--predictions", str(results),
+                "--name", "oracle"]  # fmt: skip
+    cases = [[limit, report, str(run_dir)] for limit in (300, 3000, 20000)]
+    cases += [[limit, evaluate, str(new)] for limit in (300, 20000)]
+    cases += [[2**40, report, str(run_dir)]]  # no limit: the report is rewritten
+    environ = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), *sys.path])}
+    done = subprocess.run(
+        [sys.executable, "-c", _FULL_DISK, json.dumps(cases)],
+        capture_output=True, text=True, env=environ, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    (line,) = [x for x in done.stdout.splitlines() if x.startswith("RESULT ")]
+    outcomes = json.loads(line[len("RESULT ") :])
+    errors = [x for x in done.stderr.splitlines() if x.startswith("locbench: error:")]
+    assert "Traceback" not in done.stderr
+    assert len(errors) == 5 and all("left as it was" in e for e in errors), errors
+    named = {e.split(": cannot write")[0].rsplit("/", 1)[-1] for e in errors}
+    assert len(named) >= 3, named  # the limits stop it at different files
+    for code, unchanged, _ in outcomes[:5]:
+        assert code == 2 and unchanged
+    assert not new.exists()
+    assert outcomes[5][0] == 0 and not outcomes[5][1]
+
+
+def test_report_after_a_predictions_file_was_emptied_names_it(folder, capsys):
+    _, run_dir = folder
+    (job,) = (run_dir / "jobs").iterdir()
+    (job / "predictions.csv").write_text("")
+    code, out, err = call(capsys, "report", run_dir)
+    assert code == 1 and "Traceback" not in err
+    assert "unusable and left out" in out.splitlines()[-1]
+    assert str(job / "predictions.csv") in out.splitlines()[-1]
+    assert "unusable job left out" in (run_dir / "README.md").read_text()
