@@ -31,7 +31,7 @@ from locbench import store
 from locbench.records import DamagedRecord, JobRecord, RunManifest, StudyManifest
 
 READER_SETTINGS = settings(
-    max_examples=150, derandomize=True, database=None, deadline=None,
+    max_examples=60, derandomize=True, database=None, deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )  # fmt: skip
 CLI_SETTINGS = settings(

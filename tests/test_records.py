@@ -29,7 +29,8 @@ JOB_DAMAGE = [
     ("seed", lambda d: d.pop("seed"), "field 'seed' is missing"),
     ("scene", lambda d: d.pop("scene"), "field 'scene' is missing"),
     ("seed", lambda d: d.update(seed="x"), "field 'seed': expected an integer"),
-    ("queries", lambda d: d.update(queries="x"), "field 'queries': expected a non-negative"),
+    ("queries", lambda d: d.update(queries="x"), "field 'queries': expected an integer"),
+    ("queries", lambda d: d.update(queries=-3), "field 'queries': expected a non-negative"),
     ("runtime_info", lambda d: d.update(runtime_info=[1]), "field 'runtime_info'"),
 ]
 

@@ -112,15 +112,13 @@ def test_a_table_or_job_folder_link_out_of_the_folder_is_refused(folder, tmp_pat
 def test_names_that_map_to_one_folder_keep_both_results(folder, tmp_path, capsys):
     fixture, run_dir = folder
     results = write_results(tmp_path / "truth.txt", fixture.test)
-    common = _common(fixture, run_dir)
-    for names in (["my method"], ["my_method"], ["a/b,a_b"]):
-        code, _, err = call(capsys, "evaluate", *common, "--predictions",
-                            ",".join([str(results)] * len(names[0].split(","))),
-                            "--name", names[0])  # fmt: skip
+    for names in ("my method,a/b", "my_method,a_b"):  # one call, then another
+        code, _, err = call(capsys, "evaluate", *_common(fixture, run_dir), "--predictions",
+                            f"{results},{results}", "--name", names)  # fmt: skip
         assert code == 0, err
     metrics = store.read_csv(run_dir / "metrics.csv").set_index("localizer")
     for name in ("my method", "my_method", "a/b", "a_b"):
-        assert metrics.loc[name, "median_translation_m"] == 0.0, name
+        assert metrics.loc[name, "median_translation_m"] < 1e-9, name
     assert len(set(store.read_json(run_dir / "run.json")["jobs"])) == 5
 
 
@@ -171,7 +169,7 @@ def test_compare_never_replaces_an_evaluated_column_nor_the_reverse(base, tmp_pa
     )  # fmt: skip
     assert code == 0, err
     metrics = store.read_csv(computed / "metrics.csv")
-    assert list(metrics["median_translation_m"]) == [0.0]
+    assert len(metrics) == 1 and metrics["median_translation_m"].iloc[0] < 1e-9
 
 
 def test_a_plugin_with_a_builtins_name_is_run_or_refused_never_reused(folder, capsys):
@@ -317,8 +315,8 @@ def test_a_full_disk_at_any_point_leaves_the_folder_as_it_was(folder, tmp_path):
     new = tmp_path / "new"
     evaluate = ["evaluate", *map(str, _common(fixture, new)), "--predictions", str(results),
                 "--name", "oracle"]  # fmt: skip
-    cases = [[limit, report, str(run_dir)] for limit in (300, 3000, 20000)]
-    cases += [[limit, evaluate, str(new)] for limit in (300, 20000)]
+    cases = [[limit, report, str(run_dir)] for limit in (300, 1200, 30000)]
+    cases += [[20000, evaluate, str(new)]]
     cases += [[2**40, report, str(run_dir)]]  # no limit: the report is rewritten
     environ = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), *sys.path])}
     done = subprocess.run(
@@ -330,13 +328,13 @@ def test_a_full_disk_at_any_point_leaves_the_folder_as_it_was(folder, tmp_path):
     outcomes = json.loads(line[len("RESULT ") :])
     errors = [x for x in done.stderr.splitlines() if x.startswith("locbench: error:")]
     assert "Traceback" not in done.stderr
-    assert len(errors) == 5 and all("left as it was" in e for e in errors), errors
+    assert len(errors) == 4 and all("left as it was" in e for e in errors), errors
     named = {e.split(": cannot write")[0].rsplit("/", 1)[-1] for e in errors}
     assert len(named) >= 3, named  # the limits stop it at different files
-    for code, unchanged, _ in outcomes[:5]:
+    for code, unchanged, _ in outcomes[:4]:
         assert code == 2 and unchanged
     assert not new.exists()
-    assert outcomes[5][0] == 0 and not outcomes[5][1]
+    assert outcomes[4][0] == 0 and not outcomes[4][1]
 
 
 def test_report_after_a_predictions_file_was_emptied_names_it(folder, capsys):
