@@ -16,7 +16,9 @@ Layout of a run directory::
 Every file is written to a temporary name and renamed into place, so an
 interrupted run never leaves a half-written file that a later run trusts; files and
 folders get the mode an ordinary ``open()`` / ``mkdir()`` gives (0o666 / 0o777 minus
-the umask), not ``mkstemp``'s 0o600.
+the umask), not ``mkstemp``'s 0o600. A command's aggregate files, report and evaluated
+job folders go through a :class:`Transaction`: staged inside the folder, moved in at
+the end (``run.json`` last), nothing written outside the folder (:func:`check_inside`).
 """
 
 from __future__ import annotations

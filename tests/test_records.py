@@ -9,8 +9,6 @@ from pathlib import Path
 import pytest
 from runfolders import assert_one_error, call, copy_run, make_run, snapshot
 
-from locbench.records import DamagedRecord, JobRecord, RunManifest, StudyManifest
-
 REPORTS = Path(__file__).parents[1] / "reports"
 
 
@@ -92,6 +90,7 @@ def test_a_damaged_study_manifest_is_one_line(tmp_path, capsys, text, message):
 def test_the_records_of_the_committed_reports_round_trip():
     """Each committed record reads as its dataclass and writes back the same fields."""
     from locbench import store
+    from locbench.records import JobRecord, RunManifest, StudyManifest
 
     jobs = sorted(REPORTS.glob("*/jobs/*/job.json"))
     runs = sorted(REPORTS.glob("*/run.json"))
@@ -104,6 +103,7 @@ def test_the_records_of_the_committed_reports_round_trip():
 
 def test_a_record_that_would_be_written_damaged_is_refused(tmp_path):
     from locbench import store
+    from locbench.records import DamagedRecord
 
     with pytest.raises(DamagedRecord, match="field 'seed'"):
         store.write_job(

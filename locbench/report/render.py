@@ -9,7 +9,9 @@ Reads ``run.json``, ``metrics.csv`` and ``jobs/<job>/{job.json,predictions.csv}`
     plots/trajectory_<dataset>_<scene>_<sequence>.png   top views per test sequence
     README.md                               all of the above, with notes and configuration
 
-The same saved files always give byte-identical outputs.
+The same saved files always give byte-identical outputs. Everything is written through
+a :class:`locbench.store.Transaction`: all or nothing, and never through a link out of
+the folder.
 """
 
 from __future__ import annotations
