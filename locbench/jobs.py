@@ -8,8 +8,9 @@ it or loads the cached model (first writer wins under a file lock, the others
 wait and reuse), localizes the test sequences and writes the job's folder under
 the job's lock; it relies on nothing another job left in the process. Any
 exception a plug-in raises becomes that job's failed record, with the traceback
-in the job folder's ``log.txt``; only Ctrl-C and a DatasetError (an image or file of
-the scene that cannot be read: the user's to fix) propagate.
+in the job folder's ``log.txt``; only Ctrl-C, a DatasetError (an image or file of
+the scene that cannot be read: the user's to fix) and a full disk (``store.DiskFull``:
+the job's folder is written all at once, so an earlier result stays) propagate.
 """
 
 from __future__ import annotations
@@ -308,8 +309,8 @@ def _execute_locked(spec: JobSpec) -> dict:
             return {**previous, "metrics": summary, "reused": True}
         record.update(key=key, **scene_facts(scene))
         return _fit_and_localize(spec, scene, record)
-    except (KeyboardInterrupt, DatasetError):
-        raise  # Ctrl-C, and broken data that every job of the scene would meet: the run's
+    except (KeyboardInterrupt, DatasetError, store.DiskFull):
+        raise  # Ctrl-C, broken data that every job of the scene would meet, a full disk: the run's
     except BaseException as exc:  # any plug-in fault is this job's failure, not the run's
         return write_failure(spec, exc, record)
 

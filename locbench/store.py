@@ -23,6 +23,7 @@ the end (``run.json`` last), nothing written outside the folder (:func:`check_in
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import io
 import json
@@ -30,7 +31,7 @@ import math
 import os
 import secrets
 import zipfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -105,9 +106,19 @@ def _temp_name(parent: Path, name: str, suffix: str = "") -> Path:
     return Path(parent) / f".{name}.{secrets.token_hex(6)}{suffix}"
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+class DiskFull(LocbenchError):
+    """A write failed for lack of space (a full disk, a quota, a file-size limit)."""
+
+
+_NO_SPACE = {errno.ENOSPC, errno.EFBIG, getattr(errno, "EDQUOT", errno.ENOSPC)}
+
+
+def _stage_file(path: Path, data: bytes) -> Path:
+    """``data`` in a new temporary file beside ``path`` (flushed to disk); its name.
+
+    Raises:
+        DiskFull: no space for it (the temporary file is removed).
+    """
     # os.open with mode 0o666 (not mkstemp's 0o600): the kernel applies the umask (and a
     # default ACL), so the file gets the mode an ordinary open() would give it.
     while True:
@@ -122,10 +133,44 @@ def _write_atomic(path: Path, data: bytes) -> None:
             handle.write(data)
             handle.flush()
             os.fsync(handle.fileno())
+    except BaseException as exc:
+        Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.errno in _NO_SPACE:
+            raise DiskFull(f"{path}: cannot write ({exc.strerror})") from None
+        raise
+    return tmp
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _stage_file(path, data)
+    try:
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _write_files_atomic(directory: Path, files: Sequence[tuple[str, bytes]]) -> None:
+    """Several files of one folder, each staged first and then moved in, in order: a
+    failure while staging (a full disk) leaves the folder as it was (a folder created
+    for them is removed again)."""
+    directory = Path(directory)
+    created = not directory.exists()
+    directory.mkdir(parents=True, exist_ok=True)
+    staged: list[tuple[Path, Path]] = []
+    try:
+        for name, data in files:
+            staged.append((_stage_file(directory / name, data), directory / name))
+    except BaseException:
+        for tmp, _ in staged:
+            tmp.unlink(missing_ok=True)
+        if created:
+            _remove_empty(directory, directory.parent)
+        raise
+    for tmp, path in staged:
+        os.replace(tmp, path)
 
 
 def make_temp_dir(parent: Path, name: str) -> Path:
@@ -311,7 +356,8 @@ class Transaction:
         try:
             return action()
         except OSError as exc:
-            raise LocbenchError(
+            kind = DiskFull if exc.errno in _NO_SPACE else LocbenchError
+            raise kind(
                 f"{path}: cannot write ({exc.strerror or exc}); the run folder is left as it was"
             ) from None
 
@@ -571,9 +617,8 @@ def write_job(
         for name, content in files:
             tx.write_text(directory / name, content)
         return record
-    (directory / JOB_FILE).unlink(missing_ok=True)
-    for name, content in files:
-        write_text(directory / name, content)
+    # all staged before any is moved in, job.json last: a full disk leaves the old job
+    _write_files_atomic(directory, [(name, content.encode("utf-8")) for name, content in files])
     return record
 
 

@@ -306,17 +306,22 @@ print("RESULT " + json.dumps(out))
 """
 
 
-def test_a_full_disk_at_any_point_leaves_the_folder_as_it_was(folder, tmp_path):
+def test_a_full_disk_at_any_point_leaves_the_folder_as_it_was(base, folder, tmp_path):
     """A file-size limit (RLIMIT_FSIZE) makes the first write larger than it fail, as a
-    full disk does: at the jobs' metrics, at the run's tables and at the plots."""
+    full disk does: at the jobs' metrics, at the run's manifest, at the plots, at a
+    job's predictions."""
     fixture, run_dir = folder
+    cache = base[1].parent / "cache"  # mean-pose's model is there: no fit writes
     results = write_results(tmp_path / "truth.txt", fixture.test)
     report = ["report", str(run_dir), "--threshold", "1,10"]
     new = tmp_path / "new"
     evaluate = ["evaluate", *map(str, _common(fixture, new)), "--predictions", str(results),
                 "--name", "oracle"]  # fmt: skip
+    compare = ["compare", "--localizers", "mean-pose", "--workdir", str(cache)]
     cases = [[limit, report, str(run_dir)] for limit in (300, 1200, 30000)]
     cases += [[20000, evaluate, str(new)]]
+    cases += [[300, [*compare, *map(str, _common(fixture, run_dir)), "--overwrite"], str(run_dir)]]
+    cases += [[300, [*compare, *map(str, _common(fixture, new))], str(new)]]
     cases += [[2**40, report, str(run_dir)]]  # no limit: the report is rewritten
     environ = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), *sys.path])}
     done = subprocess.run(
@@ -328,13 +333,13 @@ def test_a_full_disk_at_any_point_leaves_the_folder_as_it_was(folder, tmp_path):
     outcomes = json.loads(line[len("RESULT ") :])
     errors = [x for x in done.stderr.splitlines() if x.startswith("locbench: error:")]
     assert "Traceback" not in done.stderr
-    assert len(errors) == 4 and all("left as it was" in e for e in errors), errors
+    assert len(errors) == 6 and all("cannot write" in e for e in errors), errors
     named = {e.split(": cannot write")[0].rsplit("/", 1)[-1] for e in errors}
-    assert len(named) >= 3, named  # the limits stop it at different files
-    for code, unchanged, _ in outcomes[:4]:
+    assert len(named) >= 4, named  # the limits stop it at different files
+    for code, unchanged, _ in outcomes[:6]:
         assert code == 2 and unchanged
     assert not new.exists()
-    assert outcomes[4][0] == 0 and not outcomes[4][1]
+    assert outcomes[6][0] == 0 and not outcomes[6][1]
 
 
 def test_report_after_a_predictions_file_was_emptied_names_it(folder, capsys):
