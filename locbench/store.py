@@ -263,6 +263,12 @@ class Transaction:
                 self._new_locks.append(lock_path)
             self._lock = run_lock(self.root)
             self._lock.acquire()
+            # Under the lock no other transaction is staging: a staging folder left here
+            # is a killed command's, and nothing ever read it.
+            import shutil
+
+            for stale in self.root.glob(f".{STAGE_PREFIX}.*"):
+                shutil.rmtree(stale, ignore_errors=True)
 
     def relative(self, path: Path) -> Path:
         """``path`` (absolute, or relative to the root) relative to the resolved root.

@@ -88,3 +88,51 @@ def test_read_model_refuses_non_finite_arrays_and_wrong_shapes(tmp_path):
         store.read_model(tmp_path, "m", "x", require_finite=False, shapes={"i": (3, None)})
     with pytest.raises(LocbenchError, match="has no array 'z'"):
         store.read_model(tmp_path, "m", "x", require_finite=False, shapes={"z": (1,)})
+
+
+def test_a_transaction_commits_everything_or_nothing(tmp_path):
+    root = tmp_path / "run"
+    store.write_text(root / "run.json", "old\n")
+    with pytest.raises(RuntimeError), store.Transaction(root) as tx:
+        tx.write_text(root / "jobs" / "a" / "job.json", "{}\n")
+        tx.write_text(root / "run.json", "new\n")
+        assert tx.source(root / "run.json").read_text() == "new\n"  # reads see the stage
+        assert tx.listdir(root / "jobs") == ["a"]
+        raise RuntimeError("a late failure")
+    assert sorted(p.name for p in root.iterdir()) == ["run.json"]
+    assert (root / "run.json").read_text() == "old\n"
+    with store.Transaction(root) as tx:
+        tx.write_text(root / "jobs" / "a" / "job.json", "{}\n")
+        tx.write_text(root / "run.json", "new\n")
+        tx.delete(root / "gone.txt")
+    assert (root / "jobs" / "a" / "job.json").read_text() == "{}\n"
+    assert (root / "run.json").read_text() == "new\n"
+    assert not list(root.glob(f".{store.STAGE_PREFIX}.*"))
+
+
+def test_a_transaction_into_a_new_folder_that_fails_leaves_no_folder(tmp_path):
+    refused = pytest.raises(LocbenchError, match="outside the run folder")
+    with refused, store.Transaction(tmp_path / "a" / "run") as tx:
+        tx.write_text(tmp_path / "a" / "run" / "table.md", "x")
+        tx.write_text(tmp_path / "a" / "run" / ".." / "escape.md", "x")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_a_transaction_never_writes_through_a_link_out(tmp_path):
+    root, elsewhere = tmp_path / "run", tmp_path / "elsewhere"
+    root.mkdir()
+    elsewhere.mkdir()
+    (root / "plots").symlink_to(elsewhere)
+    refused = pytest.raises(LocbenchError, match="outside the run folder")
+    with refused, store.Transaction(root) as tx:
+        tx.write_bytes(root / "plots" / "errors_x.png", b"png")
+    assert not list(elsewhere.iterdir())
+
+
+def test_a_killed_commands_staging_folder_is_removed_by_the_next(tmp_path):
+    root = tmp_path / "run"
+    stale = root / f".{store.STAGE_PREFIX}.dead"
+    (stale / "jobs").mkdir(parents=True)
+    with store.Transaction(root) as tx:
+        tx.write_text(root / "table.md", "x")
+    assert not stale.exists() and (root / "table.md").read_text() == "x"
