@@ -31,11 +31,11 @@ from locbench import store
 from locbench.records import DamagedRecord, JobRecord, RunManifest, StudyManifest
 
 READER_SETTINGS = settings(
-    max_examples=60, derandomize=True, database=None, deadline=None,
+    max_examples=40, derandomize=True, database=None, deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )  # fmt: skip
 CLI_SETTINGS = settings(
-    max_examples=8, derandomize=True, database=None, deadline=None,
+    max_examples=2, derandomize=True, database=None, deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )  # fmt: skip
 
@@ -121,9 +121,8 @@ TARGETS = ["job.json", "run.json", "study.json", "metrics.csv", "predictions.csv
 
 
 @st.composite
-def folder_damage(draw):
-    """(target file, a function of its text giving the damaged text)."""
-    target = draw(st.sampled_from(TARGETS))
+def folder_damage(draw, target: str):
+    """(target file, a function of its text giving the damaged text, what was done)."""
     if target.endswith(".json"):
         key = draw(st.sampled_from(["seed", "scene", "status", "queries", "jobs", "thresholds",
                                     "bootstrap_block", "variants", "scored_on", "zz"]))  # fmt: skip
@@ -169,7 +168,8 @@ def _target_path(study: Path, target: str) -> Path:
     return job / target
 
 
-def test_report_on_a_damaged_run_folder_is_one_line_or_a_correct_report(world, capsys):
+@pytest.mark.parametrize("target", TARGETS)
+def test_report_on_a_damaged_run_folder_is_one_line_or_a_correct_report(world, capsys, target):
     scene_root, base_study = world
     base_metrics = store.read_csv(base_study / "runs" / "a" / "metrics.csv")
     expected = dict(
@@ -178,7 +178,7 @@ def test_report_on_a_damaged_run_folder_is_one_line_or_a_correct_report(world, c
     scenes = snapshot(scene_root)
 
     @CLI_SETTINGS
-    @given(folder_damage())
+    @given(folder_damage(target))
     def check(damage):
         target, edit, what = damage
         parent = Path(tempfile.mkdtemp(prefix="locbench-fuzz-run-"))

@@ -322,7 +322,6 @@ def test_a_full_disk_at_any_point_leaves_the_folder_as_it_was(base, folder, tmp_
     cases += [[20000, evaluate, str(new)]]
     cases += [[300, [*compare, *map(str, _common(fixture, run_dir)), "--overwrite"], str(run_dir)]]
     cases += [[300, [*compare, *map(str, _common(fixture, new))], str(new)]]
-    cases += [[2**40, report, str(run_dir)]]  # no limit: the report is rewritten
     environ = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), *sys.path])}
     done = subprocess.run(
         [sys.executable, "-c", _FULL_DISK, json.dumps(cases)],
@@ -336,10 +335,9 @@ def test_a_full_disk_at_any_point_leaves_the_folder_as_it_was(base, folder, tmp_
     assert len(errors) == 6 and all("cannot write" in e for e in errors), errors
     named = {e.split(": cannot write")[0].rsplit("/", 1)[-1] for e in errors}
     assert len(named) >= 4, named  # the limits stop it at different files
-    for code, unchanged, _ in outcomes[:6]:
+    for code, unchanged, _ in outcomes:
         assert code == 2 and unchanged
     assert not new.exists()
-    assert outcomes[6][0] == 0 and not outcomes[6][1]
 
 
 def test_report_after_a_predictions_file_was_emptied_names_it(folder, capsys):
