@@ -124,7 +124,10 @@ def scene_scored_on(scene, ground_truth: str, root: str) -> dict[str, str]:
 
 def _scored_text(facts: Mapping[str, Any]) -> str:
     what = facts.get("description") or "the dataset's own poses"
-    return f"{what} (--gt {facts.get('ground_truth', 'dataset')}, root {facts.get('root', '?')})"
+    known = [
+        f"{k} {facts[o]}" for k, o in (("--gt", "ground_truth"), ("root", "root")) if facts.get(o)
+    ]
+    return f"{what} ({', '.join(known)})" if known else what
 
 
 def check_scored_on(run_dir: Path, scored_on: Mapping[str, Mapping[str, str]], options) -> None:
@@ -140,7 +143,7 @@ def check_scored_on(run_dir: Path, scored_on: Mapping[str, Mapping[str, str]], o
         old = held.get(scene)
         if old is None and scene in scenes:  # an older folder: its ground truth only
             if legacy.get(scene, "") != facts["description"]:
-                old = {"description": legacy.get(scene, ""), "ground_truth": "?", "root": "?"}
+                old = {"description": legacy.get(scene, "")}
             else:
                 continue
         if old is None:
@@ -154,7 +157,7 @@ def check_scored_on(run_dir: Path, scored_on: Mapping[str, Mapping[str, str]], o
                 f"{scene} on {_scored_text(old)}, not on {_scored_text(facts)}; one ground "
                 "truth per table: choose another --out"
             )
-        if old.get("fingerprint") != facts["fingerprint"]:
+        if old.get("fingerprint", facts["fingerprint"]) != facts["fingerprint"]:
             raise ConfigError(
                 f"option --root {getattr(options, 'root', None) or facts['root']}: scene "
                 f"{scene} there differs from the one the run folder {run_dir} was scored on "
