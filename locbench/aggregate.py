@@ -11,6 +11,7 @@ other or at the same time, add to each other.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from collections.abc import Mapping, Sequence
@@ -18,6 +19,8 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from locbench import __version__, evaluation, store
 from locbench.errors import ConfigError, LocbenchError
@@ -109,13 +112,27 @@ def check_dataset(run_dir: Path, dataset: str, option: str = "--out") -> None:
         )
 
 
+def scoring_fingerprint(scene) -> str:
+    """A digest of what a scene's jobs are scored on: its test queries (sequence and frame
+    names, in name order) and their ground-truth poses. Training frames, cameras and
+    pixels are left out: they change what a localizer learns, not the answer key."""
+    h = hashlib.sha256()
+    queries = sorted(
+        (seq.name, frame.name, frame.cam_from_world) for seq in scene.test for frame in seq
+    )
+    for sequence, name, cam_from_world in queries:
+        h.update(f"{sequence}/{name}\n".encode())
+        h.update(np.round(cam_from_world.matrix(), 9).tobytes())
+    return h.hexdigest()[:16]
+
+
 def scene_scored_on(scene, ground_truth: str, root: str) -> dict[str, str]:
     """What a scene's jobs are scored on, as ``run.json``'s ``scored_on`` records it: the
-    scene's content ``fingerprint`` (frames, poses, cameras: it changes with the ground
-    truth and with another root's scene of the same name), the ``ground_truth`` name
-    (``--gt``), its ``description`` ("" for the dataset's own poses) and the ``root``."""
+    :func:`scoring_fingerprint` (it changes with the ground truth and with another root's
+    scene of the same name), the ``ground_truth`` name (``--gt``), its ``description``
+    ("" for the dataset's own poses) and the ``root``."""
     return {
-        "fingerprint": scene.fingerprint(),
+        "fingerprint": scoring_fingerprint(scene),
         "ground_truth": ground_truth,
         "description": scene.ground_truth or "",
         "root": str(root),
@@ -158,11 +175,11 @@ def check_scored_on(run_dir: Path, scored_on: Mapping[str, Mapping[str, str]], o
                 "truth per table: choose another --out"
             )
         if old.get("fingerprint", facts["fingerprint"]) != facts["fingerprint"]:
+            root = Path(getattr(options, "root", None) or facts["root"])
             raise ConfigError(
-                f"option --root {getattr(options, 'root', None) or facts['root']}: scene "
-                f"{scene} there differs from the one the run folder {run_dir} was scored on "
-                f"({_scored_text(old)}: other frames, poses or images); one ground truth per "
-                "table: choose another --out"
+                f"option --root {root}: the test queries or ground-truth poses of {root / scene}"
+                f" differ from those the run folder {run_dir} scored {scene} on "
+                f"({_scored_text(old)}); one ground truth per table: choose another --out"
             )
 
 
