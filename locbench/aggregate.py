@@ -202,7 +202,8 @@ def check_jobs(run_dir: Path, planned: Sequence[PlannedJob], overwrite: bool, op
     another (scene, localizer, seed); and it never replaces a job of another localizer
     identity under the same name (a plug-in class declaring a built-in's name, computed
     against evaluated columns, another results file), unless ``overwrite``. Each is a
-    ConfigError naming both. A damaged job record is left for the job to redo.
+    ConfigError naming both. A damaged job record is left for the job to redo; a job
+    folder that resolves outside the run folder is a LocbenchError.
     """
     from locbench.jobs import record_identity
 
@@ -216,6 +217,7 @@ def check_jobs(run_dir: Path, planned: Sequence[PlannedJob], overwrite: bool, op
             )
     for job in seen.values():
         directory = store.job_dir(run_dir, job.job_id)
+        store.check_inside(run_dir, directory)  # a job folder never links out of the run
         try:
             record = store.read_job(directory)
         except LocbenchError:

@@ -89,7 +89,7 @@ def test_a_plots_link_to_another_folder_is_never_written_through(folder, tmp_pat
 
 @pytest.mark.parametrize("what", ["table", "job"])
 def test_a_table_or_job_folder_link_out_of_the_folder_is_refused(folder, tmp_path, capsys, what):
-    _, run_dir = folder
+    fixture, run_dir = folder
     elsewhere = tmp_path / "elsewhere"
     if what == "table":
         elsewhere.mkdir()
@@ -104,6 +104,13 @@ def test_a_table_or_job_folder_link_out_of_the_folder_is_refused(folder, tmp_pat
     code, _, err = call(capsys, "report", run_dir, "--threshold", "1,10")
     assert_one_error(code, err, "outside the run folder")
     assert snapshot(elsewhere) == theirs and snapshot(run_dir) == before
+    if what == "job":  # a job redone never writes through it either
+        code, _, err = call(
+            capsys, "compare", *_common(fixture, run_dir), "--localizers", "mean-pose",
+            "--overwrite", "--workdir", tmp_path / "cache",
+        )  # fmt: skip
+        assert_one_error(code, err, "outside the run folder")
+        assert snapshot(elsewhere) == theirs and snapshot(run_dir) == before
 
 
 # -- one identity per job --------------------------------------------------------------
