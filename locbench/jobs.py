@@ -350,12 +350,15 @@ def _fit(localizer: Localizer, scene: Scene, spec: JobSpec) -> dict:
         return _fit_into(localizer, scene, spec, scratch)
     # First writer wins: a second worker fitting the same model waits, then loads it.
     with store.file_lock(workdir / "models" / owner / f".{fit_key}.lock"):
-        if not spec.overwrite and (model_dir / MODEL_MARKER).is_file():
+        if not spec.overwrite and (model_dir.exists() or model_dir.is_symlink()):
             try:
+                # the files first: a model is loaded only as it was saved
+                store.verify_entry(model_dir, MODEL_MARKER)
                 localizer.load(model_dir)
                 return {"fit_s": 0.0, "fit_cached": True, "model_dir": str(model_dir)}
-            except Exception as exc:  # a corrupt cache entry is rebuilt, never trusted
+            except Exception as exc:  # a damaged cache entry is rebuilt, never trusted
                 log.warning("cached model %s is unusable (%s); refitting", model_dir, exc)
+                store.remove_entry(model_dir)  # not left behind if the refit fails
         out = _fit_into(localizer, scene, spec, scratch)
         _save_model(localizer, model_dir, spec, scene)
         return {**out, "model_dir": str(model_dir)}
@@ -372,20 +375,21 @@ def _fit_into(localizer: Localizer, scene: Scene, spec: JobSpec, scratch: Path) 
 
 
 def _save_model(localizer: Localizer, model_dir: Path, spec: JobSpec, scene: Scene) -> None:
+    """Save the fitted model into a temporary folder, its marker (what was fitted, and
+    the sha256 of every file) last, then move it into place as ``model_dir``."""
     tmp = store.make_temp_dir(model_dir.parent, model_dir.name)
     try:
         localizer.save(tmp)
-        store.write_json(
-            tmp / MODEL_MARKER,
+        store.write_entry_manifest(
+            tmp,
             {
                 "localizer": fit_owner(type(localizer), spec),
                 "conf": thaw(type(localizer).fit_conf(spec.conf)),
                 "scene": scene.name,
             },
+            MODEL_MARKER,
         )
-        if model_dir.exists():
-            shutil.rmtree(model_dir)
-        os.replace(tmp, model_dir)
+        store.move_into_place(tmp, model_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

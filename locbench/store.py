@@ -27,6 +27,7 @@ import json
 import math
 import os
 import secrets
+import shutil
 import zipfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -394,6 +395,134 @@ def check_model_shapes(
             raise LocbenchError(
                 f"{path}: array {key!r} of the {what} has shape {got}, expected {shown}"
             )
+
+
+# --- verified cache entries ----------------------------------------------------------
+#
+# A cache entry (a fitted model, a learner's feature cache, a rendered scene) is a folder
+# whose manifest, written last, lists the sha256 and size of every file in it. An entry
+# is trusted only when its files match the manifest, so a damaged or hand-edited entry is
+# rebuilt instead of answering wrongly.
+
+CACHE_MANIFEST = "locbench_manifest.json"
+_DIGEST_CHUNK = 1 << 20
+
+
+class DamagedEntry(LocbenchError):
+    """A cache entry whose files do not match its manifest, or that is not a folder."""
+
+
+def file_sha256(path: Path) -> str:
+    """The sha256 of a file's bytes (hex), read in 1 MiB chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as handle:
+        while chunk := handle.read(_DIGEST_CHUNK):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def file_digests(directory: Path, manifest: str = CACHE_MANIFEST) -> dict[str, dict[str, Any]]:
+    """``{relative POSIX path: {"bytes": size, "sha256": hex}}`` of every file below
+    ``directory`` (recursively, sorted), the manifest ``manifest`` itself left out."""
+    directory = Path(directory)
+    out = {}
+    for path in sorted(p for p in directory.rglob("*") if p.is_file() or p.is_symlink()):
+        name = path.relative_to(directory).as_posix()
+        if name != manifest:
+            out[name] = {"bytes": path.stat().st_size, "sha256": file_sha256(path)}
+    return out
+
+
+def write_entry_manifest(
+    directory: Path, meta: Mapping[str, Any], manifest: str = CACHE_MANIFEST
+) -> dict:
+    """Write ``directory/manifest``: ``meta`` plus ``files`` (:func:`file_digests`).
+
+    Call it last, once every other file of the entry is written; returns the record.
+    """
+    record = {**meta, "files": file_digests(directory, manifest)}
+    write_json(Path(directory) / manifest, record)
+    return record
+
+
+def verify_entry(
+    directory: Path, manifest: str = CACHE_MANIFEST, *, extra_files: bool = False
+) -> dict:
+    """The manifest of the cache entry ``directory``, once its files are checked against it.
+
+    Sizes are compared before any byte is hashed, so a truncated file costs one stat.
+    With ``extra_files``, files the manifest does not list are allowed (a user's folder);
+    otherwise they make the entry damaged too.
+
+    Raises:
+        DamagedEntry: ``directory`` is not a folder; the manifest is missing, does not
+            parse or lists no files; a listed file is missing or differs in size or
+            sha256; or an unlisted file is present. The message is one line.
+    """
+    directory = Path(directory)
+    if directory.is_symlink() or not directory.is_dir():
+        raise DamagedEntry(f"{directory}: is not a folder")
+    path = directory / manifest
+    try:
+        record = read_json(path)
+    except FileNotFoundError:
+        raise DamagedEntry(f"{path}: missing") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DamagedEntry(f"{path}: does not parse ({exc})") from None
+    files = record.get("files") if isinstance(record, dict) else None
+    if not isinstance(files, dict) or not all(
+        isinstance(v, dict) and isinstance(v.get("bytes"), int) and isinstance(v.get("sha256"), str)
+        for v in files.values()
+    ):
+        raise DamagedEntry(f"{path}: not a manifest (no files with bytes and sha256)")
+    on_disk = {
+        p.relative_to(directory).as_posix(): p
+        for p in directory.rglob("*")
+        if p.is_file() or p.is_symlink()
+    }
+    on_disk.pop(manifest, None)
+    for name, expected in files.items():
+        file = on_disk.get(name)
+        if file is None or not file.is_file():
+            raise DamagedEntry(f"{directory / name}: missing (listed in {manifest})")
+        if file.stat().st_size != expected["bytes"]:
+            raise DamagedEntry(f"{file}: size differs from {manifest}")
+    if not extra_files and (extra := sorted(set(on_disk) - set(files))):
+        raise DamagedEntry(f"{directory / extra[0]}: not listed in {manifest}")
+    for name, expected in files.items():
+        if file_sha256(on_disk[name]) != expected["sha256"]:
+            raise DamagedEntry(f"{on_disk[name]}: sha256 differs from {manifest}")
+    return record
+
+
+def remove_entry(path: Path) -> None:
+    """Delete a cache entry whatever it is (folder, file, link); absent is fine."""
+    path = Path(path)
+    if path.is_symlink() or path.is_file():
+        path.unlink(missing_ok=True)
+    elif path.exists():
+        shutil.rmtree(path)
+
+
+def move_into_place(tmp: Path, target: Path) -> None:
+    """Rename the finished folder ``tmp`` to ``target``, replacing what is there (a folder,
+    or a file in a folder's place): the old entry is moved aside first and deleted after,
+    so ``target`` is at any moment the old entry, absent, or the new one."""
+    tmp, target = Path(tmp), Path(target)
+    old = None
+    if target.exists() or target.is_symlink():
+        old = _temp_name(target.parent, target.name, ".old")
+        os.replace(target, old)
+    try:
+        os.replace(tmp, target)
+    except OSError:
+        if old is not None and not target.exists():
+            os.replace(old, target)
+            old = None
+        raise
+    finally:
+        if old is not None:
+            remove_entry(old)
 
 
 def metrics_table(records: Iterable[dict]) -> pd.DataFrame:

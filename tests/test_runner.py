@@ -119,7 +119,8 @@ def test_model_cache_is_reused_and_a_corrupt_entry_rebuilt(cambridge_scene, tmp_
     (Path(first.records[0]["model_dir"]) / "pose.json").write_text("{broken")
     calls.unlink()
     third = run(config(cambridge_scene.root, tmp_path, localizers=(FIRST,), out=tmp_path / "third"))
-    assert read_calls(calls) == ["load cambridge/Toy 0", "fit cambridge/Toy 0"]
+    # the files no longer match the entry's digests: refitted without loading them
+    assert read_calls(calls) == ["fit cambridge/Toy 0"]
     assert not third.records[0]["fit_cached"]
 
 
@@ -212,6 +213,9 @@ def test_a_cached_model_holding_nan_is_refitted_with_a_warning(cambridge_scene, 
     state = json.loads(path.read_text())
     state["cam_from_world_t"][0] = "nan"  # valid JSON, as store.write_json writes NaN
     path.write_text(json.dumps(state))
+    # as if the model had been saved so: digests that match, a model that does not load
+    marker = store.read_json(model_dir / "locbench_model.json")
+    store.write_entry_manifest(model_dir, marker, "locbench_model.json")
     with caplog.at_level(logging.WARNING):
         second = run(
             config(cambridge_scene.root, tmp_path, localizers=("mean-pose",), out=tmp_path / "b")

@@ -26,11 +26,9 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import io
 import logging
 import math
 import os
-import pickle
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -189,6 +187,60 @@ class _FeatureCache:
 
     path: Path
     lock: Any
+
+
+FEATURES_FILE, FEATURES_FORMAT = "features.pt", 1
+
+
+def _check_features(
+    saved: Any,
+    record: dict,
+    frames: int,
+    crops: int,
+    frozen: nn.Module,
+    image_shape: tuple[int, int],
+) -> tuple[Normalizer, torch.Tensor]:
+    """(normalizer, features) of a loaded feature cache, checked against what the fit
+    needs: (frames, 1 + crops, ...) finite floating features of the manifest's shape and
+    dtype, a frozen-layer state with exactly ``frozen``'s keys and shapes, and a finite
+    normalizer whose mean image (if any) is ``image_shape`` (height, width) x 3.
+
+    Raises:
+        LocbenchError (or the KeyError / TypeError of a malformed entry): it does not fit.
+    """
+    if not isinstance(saved, dict):
+        raise LocbenchError(f"holds a {type(saved).__name__}, not a feature cache")
+    if record.get("format") != FEATURES_FORMAT:
+        raise LocbenchError(f"format {record.get('format')!r}, expected {FEATURES_FORMAT}")
+    features = saved["features"]
+    if not isinstance(features, torch.Tensor) or not features.is_floating_point():
+        raise LocbenchError("features are not a floating-point tensor")
+    shape = tuple(features.shape)
+    if shape[:2] != (frames, 1 + crops) or list(shape) != record.get("shape"):
+        raise LocbenchError(
+            f"features of shape {shape}, expected ({frames}, {1 + crops}, ...) as in the manifest"
+        )
+    if str(features.dtype) != record.get("dtype"):
+        raise LocbenchError(f"features of dtype {features.dtype}, manifest says {record['dtype']}")
+    if not bool(torch.isfinite(features).all()):
+        raise LocbenchError("features hold NaN or inf")
+    expected = frozen.state_dict()
+    state = saved["frozen"]
+    if not isinstance(state, dict) or set(state) != set(expected):
+        raise LocbenchError("the frozen layers' state has other entries than the network")
+    for key, tensor in expected.items():
+        got = state[key]
+        if not isinstance(got, torch.Tensor) or got.shape != tensor.shape:
+            raise LocbenchError(f"frozen tensor {key!r} does not fit the network")
+        if got.is_floating_point() and not bool(torch.isfinite(got).all()):
+            raise LocbenchError(f"frozen tensor {key!r} holds NaN or inf")
+    normalizer = Normalizer.from_state(saved["normalizer"])
+    mean = normalizer.mean_image
+    if not (math.isfinite(normalizer.std) and normalizer.std > 0) or (
+        mean is not None and (mean.shape != (*image_shape, 3) or not np.all(np.isfinite(mean)))
+    ):
+        raise LocbenchError("the normalizer does not fit the frames or holds NaN or inf")
+    return normalizer, features
 
 
 class _CachedFeatures:
@@ -471,8 +523,8 @@ class _LearningLocalizer(Localizer):
         every learner and worker fitting on them (None: the job has no cache folder)."""
         if not self.context.cache_dir:
             return None
-        path = Path(self.context.cache_dir) / "features" / f"{self._memo_key(frames, device)}.pt"
-        return _FeatureCache(path, store.file_lock(path.with_suffix(".lock")))
+        path = Path(self.context.cache_dir) / "features" / self._memo_key(frames, device)
+        return _FeatureCache(path, store.file_lock(path.with_name(f"{path.name}.lock")))
 
     def _trunk_inputs(
         self, frames: list[Frame], frozen: nn.Module, device: str, cache: _FeatureCache | None
@@ -481,17 +533,11 @@ class _LearningLocalizer(Localizer):
         learner already computed them, else computed and written there), or image crops
         when nothing is frozen. Sets the normalizer and the frozen layers' state."""
         conf = self.conf
-        if cache is not None and cache.path.is_file():
-            try:
-                saved = torch.load(cache.path, map_location="cpu", weights_only=True)
-                self._normalizer = Normalizer.from_state(saved["normalizer"])
-                frozen.load_state_dict(saved["frozen"])
-                frozen.eval()
-                return _CachedFeatures(saved["features"])
-            except (OSError, RuntimeError, KeyError, pickle.UnpicklingError) as exc:
-                logger.warning(
-                    "%s: unusable feature cache %s (%s); recomputing", self.name, cache.path, exc
-                )
+        crops = int(conf["backbone"]["cached_crops"])
+        if cache is not None:
+            cached = self._read_features(cache, len(frames), crops, frozen)
+            if cached is not None:
+                return cached
         images, masks = load_frames(frames, self._shape)
         if self._backbone.pretrained:
             self._normalizer = Normalizer("imagenet")
@@ -502,18 +548,56 @@ class _LearningLocalizer(Localizer):
         if not self._backbone.pretrained:
             calibrate_batchnorm(frozen, self._calibration_batches(images, masks, device))
         frozen.eval()
-        crops = int(conf["backbone"]["cached_crops"])
         features = self._frozen_outputs(frozen, images, masks, crops, device)
         del images, masks
         if cache is not None:
-            buffer = io.BytesIO()
-            state = {
-                "normalizer": self._normalizer.state(),
-                "frozen": frozen.state_dict(),
-                "features": features,
-            }
-            torch.save(state, buffer)
-            store.write_bytes(cache.path, buffer.getvalue())
+            self._write_features(cache, features, frozen)
+        return _CachedFeatures(features)
+
+    def _write_features(self, cache: _FeatureCache, features: torch.Tensor, frozen) -> None:
+        """The cache entry: a folder with ``features.pt`` (normalizer, frozen layers'
+        state, features) and its manifest (shape, sha256), moved into place at the end."""
+        state = {
+            "normalizer": self._normalizer.state(),
+            "frozen": frozen.state_dict(),
+            "features": features,
+        }
+        tmp = store.make_temp_dir(cache.path.parent, cache.path.name)
+        try:
+            save_file(tmp / FEATURES_FILE, state)
+            meta = {"format": FEATURES_FORMAT, "shape": list(features.shape)}
+            store.write_entry_manifest(tmp, {**meta, "dtype": str(features.dtype)})
+            store.move_into_place(tmp, cache.path)
+        except BaseException:
+            store.remove_entry(tmp)
+            raise
+
+    def _read_features(
+        self, cache: _FeatureCache, frames: int, crops: int, frozen: nn.Module
+    ) -> _CachedFeatures | None:
+        """The cached trunk outputs of ``frames`` frames with ``crops`` random crops each,
+        if ``cache`` holds an entry whose files match its manifest and whose contents
+        have the expected structure; else None, after one warning and removing a
+        damaged entry (the caller recomputes it). Sets the normalizer and ``frozen``'s
+        state only from an entry that passed every check."""
+        if not (cache.path.exists() or cache.path.is_symlink()):
+            return None
+        try:
+            record = store.verify_entry(cache.path)
+            saved = torch.load(cache.path / FEATURES_FILE, map_location="cpu", weights_only=True)
+            normalizer, features = _check_features(
+                saved, record, frames, crops, frozen, self._shape
+            )
+        except Exception as exc:  # whatever is wrong with it, the entry is rebuilt
+            message = " ".join(str(exc).split())[:300] or repr(exc)
+            logger.warning(
+                "%s: unusable feature cache %s (%s); recomputing", self.name, cache.path, message
+            )
+            store.remove_entry(cache.path)
+            return None
+        frozen.load_state_dict(saved["frozen"])  # keys and shapes checked: loads whole
+        frozen.eval()
+        self._normalizer = normalizer
         return _CachedFeatures(features)
 
     def _memo_key(self, frames: list[Frame], device: str) -> str:

@@ -82,8 +82,9 @@ class SyntheticDataset(Dataset):
         root = Path(root) if root is not None else default_root
         world, camera = split_scene_name(scene)
         folder = root / scene
-        # In the cache a scene must match the configuration; under a folder the user
-        # names (e.g. written by `locbench generate`), any complete scene is used as is.
+        # In the cache a scene must match the configuration and its manifest, or it is
+        # rendered again; under a folder the user names (e.g. written by `locbench
+        # generate`), a scene of any options is used as is and never rendered over.
         required = self.config if root == default_root else None
         ensure_scene(folder, world, camera, self.config, required=required)
         loaded = CambridgeDataset().load_scene(root, scene)

@@ -8,6 +8,8 @@ Output folder (``<world>-<camera>``)::
     mask.png                              valid pixels 255 (the fisheye image circle)
     locbench_scene.json                   environment, world, camera, seed, config,
                                           generator version, occluded frames, fill colour
+    locbench_manifest.json                written last: sha256 and size of every file
+                                          (locbench.store.write_entry_manifest)
 
 The scene is rendered into a hidden sibling folder and renamed into place at
 the end, so an interrupted generation never looks complete.
@@ -17,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
+import logging
 import re
 import shutil
 import sys
@@ -27,17 +29,19 @@ from pathlib import Path
 
 import numpy as np
 
+from locbench import store
 from locbench.cameras import Camera, EquidistantFisheyeCamera, PinholeCamera
 from locbench.datasets.cambridge import SCENE_INFO_FILE, write_split_file
 from locbench.datasets.synthetic.render import Box, Boxes, Renderer, image_circle_deg
 from locbench.datasets.synthetic.trajectories import training_stretch, walk_poses, walk_styles
 from locbench.datasets.synthetic.world import WORLDS, World, build_world
-from locbench.errors import LocbenchError
-from locbench.store import make_temp_dir
+from locbench.errors import DatasetError, LocbenchError
 
 GENERATOR_VERSION = "2"
 CAMERAS = ("perspective-90", "fisheye-130", "fisheye-180")
 OCCLUDER_TAG = 1
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -252,7 +256,7 @@ def generate_scene(
         )
     try:
         out_dir.parent.mkdir(parents=True, exist_ok=True)
-        tmp = make_temp_dir(out_dir.parent, f"{out_dir.name}.partial")
+        tmp = store.make_temp_dir(out_dir.parent, f"{out_dir.name}.partial")
     except OSError as exc:
         raise LocbenchError(
             f"--out {out_dir}: cannot write to {out_dir.parent} ({exc.strerror or exc})"
@@ -338,37 +342,54 @@ def generate_scene(
             "render_seconds": round(time.perf_counter() - started, 2),
         }
         (tmp / SCENE_INFO_FILE).write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
-        _move_into_place(tmp, out_dir)
+        # last: the sha256 of every file, which ensure_scene checks before trusting them
+        store.write_entry_manifest(tmp, {"format": 1, "scene": f"{world}-{camera}"})
+        store.move_into_place(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out_dir
 
 
-def _move_into_place(tmp: Path, out_dir: Path) -> None:
-    """Rename the finished folder to ``out_dir``; an older scene there is replaced."""
-    old = None
-    if out_dir.exists():
-        old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}-{time.monotonic_ns()}")
-        os.replace(out_dir, old)
-    try:
-        os.replace(tmp, out_dir)
-    except OSError:
-        if old is not None and not out_dir.exists():
-            os.replace(old, out_dir)
-            old = None
-        raise
-    finally:
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-
-
 def scene_info(folder: Path) -> dict | None:
-    """The ``locbench_scene.json`` of a generated scene, or None if absent or unreadable."""
+    """The ``locbench_scene.json`` of a generated scene, or None if absent, unreadable or
+    not a JSON object."""
     try:
-        return json.loads((Path(folder) / SCENE_INFO_FILE).read_text(encoding="utf-8"))
+        info = json.loads((Path(folder) / SCENE_INFO_FILE).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
+    return info if isinstance(info, dict) else None
+
+
+def read_scene_description(folder: Path) -> dict:
+    """The ``locbench_scene.json`` of a generated scene, checked for what locbench reads:
+    ``world``, ``camera`` and ``generator_version`` strings and a ``config`` object.
+
+    Raises:
+        DatasetError: ``folder`` is not a folder, or its description is missing, does not
+            parse or has the wrong structure; one line naming the file.
+    """
+    folder = Path(folder)
+    path = folder / SCENE_INFO_FILE
+    if not folder.is_dir():
+        raise DatasetError(f"{folder}: is not a folder")
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: missing, so {folder} is not a synthetic scene") from None
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"{path}: does not parse ({' '.join(str(exc).split())})") from None
+    if not isinstance(info, dict):
+        raise DatasetError(f"{path}: expected a JSON object, got a JSON {type(info).__name__}")
+    for key, kind, what in (
+        ("world", str, "a string"),
+        ("camera", str, "a string"),
+        ("generator_version", str, "a string"),
+        ("config", dict, "an object"),
+    ):
+        if not isinstance(info.get(key), kind):
+            raise DatasetError(f"{path}: {key!r} must be {what}, got {info.get(key)!r}")
+    return info
 
 
 def ensure_scene(
@@ -379,31 +400,91 @@ def ensure_scene(
     *,
     required: SyntheticConfig | None = None,
 ) -> bool:
-    """Render the scene into ``folder`` unless it holds a current one (:func:`is_current`
-    with ``required``); returns True if it rendered. Workers that need the same scene at
-    once render it once: the first under a file lock, the others wait and reuse it."""
-    from locbench import store
+    """Render the scene into ``folder`` unless it holds a usable one; returns True if it
+    rendered. Workers that need the same scene at once render it once: the first under a
+    file lock, the others wait and reuse it.
 
-    if is_current(folder, world, camera, required):
-        return False
-    with store.file_lock(Path(folder).parent / f".{Path(folder).name}.lock"):
-        if is_current(folder, world, camera, required):
+    With ``required`` (a cache folder), a scene rendered with other options or by
+    another generator is rendered again, and one whose files do not match its manifest,
+    whose description does not parse or that is not a folder is rendered again after one
+    warning. Without it (a folder the user named), an existing scene is used whatever
+    its options, and is never rendered over: see :func:`check_user_scene`.
+    """
+    folder = Path(folder)
+    if required is None:
+        if check_user_scene(folder, world, camera):
             return False
+    elif _cached_scene_usable(folder, world, camera, required, warn=False):
+        return False
+    with store.file_lock(folder.parent / f".{folder.name}.lock"):
+        if required is not None:
+            if _cached_scene_usable(folder, world, camera, required, warn=True):
+                return False
+            store.remove_entry(folder)  # an interrupted render leaves nothing broken
+        elif check_user_scene(folder, world, camera):
+            return False  # another worker rendered it meanwhile
         generate_scene(folder, world, camera, config, progress=True)
         return True
 
 
-def is_current(folder: Path, world: str, camera: str, config: SyntheticConfig | None) -> bool:
-    """True if ``folder`` holds this scene, generated by this generator with ``config``.
+def check_user_scene(folder: Path, world: str, camera: str) -> bool:
+    """True if the user's ``folder`` holds scene ``<world>-<camera>`` (rendered with any
+    options) whose files match its manifest; False if it is absent or an empty folder (to
+    be rendered). A scene without a manifest (an older locbench's, or made by hand) is
+    used as it is: there is nothing to check it against.
 
-    ``config=None`` accepts a complete scene generated with any options.
+    Raises:
+        DatasetError: anything else; such a folder is the user's, never rendered over:
+            its description is missing, does not parse or has the wrong structure, it
+            describes another scene or generator version, or a file differs from the
+            manifest. One line naming the file.
     """
-    info = scene_info(folder)
-    return bool(
-        info
-        and info.get("generator_version") == GENERATOR_VERSION
-        and info.get("world") == world
-        and info.get("camera") == camera
-        and (config is None or info.get("config") == json.loads(json.dumps(config.to_dict())))
-        and (Path(folder) / "dataset_test.txt").is_file()
-    )
+    if not (folder.exists() or folder.is_symlink()) or (
+        folder.is_dir() and not any(folder.iterdir())
+    ):
+        return False
+    info = read_scene_description(folder)
+    path = folder / SCENE_INFO_FILE
+    if (info["world"], info["camera"]) != (world, camera):
+        raise DatasetError(
+            f"{path}: describes scene {info['world']}-{info['camera']}, not {world}-{camera}"
+        )
+    if info["generator_version"] != GENERATOR_VERSION:
+        raise DatasetError(
+            f"{path}: rendered by generator version {info['generator_version']}, this "
+            f"locbench renders version {GENERATOR_VERSION}; render it again with "
+            "`locbench generate`"
+        )
+    if (folder / store.CACHE_MANIFEST).exists():
+        try:
+            store.verify_entry(folder, extra_files=True)
+        except store.DamagedEntry as exc:
+            raise DatasetError(
+                f"{exc}; render the scene again with `locbench generate`, or delete "
+                f"{store.CACHE_MANIFEST} to use the files as they are"
+            ) from None
+    return True
+
+
+def _cached_scene_usable(
+    folder: Path, world: str, camera: str, config: SyntheticConfig, *, warn: bool
+) -> bool:
+    """True if the cache folder holds scene ``<world>-<camera>`` rendered by this
+    generator with ``config``, its files matching its manifest. With ``warn``, say why a
+    damaged one (not one rendered with other options) cannot be used."""
+    if not (folder.exists() or folder.is_symlink()):
+        return False
+    try:
+        info = read_scene_description(folder)
+        if (
+            info["generator_version"] != GENERATOR_VERSION
+            or (info["world"], info["camera"]) != (world, camera)
+            or info["config"] != json.loads(json.dumps(config.to_dict()))
+        ):
+            return False  # another scene's options: rendered again, no damage to report
+        store.verify_entry(folder)
+    except LocbenchError as exc:
+        if warn:
+            log.warning("cached scene %s is unusable (%s); rendering it again", folder, exc)
+        return False
+    return True
