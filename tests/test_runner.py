@@ -266,3 +266,53 @@ def test_a_run_whose_every_job_failed_still_renders(cambridge_scene, tmp_path):
     assert [r["status"] for r in result.records] == ["failed"]
     render_report(result.run_dir)
     assert "failed" in (result.run_dir / "table.md").read_text()
+
+
+def _model_warnings(caplog) -> list[str]:
+    return [r.getMessage() for r in caplog.records if "cached model" in r.getMessage()]
+
+
+def _scores(record: dict) -> dict:
+    """A job's metrics but its timings."""
+    return {k: v for k, v in record["metrics"].items() if "time" not in k}
+
+
+def test_an_edited_but_valid_cached_model_is_refitted_with_one_warning(
+    cambridge_scene, tmp_path, caplog
+):
+    import json
+    import logging
+
+    first = run(config(cambridge_scene.root, tmp_path, localizers=("mean-pose",)))
+    model_dir = Path(first.records[0]["model_dir"])
+    path = model_dir / "mean_pose.json"
+    state = json.loads(path.read_text())
+    state["cam_from_world_t"] = [t + 10.0 for t in state["cam_from_world_t"]]  # still a pose
+    path.write_text(json.dumps(state))
+    with caplog.at_level(logging.WARNING):
+        second = run(
+            config(cambridge_scene.root, tmp_path, localizers=("mean-pose",), out=tmp_path / "b")
+        )
+    assert not second.records[0]["fit_cached"]
+    assert _scores(second.records[0]) == _scores(first.records[0])
+    (warning,) = _model_warnings(caplog)
+    assert f"{path}: sha256 differs" in warning or f"{path}: size differs" in warning
+    store.verify_entry(model_dir, "locbench_model.json")  # the refit replaced it
+
+
+def test_a_cached_model_that_is_a_file_is_refitted(cambridge_scene, tmp_path, caplog):
+    import logging
+
+    first = run(config(cambridge_scene.root, tmp_path, localizers=("mean-pose",)))
+    model_dir = Path(first.records[0]["model_dir"])
+    store.remove_entry(model_dir)
+    model_dir.write_text("not a model folder")
+    with caplog.at_level(logging.WARNING):
+        second = run(
+            config(cambridge_scene.root, tmp_path, localizers=("mean-pose",), out=tmp_path / "b")
+        )
+    assert second.records[0]["status"] == "done" and not second.records[0]["fit_cached"]
+    assert _scores(second.records[0]) == _scores(first.records[0])
+    (warning,) = _model_warnings(caplog)
+    assert "is not a folder" in warning
+    store.verify_entry(model_dir, "locbench_model.json")

@@ -88,3 +88,42 @@ def test_read_model_refuses_non_finite_arrays_and_wrong_shapes(tmp_path):
         store.read_model(tmp_path, "m", "x", require_finite=False, shapes={"i": (3, None)})
     with pytest.raises(LocbenchError, match="has no array 'z'"):
         store.read_model(tmp_path, "m", "x", require_finite=False, shapes={"z": (1,)})
+
+
+def _entry(tmp_path):
+    entry = tmp_path / "entry"
+    store.write_bytes(entry / "model.npz", b"\x00" * 10)
+    store.write_text(entry / "sub" / "meta.json", "{}")
+    store.write_entry_manifest(entry, {"kind": "test"})
+    return entry
+
+
+def test_a_cache_entry_is_trusted_only_as_its_manifest_lists_it(tmp_path):
+    entry = _entry(tmp_path)
+    record = store.verify_entry(entry)
+    assert record["kind"] == "test" and sorted(record["files"]) == ["model.npz", "sub/meta.json"]
+    damages = {
+        "sha256 differs": lambda: (entry / "model.npz").write_bytes(b"\x01" * 10),
+        "size differs": lambda: (entry / "model.npz").write_bytes(b"\x00" * 9),
+        "missing": lambda: (entry / "sub" / "meta.json").unlink(),
+        "not listed": lambda: (entry / "extra.txt").write_text("x"),
+        "does not parse": lambda: (entry / store.CACHE_MANIFEST).write_text("{"),
+        "not a manifest": lambda: (entry / store.CACHE_MANIFEST).write_text("[1]"),
+    }
+    for needle, damage in damages.items():
+        store.remove_entry(entry)
+        entry = _entry(tmp_path)
+        damage()
+        with pytest.raises(store.DamagedEntry, match=needle) as info:
+            store.verify_entry(entry)
+        assert "\n" not in str(info.value)
+    (entry / "extra.txt").unlink(missing_ok=True)
+    store.remove_entry(entry)
+    entry.write_text("a file where a folder belongs")
+    with pytest.raises(store.DamagedEntry, match="is not a folder"):
+        store.verify_entry(entry)
+    fresh = store.make_temp_dir(tmp_path, "entry")
+    store.write_entry_manifest(fresh, {})
+    store.move_into_place(fresh, entry)  # replaces the file
+    assert store.verify_entry(entry)["files"] == {}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["entry"]  # nothing left aside

@@ -335,3 +335,53 @@ def test_test_windows_is_a_query_option_of_the_lstms(scene_factory, tmp_path, ti
     assert all("input_gate_median" in p.info for p in b)
     with pytest.raises(ConfigError, match="test_windows"):
         LstmLocalizer(merge(conf, {"test_windows": "tiles"}))
+
+
+def _fit_with_feature_cache(scene, tmp_path, cache, tiny_conf, name):
+    conf = merge(PoseNetLocalizer.resolve_conf(tiny_conf), {"train": {"epochs": 2}})
+    context = RunContext(seed=0, device="cpu", environment=scene.environment, cache_dir=str(cache))
+    loc = PoseNetLocalizer(conf, context)
+    loc.fit(scene.train, tmp_path / name)  # a fresh fit folder: no checkpoint to resume
+    return loc
+
+
+def _feature_file(cache):
+    (path,) = (cache / "features").rglob("*.pt")
+    return path
+
+
+def _rewrite_features(path, change) -> None:
+    """Replace a feature cache's contents by ``change(contents)``, its manifest (if the
+    entry has one) rewritten to match: a well-formed entry holding the wrong thing."""
+    from locbench import store
+
+    state = torch.load(path, weights_only=True)
+    torch.save(change(state), path)
+    manifest = path.parent / "locbench_manifest.json"
+    if manifest.is_file():
+        store.write_entry_manifest(path.parent, store.read_json(manifest))
+
+
+def test_a_damaged_feature_cache_is_rebuilt_with_one_warning(
+    tiny_scene, tmp_path, tiny_conf, caplog
+):
+    import logging
+
+    from locbench import store
+
+    cache = tmp_path / "cache"
+    clean = _fit_with_feature_cache(tiny_scene, tmp_path, cache, tiny_conf, "clean")
+    changes = {
+        "truncated": lambda s: {**s, "features": s["features"][:-1]},
+        "a-list": lambda s: [s["features"], s["normalizer"]],  # the wrong structure
+    }
+    for name, change in changes.items():
+        _rewrite_features(_feature_file(cache), change)
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            again = _fit_with_feature_cache(tiny_scene, tmp_path, cache, tiny_conf, name)
+        warnings = [r.getMessage() for r in caplog.records if "feature cache" in r.getMessage()]
+        assert len(warnings) == 1 and "recomputing" in warnings[0], name
+        first, second = clean._network.state_dict(), again._network.state_dict()
+        assert all(torch.equal(first[k], second[k]) for k in first), name  # as if clean
+        store.verify_entry(_feature_file(cache).parent)  # rebuilt, not left broken

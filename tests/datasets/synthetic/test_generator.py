@@ -210,3 +210,75 @@ def test_cli_writes_a_scene_and_rejects_bad_options(tmp_path, capsys):
     )
     with pytest.raises(LocbenchError, match="--world"):
         cli.run(bad_world)
+
+
+def _snapshot(folder):
+    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize(
+    "damage, needle",
+    [
+        (lambda info: info.write_text('{"world": "indoor",'), "does not parse"),
+        (lambda info: info.write_text("[1, 2]"), "expected a JSON object, got a JSON list"),
+        (lambda info: info.write_text('{"world": "indoor"}'), "'camera' must be a string"),
+        (lambda info: (info.parent / "seq1" / "frame00001.png").write_bytes(b"x"), "differs"),
+    ],
+    ids=["truncated", "a-list", "no-camera", "an-image"],
+)
+def test_a_damaged_scene_under_a_user_folder_is_an_error_and_left_as_it_is(
+    tmp_path, damage, needle
+):
+    from locbench.errors import DatasetError
+    from locbench.runner import RunConfig, run
+
+    folder = generate_scene(tmp_path / "indoor-perspective-90", "indoor", "perspective-90", TINY)
+    damage(folder / "locbench_scene.json")
+    before = _snapshot(folder)
+    config = RunConfig(
+        dataset="synthetic",
+        root=tmp_path,
+        scenes=("indoor-perspective-90",),
+        localizers=("mean-pose",),
+        out=tmp_path / "run",
+        workdir=tmp_path / "cache",
+    )
+    with pytest.raises(DatasetError, match=needle) as error:
+        run(config)  # the CLI prints it as one line, exit code 2
+    message = str(error.value)
+    assert "\n" not in message and str(folder) in message
+    assert _snapshot(folder) == before  # never rendered over
+
+
+def test_a_damaged_scene_in_the_cache_is_rendered_again_with_one_warning(
+    tmp_path, monkeypatch, caplog
+):
+    import logging
+
+    from locbench import store
+
+    monkeypatch.setenv("LOCBENCH_CACHE", str(tmp_path))
+    dataset = SyntheticDataset(TINY)
+    dataset.load_scene(None, "indoor-perspective-90")
+    folder = dataset.default_root() / "indoor-perspective-90"
+    clean = _snapshot(folder)
+    for damage in ("[1, 2]", "{"):
+        (folder / "locbench_scene.json").write_text(damage)
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            scene = dataset.load_scene(None, "indoor-perspective-90")
+        (warning,) = [r.getMessage() for r in caplog.records if "cached scene" in r.getMessage()]
+        assert "locbench_scene.json" in warning and "rendering it again" in warning
+        assert [len(s) for s in scene.test] == [TINY.test_frames]
+        store.verify_entry(folder)
+        again = _snapshot(folder)
+        # the same scene, but for the render time its description notes
+        assert {k: v for k, v in again.items() if k.suffix == ".png"} == {
+            k: v for k, v in clean.items() if k.suffix == ".png"
+        }
+    store.remove_entry(folder)
+    folder.write_text("a file where the scene belongs")
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        dataset.load_scene(None, "indoor-perspective-90")
+    assert "is not a folder" in caplog.text and folder.is_dir()
