@@ -433,14 +433,22 @@ def file_digests(directory: Path, manifest: str = CACHE_MANIFEST) -> dict[str, d
     return out
 
 
+def _manifest_sha256(record: Mapping[str, Any]) -> str:
+    """The sha256 of a manifest's own content (every key but this digest), canonical JSON."""
+    body = {k: v for k, v in record.items() if k != "manifest_sha256"}
+    return hashlib.sha256(dumps_json(body).encode("utf-8")).hexdigest()
+
+
 def write_entry_manifest(
     directory: Path, meta: Mapping[str, Any], manifest: str = CACHE_MANIFEST
 ) -> dict:
-    """Write ``directory/manifest``: ``meta`` plus ``files`` (:func:`file_digests`).
+    """Write ``directory/manifest``: ``meta`` plus ``files`` (:func:`file_digests`) and
+    ``manifest_sha256``, the digest of the rest, so an edited manifest is caught too.
 
     Call it last, once every other file of the entry is written; returns the record.
     """
-    record = {**meta, "files": file_digests(directory, manifest)}
+    record: dict[str, Any] = {**meta, "files": file_digests(directory, manifest)}
+    record["manifest_sha256"] = _manifest_sha256(record)
     write_json(Path(directory) / manifest, record)
     return record
 
@@ -450,13 +458,14 @@ def verify_entry(
 ) -> dict:
     """The manifest of the cache entry ``directory``, once its files are checked against it.
 
-    Sizes are compared before any byte is hashed, so a truncated file costs one stat.
+    The manifest's own digest is checked first, then sizes, before any byte of the files
+    is hashed (a truncated file costs one stat).
     With ``extra_files``, files the manifest does not list are allowed (a user's folder);
     otherwise they make the entry damaged too.
 
     Raises:
         DamagedEntry: ``directory`` is not a folder; the manifest is missing, does not
-            parse or lists no files; a listed file is missing or differs in size or
+            parse, lists no files or was edited; a listed file is missing or differs in size or
             sha256; or an unlisted file is present. The message is one line.
     """
     directory = Path(directory)
@@ -475,6 +484,8 @@ def verify_entry(
         for v in files.values()
     ):
         raise DamagedEntry(f"{path}: not a manifest (no files with bytes and sha256)")
+    if record.get("manifest_sha256") != _manifest_sha256(record):
+        raise DamagedEntry(f"{path}: its content differs from its manifest_sha256")
     on_disk = {
         p.relative_to(directory).as_posix(): p
         for p in directory.rglob("*")

@@ -476,15 +476,14 @@ def _cached_scene_usable(
         return False
     try:
         info = read_scene_description(folder)
-        if (
-            info["generator_version"] != GENERATOR_VERSION
-            or (info["world"], info["camera"]) != (world, camera)
-            or info["config"] != json.loads(json.dumps(config.to_dict()))
-        ):
-            return False  # another scene's options: rendered again, no damage to report
-        store.verify_entry(folder)
+        store.verify_entry(folder)  # first: an edited description is damage, not options
     except LocbenchError as exc:
         if warn:
             log.warning("cached scene %s is unusable (%s); rendering it again", folder, exc)
         return False
-    return True
+    # another scene, generator or options: rendered again, no damage to report
+    return (
+        info["generator_version"] == GENERATOR_VERSION
+        and (info["world"], info["camera"]) == (world, camera)
+        and info["config"] == json.loads(json.dumps(config.to_dict()))
+    )

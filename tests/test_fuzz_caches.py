@@ -1,0 +1,370 @@
+"""Property-based fuzzing of the cache entries (issue 21): fitted models, a learner's
+feature cache, rendered synthetic scenes.
+
+A clean entry is made once; every example copies it, damages it (a byte flipped, the
+file cut short or grown, a JSON file replaced by another JSON value or one of its keys
+changed, a file deleted or added, the entry replaced by a file or an empty folder; for
+the feature cache also a well-formed file of the wrong structure with a manifest that
+matches it) and uses it. The contract:
+
+- model and feature entries, and scenes in the cache: an entry whose bytes are
+  unchanged is used without a warning; any other is rebuilt after exactly one warning,
+  gives the result of the clean entry, and is left as the clean entry (files that
+  match their manifest);
+- a scene under a folder the user named is never rendered over: it loads (an unlisted
+  file is allowed; without a manifest it is used as it is), or it is a one-line
+  DatasetError naming a path in the folder; either way its files stay as they were.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import shutil
+import time
+from contextlib import contextmanager, suppress
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from testdata import FUZZ_CASES, TINY_LEARNER_CONF, write_cambridge_scene
+
+from locbench import store
+from locbench.errors import DatasetError
+from locbench.jobs import MODEL_MARKER
+
+FUZZ = settings(
+    derandomize=True,  # the same cases on every run and machine
+    database=None,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+MODEL_EXAMPLES, FEATURE_EXAMPLES, CACHED_SCENE_EXAMPLES, USER_SCENE_EXAMPLES = 25, 25, 6, 25
+
+JSON_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-3, 3) | st.floats(-1e3, 1e3) | st.text(max_size=4),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner),
+    max_leaves=5,
+)
+
+
+def snapshot(entry: Path, manifest: str = store.CACHE_MANIFEST) -> dict | str:
+    """Every file of an entry by relative path (``"file"`` for a file in its place): its
+    bytes, but the manifest's parsed content, which is what its own digest covers."""
+    if entry.is_file():
+        return "file"
+    files = {}
+    for path in entry.rglob("*"):
+        if path.is_file():
+            name = path.relative_to(entry).as_posix()
+            files[name] = path.read_bytes()
+            if name == manifest:
+                with suppress(ValueError):
+                    files[name] = json.loads(files[name])
+    return files
+
+
+@st.composite
+def damage(draw, entry: Path) -> str:
+    """Damage the entry folder ``entry`` in place; returns what was done."""
+    kind = draw(
+        st.sampled_from(
+            ["flip", "truncate", "append", "json", "json-key", "delete", "extra", "file", "empty"]
+        )
+    )
+    if kind in ("file", "empty"):
+        shutil.rmtree(entry)
+        if kind == "file":
+            entry.write_bytes(draw(st.binary(max_size=16)))
+        else:
+            entry.mkdir()
+        return kind
+    if kind == "extra":
+        name = draw(st.sampled_from(["extra.txt", "sub/extra.bin", ".hidden"]))
+        (entry / name).parent.mkdir(parents=True, exist_ok=True)
+        (entry / name).write_bytes(draw(st.binary(max_size=16)))
+        return f"{kind} {name}"
+    files = sorted(p for p in entry.rglob("*") if p.is_file())
+    if kind.startswith("json"):
+        files = [p for p in files if p.suffix == ".json"] or files
+    target = draw(st.sampled_from(files))
+    data = bytearray(target.read_bytes())
+    if kind == "delete":
+        target.unlink()
+    elif kind == "flip" and data:
+        data[draw(st.integers(0, len(data) - 1))] ^= draw(st.integers(1, 255))
+        target.write_bytes(bytes(data))
+    elif kind == "truncate" and data:
+        target.write_bytes(bytes(data[: draw(st.integers(0, len(data) - 1))]))
+    elif kind == "json-key":
+        try:
+            value = json.loads(data)
+        except ValueError:
+            value = None
+        if isinstance(value, dict) and value:
+            value[draw(st.sampled_from(sorted(value)))] = draw(JSON_VALUES)
+        target.write_text(json.dumps(value))
+    elif kind == "json":
+        target.write_text(json.dumps(draw(JSON_VALUES)))
+    else:  # append, or an empty file that cannot be cut or flipped
+        target.write_bytes(bytes(data) + draw(st.binary(min_size=1, max_size=8)))
+    return f"{kind} {target.relative_to(entry).as_posix()}"
+
+
+@contextmanager
+def warnings_of(*names: str):
+    """The WARNING messages the loggers ``names`` emit inside the block."""
+    messages: list[str] = []
+
+    class Collect(logging.Handler):
+        def emit(self, record):
+            messages.append(record.getMessage())
+
+    handler = Collect(logging.WARNING)
+    loggers = [logging.getLogger(n) for n in names]
+    for logger in loggers:
+        logger.addHandler(handler)
+    try:
+        yield messages
+    finally:
+        for logger in loggers:
+            logger.removeHandler(handler)
+
+
+def check_rebuilt(
+    entry: Path, clean: dict, changed: bool, warnings: list[str], what: str, manifest: str
+) -> None:
+    """One warning for a changed entry, none for an unchanged one; the clean entry after."""
+    assert len(warnings) == (1 if changed else 0), (what, warnings)
+    assert snapshot(entry, manifest) == clean, what
+
+
+def record(kind: str, outcome: str) -> None:
+    FUZZ_CASES[f"{kind}: {outcome}"] += 1
+
+
+@contextmanager
+def timed(name: str):
+    start = time.perf_counter()
+    try:
+        yield
+    finally:
+        FUZZ_CASES[f"seconds: {name}"] += time.perf_counter() - start
+
+
+def _scores(record: dict) -> dict:
+    return {k: v for k, v in record["metrics"].items() if "time" not in k}
+
+
+def test_a_damaged_model_entry_is_refitted_with_one_warning(tmp_path):
+    from locbench.jobs import JobSpec, execute
+
+    root = tmp_path / "Cambridge"
+    write_cambridge_scene(root)
+
+    def spec(run: str) -> JobSpec:
+        return JobSpec(
+            job_id="mean-pose",
+            dataset="cambridge",
+            root=str(root),
+            scene="Toy",
+            localizer="mean-pose",
+            spec="mean-pose",
+            preset=None,
+            conf={},
+            seed=0,
+            run_dir=str(tmp_path / "runs" / run),
+            workdir=str(tmp_path / "cache"),
+        )
+
+    first = execute(spec("clean"))
+    entry = Path(first["model_dir"])
+    clean = snapshot(entry, MODEL_MARKER)
+    counter = iter(range(10**6))
+
+    @settings(FUZZ, max_examples=MODEL_EXAMPLES)
+    @given(st.data())
+    def case(data):
+        what = data.draw(damage(entry))
+        changed = snapshot(entry, MODEL_MARKER) != clean
+        with warnings_of("locbench.jobs") as warnings:
+            job = execute(spec(f"r{next(counter)}"))
+        assert job["status"] == "done" and _scores(job) == _scores(first), what
+        assert job["fit_cached"] is not changed, what
+        check_rebuilt(entry, clean, changed, warnings, what, MODEL_MARKER)
+        record("model entry", "refitted" if changed else "reused")
+
+    with timed("model entry"):
+        case()
+
+
+def test_a_damaged_feature_cache_is_rebuilt_with_one_warning(tmp_path, monkeypatch):
+    import torch
+
+    from baselines.learning import PoseNetLocalizer
+    from baselines.learning import backbone as bb
+    from baselines.learning.data import resized_shape
+    from locbench.config import merge
+    from locbench.localizer import RunContext
+
+    sys_path = Path(__file__).parent / "baselines" / "learning"
+    monkeypatch.syspath_prepend(str(sys_path))
+    from conftest import make_scene  # the learners' tiny scene
+
+    monkeypatch.setattr(bb, "default_weights_path", lambda: tmp_path / "absent.pth")
+    scene = make_scene(tmp_path / "scene", lengths=(3, 3), size=32)
+    frames = [f for s in scene.train for f in s]
+    # the first stage frozen, one random crop cached: a small entry of (N, 2, C, H, W)
+    cut = {"backbone": {"freeze_until": "conv1", "cached_crops": 1}}
+    conf = merge(PoseNetLocalizer.resolve_conf(copy.deepcopy(TINY_LEARNER_CONF)), cut)
+    context = RunContext(seed=0, device="cpu", environment="outdoor", cache_dir=str(tmp_path))
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    loc = PoseNetLocalizer(conf, context)
+    loc._shape = resized_shape(frames[0], int(conf["input"]["resize"]))
+    torch.manual_seed(0)
+    trunk, loc._backbone = bb.load_backbone(None)
+    pristine, _ = trunk.split(str(conf["backbone"]["freeze_until"]))
+    pristine.requires_grad_(False)
+    cache = loc._feature_cache(frames, "cpu")
+
+    def inputs():
+        """The training inputs as a fit computes or reads them, and the normalizer."""
+        with cache.lock:
+            out = loc._trunk_inputs(frames, copy.deepcopy(pristine), "cpu", cache)
+        return out.features, loc._normalizer.state()
+
+    clean_features, clean_norm = inputs()
+    entry = cache.path
+    clean = snapshot(entry)
+
+    @st.composite
+    def forged(draw) -> str:
+        """A well-formed features.pt of the wrong structure, its manifest matching."""
+        state = torch.load(entry / "features.pt", weights_only=True)
+        kind = draw(st.sampled_from(["drop", "replace", "slice", "dtype"]))
+        key = draw(st.sampled_from(["features", "normalizer", "frozen"]))
+        if kind == "drop":
+            del state[key]
+        elif kind == "replace":
+            state[key] = draw(st.sampled_from([[1, 2], 3, None, {"x": torch.zeros(2)}]))
+        elif kind == "slice":
+            dim = draw(st.integers(0, state["features"].ndim - 1))
+            state["features"] = state["features"].narrow(dim, 0, state["features"].shape[dim] - 1)
+        else:
+            state["features"] = state["features"].to(torch.float64)
+        torch.save(state, entry / "features.pt")
+        manifest = store.read_json(entry / store.CACHE_MANIFEST)
+        store.write_entry_manifest(entry, manifest)
+        return f"forged {kind} {key}"
+
+    @settings(FUZZ, max_examples=FEATURE_EXAMPLES)
+    @given(st.data())
+    def case(data):
+        if data.draw(st.booleans()):
+            what = data.draw(forged())
+        else:
+            what = data.draw(damage(entry))
+        changed = snapshot(entry) != clean
+        with warnings_of("baselines.learning.localizers") as warnings:
+            features, norm = inputs()
+        assert torch.equal(features, clean_features), what
+        assert norm["std"] == clean_norm["std"] and norm["mode"] == clean_norm["mode"], what
+        check_rebuilt(entry, clean, changed, warnings, what, store.CACHE_MANIFEST)
+        record("feature cache", "rebuilt" if changed else "reused")
+
+    try:
+        with timed("feature cache"):
+            case()
+    finally:
+        torch.set_num_threads(previous)
+
+
+TINY_SCENE = dict(
+    width=32, height=24, supersample=1, train_sequences=1, train_frames=3, test_sequences=1,
+    test_frames=2, frame_spacing_m=1.5,
+)  # fmt: skip
+SCENE = "indoor-perspective-90"
+
+
+@pytest.fixture(scope="module")
+def clean_scene(tmp_path_factory) -> Path:
+    from locbench.datasets.synthetic import SyntheticConfig, generate_scene
+
+    folder = tmp_path_factory.mktemp("scene") / SCENE
+    return generate_scene(folder, "indoor", "perspective-90", SyntheticConfig(**TINY_SCENE))
+
+
+def _images(files: dict | str) -> dict:
+    """A scene's frames, masks and split files: what a render reproduces byte for byte
+    (its description also notes the render's seconds)."""
+    assert isinstance(files, dict)
+    return {k: v for k, v in files.items() if not k.startswith("locbench_")}
+
+
+def test_a_damaged_scene_in_the_cache_is_rendered_again_with_one_warning(
+    clean_scene, tmp_path, monkeypatch
+):
+    from locbench.datasets.synthetic import SyntheticConfig, SyntheticDataset
+
+    monkeypatch.setenv("LOCBENCH_CACHE", str(tmp_path / "cache"))
+    dataset = SyntheticDataset(SyntheticConfig(**TINY_SCENE))
+    folder = dataset.default_root() / SCENE
+    clean = snapshot(clean_scene)
+
+    @settings(FUZZ, max_examples=CACHED_SCENE_EXAMPLES)
+    @given(st.data())
+    def case(data):
+        store.remove_entry(folder)
+        shutil.copytree(clean_scene, folder)
+        what = data.draw(damage(folder))
+        changed = snapshot(folder) != clean
+        with warnings_of("locbench.datasets.synthetic.generator") as warnings:
+            scene = dataset.load_scene(None, SCENE)
+        assert len(warnings) == (1 if changed else 0), (what, warnings)
+        assert [len(s) for s in scene.train] == [TINY_SCENE["train_frames"]], what
+        assert _images(snapshot(folder)) == _images(clean), what
+        store.verify_entry(folder)
+        record("cached scene", "rendered again" if changed else "reused")
+
+    with timed("cached scene"):
+        case()
+
+
+def test_a_damaged_scene_under_a_user_folder_is_never_rendered_over(clean_scene, tmp_path):
+    from locbench.datasets.synthetic import SyntheticConfig, SyntheticDataset
+
+    dataset = SyntheticDataset(SyntheticConfig(**TINY_SCENE))  # renders an empty folder
+    root = tmp_path / "user"
+    folder = root / SCENE
+    clean = snapshot(clean_scene)
+
+    @settings(FUZZ, max_examples=USER_SCENE_EXAMPLES)
+    @given(st.data())
+    def case(data):
+        store.remove_entry(folder)
+        shutil.copytree(clean_scene, folder)
+        what = data.draw(damage(folder))
+        before = snapshot(folder)
+        try:
+            scene = dataset.load_scene(root, SCENE)
+        except DatasetError as exc:
+            message = str(exc)
+            assert "\n" not in message and str(root) in message, (what, message)
+            assert snapshot(folder) == before, what
+            record("user scene", "error")
+            return
+        if before == {}:  # an empty folder is a scene to render
+            assert _images(snapshot(folder)) != {}, what
+            record("user scene", "rendered into an empty folder")
+            return
+        assert snapshot(folder) == before, what
+        listed = {k for k in clean if not k.startswith("locbench_")}
+        assert _images(before).keys() >= listed, what
+        assert len(scene.test[0]) == TINY_SCENE["test_frames"], what
+        record("user scene", "loaded")
+
+    with timed("user scene"):
+        case()
