@@ -1,3 +1,4 @@
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -305,7 +306,7 @@ def test_a_cached_model_that_is_a_file_is_refitted(cambridge_scene, tmp_path, ca
 
     first = run(config(cambridge_scene.root, tmp_path, localizers=("mean-pose",)))
     model_dir = Path(first.records[0]["model_dir"])
-    store.remove_entry(model_dir)
+    shutil.rmtree(model_dir)
     model_dir.write_text("not a model folder")
     with caplog.at_level(logging.WARNING):
         second = run(
