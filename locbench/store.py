@@ -13,6 +13,10 @@ Layout of a run directory::
     jobs/<job_id>/job.json          written last: the job is complete iff it exists; it
                                     holds the predictions' row count and sha256
 
+Cache entries (fitted models, a learner's features, rendered scenes) are folders whose
+manifest, written last, holds the sha256 and size of every file and a digest of itself
+(:func:`write_entry_manifest`); :func:`verify_entry` checks one before it is trusted.
+
 Every file is written to a temporary name and renamed into place, so an
 interrupted run never leaves a half-written file that a later run trusts; files and
 folders get the mode an ordinary ``open()`` / ``mkdir()`` gives (0o666 / 0o777 minus
