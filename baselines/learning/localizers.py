@@ -210,6 +210,8 @@ def _check_features(
     """
     if not isinstance(saved, dict):
         raise LocbenchError(f"holds a {type(saved).__name__}, not a feature cache")
+    if missing := sorted({"features", "frozen", "normalizer"} - set(saved)):
+        raise LocbenchError(f"has no {', '.join(missing)}")
     if record.get("format") != FEATURES_FORMAT:
         raise LocbenchError(f"format {record.get('format')!r}, expected {FEATURES_FORMAT}")
     features = saved["features"]
