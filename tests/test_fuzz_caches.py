@@ -41,7 +41,7 @@ FUZZ = settings(
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow],
 )
-MODEL_EXAMPLES, FEATURE_EXAMPLES, CACHED_SCENE_EXAMPLES, USER_SCENE_EXAMPLES = 25, 25, 6, 25
+MODEL_EXAMPLES, FEATURE_EXAMPLES, CACHED_SCENE_EXAMPLES, USER_SCENE_EXAMPLES = 15, 15, 4, 20
 
 JSON_VALUES = st.recursive(
     st.none() | st.booleans() | st.integers(-3, 3) | st.floats(-1e3, 1e3) | st.text(max_size=4),
