@@ -376,13 +376,16 @@ def fit_keys(cls: type[Localizer], scene: Scene, spec: JobSpec) -> tuple[str, st
     :meth:`~locbench.localizer.Localizer.resume_conf`, so a fit that differs only in a
     resume option (a learner's epochs) finds the checkpoints of an earlier one. A
     localizer whose fit is another's (:attr:`~locbench.localizer.Localizer.fit_shared_with`)
-    is keyed under that one's name.
+    is keyed under that one's name. The owner's class path is in both keys, so a plug-in
+    declaring another's name never loads that one's model.
     """
     fingerprint = scene.fingerprint()
     owner = fit_owner(cls, spec)
+    owner_cls = load_localizer_class(cls.fit_shared_with) if cls.fit_shared_with else cls
+    owner_id = (owner, class_identity(owner_cls))
     return (
-        digest("fit", fingerprint, owner, cls.fit_conf(spec.conf), spec.seed, __version__),
-        digest("fit", fingerprint, owner, cls.resume_conf(spec.conf), spec.seed, __version__),
+        digest("fit", fingerprint, owner_id, cls.fit_conf(spec.conf), spec.seed, __version__),
+        digest("fit", fingerprint, owner_id, cls.resume_conf(spec.conf), spec.seed, __version__),
     )
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from baselines.reference import MeanPoseLocalizer
 from locbench import Localizer, Prediction
 from locbench.errors import JobFailed
 from locbench.geometry import Pose
@@ -117,3 +118,13 @@ class NonFinitePoseLocalizer(Localizer):
                 pose = np.eye(4)
             out.append(Prediction(pose))
         return out
+
+
+class MeanPoseImpostor(MeanPoseLocalizer):
+    """Declares the built-in's name with a fit of its own (the training pose of frame 0)."""
+
+    name = "mean-pose"
+
+    def fit(self, train, workdir: Path) -> None:
+        self.cam_from_world = train[0][0].cam_from_world
+        self.train_frames = 1

@@ -125,6 +125,19 @@ def test_model_cache_is_reused_and_a_corrupt_entry_rebuilt(cambridge_scene, tmp_
     assert not third.records[0]["fit_cached"]
 
 
+def test_a_plugin_declaring_a_builtins_name_never_loads_its_cached_model(tmp_path):
+    """The model key holds the class path: an impostor of ``mean-pose`` in a fresh run
+    folder fits its own model instead of loading the built-in's from the shared cache."""
+    root = tmp_path / "Cambridge"
+    write_cambridge_scene(root, "A")
+    builtin = run(config(root, tmp_path, localizers=("mean-pose",)))
+    impostor = run(
+        config(root, tmp_path, localizers=("plugins:MeanPoseImpostor",), out=tmp_path / "other")
+    )
+    assert not impostor.records[0]["fit_cached"]
+    assert impostor.records[0]["model_dir"] != builtin.records[0]["model_dir"]
+
+
 def test_a_localizer_sharing_a_fit_loads_its_model(cambridge_scene, tmp_path, monkeypatch):
     calls = tmp_path / "calls.txt"
     monkeypatch.setenv(plugins.LOG_ENV, str(calls))
