@@ -10,12 +10,12 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
 
 from locbench.errors import DatasetError
+from locbench.textfile import iter_lines, parse_int, parse_numbers
 
 
 @dataclass(frozen=True)
@@ -262,23 +262,22 @@ def camera_from_colmap(model: str, width: int, height: int, params) -> Camera:
 def read_colmap_cameras(path) -> dict[int, Camera]:
     """Read COLMAP's ``cameras.txt`` (``ID MODEL WIDTH HEIGHT PARAMS...``; '#' comments)."""
     cameras: dict[int, Camera] = {}
-    try:
-        lines = Path(path).read_text(encoding="utf-8-sig").splitlines()
-    except OSError as exc:
-        raise DatasetError(f"{path}: cannot read cameras file ({exc.strerror})") from None
-    except UnicodeDecodeError as exc:
-        raise DatasetError(f"{path}: cannot read cameras file ({exc})") from None
-    for number, line in enumerate(lines, 1):
+    for number, line in iter_lines(path, "cameras file"):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         fields = line.split()
-        try:
-            camera_id, model, width, height = int(fields[0]), fields[1], fields[2], fields[3]
-            cameras[camera_id] = camera_from_colmap(
-                model, int(width), int(height), [float(x) for x in fields[4:]]
+        where = f"{path}:{number}"
+        if len(fields) < 4:
+            raise DatasetError(
+                f"{where}: bad camera line (expected ID MODEL WIDTH HEIGHT PARAMS...)"
             )
-        except (IndexError, ValueError, TypeError) as exc:
-            raise DatasetError(f"{path}:{number}: bad camera line ({exc})") from None
+        camera_id = parse_int(fields[0], where, "camera id")
+        width, height = (parse_int(x, where, "image size") for x in fields[2:4])
+        params = parse_numbers(fields[4:], where, "camera parameter")
+        try:
+            cameras[camera_id] = camera_from_colmap(fields[1], width, height, list(params))
+        except (ValueError, TypeError) as exc:
+            raise DatasetError(f"{where}: bad camera line ({exc})") from None
     if not cameras:
         raise DatasetError(f"{path}: no camera defined")
     return cameras

@@ -281,10 +281,17 @@ def load_localizer_class(spec: str) -> type[Localizer]:
     """A localizer class by entry-point name (``retrieval``) or dotted path (``pkg.mod:Cls``)."""
     if ":" in spec:
         module_name, _, attr = spec.partition(":")
+        if not (module_name.strip() and attr.strip()):
+            raise LocbenchError(
+                f"localizer {spec!r}: expected an entry-point name or package.module:Class"
+            )
         try:
             obj = getattr(import_module(module_name), attr)
-        except (ImportError, AttributeError) as exc:
-            raise LocbenchError(f"localizer {spec!r}: cannot import ({exc})") from None
+        # A plug-in module may raise anything while importing; it is the plug-in's
+        # failure, reported in one line, not a traceback of locbench's.
+        except Exception as exc:
+            reason = f"{type(exc).__name__}: {exc}" if not isinstance(exc, ImportError) else exc
+            raise LocbenchError(f"localizer {spec!r}: cannot import ({reason})") from None
         name = getattr(obj, "name", "") or spec
     else:
         available = _entry_points()

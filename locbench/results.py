@@ -3,7 +3,9 @@
 One line per image: ``name qw qx qy qz tx ty tz``, the ``cam_from_world`` pose
 (``x_cam = R(q) x_world + t``, quaternion w first), optionally followed by extra
 numeric columns (the pseudo ground truth of Brachmann et al. adds the focal length
-``f``). Blank lines and lines starting with ``#`` are skipped. This one reader
+``f``). Blank lines and lines starting with ``#`` are skipped. Lines and numbers are
+read as every input is (:mod:`locbench.textfile`): UTF-8 with or without a byte-order
+mark, ``\\n`` or ``\\r\\n`` line ends, and the file is streamed. This one reader
 serves ``locbench evaluate``, the ``poses.txt`` every job exports, and the 7-Scenes
 pseudo ground truth, so all three give the same error for the same mistake.
 """
@@ -11,14 +13,15 @@ pseudo ground truth, so all three give the same error for the same mistake.
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from locbench.errors import DatasetError, LocbenchError
+from locbench.errors import DatasetError
 from locbench.geometry import Pose
+from locbench.textfile import iter_lines, parse_numbers
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +43,7 @@ def unit_quat(q_wxyz: np.ndarray) -> np.ndarray:
     return -q if q[0] < 0 else q
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, slots=True)
 class PoseLine:
     """One line of a pose file.
 
@@ -64,15 +67,10 @@ class PoseLine:
 
 
 def parse_values(fields: list[str], where: str) -> np.ndarray:
-    """The numeric columns of a pose line as floats; a DatasetError names ``where``
-    (``file:line``) when one is not a number or not finite."""
-    try:
-        values = np.array([float(x) for x in fields])
-    except ValueError:
-        raise DatasetError(f"{where}: pose values are not numbers: {' '.join(fields)!r}") from None
-    if not np.all(np.isfinite(values)):
-        raise DatasetError(f"{where}: pose has NaN or infinite values")
-    return values
+    """The numeric columns of a pose line as floats (:func:`locbench.textfile.parse_number`:
+    finite, no ``_``, at most 1e12 in magnitude); a DatasetError names ``where``
+    (``file:line``)."""
+    return parse_numbers(fields, where, "pose value")
 
 
 def quat_norm(quat: np.ndarray, where: str) -> float:
@@ -83,49 +81,49 @@ def quat_norm(quat: np.ndarray, where: str) -> float:
     return norm
 
 
-def read_pose_file(
+def iter_pose_file(
     path: Path, *, extra_columns: tuple[str, ...] = (), what: str = "results file"
-) -> list[PoseLine]:
-    """Every pose of a pose file, in file order.
+) -> Iterator[PoseLine]:
+    """Every pose of a pose file, in file order, streamed: a line is checked as it is
+    read, so the first bad line is reported without reading the rest of the file.
 
     Args:
         path: the file.
         extra_columns: names of the numeric columns after ``tz`` (e.g. ``("f",)``).
         what: how messages call the file.
     Raises:
-        LocbenchError: naming the file and line, for a missing or unreadable file,
-            a wrong column count, a value that is not a finite number, a zero
-            quaternion, or a name listed twice.
+        DatasetError: naming the file and line, for a missing or unreadable file,
+            a wrong column count, a value that is not a finite number (or beyond
+            1e12), a zero quaternion, or a name listed twice.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise LocbenchError(f"{path}: {what} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LocbenchError(f"{path}: cannot read the {what} ({exc})") from None
     layout = " ".join(("name", *POSE_COLUMNS, *extra_columns))
-    entries: list[PoseLine] = []
     seen: dict[str, int] = {}
-    for number, line in enumerate(text.splitlines(), 1):
+    for number, line in iter_lines(path, what):
         fields = line.split()
         if not fields or fields[0].startswith("#"):
             continue
         where = f"{path}:{number}"
         if len(fields) != 1 + len(POSE_COLUMNS) + len(extra_columns):
-            raise LocbenchError(f"{where}: expected {layout!r}, got {len(fields)} columns")
+            raise DatasetError(f"{where}: expected {layout!r}, got {len(fields)} columns")
         values = parse_values(fields[1:], where)
         name = fields[0]
         if name in seen:
-            raise LocbenchError(f"{where}: {name} is already listed at line {seen[name]}")
+            raise DatasetError(f"{where}: {name} is already listed at line {seen[name]}")
         seen[name] = number
         quat, translation = values[:4], values[4:7]
         norm = quat_norm(quat, where)
         if abs(norm - 1.0) > UNIT_TOLERANCE:
             log.warning("%s: quaternion norm %.6g is not 1; normalized", where, norm)
         extra = tuple(float(v) for v in values[7:])
-        entries.append(PoseLine(name, unit_quat(quat), translation, number, extra))
-    return entries
+        yield PoseLine(name, unit_quat(quat), translation, number, extra)
+
+
+def read_pose_file(
+    path: Path, *, extra_columns: tuple[str, ...] = (), what: str = "results file"
+) -> list[PoseLine]:
+    """Every pose of a pose file, in file order (:func:`iter_pose_file`, as a list)."""
+    return list(iter_pose_file(path, extra_columns=extra_columns, what=what))
 
 
 def format_pose_lines(poses: Iterable[tuple[str, np.ndarray, np.ndarray]]) -> str:

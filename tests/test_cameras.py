@@ -86,5 +86,5 @@ def test_colmap_cameras_file_round_trip(tmp_path):
     with pytest.raises(ValueError, match="unsupported camera model"):
         camera_from_colmap("NOPE", 1, 1, [])
     path.write_text("1 PINHOLE 640 480 1 2 3 4\n", encoding="utf-16")  # not a traceback
-    with pytest.raises(DatasetError, match=r"cameras.txt: cannot read cameras file"):
+    with pytest.raises(DatasetError, match=r"cameras.txt:1: cameras file is not UTF-8 text"):
         read_colmap_cameras(path)

@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from locbench.errors import LocbenchError
 from locbench.geometry import Pose
-from locbench.results import format_pose_lines, read_pose_file, unit_quat
+from locbench.results import format_pose_lines, iter_pose_file, read_pose_file, unit_quat
 
 
 def test_written_poses_read_back_bit_for_bit(tmp_path):
@@ -56,9 +56,12 @@ def test_a_non_unit_quaternion_is_normalized_with_a_warning_naming_the_line(tmp_
     [
         ("a.png 1 0 0 0 0 0\n", ":1: expected 'name qw qx qy qz tx ty tz', got 7 columns"),
         ("a.png 1 0 0 0 0 0 0 9\n", ":1: expected 'name qw qx qy qz tx ty tz', got 9 columns"),
-        ("a.png 1 0 0 0 0 x 0\n", ":1: pose values are not numbers"),
-        ("ok.png 1 0 0 0 0 0 0\na.png 1 0 0 0 nan 0 0\n", ":2: pose has NaN or infinite values"),
-        ("a.png 1 0 0 0 inf 0 0\n", ":1: pose has NaN or infinite values"),
+        ("a.png 1 0 0 0 0 x 0\n", ":1: pose value 'x' is not a number"),
+        ("ok.png 1 0 0 0 0 0 0\na.png 1 0 0 0 nan 0 0\n", ":2: pose value 'nan' is not a finite"),
+        ("a.png 1 0 0 0 inf 0 0\n", ":1: pose value 'inf' is not a finite number"),
+        ("a.png 1 0 0 0 1_0 0 0\n", ":1: pose value '1_0' is not a number"),
+        ("a.png 1 0 0 0 1e200 0 0\n", ":1: pose value 1e200 is beyond ±1e+12"),
+        ("a.png 1 0 0 0 \u0661 0 0\n", ":1: pose value '\u0661' is not a number"),
         ("a.png 0 0 0 0 0 0 0\n", ":1: zero quaternion"),
         ("a.png 1 0 0 0 0 0 0\n\na.png 1 0 0 0 0 0 0\n", ":3: a.png is already listed at line 1"),
     ],
@@ -72,8 +75,43 @@ def test_malformed_lines_are_named(tmp_path, text, message):
 
 
 def test_missing_and_undecodable_files_are_named(tmp_path):
-    with pytest.raises(LocbenchError, match="results file does not exist"):
+    with pytest.raises(LocbenchError, match="nope.txt: results file is missing"):
         read_pose_file(tmp_path / "nope.txt")
-    (tmp_path / "bin.txt").write_bytes(b"\xff\xfe\x00a")
-    with pytest.raises(LocbenchError, match="bin.txt: cannot read the results file"):
+    with pytest.raises(LocbenchError, match=f"{tmp_path}: results file is a folder, not a file"):
+        read_pose_file(tmp_path)
+    (tmp_path / "bin.txt").write_bytes(b"ok.png 1 0 0 0 0 0 0\n\xff\xfe\x00a")
+    with pytest.raises(LocbenchError, match="bin.txt:2: results file is not UTF-8 text"):
         read_pose_file(tmp_path / "bin.txt")
+
+
+def test_a_byte_order_mark_and_crlf_line_ends_read_as_plain_utf8(tmp_path):
+    plain = tmp_path / "plain.txt"
+    plain.write_bytes(b"a.png 1 0 0 0 1 2 3\nb.png 1 0 0 0 4 5 6\n")
+    marked = tmp_path / "bom.txt"
+    marked.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes().replace(b"\n", b"\r\n"))
+    expected = [(p.name, p.t.tolist(), p.line) for p in read_pose_file(plain)]
+    assert [(p.name, p.t.tolist(), p.line) for p in read_pose_file(marked)] == expected
+
+
+@pytest.mark.parametrize("separator", ["\x0b", "\x0c", "\x1c", "\x85", "\u2028", "\u2029"])
+def test_lines_end_at_newlines_only_so_numbers_match_sed(tmp_path, separator):
+    # str.splitlines would break at each of these: a comment would end early and the
+    # bad line would be named 3 instead of 2 (sed -n 2p shows it)
+    path = tmp_path / "r.txt"
+    path.write_text(
+        f"# a comment{separator}b.png 1 0 0 0 0 0 0\na.png 1 0 0 0 x 0 0\n", encoding="utf-8"
+    )
+    with pytest.raises(LocbenchError, match=r"r.txt:2: pose value 'x'"):
+        read_pose_file(path)
+    path.write_text(f"# a comment{separator}b.png 1 0 0 0 0 0 0\n", encoding="utf-8")
+    assert read_pose_file(path) == []  # the form feed & co. stay inside the comment
+
+
+def test_the_first_bad_line_is_reported_without_reading_the_rest(tmp_path):
+    path = tmp_path / "r.txt"
+    with open(path, "wb") as handle:
+        handle.write(b"a.png 1 0 0 0 0 x 0\n")
+        handle.write(b"\xff" * 100)  # never decoded: the error comes first
+    lines = iter_pose_file(path)
+    with pytest.raises(LocbenchError, match=r"r.txt:1: pose value 'x'"):
+        next(lines)

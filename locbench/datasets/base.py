@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import fnmatch
 import hashlib
 import os
 import re
+import stat
 import struct
 import sys
 import tempfile
@@ -21,6 +23,7 @@ import numpy as np
 from locbench.cameras import Camera
 from locbench.errors import ConfigError, DatasetError
 from locbench.geometry import Pose
+from locbench.textfile import iter_lines, read_lines  # noqa: F401 (the loaders' line readers)
 
 Environment = Literal["outdoor", "indoor"]
 ENVIRONMENTS: tuple[str, ...] = ("outdoor", "indoor")
@@ -29,19 +32,6 @@ ENVIRONMENTS: tuple[str, ...] = ("outdoor", "indoor")
 def natural_key(text: str) -> list:
     """Sort key that orders ``seq2`` before ``seq10``."""
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", text)]
-
-
-def read_lines(path: Path, what: str) -> list[str]:
-    """Lines of a UTF-8 text file (a byte-order mark and CRLF line ends are accepted).
-
-    A DatasetError says which ``what`` (e.g. "split file") is missing or unreadable.
-    """
-    try:
-        return Path(path).read_text(encoding="utf-8-sig").splitlines()
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: {what} is missing") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{path}: cannot read {what} ({exc})") from None
 
 
 _STDERR_LOCK = threading.Lock()
@@ -70,6 +60,21 @@ def captured_stderr() -> Iterator[list[str]]:
             captured.append(sink.read().decode("utf-8", errors="replace"))
 
 
+def file_problem(path: Path) -> str | None:
+    """Why ``path`` is not a file one can read, for a message (``does not exist``,
+    ``is a folder, not a file``, ``cannot be read (Permission denied)``); None when it
+    is a regular file."""
+    try:
+        mode = os.stat(path).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return "does not exist"
+    except OSError as exc:  # e.g. a folder on the way that this user may not enter
+        return f"cannot be read ({exc.strerror or exc})"
+    if stat.S_ISDIR(mode):
+        return "is a folder, not a file"
+    return None if stat.S_ISREG(mode) else "is not a regular file"
+
+
 def image_size(path: Path) -> tuple[int, int]:
     """(width, height) from the file header, without decoding pixels."""
     from PIL import Image
@@ -77,11 +82,26 @@ def image_size(path: Path) -> tuple[int, int]:
     try:
         with Image.open(path) as image:
             return image.size
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: image does not exist") from None
+    except (FileNotFoundError, IsADirectoryError):
+        raise DatasetError(f"{path}: image {file_problem(path) or 'cannot be read'}") from None
+    except PermissionError as exc:
+        raise DatasetError(f"{path}: cannot read image ({exc.strerror})") from None
     # PIL reports a damaged header as any of these (e.g. ValueError "Truncated IHDR chunk")
     except (OSError, ValueError, SyntaxError, EOFError, struct.error, Image.DecompressionBombError):
         raise DatasetError(f"{path}: image is not readable") from None
+
+
+def list_folder(folder: Path, pattern: str, what: str) -> list[Path]:
+    """The entries of ``folder`` whose names match the glob ``pattern``, sorted; a
+    DatasetError says why the folder cannot be listed (``Path.glob`` would return
+    nothing for a missing or unreadable folder, hiding the reason)."""
+    try:
+        names = os.listdir(folder)
+    except (FileNotFoundError, NotADirectoryError):
+        raise DatasetError(f"{folder}: {what} does not exist or is not a folder") from None
+    except OSError as exc:
+        raise DatasetError(f"{folder}: cannot read {what} ({exc.strerror or exc})") from None
+    return sorted(Path(folder) / name for name in fnmatch.filter(names, pattern))
 
 
 def check_image_sizes(images: Iterable[tuple[Path, Path]]) -> tuple[int, int]:
@@ -93,8 +113,9 @@ def check_image_sizes(images: Iterable[tuple[Path, Path]]) -> tuple[int, int]:
     """
     first, size = None, None
     for path, listed_in in images:
-        if not Path(path).is_file():
-            raise DatasetError(f"{path}: image listed in {listed_in} does not exist")
+        problem = file_problem(path)
+        if problem:
+            raise DatasetError(f"{path}: image listed in {listed_in} {problem}")
         this = image_size(path)
         if size is None:
             first, size = path, this
@@ -137,8 +158,9 @@ def read_image(path: Path, flags: int, what: str = "image") -> np.ndarray:
         image = cv2.imread(str(path), flags)
     said = " ".join(captured[0].split())
     if image is None:
-        if not Path(path).exists():
-            raise DatasetError(f"{path}: {what} does not exist")
+        problem = file_problem(path)
+        if problem:
+            raise DatasetError(f"{path}: {what} {problem}")
         raise DatasetError(
             f"{path}: {what} is not a readable image" + (f" ({said})" if said else "")
         )

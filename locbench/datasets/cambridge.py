@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,12 +27,13 @@ from locbench.datasets.base import (
     check_disjoint_splits,
     check_image_sizes,
     image_size,  # noqa: F401 (re-exported: other loaders import it from here)
+    iter_lines,
     natural_key,
-    read_lines,
 )
 from locbench.errors import DatasetError
 from locbench.geometry import Pose
 from locbench.results import UNIT_TOLERANCE, parse_values, quat_norm
+from locbench.textfile import parse_int, parse_number
 
 log = logging.getLogger(__name__)
 
@@ -77,20 +77,21 @@ class SplitFile:
     dropped: list[str]
 
 
-def check_header(lines: list[str], path: Path) -> None:
-    """A split file starts with the three lines of ``HEADER``; DatasetError otherwise.
+def check_header(number: int, text: str | None, path: Path) -> None:
+    """Line ``number`` (1-based, at most ``len(HEADER)``) of a split file must be that
+    line of ``HEADER`` (``text`` None: the file ended before it); DatasetError otherwise.
 
     A file without them is refused rather than guessed at: skipping three lines of a
     headerless file would silently lose three frames.
     """
-    for number, expected in enumerate(HEADER, 1):
-        got = lines[number - 1].strip() if number <= len(lines) else None
-        if got != expected:
-            shown = "end of file" if got is None else repr(got)
-            raise DatasetError(
-                f"{path}:{number}: expected the header line {expected!r} (a split file starts "
-                f"with {len(HEADER)} header lines, then 'image X Y Z W P Q R'), got {shown}"
-            )
+    expected = HEADER[number - 1]
+    got = None if text is None else text.strip()
+    if got != expected:
+        shown = "end of file" if got is None else repr(got)
+        raise DatasetError(
+            f"{path}:{number}: expected the header line {expected!r} (a split file starts "
+            f"with {len(HEADER)} header lines, then 'image X Y Z W P Q R'), got {shown}"
+        )
 
 
 def read_split_file(path: Path) -> SplitFile:
@@ -98,12 +99,15 @@ def read_split_file(path: Path) -> SplitFile:
 
     The three header lines are checked; a repeated image is a DatasetError naming both
     lines; a quaternion whose norm is off 1 by more than 1e-3 is normalized with a warning.
+    Numbers beyond 1e12 are errors (:mod:`locbench.textfile`), not dropped labels.
     """
-    lines = read_lines(path, "split file")
-    check_header(lines, path)
     entries, dropped, seen, not_unit = [], [], {}, []
-    for number, line in enumerate(lines, 1):
-        if number <= len(HEADER) or not line.strip():
+    number = 0
+    for number, line in iter_lines(path, "split file"):
+        if number <= len(HEADER):
+            check_header(number, line, path)
+            continue
+        if not line.strip():
             continue
         name, pose, norm = parse_pose_line(line, f"{path}:{number}")
         if name in seen:
@@ -115,6 +119,8 @@ def read_split_file(path: Path) -> SplitFile:
             dropped.append(name)
             continue
         entries.append((name, pose))
+    if number < len(HEADER):
+        check_header(number + 1, None, path)
     if not_unit:
         number, norm = not_unit[0]
         more = f" (and {len(not_unit) - 1} more line(s))" if len(not_unit) > 1 else ""
@@ -151,32 +157,31 @@ def write_split_file(path: Path, entries: list[tuple[str, Pose]]) -> None:
 def read_nvm_cameras(path: Path) -> dict[str, tuple[float, float]]:
     """Per-image (focal px, k1) from an NVM_V3 file, keyed by image stem path (no extension).
 
-    Lines after the camera count: ``name f qw qx qy qz cx cy cz k1 0``.
+    Lines after the camera count: ``name f qw qx qy qz cx cy cz k1 0``. Only the header
+    and the camera lines are read (the 3D points after them are not used).
     """
-    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
     out: dict[str, tuple[float, float]] = {}
-    index = 1
-    while index < len(lines) and not lines[index].strip():
-        index += 1
-    try:
-        count = int(lines[index].split()[0])
-    except (IndexError, ValueError):
-        raise DatasetError(f"{path}:{index + 1}: expected the camera count") from None
-    for number in range(index + 1, index + 1 + count):
-        fields = lines[number].split() if number < len(lines) else []
+    lines = iter_lines(path, "nvm file")
+    count, number = None, 0
+    for number, line in lines:
+        if number == 1 or not line.strip():
+            continue
+        count = parse_int(line.split()[0], f"{path}:{number}", "camera count")
+        break
+    if count is None:
+        raise DatasetError(f"{path}:{number + 1}: expected the camera count")
+    for _ in range(count):
+        number, line = next(lines, (number + 1, ""))
+        fields = line.split()
+        where = f"{path}:{number}"
         if len(fields) != 11:  # a missing column would shift k1 into the focal's place
             raise DatasetError(
-                f"{path}:{number + 1}: expected 11 columns 'name f qw qx qy qz cx cy cz k1 0', "
+                f"{where}: expected 11 columns 'name f qw qx qy qz cx cy cz k1 0', "
                 f"got {len(fields)}"
             )
-        try:
-            focal, k1 = float(fields[1]), float(fields[9])
-        except ValueError:
-            raise DatasetError(f"{path}:{number + 1}: focal or k1 is not a number") from None
-        if not (math.isfinite(focal) and focal > 0):
-            raise DatasetError(f"{path}:{number + 1}: focal {fields[1]} is not a positive number")
-        if not math.isfinite(k1):
-            raise DatasetError(f"{path}:{number + 1}: k1 {fields[9]} is not a finite number")
+        focal, k1 = parse_number(fields[1], where, "focal"), parse_number(fields[9], where, "k1")
+        if not focal > 0:
+            raise DatasetError(f"{where}: focal {fields[1]} is not a positive number")
         out[str(Path(fields[0]).with_suffix(""))] = (focal, k1)
     return out
 

@@ -27,10 +27,11 @@ from typing import ClassVar
 import numpy as np
 
 from locbench.cameras import Camera, PinholeCamera, register_camera_model
-from locbench.datasets.base import Dataset, Frame, Scene, Sequence, read_lines
+from locbench.datasets.base import Dataset, Frame, Scene, Sequence, file_problem, iter_lines
 from locbench.datasets.cambridge import image_size
 from locbench.errors import DatasetError, LocbenchError
 from locbench.geometry import Pose, quat_to_rotmat, quat_xyzw_to_wxyz
+from locbench.textfile import parse_int, parse_number, parse_numbers
 
 PINHOLE_FOCAL, PINHOLE_CENTRE = 329.115520046, (320.0, 240.0)
 IMAGE_PATTERN = "data/img/img{:04d}_0.png"
@@ -137,11 +138,14 @@ class OCamCalibCamera(Camera):
 
 def read_intrinsics(path: Path, first_image: Path | None = None) -> Camera:
     """Parse ``info/intrinsics.txt`` (pinhole ``K = [...]`` or the OCamCalib line)."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise DatasetError(f"{path}: cannot read intrinsics ({exc.strerror or exc})") from None
-    numbers = [float(x) for x in re.findall(_NUMBER, text)]
+    lines = list(iter_lines(path, "intrinsics file"))
+    text = "\n".join(line for _, line in lines)
+    numbers = []
+    for number, line in lines:
+        where = f"{path}:{number}"
+        if re.search(r"\d_|_\d", line):  # 1_0 would be read as the two numbers 1 and 0
+            raise DatasetError(f"{where}: a number has a '_' digit separator: {line.strip()!r}")
+        numbers += [parse_number(x, where, "intrinsics value") for x in re.findall(_NUMBER, line)]
     if "K" in text.split("=")[0] and "=" in text:  # pinhole: a 3x3 matrix
         if len(numbers) != 9:
             raise DatasetError(f"{path}: expected a 3x3 matrix K, found {len(numbers)} numbers")
@@ -173,22 +177,18 @@ def read_intrinsics(path: Path, first_image: Path | None = None) -> Camera:
 
 def read_groundtruth(path: Path) -> list[tuple[int, Pose]]:
     """``id tx ty tz qx qy qz qw`` lines (camera-to-world) as (id, cam_from_world)."""
-    lines = read_lines(path, "ground-truth file")
     out = []
-    for number, line in enumerate(lines, 1):
+    for number, line in iter_lines(path, "ground-truth file"):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         fields = line.split()
         where = f"{path}:{number}"
         if len(fields) != 8:
             raise DatasetError(f"{where}: expected 8 columns 'id tx ty tz qx qy qz qw'")
-        try:
-            frame_id = int(fields[0])
-            values = np.array([float(x) for x in fields[1:]])
-        except ValueError:
-            raise DatasetError(f"{where}: not numbers: {line.strip()!r}") from None
-        if not np.all(np.isfinite(values)) or np.linalg.norm(values[3:]) < 1e-8:
-            raise DatasetError(f"{where}: pose is not finite or has a zero quaternion")
+        frame_id = parse_int(fields[0], where, "frame id")
+        values = parse_numbers(fields[1:], where, "pose value")
+        if np.linalg.norm(values[3:]) < 1e-8:
+            raise DatasetError(f"{where}: zero quaternion")
         world_from_cam = quat_to_rotmat(quat_xyzw_to_wxyz(values[3:]))
         rotation = world_from_cam.T
         out.append((frame_id, Pose(rotation, -rotation @ values[:3])))
@@ -237,10 +237,9 @@ class MultiFovDataset(Dataset):
         for frame_id, pose in poses:
             name = IMAGE_PATTERN.format(frame_id)
             path = folder / name
-            if not path.is_file():
-                raise DatasetError(
-                    f"{path}: image listed in {truth} (id {frame_id}) does not exist"
-                )
+            problem = file_problem(path)
+            if problem:
+                raise DatasetError(f"{path}: image listed in {truth} (id {frame_id}) {problem}")
             frames.append(Frame(name, path, pose, camera))
         train, test = [], []
         # Short scenes get shorter blocks, so that there are at least four.

@@ -29,10 +29,12 @@ from locbench.datasets.base import (
     Sequence,
     check_disjoint_splits,
     check_image_sizes,
-    read_lines,
+    iter_lines,
+    list_folder,
 )
 from locbench.errors import ConfigError, DatasetError
 from locbench.geometry import Pose
+from locbench.textfile import parse_numbers
 
 SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
 FOCAL_PX, WIDTH = 525.0, 640
@@ -48,9 +50,8 @@ def read_split(path: Path) -> dict[str, int]:
     A sequence listed twice (``sequence1`` and ``sequence01`` are the same) is a
     DatasetError naming both lines.
     """
-    lines = read_lines(path, "split file")
     out: dict[str, int] = {}
-    for number, line in enumerate(lines, 1):
+    for number, line in iter_lines(path, "split file"):
         if not line.strip():
             continue
         match = re.fullmatch(r"\s*sequence(\d+)\s*", line)
@@ -70,23 +71,18 @@ def read_split(path: Path) -> dict[str, int]:
 def read_pose_file(path: Path) -> Pose:
     """A ``.pose.txt`` 4x4 camera-to-world matrix, as a cam_from_world Pose.
 
-    The rotation block must be orthonormal to 1e-3 (max |R^T R - I|) with determinant
-    +1, and the bottom row ``0 0 0 1``; the small noise within that tolerance is
-    projected away.
+    Entries are numbers as :func:`locbench.textfile.parse_number` reads them (finite, at
+    most 1e12 in magnitude). The rotation block must be orthonormal to 1e-3 (max
+    |R^T R - I|) with determinant +1, and the bottom row ``0 0 0 1``; the small noise
+    within that tolerance is projected away.
     """
-    rows = [(n, line.split()) for n, line in enumerate(read_lines(path, "pose file"), 1)]
-    rows = [(n, row) for n, row in rows if row]
+    rows = [(n, fields) for n, line in iter_lines(path, "pose file") if (fields := line.split())]
     for number, row in rows:
         if len(row) != 4:
             raise DatasetError(f"{path}:{number}: expected 4 columns, got {len(row)}")
     if len(rows) != 4:
         raise DatasetError(f"{path}: expected a 4x4 matrix, got {len(rows)} rows")
-    try:
-        matrix = np.array([row for _, row in rows], dtype=np.float64)
-    except ValueError:
-        raise DatasetError(f"{path}: matrix entries are not numbers") from None
-    if not np.all(np.isfinite(matrix)):
-        raise DatasetError(f"{path}: matrix has NaN or infinite values")
+    matrix = np.stack([parse_numbers(row, f"{path}:{n}", "matrix entry") for n, row in rows])
     if np.max(np.abs(matrix[3] - [0, 0, 0, 1])) > BOTTOM_ROW_TOLERANCE:
         raise DatasetError(
             f"{path}:{rows[3][0]}: bottom row must be '0 0 0 1', got {' '.join(rows[3][1])!r}"
@@ -140,13 +136,24 @@ class SevenScenesDataset(Dataset):
                 return base / relative
         raise DatasetError(f"{root / relative}: pseudo ground truth file is missing (--gt-root)")
 
-    def _pseudo_gt(self, scene: str, split: str) -> tuple[Path, dict[str, results.PoseLine]]:
+    def _pseudo_gt(
+        self, scene: str, split: str, frames: set[str]
+    ) -> tuple[Path, dict[str, results.PoseLine]]:
+        """The pseudo ground truth of a split's ``frames`` (their names), streamed: a line
+        that names no frame of the split, or a focal length that is not > 0, is an error
+        as soon as it is read."""
         path = self.pseudo_gt_file(scene, split)
-        lines = results.read_pose_file(path, extra_columns=("f",), what="pseudo ground truth file")
+        poses = {}
+        lines = results.iter_pose_file(path, extra_columns=("f",), what="pseudo ground truth file")
         for line in lines:
+            if line.name not in frames:
+                raise DatasetError(
+                    f"{path}:{line.line}: {line.name} is not a frame of the {split} split"
+                )
             if not line.extra[0] > 0:
                 raise DatasetError(f"{path}:{line.line}: focal length {line.extra[0]} is not > 0")
-        return path, {line.name: line for line in lines}
+            poses[line.name] = line
+        return path, poses
 
     def scene_names(self, root: Path) -> list[str]:
         return self.folders_with(root, SPLIT_FILES["train"])
@@ -165,7 +172,8 @@ class SevenScenesDataset(Dataset):
         for split, names in splits.items():
             for seq_name in names:
                 seq_dir = folder / seq_name
-                images[seq_name] = sorted(seq_dir.glob("frame-*.color.png"))
+                what = f"sequence folder (listed in {paths[split]})"
+                images[seq_name] = list_folder(seq_dir, "frame-*.color.png", what)
                 if not images[seq_name]:
                     raise DatasetError(
                         f"{seq_dir}: no frame-*.color.png (listed in {paths[split]})"
@@ -183,8 +191,10 @@ class SevenScenesDataset(Dataset):
         )
         sequences = {}
         for split, names in splits.items():
-            pseudo = self._pseudo_gt(scene, split) if self.pseudo_gt else None
-            used: set[str] = set()
+            pseudo = None
+            if self.pseudo_gt:
+                listed = {f"{seq}/{image.name}" for seq in names for image in images[seq]}
+                pseudo = self._pseudo_gt(scene, split, listed)
             out = []
             for seq_name in names:
                 frames = []
@@ -204,7 +214,6 @@ class SevenScenesDataset(Dataset):
                     path, poses = pseudo
                     if name not in poses:
                         raise DatasetError(f"{path}: no pose for {name} ({split} split)")
-                    used.add(name)
                     focal = poses[name].extra[0] * camera.width / WIDTH
                     frame_camera = PinholeCamera(
                         camera.width,
@@ -216,12 +225,6 @@ class SevenScenesDataset(Dataset):
                     )
                     frames.append(Frame(name, image, poses[name].cam_from_world, frame_camera))
                 out.append(Sequence(seq_name, tuple(frames)))
-            if pseudo is not None:
-                path, poses = pseudo
-                unused = sorted((poses[n].line, n) for n in poses.keys() - used)
-                if unused:
-                    line, name = unused[0]
-                    raise DatasetError(f"{path}:{line}: {name} is not a frame of the {split} split")
             sequences[split] = tuple(out)
         return Scene(
             dataset=self.name,

@@ -63,9 +63,9 @@ def replace_line(path, number, text):
     "line, message",
     [
         ("seq1/frame00001.png 1 2 3 1 0 0", "expected 8 columns"),
-        ("seq1/frame00001.png 1 nan 3 1 0 0 0", "pose has NaN or infinite"),
+        ("seq1/frame00001.png 1 nan 3 1 0 0 0", "pose value 'nan' is not a finite number"),
         ("seq1/frame00001.png 1 2 3 0 0 0 0", "zero quaternion"),
-        ("seq1/frame00001.png 1 2 x 1 0 0 0", "pose values are not numbers"),
+        ("seq1/frame00001.png 1 2 x 1 0 0 0", "pose value 'x' is not a number"),
     ],
 )
 def test_malformed_pose_lines_name_file_and_line(cambridge_scene, line, message):
@@ -212,9 +212,9 @@ def test_an_image_in_both_splits_is_an_error_naming_both_lines(cambridge_scene):
     [
         ("0", "0", "focal 0 is not a positive number"),
         ("-1600", "0", "focal -1600 is not a positive number"),
-        ("nan", "0", "focal nan is not a positive number"),
-        ("inf", "0", "focal inf is not a positive number"),
-        ("1600", "nan", "k1 nan is not a finite number"),
+        ("nan", "0", "focal 'nan' is not a finite number"),
+        ("inf", "0", "focal 'inf' is not a finite number"),
+        ("1600", "nan", "k1 'nan' is not a finite number"),
     ],
 )
 def test_invalid_nvm_intrinsics_are_rejected_with_file_and_line(

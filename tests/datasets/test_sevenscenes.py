@@ -37,7 +37,9 @@ def test_bad_split_and_pose_files_are_named(tmp_path):
     with pytest.raises(DatasetError, match=r"frame-000001.pose.txt:3: expected 4 columns"):
         get_dataset("7scenes").load_scene(tmp_path, "chess")
     (folder / "seq-01/frame-000001.pose.txt").write_text("1 0 0 0\n0 1 0 0\n0 0 1 nan\n0 0 0 1\n")
-    with pytest.raises(DatasetError, match=r"frame-000001.pose.txt: matrix has NaN"):
+    with pytest.raises(
+        DatasetError, match=r"frame-000001.pose.txt:3: matrix entry 'nan' is not a finite"
+    ):
         get_dataset("7scenes").load_scene(tmp_path, "chess")
     (folder / "TrainSplit.txt").unlink()
     with pytest.raises(DatasetError, match="unknown scene 'chess'"):

@@ -1,0 +1,123 @@
+"""Text inputs, read one way everywhere: lines as the file has them, numbers read once.
+
+Every text file locbench reads (split files, pose files, results files, pseudo ground
+truth, intrinsics, camera lists) goes through :func:`iter_lines` and its numeric
+fields through :func:`parse_number`, so the same mistake gives the same one-line
+error, naming the file and the line, whichever reader meets it.
+
+- Lines end at ``\\n`` (a ``\\r`` before it is dropped), and nowhere else: Python's
+  ``str.splitlines`` also breaks at ``\\x0b``, ``\\x0c``, ``\\x1c``-``\\x1e``, ``\\x85``,
+  ``\\u2028`` and ``\\u2029``, which would make line numbers disagree with
+  ``sed -n Np`` and turn half a comment into a data line. Fields within a line are
+  still split by ``str.split()`` (any whitespace).
+- UTF-8, with or without a byte-order mark; anything else is an error naming the line.
+- Files are streamed: memory holds one line, and the first bad line is reported as
+  soon as it is read, however large the file.
+- A number is a decimal or scientific ASCII literal as ``float`` reads it, without
+  ``_`` digit separators (``1_0`` is not 10), finite, and at most ``MAX_ABS`` = 1e12
+  in magnitude: no real scene, focal length or calibration coefficient comes near it,
+  and it keeps every later computation finite (its square, 1e24, and sums of millions
+  of squares are far from the float maximum ~1.8e308; 1e200 squared is not).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from locbench.errors import DatasetError
+
+MAX_ABS = 1e12  # the largest magnitude a number of an input file may have
+_BOM = b"\xef\xbb\xbf"
+
+
+def iter_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
+    """``(line number, text)`` of every line of a UTF-8 text file, streamed.
+
+    Line numbers are 1-based and count ``\\n`` only; the text excludes the line end
+    (``\\n`` or ``\\r\\n``). A byte-order mark at the start is dropped.
+
+    Args:
+        path: the file.
+        what: how messages call the file (e.g. ``"split file"``).
+    Raises:
+        DatasetError: ``{path}: {what} is missing`` / ``is a folder, not a file`` /
+            ``cannot read {what} (reason)``, or ``{path}:{line}: not UTF-8 text`` for a
+            line that does not decode.
+    """
+    path = Path(path)
+    try:
+        handle = open(path, "rb")  # noqa: SIM115 (the with below closes it)
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: {what} is missing") from None
+    except IsADirectoryError:
+        raise DatasetError(f"{path}: {what} is a folder, not a file") from None
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
+    with handle:  # binary lines end at b"\n" only
+        number = 0
+        try:
+            for number, raw in enumerate(handle, 1):  # noqa: B007 (number is read after an error)
+                if number == 1 and raw.startswith(_BOM):
+                    raw = raw[len(_BOM) :]
+                if raw.endswith(b"\n"):
+                    raw = raw[:-2] if raw.endswith(b"\r\n") else raw[:-1]
+                try:
+                    text = raw.decode("utf-8")
+                except UnicodeDecodeError as exc:
+                    raise DatasetError(
+                        f"{path}:{number}: {what} is not UTF-8 text (byte {exc.start + 1} of the "
+                        f"line is {raw[exc.start : exc.start + 1]!r})"
+                    ) from None
+                yield number, text
+        except OSError as exc:  # e.g. EISDIR on the first read, an I/O error mid-file
+            if isinstance(exc, IsADirectoryError):
+                raise DatasetError(f"{path}: {what} is a folder, not a file") from None
+            raise DatasetError(
+                f"{path}:{number + 1}: cannot read {what} ({exc.strerror or exc})"
+            ) from None
+
+
+def read_lines(path: Path, what: str) -> list[str]:
+    """Every line of a small text file (:func:`iter_lines`), without the line numbers:
+    element ``i`` is line ``i + 1``."""
+    return [text for _, text in iter_lines(path, what)]
+
+
+def parse_number(text: str, where: str, what: str = "value") -> float:
+    """A numeric field as a float; a DatasetError names ``where`` (``file:line``).
+
+    Refused: anything ``float`` does not read, ``_`` digit separators and non-ASCII
+    digits (which ``float`` accepts), NaN, infinities, and magnitudes above
+    ``MAX_ABS`` (1e12).
+    """
+    try:
+        value = float(text)
+    except ValueError:
+        value = None
+    if value is None or "_" in text or not text.isascii():
+        raise DatasetError(f"{where}: {what} {text!r} is not a number")
+    if not math.isfinite(value):
+        raise DatasetError(f"{where}: {what} {text!r} is not a finite number")
+    if abs(value) > MAX_ABS:
+        raise DatasetError(
+            f"{where}: {what} {text} is beyond ±{MAX_ABS:g} (no real scene or camera has it)"
+        )
+    return value
+
+
+def parse_numbers(fields: list[str], where: str, what: str = "value") -> np.ndarray:
+    """The fields (:func:`parse_number` each) as a float64 array of the same length."""
+    return np.array([parse_number(field, where, what) for field in fields], dtype=np.float64)
+
+
+def parse_int(text: str, where: str, what: str = "value") -> int:
+    """An integer field: ASCII digits with an optional sign, no ``_``; a DatasetError
+    names ``where``."""
+    body = text[1:] if text[:1] in "+-" else text
+    if not (body.isascii() and body.isdigit()):
+        raise DatasetError(f"{where}: {what} {text!r} is not an integer")
+    return int(text)
