@@ -9,6 +9,7 @@ import argparse
 import logging
 import math
 import os
+import re
 import shlex
 import signal
 import sys
@@ -38,7 +39,16 @@ REFERENCES = ("paper", "literature")  # bundled published numbers: locbench/repo
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse whose usage errors are LocbenchErrors (one line, exit 2, no usage dump)."""
+    """argparse whose usage errors are LocbenchErrors (one line, exit 2, no usage dump).
+
+    A value that starts with ``-`` and a digit (``--threshold -1,5``) is a value, not an
+    option (argparse's own rule covers only ``-1`` and ``-1.5``): no option of locbench
+    looks like a number, so the option's own check says what is wrong with it.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
 
     def error(self, message: str):
         raise ConfigError(f"{self.prog}: {message}")
@@ -350,6 +360,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         command=_command_line(),
     )
     executor = _executor(args, config.out)
+    _check_device(args.device, executor)
     result = run(config, executor)
     if getattr(executor, "detach", False):
         print(
@@ -358,6 +369,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
         )
         return 0
     return _finish(result)
+
+
+def _check_device(device: str, executor) -> None:
+    """``--device cuda`` with an executor that has no GPU to give is a ConfigError,
+    before any localizer is set up (a learner's weights check would speak first).
+    Ray's GPUs are the cluster's: the runner asks it when it plans the jobs."""
+    if device == "cuda" and executor.name != "ray" and not executor.gpus():
+        where = "this machine has none (torch sees no CUDA device)"
+        if executor.name == "slurm":
+            where = "give --gpus-per-job"
+        raise ConfigError(f"option --device cuda: the {executor.name} executor has no GPU; {where}")
 
 
 def _command_line() -> str:
@@ -411,12 +433,14 @@ def cmd_study(args: argparse.Namespace) -> int:
         raise ConfigError(
             "option --detach: only for compare (a study renders its tables at the end)"
         )
+    executor = _executor(args, out)
+    _check_device(args.device, executor)
     readme = run_study(
         args.name,
         parse_assignments(args.assignments),
         {
             "out": out,
-            "executor": _executor(args, out),
+            "executor": executor,
             "workdir": workdir,
             "device": args.device,
             "seeds": tuple(range(args.seeds)) if args.seeds else None,
@@ -430,6 +454,19 @@ def cmd_study(args: argparse.Namespace) -> int:
     print(readme.read_text(encoding="utf-8"))
     print(f"report: {readme}")
     return 0
+
+
+def _check_writable(run_dir: Path) -> None:
+    """``report`` rewrites a run folder's tables, plots and lock file: a folder (or lock
+    file) this user cannot write is a LocbenchError before anything is re-scored."""
+    from locbench.store import LOCK_FILE
+
+    for path in (run_dir, run_dir / LOCK_FILE):
+        if path.exists() and not os.access(path, os.W_OK, effective_ids=True):
+            raise LocbenchError(
+                f"{path}: not writable by this user (report rewrites the run folder's "
+                "tables, plots and lock file)"
+            )
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -459,6 +496,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         return 0
     if not (args.run_dir / RUN_FILE).is_file():
         raise LocbenchError(f"{args.run_dir}: not a run directory (no {RUN_FILE})")
+    _check_writable(args.run_dir)
     from locbench.aggregate import aggregate
     from locbench.store import run_lock
 
@@ -555,6 +593,9 @@ def main(argv: list[str] | None = None) -> int:
         return COMMANDS[args.command](args)
     except LocbenchError as exc:
         print(f"locbench: error: {exc}", file=sys.stderr)
+        return 2
+    except PermissionError as exc:  # a file or folder this user may not read or write
+        print(f"locbench: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into `head` and the like: not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -6,11 +6,17 @@ scene is :mod:`locbench.testing`'s, which plug-in authors use too.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import shutil
+import tempfile
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from locbench.testing import (  # noqa: F401 (re-exported for the tests)
     CambridgeFixture,
@@ -80,3 +86,43 @@ TINY_LEARNER_CONF = {
     },
     "inference_batch": 8,
 }
+
+
+NOBODY = 65534  # the unprivileged uid and gid of most Unix systems
+
+
+@contextlib.contextmanager
+def readable_tmp_dir() -> Iterator[Path]:
+    """A fresh folder that any user can reach (pytest's tmp_path lies under a 0700
+    folder of the user running the tests); removed afterwards."""
+    folder = Path(tempfile.mkdtemp(prefix="locbench-perm-"))
+    folder.chmod(0o755)
+    try:
+        yield folder
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def unprivileged() -> Iterator[None]:
+    """Run the block as a user without privileges, so file permissions apply.
+
+    As root (who reads everything), the effective uid and gid become nobody's for the
+    block and are restored after it; as any other user the block runs as it is. Only
+    modules imported before the block can be used in it when the interpreter lives in a
+    folder nobody may read.
+    """
+    if os.geteuid() != 0:
+        yield
+        return
+    try:
+        os.setegid(NOBODY)
+        os.seteuid(NOBODY)
+    except OSError as exc:
+        os.setegid(0)
+        pytest.skip(f"cannot drop privileges to uid {NOBODY} ({exc})")
+    try:
+        yield
+    finally:
+        os.seteuid(0)
+        os.setegid(0)

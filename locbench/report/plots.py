@@ -109,6 +109,12 @@ def plot_trajectory(
     gt = view.project(gt_centres)
     est = view.project(est_centres)
     failed = int(np.sum(~np.all(np.isfinite(est), axis=1)))
+    # A wild estimate (1e300 m is finite) is drawn on a box far outside any view of the
+    # ground truth: its line still leaves the view towards it, and Agg, which cannot
+    # rasterize a path that long, does not overflow.
+    low, high = _limits(gt)
+    middle, reach = (low + high) / 2, 1e3 * (high - low)
+    est = np.clip(est, middle - reach, middle + reach)
     if draw_ground_truth:
         ax.plot(gt[:, 0], gt[:, 1], "-", color=GROUND_TRUTH_COLOR, lw=1.5, label="ground truth")
     suffix = f" ({failed} of {len(est)} not localized)" if failed else ""

@@ -321,3 +321,51 @@ def test_a_damaged_png_header_is_an_error_not_a_traceback(cambridge_scene):
     image.write_bytes(bytes(data))
     with pytest.raises(DatasetError, match=rf"{image}: image is not readable"):
         load_toy(cambridge_scene)
+
+
+@pytest.mark.parametrize(
+    "value, message",
+    [
+        ("1_0", "pose value '1_0' is not a number"),  # float() would read 10
+        ("1e200", r"pose value 1e200 is beyond ±1e\+12"),  # its square overflows later
+        ("\u0661", "pose value '\u0661' is not a number"),  # an Arabic-Indic 1, float() reads it
+    ],
+)
+def test_numbers_are_read_once_the_same_way(cambridge_scene, value, message):
+    path = cambridge_scene.root / "Toy" / "dataset_train.txt"
+    replace_line(path, 5, f"seq1/frame00002.png {value} 1 1 1 0 0 0")
+    with pytest.raises(DatasetError, match=rf"dataset_train.txt:5: {message}"):
+        load_toy(cambridge_scene)
+
+
+def test_line_numbers_count_newlines_only(cambridge_scene):
+    # a vertical tab or form feed is whitespace between fields, not a line end: the bad
+    # line is the file's 6th (sed -n 6p), not the 7th that splitlines() would count
+    path = cambridge_scene.root / "Toy" / "dataset_train.txt"
+    lines = path.read_text().splitlines()
+    lines[3] = lines[3].replace(" ", "\x0b", 1).replace(" ", "\x0c", 1)
+    lines[5] = lines[5].split()[0] + " 1 2 x 1 0 0 0"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DatasetError, match=r"dataset_train.txt:6: pose value 'x'"):
+        load_toy(cambridge_scene)
+
+
+def test_an_image_path_that_is_a_folder_is_named_as_one(cambridge_scene):
+    image = cambridge_scene.root / "Toy" / "seq1/frame00002.png"
+    image.unlink()
+    image.mkdir()
+    with pytest.raises(DatasetError, match=r"frame00002.png: image listed in .* is a folder"):
+        load_toy(cambridge_scene)
+
+
+def test_an_unreadable_sequence_folder_is_one_error(tmp_path):
+    from testdata import readable_tmp_dir, unprivileged, write_cambridge_scene
+
+    with readable_tmp_dir() as root:
+        write_cambridge_scene(root / "Cambridge", "Toy", frames=2, size=(32, 24))
+        (root / "Cambridge" / "Toy" / "seq1").chmod(0o000)
+        with unprivileged(), pytest.raises(DatasetError) as info:
+            get_dataset("cambridge").load_scene(root / "Cambridge", "Toy")
+        (root / "Cambridge" / "Toy" / "seq1").chmod(0o755)
+    assert "seq1/frame00001.png: image listed in" in str(info.value)
+    assert "cannot be read (Permission denied)" in str(info.value)

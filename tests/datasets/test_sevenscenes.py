@@ -250,3 +250,45 @@ def test_an_image_of_another_size_is_named(tmp_path):
         DatasetError, match=rf"{odd}: image is 32x24 but .*seq-01/frame-000000.color.png is 64x48"
     ):
         get_dataset("7scenes").load_scene(tmp_path, "chess")
+
+
+@pytest.mark.parametrize(
+    "value, message",
+    [
+        ("1e308", r"matrix entry 1e308 is beyond ±1e\+12"),  # crashed the plots, finite
+        ("1e200", r"matrix entry 1e200 is beyond ±1e\+12"),  # its square is inf
+        ("1_0", "matrix entry '1_0' is not a number"),
+    ],
+)
+def test_extreme_or_separated_numbers_are_refused_naming_file_and_line(tmp_path, value, message):
+    folder, _ = write_seven_scenes(tmp_path)
+    path = folder / "seq-02/frame-000001.pose.txt"
+    rows = path.read_text().splitlines()
+    rows[1] = " ".join([*rows[1].split()[:3], value])
+    path.write_text("\n".join(rows) + "\n")
+    with pytest.raises(DatasetError, match=rf"frame-000001.pose.txt:2: {message}"):
+        get_dataset("7scenes").load_scene(tmp_path, "chess")
+
+
+def test_an_unreadable_sequence_folder_says_so(tmp_path):
+    from testdata import readable_tmp_dir, unprivileged
+
+    with readable_tmp_dir() as root:
+        folder, _ = write_seven_scenes(root, frames=1, size=(32, 24))
+        (folder / "seq-02").chmod(0o000)
+        with unprivileged(), pytest.raises(DatasetError) as info:
+            get_dataset("7scenes").load_scene(root, "chess")
+        (folder / "seq-02").chmod(0o755)
+    assert "seq-02: cannot read sequence folder (listed in" in str(info.value)
+    assert "TrainSplit.txt) (Permission denied)" in str(info.value)
+
+
+def test_pseudo_ground_truth_is_checked_as_it_is_read(tmp_path):
+    # the line that names no frame is reported at once, before the broken line after it
+    folder, truth = write_seven_scenes(tmp_path / "7Scenes", frames=1)
+    stray = "seq-09/frame-000000.color.png 1 0 0 0 0 0 0 525"
+    _write_pgt(tmp_path / "pgt", folder, truth, extra=[stray, "seq-03/x.png 1 0 0 0 x 0 0 525"])
+    dataset = get_dataset("7scenes")
+    dataset.use_ground_truth("sfm", tmp_path / "pgt")
+    with pytest.raises(DatasetError, match=r"chess_test.txt:2: seq-09/frame-000000.color.png is"):
+        dataset.load_scene(tmp_path / "7Scenes", "chess")

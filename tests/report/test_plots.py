@@ -72,3 +72,21 @@ def test_figures_render_to_identical_png_bytes():
     first, second = render(), render()
     assert first == second
     assert all(png.startswith(b"\x89PNG") and b"Software" not in png for png in first)
+
+
+def test_huge_but_finite_estimates_render_instead_of_overflowing():
+    # Agg cannot rasterize a line to 1e300 m (OverflowError): such an estimate is drawn
+    # on a box far outside the view and counted as outside it; errors of 1e300 sit on
+    # the CDF's log axis.
+    gt = np.random.default_rng(0).normal(size=(20, 3))
+    est = gt.copy()
+    est[3] = 1e300
+    view = plots.top_view(gt)
+    figure = plots.trajectory_figure("wild", gt, [plots.TrajectoryEstimate("a", est, "C0")], view)
+    assert plots.figure_png(figure).startswith(b"\x89PNG")
+    legend = [t.get_text() for t in figure.axes[0].get_legend().get_texts()]
+    assert "1 outside the view" in legend
+    errors = np.linalg.norm(est - gt, axis=1)
+    curves = [plots.ErrorCurves("a", [errors], [np.r_[errors[:-1], 1e300]], "C0")]
+    figure = plots.error_cdf_figure("wild", curves, thresholds=[(0.25, 2.0)])
+    assert plots.figure_png(figure).startswith(b"\x89PNG")
