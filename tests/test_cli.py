@@ -367,3 +367,78 @@ def test_a_bad_option_value_stops_before_any_job(cambridge_scene, tmp_path, assi
     option = assignment.split("=")[0]
     assert len(lines) == 1 and f"option {option}:" in lines[0], out.stderr
     assert not run_dir.exists() and not cache.exists()
+
+
+def in_process(capsys, *args) -> tuple[int, list[str]]:
+    """``locbench ARGS`` in this process (no interpreter start-up): exit code, stderr lines."""
+    from locbench.cli import main
+
+    code = main([str(a) for a in args])
+    return code, capsys.readouterr().err.strip().splitlines()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["compare", "--localizers", "mean-pose", "--threshold", "-1,5"],
+        ["report", "runs/x", "--threshold", "-.5,2"],
+    ],
+)
+def test_a_value_that_looks_like_a_negative_number_reaches_its_option_check(capsys, args):
+    # argparse took -1,5 for an option ("expected one argument")
+    code, err = in_process(capsys, *args)
+    assert code == 2 and len(err) == 1
+    assert "argument --threshold: expected positive finite METRES,DEGREES, got '-" in err[0]
+
+
+def test_device_cuda_without_a_gpu_is_said_before_any_weights_problem(tmp_path, capsys):
+    from locbench.runner import resolve_device
+
+    if resolve_device("auto") == "cuda":
+        pytest.skip("this machine has a GPU")
+    code, err = in_process(
+        capsys, "compare", "--localizers", "posenet", "--device", "cuda",
+        "--out", tmp_path / "r", "--workdir", tmp_path / "c",
+    )  # fmt: skip
+    assert code == 2 and len(err) == 1, err
+    assert "option --device cuda: the serial executor has no GPU" in err[0]
+    assert not (tmp_path / "r").exists()
+
+
+def test_the_paper_preset_offline_is_a_one_line_error_naming_the_weights(
+    cambridge_scene, tmp_path, capsys
+):
+    # as the README says: the paper preset insists on the ImageNet weights
+    # (LOCBENCH_OFFLINE=1, tests/conftest.py: they cannot be had)
+    code, err = in_process(
+        capsys, "compare", "--localizers", "posenet", "--preset", "paper", "--device", "cpu",
+        "--dataset", "cambridge", "--root", cambridge_scene.root,
+        "--out", tmp_path / "r", "--workdir", tmp_path / "c",
+    )  # fmt: skip
+    assert code == 2 and len(err) == 1, err
+    assert "option posenet.backbone.weights: imagenet" in err[0] and "--preset quick" in err[0]
+    assert not (tmp_path / "r").exists()
+
+
+def test_report_on_a_run_folder_one_cannot_write_is_one_line(cambridge_scene, capsys):
+    from testdata import readable_tmp_dir, unprivileged
+
+    with readable_tmp_dir() as folder:
+        run_dir = folder / "run"
+        code, _ = in_process(
+            capsys, "-q", "compare", "--dataset", "cambridge", "--root", cambridge_scene.root,
+            "--localizers", "mean-pose", "--out", run_dir, "--workdir", folder / "cache",
+        )  # fmt: skip
+        assert code == 0
+        before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+        with unprivileged():
+            code, err = in_process(capsys, "report", run_dir)
+        assert code == 2 and len(err) == 1, err
+        assert f"{run_dir}: not writable by this user" in err[0]
+        run_dir.chmod(0o777)  # the folder, but not its lock file
+        (run_dir / store.LOCK_FILE).touch()
+        with unprivileged():
+            code, err = in_process(capsys, "report", run_dir)
+        assert code == 2 and len(err) == 1, err
+        assert f"{run_dir / store.LOCK_FILE}: not writable by this user" in err[0]
+        assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before

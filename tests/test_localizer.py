@@ -127,3 +127,19 @@ def test_a_non_finite_or_foreign_pose_is_rejected_naming_localizer_sequence_fram
     ):
         check_predictions(predictions, sequence, "x")
     check_predictions(predictions[:1] + predictions[:1] * 2, sequence, "x")  # finite: fine
+
+
+@pytest.mark.parametrize("spec", [":", "module:", ":Class", " : "])
+def test_a_spec_without_module_or_class_is_one_line(spec):
+    with pytest.raises(LocbenchError, match="expected an entry-point name or package.module:Class"):
+        load_localizer_class(spec)
+
+
+def test_a_plugin_whose_import_raises_anything_is_one_line(tmp_path, monkeypatch):
+    (tmp_path / "raising_plugin.py").write_text('raise RuntimeError("no licence server")\n')
+    (tmp_path / "syntax_plugin.py").write_text("def broken(:\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(LocbenchError, match=r"cannot import \(RuntimeError: no licence server\)"):
+        load_localizer_class("raising_plugin:Thing")
+    with pytest.raises(LocbenchError, match=r"'syntax_plugin:Thing': cannot import \(SyntaxError"):
+        load_localizer_class("syntax_plugin:Thing")
