@@ -21,7 +21,7 @@ from locbench.aggregate import Invocation, aggregate, check_dataset
 from locbench.config import digest
 from locbench.errors import ConfigError, LocbenchError
 from locbench.jobs import job_id, open_dataset, scene_facts
-from locbench.results import read_pose_file
+from locbench.results import iter_pose_file
 from locbench.runner import RunResult, dataset_root, select_scenes
 
 log = logging.getLogger(__name__)
@@ -92,13 +92,14 @@ def evaluate(config: EvaluateConfig) -> RunResult:
 
     files = []
     for path, name in zip(config.predictions, config.names, strict=True):
-        lines = read_pose_file(path)
-        matched = evaluation.match_results(lines, scenes, str(path))
-        if not lines and config.scenes is None:
+        # Streamed: each line is matched as it is read, so the first bad one stops the
+        # reading, and memory holds at most one line per test query.
+        matched = evaluation.match_results(iter_pose_file(path), scenes, str(path))
+        if not matched.poses and config.scenes is None:
             raise LocbenchError(f"{path}: results file lists no pose (give --scenes to score it)")
-        files.append(
-            (Path(path), name, matched, hashlib.sha256(Path(path).read_bytes()).hexdigest())
-        )
+        with open(path, "rb") as handle:
+            sha256 = hashlib.file_digest(handle, "sha256").hexdigest()
+        files.append((Path(path), name, matched, sha256))
     if config.scenes is None:  # the scenes the files speak of, in the dataset's order
         touched = {scene for _, _, matched, _ in files for scene in matched.scenes}
         scenes = [scene for scene in scenes if scene.name in touched]

@@ -13,7 +13,7 @@ job writes. No I/O here.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import PurePosixPath
 
@@ -138,8 +138,9 @@ class MatchedResults:
     scenes: tuple[str, ...]
 
 
-def match_results(lines: Sequence[PoseLine], scenes: Sequence[Scene], where: str) -> MatchedResults:
-    """Assign each line of a results file to one test frame of ``scenes``.
+def match_results(lines: Iterable[PoseLine], scenes: Sequence[Scene], where: str) -> MatchedResults:
+    """Assign each line of a results file to one test frame of ``scenes``, in one pass
+    over ``lines`` (a reader's stream: the first line that fits no frame stops it).
 
     A line's name may be the frame's name as the dataset lists it
     (``seq1/frame00001.png``), that name prefixed with the scene

@@ -149,7 +149,7 @@ def _snapshot(folder):
         ("{first} 1 0 0 0 0 0 0", "is already listed at line 1"),
         ("Toy/{first} 1 0 0 0 0 0 0", "Toy/{first} is already given at line 1"),
         ("{second} 1 0 0 0 0 0", "expected 'name qw qx qy qz tx ty tz', got 7 columns"),
-        ("{second} 1 0 0 0 nan 0 0", "NaN or infinite value"),
+        ("{second} 1 0 0 0 nan 0 0", "pose value 'nan' is not a finite number"),
         ("{second} 0 0 0 0 0 0 0", "zero quaternion"),
     ],
 )
@@ -207,3 +207,17 @@ def test_cli_evaluate_adds_a_column_and_report_rescores_without_refitting(scene,
         row = metrics[metrics["localizer"] == record["localizer"]].iloc[0]
         assert row["median_translation_m"] == np.median(frame["translation_error_m"])
         assert row["median_rotation_deg"] == np.median(frame["rotation_error_deg"])
+
+
+def test_a_results_file_is_matched_as_it_is_read(scene, tmp_path):
+    # line 2 names no test query: that is the error, though the bytes after it are not
+    # even text (the whole file was decoded, then parsed, then matched)
+    name, pose = sorted(scene.test.items())[0]
+    path = tmp_path / "r.txt"
+    path.write_bytes(
+        format_pose_lines([(name, pose.quat, pose.t), ("nope.png", pose.quat, pose.t)]).encode()
+        + b"\xff\xfe" * 1000
+    )
+    with pytest.raises(LocbenchError, match=r"r.txt:2: nope.png is not a test query of Toy"):
+        evaluate(_config(scene, tmp_path, [path], ["m"]))
+    assert not (tmp_path / "run").exists()
