@@ -15,9 +15,11 @@ folder that holds an earlier run: it exits 0 with every test frame scored, or ex
 with one ``locbench: error:`` line naming a file, no traceback, and the earlier run's
 files byte-for-byte unchanged.
 
-"Valid" for a mutated scene: a CRLF or byte-order-marked file loads identically; a
-swapped or dropped data line is still a valid scene (fewer frames for a drop); a
-repeated line, a NaN/inf/text/empty number, a broken header, a UTF-16 file, a
+"Valid" for a mutated scene: a CRLF or byte-order-marked file loads identically, and
+so does one whose fields are separated by a character ``str.splitlines`` would end the
+line at (\\x0b, \\x0c, \\u2028 ...: lines end at \\n only); a swapped or dropped
+data line is still a valid scene (fewer frames for a drop); a repeated line, a
+NaN/inf/text/empty number, 1_0, 1e200 (beyond 1e12), a broken header, a UTF-16 file, a
 Latin-1 byte, a truncated header of an image or an image of another size is an error.
 Corrupt pixels behind a valid header load (pixels are decoded only by localizers that
 read them; mean-pose does not).
@@ -55,7 +57,9 @@ settings.load_profile("locbench-fuzz")
 CAMBRIDGE_EXAMPLES, SEVEN_SCENES_EXAMPLES = 1000, 800  # loader calls: milliseconds each
 CLI_EXAMPLES = 8  # each is a subprocess of a few seconds
 SIZE = (32, 24)
-BAD_NUMBERS = ["nan", "NaN", "inf", "-inf", "1e400", "x", "", "1,5", "0x10"]
+BAD_NUMBERS = ["nan", "NaN", "inf", "-inf", "1e400", "x", "", "1,5", "0x10", "1_0", "1e200"]
+# Line ends other than \n that str.splitlines knows; inside a line they are whitespace.
+SEPARATORS = ["\x0b", "\x0c", "\x1c", "\x85", "\u2028"]
 BENIGN_NUMBERS = ["0", "-0.0", "1e-3", "12.5"]
 
 
@@ -118,7 +122,7 @@ class Edit:
 
 
 LINE_EDITS = ["drop", "duplicate", "swap", "blank", "number", "benign-number", "truncate",
-              "header", "extra-column", "garbage"]  # fmt: skip
+              "header", "extra-column", "garbage", "separators"]  # fmt: skip
 
 
 def edit_lines(draw, lines: list[str], first_data: int) -> tuple[list[str], Edit]:
@@ -142,6 +146,10 @@ def edit_lines(draw, lines: list[str], first_data: int) -> tuple[list[str], Edit
         j = draw(st.sampled_from(range(first_data, len(lines))))
         out[i], out[j] = out[j], out[i]
         return out, Edit(kind, i, other=j)
+    if kind == "separators":  # the fields of a line separated by a splitlines() line end
+        sep = draw(st.sampled_from(SEPARATORS))
+        out[i] = out[i].replace(" ", sep).replace("\t", sep)
+        return out, Edit(kind, i, value=sep)
     if kind == "blank":
         out.insert(draw(st.integers(first_data, len(out))), draw(st.sampled_from(["", "  ", "\t"])))
         return out, Edit(kind, i)
@@ -188,7 +196,8 @@ def encode(draw, lines: list[str]) -> tuple[bytes, str, bool]:
     if kind == "utf-16":
         return text.encode("utf-16"), "UTF-16", False
     if kind == "latin-1":
-        return (text.rstrip("\n") + " \u00e9\n").encode("latin-1"), "Latin-1 byte", False
+        latin = (text.rstrip("\n") + " \u00e9\n").encode("latin-1", errors="replace")
+        return latin, "Latin-1 byte", False
     return text.encode(), "", True
 
 
@@ -234,7 +243,7 @@ def nvm_loads(edit: Edit) -> bool | None:
         return False  # focal or k1 not a finite number
     if edit.kind == "benign-number" and edit.field == 1 and float(edit.value) <= 0:
         return False  # focal 0
-    if edit.kind in ("number", "benign-number", "swap"):
+    if edit.kind in ("number", "benign-number", "swap", "separators"):
         return True  # other columns are not used; names are looked up, not ordered
     return None  # a dropped, added or emptied line shifts the camera count's reach
 
@@ -245,7 +254,7 @@ def pose_file_loads(edit: Edit) -> bool | None:
         return edit.line == edit.other  # swapped rows: a reflection or a bad bottom row
     if edit.kind == "benign-number":
         return None  # a translation entry is fine, a rotation entry breaks orthonormality
-    return edit.kind == "blank"  # else a row too few or too many, or not a number
+    return edit.kind in ("blank", "separators")  # else a row too few or too many, or not a number
 
 
 def seven_split_loads(edit: Edit, remaining: int) -> bool | None:
@@ -333,9 +342,14 @@ def seven_mutation(draw, root: Path) -> Mutation:
 # -- the contract ------------------------------------------------------------------
 
 
+def _lines(path: Path) -> list[str]:
+    """A file's lines as sed counts them (\\n, CRLF accepted), independently of locbench."""
+    return path.read_bytes().decode("utf-8-sig").replace("\r\n", "\n").split("\n")
+
+
 def listed_cambridge(path: Path) -> list[tuple[str, np.ndarray]]:
     """(name, centre) of every data line, read independently of the loader."""
-    lines = path.read_bytes().decode("utf-8-sig").splitlines()[len(HEADER) :]
+    lines = _lines(path)[len(HEADER) :]
     out = []
     for line in lines:
         if line.strip():
@@ -360,8 +374,8 @@ def check_cambridge_scene(scene, root: Path) -> None:
 def check_seven_scene(scene, root: Path) -> None:
     folder = root / "chess"
     for split, sequences in (("Train", scene.train), ("Test", scene.test)):
-        text = (folder / f"{split}Split.txt").read_bytes().decode("utf-8-sig")
-        listed = [f"seq-{int(line.strip()[8:]):02d}" for line in text.splitlines() if line.strip()]
+        lines = _lines(folder / f"{split}Split.txt")
+        listed = [f"seq-{int(line.strip()[8:]):02d}" for line in lines if line.strip()]
         assert [s.name for s in sequences] == listed
         for sequence in sequences:
             images = sorted((folder / sequence.name).glob("frame-*.color.png"))
