@@ -115,6 +115,8 @@ def test_ocamcalib_cameras_file_round_trip(tmp_path):
         ("640 480 -200 0 0.001", "expected"),
         ("640 480 200 0 0.001 0 0 320 240", "negative"),
         ("640.5 480 -200 0 0.001 0 0 320 240", "size"),
+        ("K = [[1e400, 0, 2], [0, 1, 3], [0, 0, 1]]", r"intrinsics.txt:1: .*1e400.* not a finite"),
+        ("640 480\n-2_00 0 0.001 0 0 320 240", r"intrinsics.txt:2: a number has a '_'"),
     ],
 )
 def test_bad_intrinsics_name_the_file(tmp_path, content, needle):
@@ -131,6 +133,13 @@ def test_bad_groundtruth_and_missing_images(tmp_path):
     good = truth.read_text()
     truth.write_text(good + "4 0 0 0 0 0 0\n")
     with pytest.raises(DatasetError, match="groundtruth.txt:5"):
+        MultiFovDataset().load_scene(tmp_path, "urban_pinhole")
+    truth.write_text(good + "1_0 0 0 0 0 0 0 1\n")  # int() and float() read 10
+    with pytest.raises(DatasetError, match=r"groundtruth.txt:5: frame id '1_0' is not an integer"):
+        MultiFovDataset().load_scene(tmp_path, "urban_pinhole")
+    truth.write_text(good.replace("\n", "\x0c", 1) + "5 0 0 0 0 0 0 x\n")
+    # the comment on line 1 runs on past the form feed (sed -n 4p shows the bad line)
+    with pytest.raises(DatasetError, match=r"groundtruth.txt:4: pose value 'x' is not a number"):
         MultiFovDataset().load_scene(tmp_path, "urban_pinhole")
     truth.write_text(good + "9 0 0 0 0 0 0 1\n")
     with pytest.raises(DatasetError, match="img0009_0.png"):
