@@ -81,12 +81,6 @@ def iter_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
             ) from None
 
 
-def read_lines(path: Path, what: str) -> list[str]:
-    """Every line of a small text file (:func:`iter_lines`), without the line numbers:
-    element ``i`` is line ``i + 1``."""
-    return [text for _, text in iter_lines(path, what)]
-
-
 def parse_number(text: str, where: str, what: str = "value") -> float:
     """A numeric field as a float; a DatasetError names ``where`` (``file:line``).
 

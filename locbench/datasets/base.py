@@ -23,7 +23,6 @@ import numpy as np
 from locbench.cameras import Camera
 from locbench.errors import ConfigError, DatasetError
 from locbench.geometry import Pose
-from locbench.textfile import iter_lines, read_lines  # noqa: F401 (the loaders' line readers)
 
 Environment = Literal["outdoor", "indoor"]
 ENVIRONMENTS: tuple[str, ...] = ("outdoor", "indoor")

@@ -27,13 +27,12 @@ from locbench.datasets.base import (
     check_disjoint_splits,
     check_image_sizes,
     image_size,  # noqa: F401 (re-exported: other loaders import it from here)
-    iter_lines,
     natural_key,
 )
 from locbench.errors import DatasetError
 from locbench.geometry import Pose
 from locbench.results import UNIT_TOLERANCE, parse_values, quat_norm
-from locbench.textfile import parse_int, parse_number
+from locbench.textfile import iter_lines, parse_int, parse_number
 
 log = logging.getLogger(__name__)
 

@@ -27,11 +27,11 @@ from typing import ClassVar
 import numpy as np
 
 from locbench.cameras import Camera, PinholeCamera, register_camera_model
-from locbench.datasets.base import Dataset, Frame, Scene, Sequence, file_problem, iter_lines
+from locbench.datasets.base import Dataset, Frame, Scene, Sequence, file_problem
 from locbench.datasets.cambridge import image_size
 from locbench.errors import DatasetError, LocbenchError
 from locbench.geometry import Pose, quat_to_rotmat, quat_xyzw_to_wxyz
-from locbench.textfile import parse_int, parse_number, parse_numbers
+from locbench.textfile import iter_lines, parse_int, parse_number, parse_numbers
 
 PINHOLE_FOCAL, PINHOLE_CENTRE = 329.115520046, (320.0, 240.0)
 IMAGE_PATTERN = "data/img/img{:04d}_0.png"

@@ -29,12 +29,11 @@ from locbench.datasets.base import (
     Sequence,
     check_disjoint_splits,
     check_image_sizes,
-    iter_lines,
     list_folder,
 )
 from locbench.errors import ConfigError, DatasetError
 from locbench.geometry import Pose
-from locbench.textfile import parse_numbers
+from locbench.textfile import iter_lines, parse_numbers
 
 SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
 FOCAL_PX, WIDTH = 525.0, 640

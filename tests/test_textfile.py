@@ -1,0 +1,40 @@
+"""The one text-line reader and number parser every input reader uses."""
+
+import re
+
+import pytest
+
+from locbench.errors import DatasetError
+from locbench.textfile import MAX_ABS, iter_lines, parse_int, parse_number
+
+
+def test_lines_end_at_newline_or_crlf_only(tmp_path):
+    path = tmp_path / "f.txt"
+    path.write_bytes(b"\xef\xbb\xbfa\x0bb\r\nc\x0cd\xe2\x80\xa8e\n\nlast")
+    assert list(iter_lines(path, "f")) == [
+        (1, "a\x0bb"),
+        (2, "c\x0cd\u2028e"),
+        (3, ""),
+        (4, "last"),
+    ]
+
+
+def test_numbers_are_plain_finite_and_bounded():
+    assert (
+        parse_number("-1.5e3", "f:1") == -1500.0 and parse_number(f"{MAX_ABS:g}", "f:1") == MAX_ABS
+    )
+    for text, message in [
+        ("1_0", "'1_0' is not a number"),
+        ("\u0661", "'\u0661' is not a number"),
+        ("0x10", "'0x10' is not a number"),
+        ("nan", "'nan' is not a finite number"),
+        ("-inf", "'-inf' is not a finite number"),
+        ("1e400", "'1e400' is not a finite number"),
+        ("-2e12", "-2e12 is beyond ±1e+12"),
+    ]:
+        with pytest.raises(DatasetError, match="^" + re.escape(f"f:3: value {message}")):
+            parse_number(text, "f:3")
+    assert parse_int("-12", "f:1") == -12
+    for text in ("1_0", "1.0", "", "+", "\u0661"):
+        with pytest.raises(DatasetError, match="f:2: id .* is not an integer"):
+            parse_int(text, "f:2", "id")
