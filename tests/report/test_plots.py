@@ -86,7 +86,7 @@ def test_huge_but_finite_estimates_render_instead_of_overflowing():
     assert plots.figure_png(figure).startswith(b"\x89PNG")
     legend = [t.get_text() for t in figure.axes[0].get_legend().get_texts()]
     assert "1 outside the view" in legend
-    errors = np.linalg.norm(est - gt, axis=1)
+    errors = np.abs(est - gt).max(axis=1)  # 1e300 (a norm would square it to inf)
     curves = [plots.ErrorCurves("a", [errors], [np.r_[errors[:-1], 1e300]], "C0")]
     figure = plots.error_cdf_figure("wild", curves, thresholds=[(0.25, 2.0)])
     assert plots.figure_png(figure).startswith(b"\x89PNG")
