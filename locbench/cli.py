@@ -9,6 +9,7 @@ import argparse
 import logging
 import math
 import os
+import re
 import shlex
 import signal
 import sys
@@ -38,7 +39,16 @@ REFERENCES = ("paper", "literature")  # bundled published numbers: locbench/repo
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse whose usage errors are LocbenchErrors (one line, exit 2, no usage dump)."""
+    """argparse whose usage errors are LocbenchErrors (one line, exit 2, no usage dump).
+
+    A value that starts with ``-`` and a digit (``--threshold -1,5``) is a value, not an
+    option (argparse's own rule covers only ``-1`` and ``-1.5``): no option of locbench
+    looks like a number, so the option's own check says what is wrong with it.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
 
     def error(self, message: str):
         raise ConfigError(f"{self.prog}: {message}")
@@ -355,6 +365,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         command=_command_line(),
     )
     executor = _executor(args, config.out)
+    _check_device(args.device, executor)
     with Transaction(config.out) as tx:  # the aggregate files and the report: all or nothing
         result = run(config, executor, tx)
         if not getattr(executor, "detach", False):
@@ -364,6 +375,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
         "writes the tables when they have finished"
     )
     return 0
+
+
+def _check_device(device: str, executor) -> None:
+    """``--device cuda`` with an executor that has no GPU to give is a ConfigError,
+    before any localizer is set up (a learner's weights check would speak first).
+    Ray's GPUs are the cluster's: the runner asks it when it plans the jobs."""
+    if device == "cuda" and executor.name != "ray" and not executor.gpus():
+        where = "this machine has none (torch sees no CUDA device)"
+        if executor.name == "slurm":
+            where = "give --gpus-per-job"
+        raise ConfigError(f"option --device cuda: the {executor.name} executor has no GPU; {where}")
 
 
 def _command_line() -> str:
@@ -420,12 +442,14 @@ def cmd_study(args: argparse.Namespace) -> int:
         raise ConfigError(
             "option --detach: only for compare (a study renders its tables at the end)"
         )
+    executor = _executor(args, out)
+    _check_device(args.device, executor)
     readme = run_study(
         args.name,
         parse_assignments(args.assignments),
         {
             "out": out,
-            "executor": _executor(args, out),
+            "executor": executor,
             "workdir": workdir,
             "device": args.device,
             "seeds": tuple(range(args.seeds)) if args.seeds else None,
@@ -439,6 +463,19 @@ def cmd_study(args: argparse.Namespace) -> int:
     print(readme.read_text(encoding="utf-8"))
     print(f"report: {readme}")
     return 0
+
+
+def _check_writable(run_dir: Path) -> None:
+    """``report`` rewrites a run folder's tables, plots and lock file: a folder (or lock
+    file) this user cannot write is a LocbenchError before anything is re-scored."""
+    from locbench.store import LOCK_FILE
+
+    for path in (run_dir, run_dir / LOCK_FILE):
+        if path.exists() and not os.access(path, os.W_OK, effective_ids=True):
+            raise LocbenchError(
+                f"{path}: not writable by this user (report rewrites the run folder's "
+                "tables, plots and lock file)"
+            )
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -467,6 +504,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         return 0
     if not (args.run_dir / RUN_FILE).is_file():
         raise LocbenchError(f"{args.run_dir}: not a run directory (no {RUN_FILE})")
+    _check_writable(args.run_dir)
 
     # Re-scored from every job folder's predictions: no fit, no localization. The
     # aggregate files and the report are one transaction: all or nothing.
@@ -566,6 +604,9 @@ def main(argv: list[str] | None = None) -> int:
     except LocbenchError as exc:
         print(f"locbench: error: {exc}", file=sys.stderr)
         return getattr(exc, "exit_code", 2)  # 1: a damaged run folder
+    except PermissionError as exc:  # a file or folder this user may not read or write
+        print(f"locbench: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     except BrokenPipeError:  # output piped into `head` and the like: not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0

@@ -9,7 +9,6 @@ leaves the run folder as it was.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import time
 from dataclasses import dataclass
@@ -31,7 +30,7 @@ from locbench.aggregate import (
 from locbench.config import digest
 from locbench.errors import ConfigError, LocbenchError
 from locbench.jobs import RESULTS_SPEC, job_id, open_dataset, results_identity, scene_facts
-from locbench.results import read_pose_file
+from locbench.results import iter_pose_file
 from locbench.runner import RunResult, dataset_root, select_scenes
 
 log = logging.getLogger(__name__)
@@ -113,13 +112,13 @@ def evaluate(config: EvaluateConfig, tx: store.Transaction | None = None) -> Run
 
     files = []
     for path, name in zip(config.predictions, config.names, strict=True):
-        lines = read_pose_file(path)
-        matched = evaluation.match_results(lines, scenes, str(path))
-        if not lines and config.scenes is None:
+        # Streamed: each line is matched as it is read, so the first bad one stops the
+        # reading, and memory holds at most one line per test query.
+        matched = evaluation.match_results(iter_pose_file(path), scenes, str(path))
+        if not matched.poses and config.scenes is None:
             raise LocbenchError(f"{path}: results file lists no pose (give --scenes to score it)")
-        files.append(
-            (Path(path), name, matched, hashlib.sha256(Path(path).read_bytes()).hexdigest())
-        )
+        sha256 = store.file_sha256(Path(path))
+        files.append((Path(path), name, matched, sha256))
     if config.scenes is None:  # the scenes the files speak of, in the dataset's order
         touched = {scene for _, _, matched, _ in files for scene in matched.scenes}
         scenes = [scene for scene in scenes if scene.name in touched]
