@@ -237,7 +237,8 @@ class JobRecord(_Record):
         status: ``done`` or ``failed``.
         job_id: the job's folder name.
         spec: what loaded the localizer (entry point, ``module:Class``, ``results file``).
-        identity: the localizer's identity (:func:`locbench.jobs.localizer_identity`);
+        identity: the localizer's identity (:func:`locbench.jobs.class_identity` or
+            :func:`locbench.jobs.results_identity`);
             absent in records written before it was kept.
         key: the digest of everything the result depends on.
         queries: rows of ``predictions.csv``; predictions_sha256: its digest.
