@@ -139,17 +139,15 @@ def _add_run_options(parser: argparse.ArgumentParser, set_help: str, out_help: s
     engine.add_argument(
         "--retries",
         type=_non_negative_int,
-        default=2,
         help="ray, slurm: how often a job whose worker process died is run again (default: 2)",
     )
     engine.add_argument("--partition", help="slurm: partition")
     engine.add_argument(
-        "--time-limit", type=_positive_int, default=240, metavar="MIN", help="slurm: per job"
+        "--time-limit", type=_positive_int, metavar="MIN", help="slurm: per job (default: 240)"
     )
     engine.add_argument(
         "--gpus-per-job",
         type=_non_negative_int,
-        default=0,
         help="slurm: GPUs of a job that can use one (default 0: CPU jobs only)",
     )
     engine.add_argument(
@@ -158,8 +156,7 @@ def _add_run_options(parser: argparse.ArgumentParser, set_help: str, out_help: s
     engine.add_argument(
         "--array-parallelism",
         type=_positive_int,
-        default=64,
-        help="slurm: jobs of an array at once",
+        help="slurm: jobs of an array at once (default: 64)",
     )
     engine.add_argument(
         "--sbatch",
@@ -185,7 +182,7 @@ def _non_negative_int(text: str) -> int:
 
 def _executor(args: argparse.Namespace, run_dir: Path):
     """The executor the run options name (locbench.executors.make_executor)."""
-    from locbench.executors import make_executor
+    from locbench.executors import OPTIONS, check_options, make_executor
 
     extra = {}
     for item in args.sbatch:
@@ -221,8 +218,8 @@ def _executor(args: argparse.Namespace, run_dir: Path):
         "extra": extra,
         "detach": args.detach,
     }
-    if args.executor != "slurm" and (args.detach or args.partition or args.sbatch):
-        raise ConfigError("options --detach, --partition, --sbatch: only with --executor slurm")
+    given = {f"--{k.replace('_', '-')}": v for k, v in vars(args).items()}
+    check_options(args.executor, [o for o in OPTIONS if given.get(o) not in (None, False, [])])
     return make_executor(args.executor, options, run_dir)
 
 
@@ -468,6 +465,11 @@ def cmd_report(args: argparse.Namespace) -> int:
         written = render_report(args.run_dir)
         print(format_markdown_table(args.run_dir))
     print(f"\nwrote {len(written)} files under {args.run_dir}")
+    from locbench.executors import detached_status
+
+    unfinished = detached_status(args.run_dir)  # a detached Slurm run still running
+    if unfinished:
+        print(unfinished)
     if result.unusable:
         print(
             f"{len(result.unusable)} job folder(s) unusable and left out: "

@@ -254,11 +254,9 @@ def _execute_locked(spec: JobSpec) -> dict:
     try:
         scene = spec_scene(spec)
         key = job_key(scene, spec)
-        finished = reusable(spec, key)
-        if finished is not None:
-            previous, frame = finished
-            summary = evaluation.score(frame, spec.thresholds, spec.seed)
-            return {**previous, "metrics": summary, "reused": True}
+        done = _reused_record(spec, key)
+        if done is not None:
+            return done
         record.update(key=key, **scene_facts(scene))
         return _fit_and_localize(spec, scene, record)
     except (KeyboardInterrupt, DatasetError):
@@ -267,15 +265,35 @@ def _execute_locked(spec: JobSpec) -> dict:
         return write_failure(spec, exc, record)
 
 
-def write_failure(spec: JobSpec, exc: BaseException | str, record: dict | None = None) -> dict:
+def _reused_record(spec: JobSpec, key: str) -> dict | None:
+    finished = reusable(spec, key)
+    if finished is None:
+        return None
+    previous, frame = finished
+    summary = evaluation.score(frame, spec.thresholds, spec.seed)
+    return {**previous, "metrics": summary, "reused": True}
+
+
+def finished_record(spec: JobSpec) -> dict | None:
+    """The record :func:`execute` would return for ``spec`` without running it (its
+    folder holds a finished job with the same key), or None; an executor asks this
+    before it submits, so that a rerun sends only the missing jobs (job files are
+    written atomically, so no lock is needed to read them)."""
+    return _reused_record(spec, job_key(spec_scene(spec), spec))
+
+
+def write_failure(
+    spec: JobSpec, exc: BaseException | str, record: dict | None = None, trace: str | None = None
+) -> dict:
     """Record ``spec`` as failed with the exception's message; its traceback (when there
-    is one) goes into the job folder's ``log.txt``."""
+    is one, or ``trace``: what an executor knows of a dead worker) goes into the job
+    folder's ``log.txt``."""
     record = {**(record or _base_record(spec))}
     if isinstance(exc, BaseException):
         message = str(exc) if isinstance(exc, JobFailed) else f"{type(exc).__name__}: {exc}"
-        trace = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+        trace = trace or "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
     else:
-        message, trace = str(exc), str(exc) + "\n"
+        message, trace = str(exc), (trace or str(exc)).rstrip("\n") + "\n"
     record.update(status="failed", message=message)
     store.write_text(spec.directory / LOG_FILE, trace)
     log.error("%s on %s failed: %s", spec.localizer, spec.scene, message)
