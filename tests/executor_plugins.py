@@ -71,3 +71,18 @@ class DyingLocalizer(_Constant):
             marker.write_text("x")
             os._exit(3)
         super().fit(train, workdir)
+
+
+class RayRecorderLocalizer(_Constant):
+    """Records the Ray node and cluster (GCS address) its task ran on."""
+
+    description = "records its Ray node (test plug-in)"
+
+    def localize(self, sequence):
+        import ray
+
+        out = super().localize(sequence)
+        context = ray.get_runtime_context()
+        trace = {"node": context.get_node_id(), "gcs_address": context.gcs_address}
+        (self._trace_dir() / f"ray-{self.context.seed}.json").write_text(json.dumps(trace))
+        return out

@@ -1,0 +1,293 @@
+"""The executors on real engines (tests/clusters.py): a one-node Slurm cluster without
+accounting and a two-node Ray cluster on loopback. Each test drives ``locbench
+compare`` as a user does, with the engine's environment passed to that process
+only. Skipped, with the reason, where an engine is not installed (``make
+test-cluster`` installs both)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from clusters import RayCluster, SlurmCluster, slurm_missing
+from test_cli import TESTS
+
+from locbench import store
+
+MEDIANS = ["median_translation_m", "median_rotation_deg", "localized_fraction"]
+INTERRUPTED = "locbench: interrupted; finished jobs are saved and reused next time"
+
+BOOM = '''
+from locbench import Localizer
+
+
+class Boom(Localizer):
+    """Raises in fit (a plug-in from a folder on PYTHONPATH only)."""
+
+    def fit(self, train, workdir):
+        raise RuntimeError("boom from a folder plug-in")
+
+    def localize(self, sequence):
+        return []
+'''
+
+
+@pytest.fixture(scope="module")
+def slurm():
+    reason = slurm_missing()
+    if reason:
+        pytest.skip(reason)
+    pytest.importorskip("submitit")
+    with SlurmCluster() as cluster:
+        yield cluster
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    pytest.importorskip("ray")
+    with RayCluster() as cluster:
+        yield cluster
+
+
+def _env(extra_path=(), base=None):
+    """This process's environment with the test plug-ins (and ``extra_path``) importable."""
+    env = dict(os.environ if base is None else base)
+    env.pop("RAY_ADDRESS", None)
+    path = [*map(str, extra_path), str(TESTS), env.get("PYTHONPATH", "")]
+    env["PYTHONPATH"] = os.pathsep.join(p for p in path if p)
+    return env
+
+
+def _args(scene, tmp_path, localizers, *extra, seeds=1, out="run", sets=()):
+    return [
+        sys.executable, "-m", "locbench", "compare", "--dataset", "cambridge",
+        "--root", str(scene.root), "--localizers", ",".join(localizers), "--seeds", str(seeds),
+        "--device", "cpu", "--out", str(tmp_path / out), "--workdir", str(tmp_path / "cache"),
+        *[a for s in (f"trace_dir={tmp_path}", *sets) for a in ("--set", s)], *extra,
+    ]  # fmt: skip
+
+
+def _compare(*args, env, timeout=240, **kw):
+    return subprocess.run(
+        _args(*args, **kw), capture_output=True, text=True, env=env, timeout=timeout
+    )
+
+
+def _medians(run_dir):
+    frame = store.read_csv(run_dir / "metrics.csv").set_index(["scene", "localizer", "seed"])
+    return frame[[*MEDIANS, "status"]].sort_index()
+
+
+def _records(run_dir):
+    return {p.parent.name: json.loads(p.read_text()) for p in run_dir.glob("jobs/*/job.json")}
+
+
+def _interrupt(args, env, run_dir, signum, count=1):
+    """Start ``args``, send ``signum`` once ``count`` jobs finished; (code, stderr)."""
+    process = subprocess.Popen(
+        args,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        # as a shell starts it (an ignored SIGINT would be inherited from the test run)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    try:
+        deadline = time.time() + 180
+        while len(list(run_dir.glob("jobs/*/job.json"))) < count and time.time() < deadline:
+            assert process.poll() is None, process.communicate()[1]
+            time.sleep(0.2)
+        process.send_signal(signum)
+        _, err = process.communicate(timeout=120)
+    finally:
+        process.kill()
+    return process.returncode, err
+
+
+# --- Slurm, accounting off ------------------------------------------------------------
+
+
+def test_slurm_gives_the_serial_numbers_and_fails_only_the_raising_job(
+    slurm, cambridge_scene, tmp_path
+):
+    localizers = ("mean-pose", "executor_plugins:RaisingLocalizer")
+    serial = _compare(cambridge_scene, tmp_path, localizers, seeds=2, out="s", env=_env())
+    env = slurm.env(_env())
+    ran = _compare(
+        cambridge_scene, tmp_path, localizers, "--executor", "slurm", seeds=2, out="r", env=env
+    )
+    assert serial.returncode == ran.returncode == 1, ran.stderr  # one job failed in each
+    assert _medians(tmp_path / "s").equals(_medians(tmp_path / "r"))
+    assert "slurm: job states from squeue (sacct does not answer" in ran.stderr
+    assert "Bypassing" not in ran.stdout + ran.stderr
+    failed = [r for r in _records(tmp_path / "r").values() if r["status"] == "failed"]
+    assert len(failed) == 1 and "RuntimeError: a plug-in bug on seed 1" in failed[0]["message"]
+
+
+def test_slurm_resubmits_a_killed_worker(slurm, cambridge_scene, tmp_path):
+    env = slurm.env(_env())
+    ran = _compare(
+        cambridge_scene, tmp_path, ("executor_plugins:DyingLocalizer",), "--executor", "slurm",
+        "--retries", "1", seeds=2, env=env,
+    )  # fmt: skip
+    assert ran.returncode == 0, ran.stderr
+    assert "without a result; submitting it again" in ran.stderr
+    assert {r["status"] for r in _records(tmp_path / "run").values()} == {"done"}
+
+
+def test_scancel_of_a_task_is_recorded_failed_without_accounting(slurm, cambridge_scene, tmp_path):
+    env = slurm.env(_env())
+    args = _args(
+        cambridge_scene, tmp_path, ("executor_plugins:GpuRecorderLocalizer",),
+        "--executor", "slurm", "--retries", "0", seeds=2, sets=("sleep_s=8",),
+    )  # fmt: skip
+    process = subprocess.Popen(args, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                               env=env)  # fmt: skip
+    try:
+        deadline, running = time.time() + 120, []
+        while not running and time.time() < deadline:
+            out = slurm.run("squeue", "-h", "-r", "-t", "RUNNING", "-o", "%i", check=False)
+            running = out.stdout.split()
+            time.sleep(0.3)
+        assert running, process.communicate(timeout=5)
+        slurm.run("scancel", running[0])
+        _, err = process.communicate(timeout=120)  # before the fix: waits for ever
+    finally:
+        process.kill()
+    assert process.returncode == 1, err
+    records = _records(tmp_path / "run").values()
+    failed = [r for r in records if r["status"] == "failed"]
+    assert len(records) == 2 and len(failed) == 1, err
+    message = failed[0]["message"]
+    assert f"Slurm job {running[0]} ended CANCELLED without a result" in message
+    assert f"{failed[0]['job_id']}/log.txt" in message
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["sigterm", "ctrl-c"])
+def test_interrupted_slurm_run_cancels_the_rest_and_a_rerun_submits_only_the_missing(
+    slurm, cambridge_scene, tmp_path, signum
+):
+    env = slurm.env(_env())
+    run_dir = tmp_path / "run"
+    args = _args(
+        cambridge_scene, tmp_path, ("executor_plugins:GpuRecorderLocalizer",),
+        "--executor", "slurm", "--array-parallelism", "1", seeds=4, sets=("sleep_s=2",),
+    )  # fmt: skip
+    code, err = _interrupt(args, env, run_dir, signum)
+    assert code == 128 + signum, err
+    assert err.strip().splitlines()[-1] == INTERRUPTED
+    assert "Traceback" not in err
+    finished = len(_records(run_dir))
+    assert 1 <= finished < 4
+    deadline = time.time() + 30  # the array's other tasks were cancelled
+    while slurm.run("squeue", "-h", "-o", "%i").stdout.split() and time.time() < deadline:
+        time.sleep(0.5)
+    assert not slurm.run("squeue", "-h", "-o", "%i").stdout.split()
+    finished = len(_records(run_dir))  # a task that ended as it was cancelled counts too
+    again = subprocess.run(args, capture_output=True, text=True, env=env, timeout=240)
+    assert again.returncode == 0, again.stderr
+    assert f"submitted {4 - finished} job(s)" in again.stderr
+    assert again.stderr.count("(reused)") == finished
+
+
+def test_detached_slurm_run_then_report(slurm, cambridge_scene, tmp_path):
+    env = slurm.env(_env())
+    run_dir = tmp_path / "run"
+    detached = _compare(
+        cambridge_scene, tmp_path, ("mean-pose", "executor_plugins:GpuRecorderLocalizer"),
+        "--executor", "slurm", "--detach", "--array-parallelism", "1", seeds=2,
+        sets=("sleep_s=2",), env=env,
+    )  # fmt: skip
+    assert detached.returncode == 0, detached.stderr
+    assert "submitted 4 job(s)" in detached.stdout
+    report = [sys.executable, "-m", "locbench", "report", str(run_dir)]
+    early = subprocess.run(report, capture_output=True, text=True, env=env, timeout=120)
+    assert early.returncode == 0, early.stderr
+    assert "submitted Slurm job(s) have no result yet (" in early.stdout
+    deadline = time.time() + 120
+    while len(_records(run_dir)) < 4 and time.time() < deadline:
+        time.sleep(0.5)
+    late = subprocess.run(report, capture_output=True, text=True, env=env, timeout=120)
+    assert late.returncode == 0 and "no result yet" not in late.stdout, late.stdout
+    metrics = store.read_csv(run_dir / "metrics.csv")
+    assert len(metrics) == 4 and set(metrics["status"]) == {"done"}
+
+
+# --- Ray, two nodes ---------------------------------------------------------------------
+
+
+def test_ray_cluster_gives_the_serial_numbers_with_plugins_from_folders(
+    ray_cluster, cambridge_scene, tmp_path
+):
+    plugins = tmp_path / "plugins"  # on the driver's PYTHONPATH only, not the cluster's
+    plugins.mkdir()
+    (plugins / "boom.py").write_text(BOOM)
+    localizers = ("mean-pose", "executor_plugins:RayRecorderLocalizer", "boom:Boom")
+    env = ray_cluster.env(_env([plugins]))
+    serial = _compare(cambridge_scene, tmp_path, localizers, seeds=2, out="s", env=env)
+    ran = _compare(
+        cambridge_scene, tmp_path, localizers, "--executor", "ray",
+        "--address", ray_cluster.address, seeds=2, out="r", sets=("sleep_s=2",), env=env,
+    )  # fmt: skip
+    assert serial.returncode == ran.returncode == 1, ran.stderr  # boom fails in each
+    assert _medians(tmp_path / "s").equals(_medians(tmp_path / "r"))
+    assert "plug-in code shipped to the cluster" in ran.stderr
+    failed = [r for r in _records(tmp_path / "r").values() if r["status"] == "failed"]
+    assert {r["localizer"] for r in failed} == {"boom:Boom"}
+    assert all("RuntimeError: boom from a folder plug-in" in r["message"] for r in failed)
+    traces = [json.loads(p.read_text()) for p in tmp_path.glob("ray-*.json")]
+    assert len(traces) == 2
+    assert {t["gcs_address"] for t in traces} == {ray_cluster.address}
+
+
+def test_ray_cluster_retries_a_killed_worker(ray_cluster, cambridge_scene, tmp_path):
+    env = ray_cluster.env(_env())
+    ran = _compare(
+        cambridge_scene, tmp_path, ("executor_plugins:DyingLocalizer",), "--executor", "ray",
+        "--address", ray_cluster.address, "--retries", "1", seeds=2, env=env,
+    )  # fmt: skip
+    assert ran.returncode == 0, ran.stderr
+    assert (tmp_path / "died-1").exists()  # it did die once
+    assert {r["status"] for r in _records(tmp_path / "run").values()} == {"done"}
+
+
+def test_sigterm_on_a_ray_cluster_run_and_a_rerun_does_the_rest(
+    ray_cluster, cambridge_scene, tmp_path
+):
+    env = ray_cluster.env(_env())
+    run_dir = tmp_path / "run"
+    args = _args(
+        cambridge_scene, tmp_path, ("executor_plugins:GpuRecorderLocalizer",), "--executor",
+        "ray", "--address", ray_cluster.address, seeds=8, sets=("sleep_s=3",),
+    )  # fmt: skip
+    code, err = _interrupt(args, env, run_dir, signal.SIGTERM)
+    assert code == 128 + signal.SIGTERM, err
+    assert err.strip().splitlines()[-1] == INTERRUPTED
+    finished = len(_records(run_dir))
+    assert 1 <= finished < 8
+    again = subprocess.run(args, capture_output=True, text=True, env=env, timeout=240)
+    assert again.returncode == 0, again.stderr
+    assert again.stderr.count("(reused)") == finished
+
+
+@pytest.mark.parametrize("workers", [["--workers", "2"], []], ids=["workers", "default"])
+def test_a_local_ray_run_beside_a_cluster_starts_its_own_instance(
+    ray_cluster, cambridge_scene, tmp_path, workers
+):
+    # as on a login node where a cluster runs and RAY_ADDRESS points at it
+    env = {**ray_cluster.env(_env()), "RAY_ADDRESS": ray_cluster.address}
+    ran = _compare(
+        cambridge_scene, tmp_path, ("executor_plugins:RayRecorderLocalizer",),
+        "--executor", "ray", *workers, env=env,
+    )  # fmt: skip
+    assert ran.returncode == 0, ran.stderr
+    (trace,) = [json.loads(p.read_text()) for p in tmp_path.glob("ray-*.json")]
+    assert trace["gcs_address"] != ray_cluster.address
+    assert "a local instance in" in ran.stderr
+    temp = ran.stderr.split("a local instance in ")[1].split(",")[0]
+    assert not Path(temp).exists()  # its own folder, removed afterwards
