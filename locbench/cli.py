@@ -549,6 +549,7 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger(name).setLevel(logging.INFO)
     # SIGTERM (kill, a batch scheduler's time limit) ends a run as Ctrl-C does.
     previous = _install_sigterm_handler()
+    _RECEIVED.clear()
     try:
         args = build_parser().parse_args(argv)
         if args.quiet:
@@ -565,7 +566,9 @@ def main(argv: list[str] | None = None) -> int:
         print(
             "locbench: interrupted; finished jobs are saved and reused next time", file=sys.stderr
         )
-        return 128 + (signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)
+        # an engine may re-raise the interrupt as a plain KeyboardInterrupt (Ray does)
+        terminated = isinstance(exc, _Terminated) or signal.SIGTERM in _RECEIVED
+        return 128 + (signal.SIGTERM if terminated else signal.SIGINT)
     finally:
         if previous is not _NOT_INSTALLED:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
@@ -578,7 +581,11 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM, handled as Ctrl-C is (exit code 143 instead of 130)."""
 
 
+_RECEIVED: list[int] = []  # the signals our handler saw
+
+
 def _raise_keyboard_interrupt(signum, frame):
+    _RECEIVED.append(signum)
     raise _Terminated
 
 

@@ -226,6 +226,14 @@ class RayExecutor:
             ) from None
         if ray.is_initialized():  # the caller's own instance (tests, notebooks)
             return self
+        self._init()
+        where = self.address or f"a local instance in {self._temp_dir}"
+        log.info("ray: %s, %g CPU(s)", where, self._cluster().get("CPU", 0))
+        return self
+
+    def _init(self, runtime_env: Mapping[str, Any] | None = None) -> None:
+        import ray
+
         options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": True}
         if self.address is None:
             self._temp_dir = tempfile.mkdtemp(prefix="locbench-ray-")
@@ -240,6 +248,8 @@ class RayExecutor:
             )
         else:
             options["address"] = ray_address(self.address)
+            if runtime_env:
+                options["runtime_env"] = dict(runtime_env)
         # ray.init replaces the SIGTERM handler (its own exits without our "interrupted"
         # line); the run's handler is put back so that SIGTERM ends the run as Ctrl-C.
         main = threading.current_thread() is threading.main_thread()
@@ -254,9 +264,6 @@ class RayExecutor:
             if main and handler is not None:
                 signal.signal(signal.SIGTERM, handler)
         self._owned = True
-        where = self.address or f"a local instance in {self._temp_dir}"
-        log.info("ray: %s, %g CPU(s)", where, self._cluster().get("CPU", 0))
-        return self
 
     def __exit__(self, *exc) -> None:
         if self._owned:
@@ -289,12 +296,14 @@ class RayExecutor:
         slots = int(cpus // max(1, min((s.cpus for s in specs), default=1)))
         progress = Progress(len(specs), slots)
         records, todo = _submit_only_missing(specs, progress)
-        options: dict[str, Any] = {}
-        if self.address is not None:  # a local instance has this process's path
-            modules = plugin_modules({s.spec for s in todo})
-            if modules:
-                options["runtime_env"] = {"py_modules": modules}
-                log.info("ray: plug-in code shipped to the cluster: %s", ", ".join(modules))
+        modules = plugin_modules({s.spec for s in todo}) if self.address is not None else []
+        if modules and self._owned:
+            # Ray uploads local code with a job's runtime environment only, fixed when
+            # the driver connects: connect again with it (a local instance needs none,
+            # its workers have this process's path).
+            ray.shutdown()
+            self._init({"py_modules": modules})
+            log.info("ray: plug-in code shipped to the cluster: %s", ", ".join(modules))
         task = ray.remote(_execute_on_worker)
         refs = {}
         for spec in todo:
@@ -304,7 +313,6 @@ class RayExecutor:
                 max_retries=self.max_retries,
                 retry_exceptions=False,  # a plug-in's exception is a result, not a crash
                 name=spec.job_id,
-                **options,
             ).remote(spec.to_json())
             refs[ref] = (spec, time.time())
         pending = list(refs)

@@ -82,6 +82,10 @@ def _medians(run_dir):
     return frame[[*MEDIANS, "status"]].sort_index()
 
 
+def _port(address):  # Ray reports the head by the machine's IP, not 127.0.0.1
+    return address.rpartition(":")[2]
+
+
 def _records(run_dir):
     return {p.parent.name: json.loads(p.read_text()) for p in run_dir.glob("jobs/*/job.json")}
 
@@ -235,14 +239,14 @@ def test_ray_cluster_gives_the_serial_numbers_with_plugins_from_folders(
         "--address", ray_cluster.address, seeds=2, out="r", sets=("sleep_s=2",), env=env,
     )  # fmt: skip
     assert serial.returncode == ran.returncode == 1, ran.stderr  # boom fails in each
-    assert _medians(tmp_path / "s").equals(_medians(tmp_path / "r"))
+    assert _medians(tmp_path / "s").equals(_medians(tmp_path / "r")), ran.stderr
     assert "plug-in code shipped to the cluster" in ran.stderr
     failed = [r for r in _records(tmp_path / "r").values() if r["status"] == "failed"]
     assert {r["localizer"] for r in failed} == {"boom:Boom"}
     assert all("RuntimeError: boom from a folder plug-in" in r["message"] for r in failed)
     traces = [json.loads(p.read_text()) for p in tmp_path.glob("ray-*.json")]
     assert len(traces) == 2
-    assert {t["gcs_address"] for t in traces} == {ray_cluster.address}
+    assert {_port(t["gcs_address"]) for t in traces} == {_port(ray_cluster.address)}
 
 
 def test_ray_cluster_retries_a_killed_worker(ray_cluster, cambridge_scene, tmp_path):
@@ -287,7 +291,7 @@ def test_a_local_ray_run_beside_a_cluster_starts_its_own_instance(
     )  # fmt: skip
     assert ran.returncode == 0, ran.stderr
     (trace,) = [json.loads(p.read_text()) for p in tmp_path.glob("ray-*.json")]
-    assert trace["gcs_address"] != ray_cluster.address
+    assert _port(trace["gcs_address"]) != _port(ray_cluster.address)
     assert "a local instance in" in ran.stderr
     temp = ran.stderr.split("a local instance in ")[1].split(",")[0]
     assert not Path(temp).exists()  # its own folder, removed afterwards
