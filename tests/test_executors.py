@@ -7,12 +7,13 @@ import os
 import stat
 import subprocess
 import sys
+import tempfile
 
 import pytest
-from test_cli import TESTS
+from test_cli import TESTS, assert_one_line_error, locbench, run_args
 
 from locbench import store
-from locbench.executors import RayExecutor, SlurmExecutor
+from locbench.executors import RayExecutor, SlurmExecutor, plugin_modules
 from locbench.runner import RunConfig, run
 
 ray = pytest.importorskip("ray")
@@ -22,12 +23,15 @@ MEDIANS = ["median_translation_m", "median_rotation_deg", "localized_fraction"]
 
 
 @pytest.fixture(scope="module")
-def ray_instance():
-    """One local Ray instance for the module: 4 CPUs and 4 logical GPUs (no GPU here)."""
+def ray_instance(tmp_path_factory):
+    """One local Ray instance for the module: 4 CPUs and 4 logical GPUs (no GPU here);
+    its own, in its own folder, whatever runs on the machine (RAY_ADDRESS included)."""
     ray.init(
+        address="local",
         num_cpus=4,
         num_gpus=4,
         include_dashboard=False,
+        _temp_dir=tempfile.mkdtemp(prefix="lb-ray-test-"),
         runtime_env={"env_vars": {"PYTHONPATH": str(TESTS)}},
     )
     yield
@@ -226,3 +230,97 @@ def test_ctrl_c_during_a_ray_run_keeps_finished_jobs_and_a_rerun_does_the_rest(
     assert again.returncode == 0, again.stderr
     assert again.stderr.count("(reused)") == len(finished)
     assert len(store.read_csv(run_dir / "metrics.csv")) == 6
+
+
+def _fake_slurm(tmp_path, squeue_lines):
+    """sbatch, srun, sacct (accounting off), squeue (prints ``squeue_lines``) and scancel
+    (records its arguments) as shell scripts in tmp_path/bin."""
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    scripts = {
+        "sbatch": "echo 'Submitted batch job 77'",
+        "srun": "exit 0",
+        "sacct": "echo 'Slurm accounting storage is disabled' >&2; exit 1",
+        "squeue": "".join(f"echo '{line}'\n" for line in squeue_lines) or "true",
+        "scancel": f'echo "$@" >> {tmp_path / "scancel.txt"}',
+    }
+    for name, body in scripts.items():
+        (fake / name).write_text(f"#!/bin/sh\n{body}\n")
+        (fake / name).chmod(0o755)
+    return fake
+
+
+@pytest.mark.parametrize(
+    "squeue, message",
+    [
+        (["77 RUNNING"], "Slurm job 77 gave no result within 2 s; cancelled"),
+        ([], "worker failed: Slurm job 77 ended GONE without a result"),
+    ],
+    ids=["past-its-deadline", "no-longer-listed"],
+)
+def test_slurm_without_accounting_ends_a_job_without_result(
+    cambridge_scene, tmp_path, monkeypatch, caplog, squeue, message
+):
+    fake = _fake_slurm(tmp_path, squeue)
+    monkeypatch.setenv("PATH", f"{fake}{os.pathsep}{os.environ['PATH']}")
+    config = _config(cambridge_scene, tmp_path, ("mean-pose",), "run")
+    executor = SlurmExecutor(folder=tmp_path / "submitit", deadline_s=2, poll_s=0.5, max_retries=0)
+    with caplog.at_level("INFO", logger="locbench"):
+        result = run(config, executor)  # before: waited for ever
+    (record,) = result.records
+    assert record["status"] == "failed" and message in record["message"]
+    assert (
+        f"(log: {config.out.resolve() / 'jobs' / record['job_id'] / 'log.txt'})"
+        in (record["message"])
+    )
+    assert "slurm: job states from squeue (sacct does not answer" in caplog.text
+    assert "Bypassing" not in caplog.text
+    cancelled = (tmp_path / "scancel.txt").read_text() if squeue else ""
+    assert ("77" in cancelled) == bool(squeue)
+
+
+@pytest.mark.parametrize(
+    "args, fragments",
+    [
+        (["--workers", "2"], ["option --workers: only with --executor ray", "is serial"]),
+        (["--address", "auto"], ["option --address: only with --executor ray"]),
+        (["--executor", "ray", "--partition", "gpu"], ["--partition: only with --executor slurm"]),
+        (["--executor", "slurm", "--workers", "2"], ["--workers: only with --executor ray"]),
+        (["--executor", "ray", "--time-limit", "5"], ["--time-limit: only with --executor slurm"]),
+        (
+            ["--executor", "ray", "--address", "127.0.0.1:1", "--workers", "2"],
+            ["option --workers: the CPUs of a local Ray instance, not with --address"],
+        ),
+        (["--executor", "ray", "--address", "localhost:notaport"], ["expected HOST:PORT"]),
+    ],
+)
+def test_executor_options_that_do_not_apply_are_one_line_errors(
+    cambridge_scene, tmp_path, args, fragments
+):
+    out = locbench(*run_args(cambridge_scene, tmp_path, "--out", tmp_path / "r", *args))
+    assert_one_line_error(out, *fragments)
+    assert not (tmp_path / "r").exists()
+
+
+def test_an_unreachable_ray_address_is_one_error_naming_it(cambridge_scene, tmp_path):
+    import socket
+
+    with socket.socket() as sock:  # a port nothing listens on
+        sock.bind(("127.0.0.1", 0))
+        address = f"127.0.0.1:{sock.getsockname()[1]}"
+    out = locbench(*run_args(cambridge_scene, tmp_path, "--executor", "ray", "--address", address))
+    assert_one_line_error(out, f"option --address {address}: no Ray cluster answers")
+
+
+def test_plugin_modules_ships_what_is_not_installed(tmp_path, monkeypatch):
+    package = tmp_path / "labplug"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "model.py").write_text("")
+    (tmp_path / "single.py").write_text("")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    specs = {"labplug.model:Net", "single:Net", "mean-pose", "locbench.baselines:X", "numpy:X"}
+    assert plugin_modules(specs) == [
+        str(package.resolve()),
+        str((tmp_path / "single.py").resolve()),
+    ]
