@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test reports format clean
+.PHONY: demo test test-cluster cluster-packages reports format clean
 
 # The demo needs the package alone; the tests also the dev tools and both executors'
 # engines (about 25 s more to install on a fresh clone).
@@ -37,6 +37,22 @@ test: $(BIN)/.installed-dev
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -q
+
+# The cluster tests (tests/test_cluster.py) start a real one-node Slurm cluster and a
+# two-node Ray cluster on loopback (tests/clusters.py) and stop them afterwards. `make
+# test` runs them too where Slurm and munge are installed (and skips them, saying why,
+# where not); test-cluster installs Debian's packages first (as root: apt-get).
+test-cluster: $(BIN)/.installed-dev cluster-packages
+	$(BIN)/python -m pytest -q tests/test_cluster.py
+
+cluster-packages:
+	@if command -v slurmctld >/dev/null && command -v slurmd >/dev/null && command -v munged >/dev/null; then \
+		echo "slurm-wlm and munge are installed"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq slurm-wlm munge >/dev/null; \
+	else \
+		echo "make cluster-packages: install Debian's slurm-wlm and munge (apt-get, as root)" >&2; exit 1; \
+	fi
 
 format: $(BIN)/.installed-dev
 	$(BIN)/ruff format .
