@@ -178,8 +178,12 @@ PartitionName=debug Nodes=lbnode Default=YES MaxTime=INFINITE State=UP
     def stop(self) -> None:
         """Cancel every job, stop the daemons this object started, remove its folder."""
         if self.processes and shutil.which("scancel") and hasattr(self, "conf"):
+            # the jobs' slurmstepd processes are not slurmd's children: let them end first
             subprocess.run(["scancel", "--full", "-u", getpass.getuser()], env=self.env(),
                            capture_output=True, timeout=30)  # fmt: skip
+            deadline = time.time() + 30
+            while time.time() < deadline and self.run("squeue", "-h", check=False).stdout.strip():
+                time.sleep(0.5)
         for process in reversed(self.processes):  # slurmd, slurmctld, then munged
             _terminate(process)
         self.processes = []
@@ -232,12 +236,14 @@ class RayCluster:
                 f"--temp-dir={self.root / 'head'}", "--include-dashboard=false",
                 *common, *self._ports(20000)]  # fmt: skip
         self._spawn(head, "head")
-        _wait_for(lambda: self._nodes() >= 1, "the Ray head", 120, [self.root / "head.out"])
+        _wait_for(lambda: self._started("head"), "the Ray head", 120, [self.root / "head.out"])
         worker = [ray, "start", f"--address={self.address}", *common, *self._ports(21000)]
         self._spawn(worker, "worker")
-        _wait_for(
-            lambda: self._nodes() >= 2, "the second Ray node", 120, [self.root / "worker.out"]
-        )
+        _wait_for(lambda: self._started("worker"), "the Ray worker node", 120,
+                  [self.root / "worker.out"])  # fmt: skip
+        nodes = self._nodes()
+        if nodes != 2:
+            raise RuntimeError(f"the Ray head sees {nodes} node(s) alive, not 2")
 
     def _ports(self, first_worker_port: int) -> list[str]:
         return [
@@ -270,11 +276,15 @@ class RayCluster:
         )
         log.close()
 
-    def _nodes(self) -> int:
-        for process, name in zip(self.processes, ("head", "worker"), strict=False):
+    def _started(self, name: str) -> bool:
+        for process, which in zip(self.processes, ("head", "worker"), strict=False):
             if process.poll() is not None:
-                tail = (self.root / f"{name}.out").read_text(errors="replace")[-2000:]
-                raise RuntimeError(f"ray start ({name}) exited with {process.returncode}\n{tail}")
+                tail = (self.root / f"{which}.out").read_text(errors="replace")[-2000:]
+                raise RuntimeError(f"ray start ({which}) exited with {process.returncode}\n{tail}")
+        return "Ray runtime started" in (self.root / f"{name}.out").read_text(errors="replace")
+
+    def _nodes(self) -> int:
+        """How many nodes the head sees alive."""
         code = (
             "import ray, sys; ray.init(address=sys.argv[1], logging_level='ERROR'); "
             "print(sum(n['Alive'] for n in ray.nodes()))"

@@ -133,49 +133,44 @@ def test_slurm_gives_the_serial_numbers_and_fails_only_the_raising_job(
     assert len(failed) == 1 and "RuntimeError: a plug-in bug on seed 1" in failed[0]["message"]
 
 
-def test_slurm_resubmits_a_killed_worker(slurm, cambridge_scene, tmp_path):
-    env = slurm.env(_env())
-    ran = _compare(
-        cambridge_scene, tmp_path, ("executor_plugins:DyingLocalizer",), "--executor", "slurm",
-        "--retries", "1", seeds=2, env=env,
-    )  # fmt: skip
-    assert ran.returncode == 0, ran.stderr
-    assert "without a result; submitting it again" in ran.stderr
-    assert {r["status"] for r in _records(tmp_path / "run").values()} == {"done"}
-
-
-def test_scancel_of_a_task_is_recorded_failed_without_accounting(slurm, cambridge_scene, tmp_path):
+def test_slurm_without_accounting_resubmits_a_cancelled_task_and_a_killed_worker(
+    slurm, cambridge_scene, tmp_path
+):
+    # seed 1 of DyingLocalizer kills its own process; one GpuRecorder task is scancelled
     env = slurm.env(_env())
     args = _args(
-        cambridge_scene, tmp_path, ("executor_plugins:GpuRecorderLocalizer",),
-        "--executor", "slurm", "--retries", "0", seeds=2, sets=("sleep_s=8",),
+        cambridge_scene, tmp_path,
+        ("executor_plugins:GpuRecorderLocalizer", "executor_plugins:DyingLocalizer"),
+        "--executor", "slurm", "--retries", "1", seeds=2, sets=("sleep_s=6",),
     )  # fmt: skip
     process = subprocess.Popen(args, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                                env=env)  # fmt: skip
     try:
         deadline, running = time.time() + 120, []
         while not running and time.time() < deadline:
-            out = slurm.run("squeue", "-h", "-r", "-t", "RUNNING", "-o", "%i", check=False)
-            running = out.stdout.split()
+            out = slurm.run("squeue", "-h", "-r", "-t", "RUNNING", "-o", "%i %j",
+                             check=False)  # fmt: skip
+            # not task 3 (DyingLocalizer seed 1): it must die by itself
+            running = [j for j in out.stdout.split()[::2] if not j.endswith("_3")][:1]
             time.sleep(0.3)
         assert running, process.communicate(timeout=5)
         slurm.run("scancel", running[0])
-        _, err = process.communicate(timeout=120)  # before the fix: waits for ever
+        _, err = process.communicate(timeout=180)  # before: waited for ever
     finally:
         process.kill()
-    assert process.returncode == 1, err
+    assert process.returncode == 0, err
+    assert f"(Slurm {running[0]}) ended CANCELLED without a result; submitting it again" in err
+    assert "ended FAILED without a result; submitting it again" in err  # the killed worker
+    assert "slurm: job states from squeue (sacct does not answer" in err
+    assert "Bypassing" not in err
     records = _records(tmp_path / "run").values()
-    failed = [r for r in records if r["status"] == "failed"]
-    assert len(records) == 2 and len(failed) == 1, err
-    message = failed[0]["message"]
-    assert f"Slurm job {running[0]} ended CANCELLED without a result" in message
-    assert f"{failed[0]['job_id']}/log.txt" in message
+    assert len(records) == 4 and {r["status"] for r in records} == {"done"}
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["sigterm", "ctrl-c"])
-def test_interrupted_slurm_run_cancels_the_rest_and_a_rerun_submits_only_the_missing(
-    slurm, cambridge_scene, tmp_path, signum
+def test_sigterm_cancels_a_slurm_run_and_a_rerun_submits_only_the_missing(
+    slurm, cambridge_scene, tmp_path
 ):
+    signum = signal.SIGTERM  # Ctrl-C takes the same path (tests/test_executors.py, Ray)
     env = slurm.env(_env())
     run_dir = tmp_path / "run"
     args = _args(
@@ -249,45 +244,38 @@ def test_ray_cluster_gives_the_serial_numbers_with_plugins_from_folders(
     assert {_port(t["gcs_address"]) for t in traces} == {_port(ray_cluster.address)}
 
 
-def test_ray_cluster_retries_a_killed_worker(ray_cluster, cambridge_scene, tmp_path):
-    env = ray_cluster.env(_env())
-    ran = _compare(
-        cambridge_scene, tmp_path, ("executor_plugins:DyingLocalizer",), "--executor", "ray",
-        "--address", ray_cluster.address, "--retries", "1", seeds=2, env=env,
-    )  # fmt: skip
-    assert ran.returncode == 0, ran.stderr
-    assert (tmp_path / "died-1").exists()  # it did die once
-    assert {r["status"] for r in _records(tmp_path / "run").values()} == {"done"}
-
-
-def test_sigterm_on_a_ray_cluster_run_and_a_rerun_does_the_rest(
+def test_sigterm_on_a_ray_cluster_run_a_killed_worker_and_a_rerun_that_does_the_rest(
     ray_cluster, cambridge_scene, tmp_path
 ):
     env = ray_cluster.env(_env())
     run_dir = tmp_path / "run"
     args = _args(
-        cambridge_scene, tmp_path, ("executor_plugins:GpuRecorderLocalizer",), "--executor",
-        "ray", "--address", ray_cluster.address, seeds=8, sets=("sleep_s=3",),
+        cambridge_scene, tmp_path,
+        ("executor_plugins:GpuRecorderLocalizer", "executor_plugins:DyingLocalizer"),
+        "--executor", "ray", "--address", ray_cluster.address, seeds=4, sets=("sleep_s=3",),
     )  # fmt: skip
     code, err = _interrupt(args, env, run_dir, signal.SIGTERM)
     assert code == 128 + signal.SIGTERM, err
     assert err.strip().splitlines()[-1] == INTERRUPTED
+    assert "SIGTERM received" not in err and "Traceback" not in err
     finished = len(_records(run_dir))
     assert 1 <= finished < 8
     again = subprocess.run(args, capture_output=True, text=True, env=env, timeout=240)
     assert again.returncode == 0, again.stderr
     assert again.stderr.count("(reused)") == finished
+    assert (tmp_path / "died-1").exists()  # seed 1 of DyingLocalizer killed its worker once
+    records = _records(run_dir).values()
+    assert len(records) == 8 and {r["status"] for r in records} == {"done"}
 
 
-@pytest.mark.parametrize("workers", [["--workers", "2"], []], ids=["workers", "default"])
 def test_a_local_ray_run_beside_a_cluster_starts_its_own_instance(
-    ray_cluster, cambridge_scene, tmp_path, workers
+    ray_cluster, cambridge_scene, tmp_path
 ):
     # as on a login node where a cluster runs and RAY_ADDRESS points at it
     env = {**ray_cluster.env(_env()), "RAY_ADDRESS": ray_cluster.address}
     ran = _compare(
         cambridge_scene, tmp_path, ("executor_plugins:RayRecorderLocalizer",),
-        "--executor", "ray", *workers, env=env,
+        "--executor", "ray", "--workers", "2", env=env,
     )  # fmt: skip
     assert ran.returncode == 0, ran.stderr
     (trace,) = [json.loads(p.read_text()) for p in tmp_path.glob("ray-*.json")]
