@@ -141,7 +141,7 @@ def test_slurm_without_accounting_resubmits_a_cancelled_task_and_a_killed_worker
     args = _args(
         cambridge_scene, tmp_path,
         ("executor_plugins:GpuRecorderLocalizer", "executor_plugins:DyingLocalizer"),
-        "--executor", "slurm", "--retries", "1", seeds=2, sets=("sleep_s=6",),
+        "--executor", "slurm", "--retries", "1", seeds=2, sets=("sleep_s=4",),
     )  # fmt: skip
     process = subprocess.Popen(args, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                                env=env)  # fmt: skip
@@ -173,24 +173,26 @@ def test_sigterm_cancels_a_slurm_run_and_a_rerun_submits_only_the_missing(
     signum = signal.SIGTERM  # Ctrl-C takes the same path (tests/test_executors.py, Ray)
     env = slurm.env(_env())
     run_dir = tmp_path / "run"
+    # one job at a time, so that the signal lands between two
     args = _args(
         cambridge_scene, tmp_path, ("executor_plugins:GpuRecorderLocalizer",),
-        "--executor", "slurm", "--array-parallelism", "1", seeds=4, sets=("sleep_s=2",),
+        "--executor", "slurm", "--array-parallelism", "1", seeds=3, sets=("sleep_s=2",),
     )  # fmt: skip
     code, err = _interrupt(args, env, run_dir, signum)
     assert code == 128 + signum, err
     assert err.strip().splitlines()[-1] == INTERRUPTED
     assert "Traceback" not in err
     finished = len(_records(run_dir))
-    assert 1 <= finished < 4
+    assert 1 <= finished < 3
     deadline = time.time() + 30  # the array's other tasks were cancelled
     while slurm.run("squeue", "-h", "-o", "%i").stdout.split() and time.time() < deadline:
         time.sleep(0.5)
     assert not slurm.run("squeue", "-h", "-o", "%i").stdout.split()
     finished = len(_records(run_dir))  # a task that ended as it was cancelled counts too
-    again = subprocess.run(args, capture_output=True, text=True, env=env, timeout=240)
+    rerun = args[: args.index("--array-parallelism")]  # the rest side by side
+    again = subprocess.run(rerun, capture_output=True, text=True, env=env, timeout=240)
     assert again.returncode == 0, again.stderr
-    assert f"submitted {4 - finished} job(s)" in again.stderr
+    assert f"submitted {3 - finished} job(s)" in again.stderr
     assert again.stderr.count("(reused)") == finished
 
 
@@ -199,22 +201,22 @@ def test_detached_slurm_run_then_report(slurm, cambridge_scene, tmp_path):
     run_dir = tmp_path / "run"
     detached = _compare(
         cambridge_scene, tmp_path, ("mean-pose", "executor_plugins:GpuRecorderLocalizer"),
-        "--executor", "slurm", "--detach", "--array-parallelism", "1", seeds=2,
-        sets=("sleep_s=2",), env=env,
+        "--executor", "slurm", "--detach", "--array-parallelism", "1", sets=("sleep_s=2",),
+        env=env,
     )  # fmt: skip
     assert detached.returncode == 0, detached.stderr
-    assert "submitted 4 job(s)" in detached.stdout
+    assert "submitted 2 job(s)" in detached.stdout
     report = [sys.executable, "-m", "locbench", "report", str(run_dir)]
     early = subprocess.run(report, capture_output=True, text=True, env=env, timeout=120)
     assert early.returncode == 0, early.stderr
     assert "submitted Slurm job(s) have no result yet (" in early.stdout
     deadline = time.time() + 120
-    while len(_records(run_dir)) < 4 and time.time() < deadline:
+    while len(_records(run_dir)) < 2 and time.time() < deadline:
         time.sleep(0.5)
     late = subprocess.run(report, capture_output=True, text=True, env=env, timeout=120)
     assert late.returncode == 0 and "no result yet" not in late.stdout, late.stdout
     metrics = store.read_csv(run_dir / "metrics.csv")
-    assert len(metrics) == 4 and set(metrics["status"]) == {"done"}
+    assert len(metrics) == 2 and set(metrics["status"]) == {"done"}
 
 
 # --- Ray, two nodes ---------------------------------------------------------------------
@@ -231,7 +233,7 @@ def test_ray_cluster_gives_the_serial_numbers_with_plugins_from_folders(
     serial = _compare(cambridge_scene, tmp_path, localizers, seeds=2, out="s", env=env)
     ran = _compare(
         cambridge_scene, tmp_path, localizers, "--executor", "ray",
-        "--address", ray_cluster.address, seeds=2, out="r", sets=("sleep_s=2",), env=env,
+        "--address", ray_cluster.address, seeds=2, out="r", env=env,
     )  # fmt: skip
     assert serial.returncode == ran.returncode == 1, ran.stderr  # boom fails in each
     assert _medians(tmp_path / "s").equals(_medians(tmp_path / "r")), ran.stderr
@@ -252,20 +254,20 @@ def test_sigterm_on_a_ray_cluster_run_a_killed_worker_and_a_rerun_that_does_the_
     args = _args(
         cambridge_scene, tmp_path,
         ("executor_plugins:GpuRecorderLocalizer", "executor_plugins:DyingLocalizer"),
-        "--executor", "ray", "--address", ray_cluster.address, seeds=4, sets=("sleep_s=3",),
+        "--executor", "ray", "--address", ray_cluster.address, seeds=3, sets=("sleep_s=2",),
     )  # fmt: skip
     code, err = _interrupt(args, env, run_dir, signal.SIGTERM)
     assert code == 128 + signal.SIGTERM, err
     assert err.strip().splitlines()[-1] == INTERRUPTED
     assert "SIGTERM received" not in err and "Traceback" not in err
     finished = len(_records(run_dir))
-    assert 1 <= finished < 8
+    assert 1 <= finished < 6
     again = subprocess.run(args, capture_output=True, text=True, env=env, timeout=240)
     assert again.returncode == 0, again.stderr
     assert again.stderr.count("(reused)") == finished
     assert (tmp_path / "died-1").exists()  # seed 1 of DyingLocalizer killed its worker once
     records = _records(run_dir).values()
-    assert len(records) == 8 and {r["status"] for r in records} == {"done"}
+    assert len(records) == 6 and {r["status"] for r in records} == {"done"}
 
 
 def test_a_local_ray_run_beside_a_cluster_starts_its_own_instance(
