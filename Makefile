@@ -41,17 +41,24 @@ test: $(BIN)/.installed-dev
 # The cluster tests (tests/test_cluster.py) start a real one-node Slurm cluster and a
 # two-node Ray cluster on loopback (tests/clusters.py) and stop them afterwards. `make
 # test` runs them too where Slurm and munge are installed (and skips them, saying why,
-# where not); test-cluster installs Debian's packages first (as root: apt-get).
-test-cluster: $(BIN)/.installed-dev cluster-packages
-	$(BIN)/python -m pytest -q tests/test_cluster.py
+# where not); test-cluster installs Debian's packages first (as root: apt-get), with
+# slurmdbd and MariaDB for the accounting configuration (about 80 s more to install;
+# CI installs Slurm and munge alone, and there that one test skips, saying why).
+SLURM_PACKAGES := slurm-wlm munge
+ACCOUNTING_PACKAGES := slurmdbd mariadb-server
 
+test-cluster: $(BIN)/.installed-dev
+	$(MAKE) cluster-packages PACKAGES="$(SLURM_PACKAGES) $(ACCOUNTING_PACKAGES)"
+	$(BIN)/python -m pytest -q -rs tests/test_cluster.py
+
+cluster-packages: PACKAGES ?= $(SLURM_PACKAGES)
 cluster-packages:
-	@if command -v slurmctld >/dev/null && command -v slurmd >/dev/null && command -v munged >/dev/null; then \
-		echo "slurm-wlm and munge are installed"; \
+	@if dpkg -s $(PACKAGES) >/dev/null 2>&1; then \
+		echo "installed: $(PACKAGES)"; \
 	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
-		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq slurm-wlm munge >/dev/null; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(PACKAGES) >/dev/null; \
 	else \
-		echo "make cluster-packages: install Debian's slurm-wlm and munge (apt-get, as root)" >&2; exit 1; \
+		echo "make cluster-packages: install Debian's $(PACKAGES) (apt-get, as root)" >&2; exit 1; \
 	fi
 
 format: $(BIN)/.installed-dev

@@ -38,11 +38,18 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
-def slurm_missing() -> str | None:
-    """Why a Slurm cluster cannot be started here (None: it can)."""
+ACCOUNTING_DAEMONS = ("slurmdbd", "mariadbd", "mariadb-install-db", "sacctmgr")
+
+
+def slurm_missing(accounting: bool = False) -> str | None:
+    """Why a Slurm cluster (with ``accounting``: and slurmdbd on MariaDB) cannot be
+    started here (None: it can)."""
     missing = [name for name in SLURM_DAEMONS if shutil.which(name) is None]
     if missing:
         return f"Slurm/munge not installed ({', '.join(missing)} missing; make test-cluster)"
+    missing = [name for name in ACCOUNTING_DAEMONS if accounting and shutil.which(name) is None]
+    if missing:
+        return f"slurmdbd/MariaDB not installed ({', '.join(missing)} missing; make test-cluster)"
     if os.geteuid() != 0:
         return "a Slurm cluster needs root here (slurmd runs jobs as their user)"
     return None
@@ -63,13 +70,14 @@ def _wait_for(check, what: str, timeout: float, logs: list[Path]) -> None:
 
 
 class SlurmCluster:
-    """One node (``CPUs`` logical CPUs), partition ``debug``, accounting off.
+    """One node (``CPUs`` logical CPUs), partition ``debug``; accounting off, or with
+    ``accounting`` through slurmdbd on a MariaDB server of its own (about 6 s more).
 
     Usage: ``with SlurmCluster() as slurm: subprocess.run([...], env=slurm.env())``.
     """
 
-    def __init__(self, cpus: int = 4, root: Path | None = None):
-        self.cpus = cpus
+    def __init__(self, cpus: int = 4, root: Path | None = None, accounting: bool = False):
+        self.cpus, self.accounting = cpus, accounting
         self._root = root
         self.processes: list[subprocess.Popen] = []
 
@@ -116,6 +124,8 @@ class SlurmCluster:
         )  # fmt: skip
         _wait_for(self.munge_socket.exists, "munged", 20, [self.root / "log" / "munged.log"])
         self.conf.write_text(self._config())
+        if self.accounting:
+            self._start_slurmdbd()
         logs = [self.root / "log" / n for n in ("slurmctld.log", "slurmd.log")]
         self._spawn(["slurmctld", "-D", "-f", str(self.conf)])
         self._spawn(["slurmd", "-D", "-f", str(self.conf), "-N", "lbnode"])
@@ -144,7 +154,7 @@ SlurmdLogFile={log / "slurmd.log"}
 ProctrackType=proctrack/linuxproc
 TaskPlugin=task/none
 JobAcctGatherType=jobacct_gather/none
-AccountingStorageType=accounting_storage/none
+{self._accounting_lines()}
 JobCompType=jobcomp/none
 SchedulerType=sched/backfill
 SelectType=select/cons_tres
@@ -158,6 +168,55 @@ SchedulerParameters=sched_interval=2
 NodeName=lbnode NodeHostname={host} NodeAddr=127.0.0.1 CPUs={self.cpus} State=UNKNOWN
 PartitionName=debug Nodes=lbnode Default=YES MaxTime=INFINITE State=UP
 """
+
+    def _accounting_lines(self) -> str:
+        if not self.accounting:
+            return "AccountingStorageType=accounting_storage/none"
+        self.dbd_port = free_port()
+        return (
+            "AccountingStorageType=accounting_storage/slurmdbd\n"
+            f"AccountingStorageHost=127.0.0.1\nAccountingStoragePort={self.dbd_port}\n"
+            # the munge socket of the connection to slurmdbd (AuthInfo is not used for it)
+            f"AccountingStoragePass={self.munge_socket}"
+        )
+
+    def _start_slurmdbd(self) -> None:
+        """MariaDB in root/db (TCP on 127.0.0.1 only), slurmdbd on it, the cluster
+        registered; slurmdbd reads slurmdbd.conf next to SLURM_CONF."""
+        db, log = self.root / "db", self.root / "log"
+        subprocess.run(
+            ["mariadb-install-db", "--user=root", f"--datadir={db}", "--skip-test-db",
+             "--auth-root-authentication-method=normal"],
+            check=True, capture_output=True, timeout=120,
+        )  # fmt: skip
+        db_port, socket_path = free_port(), self.root / "db.sock"
+        self._spawn(
+            ["mariadbd", "--user=root", f"--datadir={db}", f"--socket={socket_path}",
+             f"--port={db_port}", "--bind-address=127.0.0.1", f"--pid-file={self.root / 'db.pid'}",
+             f"--log-error={log / 'mariadb.log'}"],
+        )  # fmt: skip
+        _wait_for(socket_path.exists, "MariaDB", 60, [log / "mariadb.log"])
+        conf = self.root / "slurmdbd.conf"
+        conf.write_text(f"""DbdHost={socket.gethostname()}
+DbdAddr=127.0.0.1
+DbdPort={self.dbd_port}
+SlurmUser={getpass.getuser()}
+AuthType=auth/munge
+AuthInfo=socket={self.munge_socket}
+LogFile={log / "slurmdbd.log"}
+PidFile={self.root / "slurmdbd.pid"}
+StorageType=accounting_storage/mysql
+StorageHost=127.0.0.1
+StoragePort={db_port}
+StorageUser=root
+StorageLoc=slurm_acct_db
+""")
+        conf.chmod(0o600)
+        self._spawn(["slurmdbd", "-D"])
+        _wait_for(
+            lambda: self.run("sacctmgr", "-i", "add", "cluster", "locbench", check=False)
+            .returncode == 0, "slurmdbd", 60, [log / "slurmdbd.log"],
+        )  # fmt: skip
 
     def _spawn(self, args: list[str]) -> None:
         log = open(self.root / "log" / f"{Path(args[0]).name}.out", "ab")  # noqa: SIM115

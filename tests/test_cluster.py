@@ -1,5 +1,6 @@
 """The executors on real engines (tests/clusters.py): a one-node Slurm cluster without
-accounting and a two-node Ray cluster on loopback. Each test drives ``locbench
+accounting (and, for one test, with accounting through slurmdbd) and a two-node Ray
+cluster on loopback. Each test drives ``locbench
 compare`` as a user does, with the engine's environment passed to that process
 only. Skipped, with the reason, where an engine is not installed (``make
 test-cluster`` installs both)."""
@@ -43,6 +44,17 @@ def slurm():
         pytest.skip(reason)
     pytest.importorskip("submitit")
     with SlurmCluster() as cluster:
+        yield cluster
+
+
+@pytest.fixture
+def slurm_accounting():
+    """The same with accounting through slurmdbd (MariaDB): for the one test that
+    needs it."""
+    reason = slurm_missing(accounting=True)
+    if reason:
+        pytest.skip(reason)
+    with SlurmCluster(accounting=True) as cluster:
         yield cluster
 
 
@@ -133,10 +145,16 @@ def test_slurm_gives_the_serial_numbers_and_fails_only_the_raising_job(
     assert len(failed) == 1 and "RuntimeError: a plug-in bug on seed 1" in failed[0]["message"]
 
 
-def test_slurm_without_accounting_resubmits_a_cancelled_task_and_a_killed_worker(
-    slurm, cambridge_scene, tmp_path
+@pytest.mark.parametrize(
+    "cluster, source",
+    [("slurm", "squeue (sacct does not answer"), ("slurm_accounting", "sacct")],
+    ids=["without-accounting", "with-accounting"],
+)
+def test_slurm_resubmits_a_cancelled_task_and_a_killed_worker(
+    cambridge_scene, tmp_path, request, cluster, source
 ):
     # seed 1 of DyingLocalizer kills its own process; one GpuRecorder task is scancelled
+    slurm = request.getfixturevalue(cluster)
     env = slurm.env(_env())
     args = _args(
         cambridge_scene, tmp_path,
@@ -161,7 +179,7 @@ def test_slurm_without_accounting_resubmits_a_cancelled_task_and_a_killed_worker
     assert process.returncode == 0, err
     assert f"(Slurm {running[0]}) ended CANCELLED without a result; submitting it again" in err
     assert "ended FAILED without a result; submitting it again" in err  # the killed worker
-    assert "slurm: job states from squeue (sacct does not answer" in err
+    assert f"slurm: job states from {source}" in err
     assert "Bypassing" not in err
     records = _records(tmp_path / "run").values()
     assert len(records) == 4 and {r["status"] for r in records} == {"done"}
