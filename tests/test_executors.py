@@ -4,6 +4,7 @@ jobs on distinct devices and survive faults."""
 
 import json
 import os
+import shutil
 import stat
 import subprocess
 import sys
@@ -23,19 +24,21 @@ MEDIANS = ["median_translation_m", "median_rotation_deg", "localized_fraction"]
 
 
 @pytest.fixture(scope="module")
-def ray_instance(tmp_path_factory):
+def ray_instance():
     """One local Ray instance for the module: 4 CPUs and 4 logical GPUs (no GPU here);
     its own, in its own folder, whatever runs on the machine (RAY_ADDRESS included)."""
+    temp = tempfile.mkdtemp(prefix="lb-ray-test-")  # short: Ray's socket paths are limited
     ray.init(
         address="local",
         num_cpus=4,
         num_gpus=4,
         include_dashboard=False,
-        _temp_dir=tempfile.mkdtemp(prefix="lb-ray-test-"),
+        _temp_dir=temp,
         runtime_env={"env_vars": {"PYTHONPATH": str(TESTS)}},
     )
     yield
     ray.shutdown()
+    shutil.rmtree(temp, ignore_errors=True)
 
 
 @pytest.fixture
