@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test reports format clean
+.PHONY: demo test test-cluster cluster-packages reports format clean
 
 # The demo needs the package alone; the tests also the dev tools and both executors'
 # engines (about 25 s more to install on a fresh clone).
@@ -37,6 +37,29 @@ test: $(BIN)/.installed-dev
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -q
+
+# The cluster tests (tests/test_cluster.py) start a real one-node Slurm cluster and a
+# two-node Ray cluster on loopback (tests/clusters.py) and stop them afterwards. `make
+# test` runs them too where Slurm and munge are installed (and skips them, saying why,
+# where not); test-cluster installs Debian's packages first (as root: apt-get), with
+# slurmdbd and MariaDB for the accounting configuration (about 80 s more to install;
+# CI installs Slurm and munge alone, and there that one test skips, saying why).
+SLURM_PACKAGES := slurm-wlm munge
+ACCOUNTING_PACKAGES := slurmdbd mariadb-server
+
+test-cluster: $(BIN)/.installed-dev
+	$(MAKE) cluster-packages PACKAGES="$(SLURM_PACKAGES) $(ACCOUNTING_PACKAGES)"
+	$(BIN)/python -m pytest -q -rs tests/test_cluster.py
+
+cluster-packages: PACKAGES ?= $(SLURM_PACKAGES)
+cluster-packages:
+	@if dpkg -s $(PACKAGES) >/dev/null 2>&1; then \
+		echo "installed: $(PACKAGES)"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(PACKAGES) >/dev/null; \
+	else \
+		echo "make cluster-packages: install Debian's $(PACKAGES) (apt-get, as root)" >&2; exit 1; \
+	fi
 
 format: $(BIN)/.installed-dev
 	$(BIN)/ruff format .

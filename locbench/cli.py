@@ -149,17 +149,15 @@ def _add_run_options(parser: argparse.ArgumentParser, set_help: str, out_help: s
     engine.add_argument(
         "--retries",
         type=_non_negative_int,
-        default=2,
         help="ray, slurm: how often a job whose worker process died is run again (default: 2)",
     )
     engine.add_argument("--partition", help="slurm: partition")
     engine.add_argument(
-        "--time-limit", type=_positive_int, default=240, metavar="MIN", help="slurm: per job"
+        "--time-limit", type=_positive_int, metavar="MIN", help="slurm: per job (default: 240)"
     )
     engine.add_argument(
         "--gpus-per-job",
         type=_non_negative_int,
-        default=0,
         help="slurm: GPUs of a job that can use one (default 0: CPU jobs only)",
     )
     engine.add_argument(
@@ -168,8 +166,7 @@ def _add_run_options(parser: argparse.ArgumentParser, set_help: str, out_help: s
     engine.add_argument(
         "--array-parallelism",
         type=_positive_int,
-        default=64,
-        help="slurm: jobs of an array at once",
+        help="slurm: jobs of an array at once (default: 64)",
     )
     engine.add_argument(
         "--sbatch",
@@ -195,7 +192,7 @@ def _non_negative_int(text: str) -> int:
 
 def _executor(args: argparse.Namespace, run_dir: Path):
     """The executor the run options name (locbench.executors.make_executor)."""
-    from locbench.executors import make_executor
+    from locbench.executors import OPTIONS, check_options, make_executor
 
     extra = {}
     for item in args.sbatch:
@@ -231,8 +228,8 @@ def _executor(args: argparse.Namespace, run_dir: Path):
         "extra": extra,
         "detach": args.detach,
     }
-    if args.executor != "slurm" and (args.detach or args.partition or args.sbatch):
-        raise ConfigError("options --detach, --partition, --sbatch: only with --executor slurm")
+    given = {f"--{k.replace('_', '-')}": v for k, v in vars(args).items()}
+    check_options(args.executor, [o for o in OPTIONS if given.get(o) not in (None, False, [])])
     return make_executor(args.executor, options, run_dir)
 
 
@@ -516,6 +513,11 @@ def cmd_report(args: argparse.Namespace) -> int:
         table = format_markdown_table(args.run_dir, tx)
     print(table)
     print(f"\nwrote {len(written)} files under {args.run_dir}")
+    from locbench.executors import detached_status
+
+    unfinished = detached_status(args.run_dir)  # a detached Slurm run still running
+    if unfinished:
+        print(unfinished)
     if result.unusable:
         print(
             f"{len(result.unusable)} job folder(s) unusable and left out: "
@@ -595,6 +597,7 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger(name).setLevel(logging.INFO)
     # SIGTERM (kill, a batch scheduler's time limit) ends a run as Ctrl-C does.
     previous = _install_sigterm_handler()
+    _RECEIVED.clear()
     try:
         args = build_parser().parse_args(argv)
         if args.quiet:
@@ -614,7 +617,9 @@ def main(argv: list[str] | None = None) -> int:
         print(
             "locbench: interrupted; finished jobs are saved and reused next time", file=sys.stderr
         )
-        return 128 + (signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)
+        # an engine may re-raise the interrupt as a plain KeyboardInterrupt (Ray does)
+        terminated = isinstance(exc, _Terminated) or signal.SIGTERM in _RECEIVED
+        return 128 + (signal.SIGTERM if terminated else signal.SIGINT)
     finally:
         if previous is not _NOT_INSTALLED:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
@@ -627,7 +632,11 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM, handled as Ctrl-C is (exit code 143 instead of 130)."""
 
 
+_RECEIVED: list[int] = []  # the signals our handler saw
+
+
 def _raise_keyboard_interrupt(signum, frame):
+    _RECEIVED.append(signum)
     raise _Terminated
 
 
