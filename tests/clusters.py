@@ -69,7 +69,25 @@ def _wait_for(check, what: str, timeout: float, logs: list[Path]) -> None:
     raise RuntimeError(f"{what} not up after {timeout:.0f} s\n{tails}")
 
 
-class SlurmCluster:
+class _Daemons:
+    """A context manager over ``start``/``stop``: a start that fails half-way stops what
+    it had started."""
+
+    processes: list[subprocess.Popen]
+
+    def __enter__(self):
+        try:
+            self.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+class SlurmCluster(_Daemons):
     """One node (``CPUs`` logical CPUs), partition ``debug``; accounting off, or with
     ``accounting`` through slurmdbd on a MariaDB server of its own (about 6 s more).
 
@@ -80,17 +98,6 @@ class SlurmCluster:
         self.cpus, self.accounting = cpus, accounting
         self._root = root
         self.processes: list[subprocess.Popen] = []
-
-    def __enter__(self) -> SlurmCluster:
-        try:
-            self.start()
-        except BaseException:
-            self.stop()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
 
     def env(self, base: dict | None = None) -> dict:
         """An environment whose Slurm commands talk to this cluster."""
@@ -260,7 +267,7 @@ def _terminate(process: subprocess.Popen, timeout: float = 20) -> None:
             process.wait(10)
 
 
-class RayCluster:
+class RayCluster(_Daemons):
     """A head node and a worker node on 127.0.0.1, ``cpus`` CPUs each, every port
     picked here (none of Ray's defaults, so that a local instance started beside it
     meets no taken port). Workers run this Python with the caller's PYTHONPATH, so
@@ -269,17 +276,6 @@ class RayCluster:
     def __init__(self, cpus: int = 2):
         self.cpus = cpus
         self.processes: list[subprocess.Popen] = []
-
-    def __enter__(self) -> RayCluster:
-        try:
-            self.start()
-        except BaseException:
-            self.stop()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
 
     def start(self) -> None:
         self.root = Path(tempfile.mkdtemp(prefix="lb-ray-"))
