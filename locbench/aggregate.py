@@ -25,7 +25,7 @@ import numpy as np
 from locbench import __version__, evaluation, store
 from locbench.errors import ConfigError, LocbenchError
 from locbench.records import DamagedRecord, RunManifest
-from locbench.statistics import DEFAULT_BLOCK
+from locbench.run_statistics import DEFAULT_BLOCK
 
 log = logging.getLogger(__name__)
 

@@ -76,7 +76,7 @@ class RunConfig:
         thresholds: extra recall thresholds (metres, degrees); empty keeps the run
             folder's.
         block: moving-block length (frames) of the report's ≈ rule; None keeps the run
-            folder's (default :data:`locbench.statistics.DEFAULT_BLOCK`).
+            folder's (default :data:`locbench.run_statistics.DEFAULT_BLOCK`).
         ground_truth: ``dataset`` (the dataset's own poses) or one of the dataset's
             ``ground_truths`` (e.g. 7-Scenes' ``sfm`` pseudo ground truth).
         gt_root: the folder holding that ground truth.

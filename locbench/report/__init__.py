@@ -5,7 +5,7 @@ Everything is rendered from the files :mod:`locbench.store` wrote, so
 manifest's ``reference`` (``compare --reference paper``) sets the bundled
 published numbers of :mod:`locbench.report.literature` beside the measured ones. The
 numbers themselves (cells across seeds, noise intervals, marks) are
-:mod:`locbench.statistics`'; this package formats and draws them.
+:mod:`locbench.run_statistics`'; this package formats and draws them.
 """
 
 from locbench.report.literature import REFERENCES, published

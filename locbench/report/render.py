@@ -27,12 +27,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from locbench import statistics, store
+from locbench import run_statistics, store
 from locbench.errors import LocbenchError
 from locbench.records import DamagedRecord
 from locbench.report import literature, plots, tables
 from locbench.report.readme import PlotLink, TableSection, readme_text
-from locbench.statistics import ordered_unique
+from locbench.run_statistics import ordered_unique
 
 _TEXT_COLUMNS = ("dataset", "scene", "localizer", "status", "message")
 _PLOTS_DIR = "plots"
@@ -139,17 +139,17 @@ def localizers_given(manifest: Mapping[str, Any]) -> bool:
     return any(w == "--localizers" or w.startswith("--localizers=") for w in words)
 
 
-def run_job_sets(run: RunFiles) -> list[statistics.JobSet]:
+def run_job_sets(run: RunFiles) -> list[run_statistics.JobSet]:
     """The run's job sets, localizers in matrix order (``run.json``'s ``jobs`` list) when
     the user gave ``--localizers``, else in the paper's order (:func:`tables.paper_order`)."""
     order = [str(record.get("localizer")) for _, record in run.jobs if record.get("localizer")]
-    sets = statistics.job_sets(run.metrics, run.manifest, localizer_order=order)
+    sets = run_statistics.job_sets(run.metrics, run.manifest, localizer_order=order)
     if localizers_given(run.manifest):
         return sets
     return [dataclasses.replace(s, localizers=tables.paper_order(s.localizers)) for s in sets]
 
 
-def _label(job_set: statistics.JobSet) -> str:
+def _label(job_set: run_statistics.JobSet) -> str:
     return f"tab:locbench-{job_set.dataset}"
 
 
@@ -158,7 +158,7 @@ class PaperTable:
     """One job set's paper table, with what the run's reference adds.
 
     Attributes:
-        summary: the cells of :func:`locbench.statistics.summarize` as a frame, plus
+        summary: the cells of :func:`locbench.run_statistics.summarize` as a frame, plus
             the published rows when a reference is set (the table.csv rows).
         table: the formatted table (published columns next to their measured twins).
         caption: what the cells mean.
@@ -181,15 +181,15 @@ class PaperTable:
 
 def run_block(run: RunFiles) -> int:
     """The moving-block length (frames) of the run's ≈ rule: ``run.json``'s
-    ``bootstrap_block`` (``--block``), else :data:`locbench.statistics.DEFAULT_BLOCK`."""
-    return int(run.manifest.get("bootstrap_block") or statistics.DEFAULT_BLOCK)
+    ``bootstrap_block`` (``--block``), else :data:`locbench.run_statistics.DEFAULT_BLOCK`."""
+    return int(run.manifest.get("bootstrap_block") or run_statistics.DEFAULT_BLOCK)
 
 
 def run_query_errors(
-    run: RunFiles, job_set: statistics.JobSet, predictions: _Predictions | None = None
-) -> dict[tuple[str, str], statistics.QueryErrors]:
+    run: RunFiles, job_set: run_statistics.JobSet, predictions: _Predictions | None = None
+) -> dict[tuple[str, str], run_statistics.QueryErrors]:
     """(scene, localizer) -> the per-query errors of its finished jobs' predictions, one
-    row per seed (:func:`locbench.statistics.query_errors`)."""
+    row per seed (:func:`locbench.run_statistics.query_errors`)."""
     predictions = predictions or _Predictions(run)
     out = {}
     for scene in job_set.scenes:
@@ -199,19 +199,19 @@ def run_query_errors(
             if frame is not None and len(frame):
                 frames.setdefault(name, {})[seed] = frame
         for name, by_seed in frames.items():
-            out[(scene, name)] = statistics.query_errors(by_seed)
+            out[(scene, name)] = run_statistics.query_errors(by_seed)
     return out
 
 
 def run_paper_table(
-    run: RunFiles, job_set: statistics.JobSet, predictions: _Predictions | None = None
+    run: RunFiles, job_set: run_statistics.JobSet, predictions: _Predictions | None = None
 ) -> PaperTable:
     """The paper table of a job set; the manifest's ``reference`` says whether published
     numbers are set beside the measured ones (absent in older runs: no reference). The ≈
     marks come from the jobs' predictions (read through ``predictions`` when given)."""
     block = run_block(run)
     errors = run_query_errors(run, job_set, predictions)
-    cells = statistics.summarize(run.metrics, job_set, errors, block=block)
+    cells = run_statistics.summarize(run.metrics, job_set, errors, block=block)
     summary = cells.to_frame()
     caption = tables.table_caption(job_set, run.manifest.get("ground_truth"), block)
     reference = run.manifest.get("reference")
@@ -252,9 +252,9 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "-", str(text)).strip("-") or "x"
 
 
-def run_thresholds(run: RunFiles) -> tuple[statistics.Threshold, ...]:
+def run_thresholds(run: RunFiles) -> tuple[run_statistics.Threshold, ...]:
     """The recall thresholds the run is scored with: the defaults and run.json's."""
-    return statistics.recall_thresholds(run.manifest.get("thresholds") or ())
+    return run_statistics.recall_thresholds(run.manifest.get("thresholds") or ())
 
 
 class _Predictions:
@@ -283,7 +283,7 @@ class _Predictions:
 
 
 def _scene_jobs(
-    run: RunFiles, job_set: statistics.JobSet, scene: str
+    run: RunFiles, job_set: run_statistics.JobSet, scene: str
 ) -> list[tuple[str, str, int, str]]:
     """(localizer, job_id, seed, colour) of the scene's finished jobs, in column then seed order."""
     seed_rank = {seed: i for i, seed in enumerate(job_set.seeds)}
@@ -311,7 +311,7 @@ def prediction_centres(frame: pd.DataFrame, prefix: str = "") -> np.ndarray:
 
 def _scene_plots(
     run: RunFiles,
-    job_set: statistics.JobSet,
+    job_set: run_statistics.JobSet,
     scene: str,
     predictions: _Predictions,
     thresholds: Sequence[tuple[float, float]],
@@ -420,7 +420,7 @@ def render_report(run_dir: Path, tx: store.Transaction | None = None) -> list[Pa
     predictions = _Predictions(run)
     for job_set in sets:
         paper = run_paper_table(run, job_set, predictions)
-        details = statistics.details(run.metrics, job_set, run_thresholds(run))
+        details = run_statistics.details(run.metrics, job_set, run_thresholds(run))
         summaries.append(paper.summary)
         details_frames.append(details.to_frame())
         wide = tables.format_details(details)

@@ -6,10 +6,10 @@ queries of the scene (failures count as inf m / 180°), with the localized
 fraction beside it when it is below 100%. With several seeds a cell is the mean
 ± standard deviation across seeds of the per-seed medians.
 
-The numbers come from :mod:`locbench.statistics` (cells across seeds and scenes,
+The numbers come from :mod:`locbench.run_statistics` (cells across seeds and scenes,
 paired differences to the row's best, within-noise marks, recall thresholds as data);
 this module only formats them. The row's best cell is bold and a cell within its noise
-is marked ``≈`` (the rule: :func:`locbench.statistics.mark_within_noise`, a paired
+is marked ``≈`` (the rule: :func:`locbench.run_statistics.mark_within_noise`, a paired
 bootstrap of the difference).
 
 Published numbers (``compare --reference paper|literature``,
@@ -17,8 +17,8 @@ Published numbers (``compare --reference paper|literature``,
 ``<method> (published: <source>)``. Columns come in the order given by
 ``--localizers``, else in the paper's (:func:`column_order`).
 
-The numeric tables (CSV) are :meth:`locbench.statistics.Summary.to_frame` and
-:meth:`locbench.statistics.Details.to_frame`; the formatted ones (Markdown / LaTeX) are
+The numeric tables (CSV) are :meth:`locbench.run_statistics.Summary.to_frame` and
+:meth:`locbench.run_statistics.Details.to_frame`; the formatted ones (Markdown / LaTeX) are
 :func:`paper_table` and :func:`format_details`.
 """
 
@@ -32,7 +32,7 @@ import pandas as pd
 
 from locbench.report import literature
 from locbench.report.literature import Published
-from locbench.statistics import (
+from locbench.run_statistics import (
     AVERAGE,
     BEST,
     CELL_COLUMNS,
@@ -121,7 +121,7 @@ def _markers(cell: Cell | DetailRow) -> str:
 
 
 def format_cell(cell: Cell, *, digits: int = 2) -> str:
-    """One paper-table cell (a :class:`~locbench.statistics.Cell`).
+    """One paper-table cell (a :class:`~locbench.run_statistics.Cell`).
 
     ``1.42m, 6.20°``; ``1.42m, 6.20° (97%)`` when not every query was localized;
     ``1.42±0.05m, 6.20±0.30°`` across seeds; ``inf (12%)`` when the median
@@ -202,7 +202,7 @@ def paper_table(
     """The formatted paper table: a ``Scene`` column (scenes, then Average), one per localizer.
 
     Args:
-        summary: from :func:`locbench.statistics.summarize` (its job set gives the rows
+        summary: from :func:`locbench.run_statistics.summarize` (its job set gives the rows
             and columns).
         digits: decimals of the medians.
         published: :func:`locbench.report.literature.published` for the job set's
@@ -385,7 +385,7 @@ def published_legend(
 
 
 def paired_rule_sentence(block: int = DEFAULT_BLOCK) -> str:
-    """The ≈ rule (:func:`locbench.statistics.mark_within_noise`) in one sentence."""
+    """The ≈ rule (:func:`locbench.run_statistics.mark_within_noise`) in one sentence."""
     return (
         "Bold: the row's lowest median translation error; ≈: a cell whose difference to "
         "the bold one has a paired bootstrap 95% interval that contains 0 (both cells "
@@ -465,7 +465,7 @@ def _interval(row: DetailRow, digits: int) -> str:
 
 
 def format_details(details: Details, *, digits: int = 2) -> pd.DataFrame:
-    """The formatted wide table (:func:`locbench.statistics.details`): one row per
+    """The formatted wide table (:func:`locbench.run_statistics.details`): one row per
     (scene, localizer)."""
     multi_seed = bool(details.rows) and max(row.seeds for row in details.rows) > 1
     out = []

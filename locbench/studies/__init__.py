@@ -21,7 +21,7 @@ STUDIES = {
 }
 PRESETS = ("full", "miniature")
 # Seeds a study runs unless told otherwise: a finding is stated only when the paired rule
-# separates it (locbench.statistics.paired_difference), and one training run cannot tell
+# separates it (locbench.run_statistics.paired_difference), and one training run cannot tell
 # training noise from an effect; the miniature preset is a smoke test, its numbers mean
 # nothing.
 DEFAULT_SEEDS = {"full": 3, "miniature": 1}

@@ -28,8 +28,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from locbench import __version__, statistics, store
-from locbench.aggregate import aggregate, check_dataset
+from locbench import __version__, run_statistics, store
 from locbench.aggregate import job_seconds as runner_job_seconds
 from locbench.config import digest, freeze, merge, thaw
 from locbench.datasets.synthetic import SyntheticConfig, scene_name
@@ -37,7 +36,7 @@ from locbench.datasets.synthetic.generator import ensure_scene, split_scene_name
 from locbench.errors import ConfigError, LocbenchError
 from locbench.records import StudyManifest
 from locbench.report.plots import figure_png
-from locbench.runner import RunConfig, Runner, RunResult, machine_info, package_versions
+from locbench.runner import RunResult, machine_info, package_versions
 
 log = logging.getLogger(__name__)
 
@@ -176,109 +175,6 @@ def prepare_scenes(root: Path | None, names: Sequence[str], config: SyntheticCon
 
 def scene_names(worlds: Sequence[str], cameras: Sequence[str]) -> list[str]:
     return [scene_name(w, c) for w in worlds for c in cameras]
-
-
-def variant_runner(
-    context: StudyContext,
-    label: str,
-    *,
-    scenes: Sequence[str],
-    localizers: Sequence[str],
-    scene_conf: Mapping[str, Any],
-    options: Mapping[str, Any] | None = None,
-) -> Runner:
-    """The comparison of one variant of the study, into ``<out>/runs/<label>``.
-
-    Args:
-        label: the variant's folder name (e.g. ``T3``).
-        scenes: synthetic scene names ``<world>-<camera>``.
-        localizers: localizer names.
-        scene_conf: generator options (:class:`SyntheticConfig` fields).
-        options: localizer options for this variant, on top of the context's.
-    """
-    config = synthetic_config(scene_conf)
-    root = scene_root(context.workdir, config)
-    prepare_scenes(root, scenes, config)
-    overrides = merge(
-        options_for(context.localizer_options, localizers), options or {}, strict=False
-    )
-    return Runner(
-        RunConfig(
-            dataset="synthetic",
-            root=root,
-            scenes=tuple(scenes),
-            localizers=tuple(localizers),
-            seeds=context.seeds,
-            overrides=overrides,
-            device=context.device,
-            out=Path(context.out) / "runs" / label,
-            workdir=Path(context.workdir),
-            overwrite=context.overwrite,
-            command=context.command,
-            reference=context.reference,
-            block=context.block,
-        )
-    )
-
-
-def run_variants(context: StudyContext, runners: Sequence[Runner]) -> list[RunResult]:
-    """Every variant's jobs as one matrix through the context's executor, then each
-    variant's folder aggregated and its report rendered."""
-    from locbench.executors import SerialExecutor
-    from locbench.report import render_report
-
-    started = time.time()
-    executor = context.executor or SerialExecutor()
-    with executor:
-        specs = []
-        for runner in runners:
-            check_dataset(runner.run_dir, runner.dataset.name)
-            planned = runner.plan(executor)
-            runner.check_folder(planned)  # identities and ground truth, before any write
-            specs += planned
-        try:
-            executor.run(specs)
-        finally:
-            results = []
-            for runner in runners:
-                invocation = runner.invocation(started)
-                found = aggregate(runner.run_dir, invocation, block=runner.config.block)
-                scored = {r["job_id"]: r for r in found.records}
-                records = [scored[j] for j in invocation.jobs if j in scored]
-                results.append(RunResult(runner.run_dir, records))
-    for result in results:
-        render_report(result.run_dir)
-    return results
-
-
-def run_variant(context: StudyContext, label: str, **kwargs: Any) -> RunResult:
-    """One variant (:func:`variant_runner`) run and rendered."""
-    return run_variants(context, [variant_runner(context, label, **kwargs)])[0]
-
-
-def run_sweep(
-    context: StudyContext,
-    parameter: str,
-    variants: Mapping[str, Mapping[str, Any]],
-    *,
-    scene: str,
-    localizers: Sequence[str],
-    scene_conf: Mapping[str, Any],
-) -> list[RunResult]:
-    """One variant per ``{label: localizer options}`` on one scene, all as one matrix."""
-    log.info("%s: %d variants, %s", parameter, len(variants), ", ".join(variants))
-    runners = [
-        variant_runner(
-            context,
-            label,
-            scenes=[scene],
-            localizers=localizers,
-            scene_conf=scene_conf,
-            options=options,
-        )
-        for label, options in variants.items()
-    ]
-    return run_variants(context, runners)
 
 
 def scene_folder(context: StudyContext, scene_conf: Mapping[str, Any], scene: str) -> Path:
@@ -474,7 +370,7 @@ def format_pair(t_m: float, r_deg: float) -> str:
 
 def cell_errors(
     run: Any, localizer: str, scene: str, queries: Sequence[str] = ()
-) -> statistics.QueryErrors | None:
+) -> run_statistics.QueryErrors | None:
     """The per-query translation errors of one cell of a variant (its loaded run folder,
     :func:`locbench.report.render.load_run`), one row per seed: the finished jobs'
     predictions, and for a failed job a row of failures (inf m) over the cell's queries
@@ -485,7 +381,7 @@ def cell_errors(
     if not len(rows):
         return None
     dataset = str(rows["dataset"].iloc[0])
-    job_set = statistics.JobSet(
+    job_set = run_statistics.JobSet(
         dataset, (scene,), (localizer,), tuple(int(s) for s in rows["seed"])
     )
     found = run_query_errors(run, job_set).get((scene, localizer))
@@ -501,12 +397,12 @@ def cell_errors(
         *[np.full(len(names), np.inf)] * len(failed),
     ]
     seeds = (*(found.seeds if found is not None else ()), *failed)
-    return statistics.QueryErrors(tuple(names), tuple(sequences), seeds, np.vstack(errors))
+    return run_statistics.QueryErrors(tuple(names), tuple(sequences), seeds, np.vstack(errors))
 
 
 @dataclass(frozen=True)
 class Comparison:
-    """Cell b against cell a by the paired rule (:func:`locbench.statistics.paired_difference`).
+    """Cell b against cell a by the paired rule (:func:`locbench.run_statistics.paired_difference`).
 
     Attributes:
         median_a_m, median_b_m: each cell's mean over seeds of its median translation
@@ -517,7 +413,7 @@ class Comparison:
 
     median_a_m: float
     median_b_m: float
-    difference: statistics.PairedDifference | None
+    difference: run_statistics.PairedDifference | None
 
     @property
     def separated(self) -> bool:
@@ -543,7 +439,7 @@ def compare_cells(
         errors_a = cell_errors(first, *a, queries=errors_b.queries)
     if errors_a is None or errors_b is None:
         return Comparison(ma, mb, None)
-    difference = statistics.paired_difference(errors_a, errors_b, block=run_block(first))
+    difference = run_statistics.paired_difference(errors_a, errors_b, block=run_block(first))
     return Comparison(ma, mb, difference)
 
 
@@ -637,6 +533,6 @@ def cell_text(metrics: pd.DataFrame, scene: str, localizer: str, seeds: Sequence
     """A table cell in the run tables' format (seeds, failures, localized fraction)."""
     from locbench.report import tables
 
-    job_set = statistics.JobSet("synthetic", (scene,), (localizer,), tuple(seeds))
-    cell = statistics.summarize(metrics, job_set).cell(scene, localizer)
+    job_set = run_statistics.JobSet("synthetic", (scene,), (localizer,), tuple(seeds))
+    cell = run_statistics.summarize(metrics, job_set).cell(scene, localizer)
     return tables.format_cell(cell) if cell is not None else tables.MISSING_CELL

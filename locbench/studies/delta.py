@@ -21,7 +21,7 @@ from locbench.datasets.synthetic import scene_name
 from locbench.errors import ConfigError
 from locbench.jobs import job_id
 from locbench.report.render import prediction_centres
-from locbench.studies import common
+from locbench.studies import common, running
 
 name = "delta"
 description = "the temporal-regularization weight δ of LSTM-Reg swept on a log scale"
@@ -85,7 +85,7 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     if not deltas or min(deltas) < 0:
         raise ConfigError("option --set deltas: needs weights >= 0")
     scene = scene_name(conf["world"], conf["camera"])
-    results = common.run_sweep(
+    results = running.run_sweep(
         context,
         "δ",
         {label(d): {LOCALIZER: {"loss": {"delta": d}}} for d in deltas},

@@ -16,12 +16,12 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from locbench import statistics
+from locbench import run_statistics
 from locbench.datasets.synthetic import CAMERAS, WORLDS
 from locbench.report import literature, tables
 from locbench.report.plots import localizer_color
 from locbench.report.render import load_run, run_block, run_query_errors
-from locbench.studies import common
+from locbench.studies import common, running
 
 name = "fov"
 description = (
@@ -66,9 +66,9 @@ def world_table(
     conf: Mapping[str, Any],
     seeds: Sequence[int],
     reference: str | None = None,
-    errors: statistics.CellErrors | None = None,
-    block: int = statistics.DEFAULT_BLOCK,
-) -> tuple[statistics.Summary, pd.DataFrame, list[str]]:
+    errors: run_statistics.CellErrors | None = None,
+    block: int = run_statistics.DEFAULT_BLOCK,
+) -> tuple[run_statistics.Summary, pd.DataFrame, list[str]]:
     """The paper table of one world: cameras as rows (then Average), localizers as columns,
     ≈ marked by the paired rule from the cells' per-query ``errors``.
 
@@ -79,14 +79,14 @@ def world_table(
     table and the README legend of the published columns (empty without them).
     """
     scenes = tuple(common.scene_names([world], conf["cameras"]))
-    job_set = statistics.JobSet("synthetic", scenes, tuple(conf["localizers"]), tuple(seeds))
+    job_set = run_statistics.JobSet("synthetic", scenes, tuple(conf["localizers"]), tuple(seeds))
     published = literature.published("synthetic", scenes, reference) if reference else []
     given = list(conf["localizers"]) != list(default_conf["localizers"])
     if not given:
-        job_set = statistics.JobSet(
+        job_set = run_statistics.JobSet(
             job_set.dataset, scenes, tables.paper_order(job_set.localizers), job_set.seeds
         )
-    summary = statistics.summarize(metrics, job_set, errors, block=block)
+    summary = run_statistics.summarize(metrics, job_set, errors, block=block)
     table = tables.paper_table(summary, published=published, order_given=given)
     labels = {common.scene_name(world, c): camera_label(c) for c in conf["cameras"]}
     table["Scene"] = [labels.get(s, s) for s in table["Scene"]]
@@ -182,7 +182,7 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     common.check_names("worlds", conf["worlds"], WORLDS)
     common.check_names("cameras", conf["cameras"], CAMERAS)
     scenes = common.scene_names(conf["worlds"], conf["cameras"])
-    result = common.run_variant(
+    result = running.run_variant(
         context, "all", scenes=scenes, localizers=conf["localizers"], scene_conf=conf["scene"]
     )
     run = load_run(result.run_dir)
@@ -191,7 +191,8 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     for world in conf["worlds"]:
         scenes = tuple(common.scene_names([world], conf["cameras"]))
         errors = run_query_errors(
-            run, statistics.JobSet("synthetic", scenes, tuple(conf["localizers"]), context.seeds)
+            run,
+            run_statistics.JobSet("synthetic", scenes, tuple(conf["localizers"]), context.seeds),
         )
         cells, table, legend = world_table(
             metrics, world, conf, context.seeds, context.reference, errors, block

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from locbench import statistics
+from locbench import run_statistics
 from locbench.datasets.synthetic import WORLDS, scene_name
 from locbench.datasets.synthetic.generator import scene_info
 from locbench.errors import ConfigError, LocbenchError
@@ -31,7 +31,7 @@ from locbench.localizer import load_localizer_class
 from locbench.report import tables
 from locbench.report.plots import localizer_color
 from locbench.report.render import load_run, run_block, run_query_errors
-from locbench.studies import common
+from locbench.studies import common, running
 
 name = "occlusion"
 description = "a test walk with a passing car: per-frame errors and the LSTM's input gate over time"
@@ -235,7 +235,7 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     windowings = common.test_windowings(conf)
     temporal = [n for n in localizers if "test_windows" in load_localizer_class(n).default_conf]
     runners = [
-        common.variant_runner(
+        running.variant_runner(
             context,
             "occluded" if k == 0 else f"occluded-{tw}",
             scenes=[scene],
@@ -246,7 +246,7 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
         for k, tw in enumerate(windowings)
         if k == 0 or temporal
     ]
-    result, *others = common.run_variants(context, runners)
+    result, *others = running.run_variants(context, runners)
     info = scene_info(common.scene_folder(context, conf["scene"], scene)) or {}
     occluded_by_walk = info.get("occluded_frames") or {}
     occluded = {f for frames in occluded_by_walk.values() for f in frames}
@@ -272,10 +272,10 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     if not predictions:
         raise LocbenchError("occlusion study: no localizer produced predictions")
     run = load_run(result.run_dir)
-    job_set = statistics.JobSet("synthetic", (scene,), tuple(localizers), tuple(context.seeds))
+    job_set = run_statistics.JobSet("synthetic", (scene,), tuple(localizers), tuple(context.seeds))
     errors = run_query_errors(run, job_set)
     overall = tables.paper_table(
-        statistics.summarize(run.metrics, job_set, errors, block=run_block(run))
+        run_statistics.summarize(run.metrics, job_set, errors, block=run_block(run))
     )
     found = gate_findings(by_seed, occluded, _backbone_weights(run.manifest.get("notes") or []))
     split = occlusion_table(predictions, occluded, rows)

@@ -26,7 +26,7 @@ from locbench.errors import ConfigError
 from locbench.jobs import job_id
 from locbench.report.plots import localizer_color, plot_trajectory, top_view
 from locbench.report.render import prediction_centres
-from locbench.studies import common
+from locbench.studies import common, running
 
 name = "seq-length"
 description = "window length T in {2, 3, 4, 5, 10} for the LSTM models: errors and trajectories"
@@ -145,7 +145,7 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     results = dict(
         zip(
             variants,
-            common.run_sweep(
+            running.run_sweep(
                 context,
                 "T",
                 variants,

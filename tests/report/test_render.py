@@ -80,7 +80,7 @@ def test_markdown_table_matches_independent_medians(rendered_run):
     assert table["Average"]["lstm_reg"] == expected_cell(t, r, fraction) + " [1/2 scenes]"
     # Within-noise marks: the paired rule on the errors the fixture drew (not read back
     # from the folder), with the run's default block.
-    from locbench import statistics
+    from locbench import run_statistics
 
     frames = {}
     for scene in SCENES:
@@ -92,7 +92,7 @@ def test_markdown_table_matches_independent_medians(rendered_run):
             if (scene, localizer) == FAILED_JOB:
                 continue
             t, _, localized = rendered_run.errors[scene, localizer, 0]
-            frames[scene, localizer] = statistics.QueryErrors(
+            frames[scene, localizer] = run_statistics.QueryErrors(
                 names, labels, (0,), np.where(localized, t, np.inf)[None]
             )
     metrics = pd.read_csv(rendered_run.run_dir / "metrics.csv", dtype={"scene": str})
@@ -106,7 +106,7 @@ def test_markdown_table_matches_independent_medians(rendered_run):
             if localizer == best:
                 assert cell.startswith("**") and cell.endswith("**")
                 continue
-            d = statistics.paired_difference(frames[scene, best], frames[scene, localizer])
+            d = run_statistics.paired_difference(frames[scene, best], frames[scene, localizer])
             assert cell.startswith("≈ ") == (not d.separated), (scene, localizer)
         for localizer in set(rows.index) - set(finite.index):
             assert table[scene][localizer] == unmark(table[scene][localizer])  # inf: no mark

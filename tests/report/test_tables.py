@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from locbench import statistics
+from locbench import run_statistics
 from locbench.report import literature, tables
 
 
@@ -25,12 +25,12 @@ def metrics_frame(rows: list[dict]) -> pd.DataFrame:
     return pd.DataFrame([{**base, **row} for row in rows])
 
 
-def job_set(scenes=("a", "b"), localizers=("x", "y"), seeds=(0,)) -> statistics.JobSet:
-    return statistics.JobSet("toy", tuple(scenes), tuple(localizers), tuple(seeds))
+def job_set(scenes=("a", "b"), localizers=("x", "y"), seeds=(0,)) -> run_statistics.JobSet:
+    return run_statistics.JobSet("toy", tuple(scenes), tuple(localizers), tuple(seeds))
 
 
-def cells(metrics: pd.DataFrame, js: statistics.JobSet) -> dict[tuple[str, str], str]:
-    table = tables.paper_table(statistics.summarize(metrics, js)).set_index("Scene")
+def cells(metrics: pd.DataFrame, js: run_statistics.JobSet) -> dict[tuple[str, str], str]:
+    table = tables.paper_table(run_statistics.summarize(metrics, js)).set_index("Scene")
     return {(scene, loc): table.loc[scene, loc] for scene in table.index for loc in table.columns}
 
 
@@ -88,7 +88,9 @@ def test_average_is_mean_of_scene_medians_and_marks_missing_scenes():
             {"scene": "a", "localizer": "y", "seed": 0, "median_translation_m": 5.0},
         ]
     )
-    summary = statistics.summarize(metrics, job_set()).to_frame().set_index(["scene", "localizer"])
+    summary = (
+        run_statistics.summarize(metrics, job_set()).to_frame().set_index(["scene", "localizer"])
+    )
     assert summary.loc[("Average", "x"), "median_translation_m"] == 2.0
     assert summary.loc[("Average", "x"), "status"] == "done"
     assert summary.loc[("Average", "y"), "status"] == "partial"
@@ -121,12 +123,12 @@ def test_job_sets_follow_run_order():
     )
     manifest = {"dataset": "toy", "scenes": ["a", "b", "c"], "seeds": [0, 1]}
     manifest["localizers"] = {"x": {}, "w": {}, "z": {}}
-    (js,) = statistics.job_sets(metrics, manifest, localizer_order=["z", "x"])
-    assert js == statistics.JobSet("toy", ("a", "b", "c"), ("z", "x", "w"), (0, 1))
+    (js,) = run_statistics.job_sets(metrics, manifest, localizer_order=["z", "x"])
+    assert js == run_statistics.JobSet("toy", ("a", "b", "c"), ("z", "x", "w"), (0, 1))
 
 
 def test_recall_thresholds_are_data_and_labelled_from_their_values():
-    thresholds = statistics.recall_thresholds([(1, 1), [0.25, 2.0]])
+    thresholds = run_statistics.recall_thresholds([(1, 1), [0.25, 2.0]])
     assert [t.pair() for t in thresholds] == [(0.25, 2.0), (0.5, 5.0), (5.0, 10.0), (1.0, 1.0)]
     assert [t.key for t in thresholds][::3] == ["recall_0.25m_2deg", "recall_1m_1deg"]
     assert tables.recall_label(thresholds[0]) == "<0.25m, 2°"
@@ -138,7 +140,7 @@ def test_details_means_over_seeds_and_formats():
         for s, (v, t) in enumerate([(0.5, 10.0), (0.7, 20.0)])
     ]
     js = job_set(scenes=("a",), localizers=("x",), seeds=(0, 1))
-    numbers = statistics.details(metrics_frame(rows), js)
+    numbers = run_statistics.details(metrics_frame(rows), js)
     details = numbers.to_frame().set_index(["scene", "localizer"])
     assert details.loc[("a", "x"), "recall_0.25m_2deg"] == pytest.approx(0.6)
     assert details.loc[("a", "x"), "median_time_ms"] == 15.0
@@ -195,7 +197,7 @@ def scored(cells: dict[tuple[str, str], np.ndarray]):
             rows.append({"scene": scene, "localizer": localizer, "seed": seed, **summary})
         done = [s for s, row in enumerate(values) if not np.isinf(row).all()]
         if done:
-            errors[(scene, localizer)] = statistics.QueryErrors(
+            errors[(scene, localizer)] = run_statistics.QueryErrors(
                 names, walks, tuple(done), values[done]
             )
     return metrics_frame(rows), errors
@@ -222,7 +224,7 @@ def test_one_seed_marks_best_and_the_indistinguishable_not_the_clearly_worse():
         }
     )
     js = job_set(scenes=("a",), localizers=("x", "y", "v", "z", "w"))
-    summary = statistics.summarize(metrics, js, errors)
+    summary = run_statistics.summarize(metrics, js, errors)
     got = marks(summary.to_frame())
     # Paired, a constant 1% is told apart: same queries, the difference never changes sign.
     assert got["a", "x"] == "best" and got["a", "y"] == "" and got["a", "v"] == "within_noise"
@@ -243,7 +245,7 @@ def test_average_averages_the_scene_differences_and_needs_every_scene():
     metrics, errors = scored(
         {("a", "x"): xa, ("b", "x"): xb, ("a", "y"): xa + 0.5, ("b", "y"): xb - 0.5}
     )
-    summary = statistics.summarize(metrics, job_set(), errors)
+    summary = run_statistics.summarize(metrics, job_set(), errors)
     got = marks(summary.to_frame())
     assert got["a", "x"] == "best" and got["a", "y"] == ""
     assert got["b", "y"] == "best" and got["b", "x"] == ""
@@ -251,7 +253,7 @@ def test_average_averages_the_scene_differences_and_needs_every_scene():
     assert summary.cell("Average", "y").difference_to_best_m == pytest.approx(0.0, abs=1e-12)
     # y without scene b: its Average covers another set of scenes and is not compared.
     partial = metrics[~((metrics["scene"] == "b") & (metrics["localizer"] == "y"))]
-    got = marks(statistics.summarize(partial, job_set(), errors).to_frame())
+    got = marks(run_statistics.summarize(partial, job_set(), errors).to_frame())
     assert got["Average", "y"] == "" and got["Average", "x"] == ""  # one contender left
 
 
@@ -259,7 +261,7 @@ def test_no_marks_without_per_query_errors_and_never_for_inf_medians():
     rng = np.random.default_rng(2)
     metrics, errors = scored({("a", "x"): spread(rng, 1.0), ("a", "y"): spread(rng, 5.0)})
     js = job_set(scenes=("a",))
-    assert set(marks(statistics.summarize(metrics, js).to_frame()).values()) == {""}
+    assert set(marks(run_statistics.summarize(metrics, js).to_frame()).values()) == {""}
     # An inf median never wins, even with the lowest rotation error.
     mostly_failed = spread(rng, 0.1)
     mostly_failed[0, :120] = np.inf
@@ -267,11 +269,11 @@ def test_no_marks_without_per_query_errors_and_never_for_inf_medians():
         {("a", "x"): mostly_failed, ("a", "y"): spread(rng, 5.0), ("a", "z"): spread(rng, 5.0)}
     )
     js = job_set(scenes=("a",), localizers=("x", "y", "z"))
-    got = marks(statistics.summarize(metrics, js, errors).to_frame())
+    got = marks(run_statistics.summarize(metrics, js, errors).to_frame())
     assert got["a", "x"] == "" and "best" in (got["a", "y"], got["a", "z"])
     # errors on other queries than the best's cannot be paired: the row is not marked
     other = dataclasses.replace(errors[("a", "z")], queries=tuple(f"q{i}" for i in range(200)))
-    got = marks(statistics.summarize(metrics, js, {**errors, ("a", "z"): other}).to_frame())
+    got = marks(run_statistics.summarize(metrics, js, {**errors, ("a", "z"): other}).to_frame())
     assert set(got.values()) == {""}
 
 
@@ -309,7 +311,7 @@ def test_details_interval_is_the_union_over_seeds():
               median_rotation_ci_high_deg=2.5),
     ]  # fmt: skip
     js = job_set(scenes=("a",), localizers=("x",), seeds=(0, 1))
-    numbers = statistics.details(metrics_frame(rows), js)
+    numbers = run_statistics.details(metrics_frame(rows), js)
     details = numbers.to_frame().set_index(["scene", "localizer"])
     row = details.loc[("a", "x")]
     assert (row["median_translation_ci_low_m"], row["median_translation_ci_high_m"]) == (0.8, 1.5)
@@ -326,12 +328,12 @@ CAMBRIDGE = ("KingsCollege", "ShopFacade", "OldHospital", "StMarysChurch")
 
 
 def test_published_columns_sit_next_to_their_twins_and_use_the_papers_average():
-    js = statistics.JobSet("cambridge", CAMBRIDGE, ("mean-pose", "posenet"), (0,))
+    js = run_statistics.JobSet("cambridge", CAMBRIDGE, ("mean-pose", "posenet"), (0,))
     metrics = metrics_frame([{"scene": s, "localizer": n, "seed": 0}
                              for s in js.scenes for n in js.localizers])  # fmt: skip
     metrics["dataset"] = "cambridge"
     published = literature.published("cambridge", js.scenes)
-    table = tables.paper_table(statistics.summarize(metrics, js), published=published)
+    table = tables.paper_table(run_statistics.summarize(metrics, js), published=published)
     posenet = "PoseNet (published: FishNet)"
     assert list(table.columns) == [
         "Scene", "mean-pose", "posenet", posenet, "2D-3D matching (published: FishNet)",
@@ -346,7 +348,7 @@ def test_published_columns_sit_next_to_their_twins_and_use_the_papers_average():
 
     # Without --localizers the paper's order: measured twin, then its published column.
     ordered = tables.paper_table(
-        statistics.summarize(metrics, js), published=published, order_given=False
+        run_statistics.summarize(metrics, js), published=published, order_given=False
     )
     assert list(ordered.columns)[:4] == [
         "Scene", "2D-3D matching (published: FishNet)", "posenet", posenet
@@ -365,7 +367,7 @@ def test_published_columns_sit_next_to_their_twins_and_use_the_papers_average():
 
 
 def test_published_dash_where_a_scene_has_no_number_and_then_no_average():
-    js = statistics.JobSet("cambridge", ("KingsCollege", "Toy"), ("x",), (0,))
+    js = run_statistics.JobSet("cambridge", ("KingsCollege", "Toy"), ("x",), (0,))
     published = literature.published("cambridge", js.scenes)
     columns = tables.published_columns(published, js)
     assert columns["PoseNet (published: FishNet)"] == ["1.92m, 5.92°", "—", "—"]
@@ -385,11 +387,11 @@ def test_column_order_keeps_the_given_order_and_places_absent_twins_last():
 
 
 def test_no_published_numbers_no_columns_and_a_one_line_note():
-    js = statistics.JobSet("synthetic", ("toy-world",), ("x",), (0,))
+    js = run_statistics.JobSet("synthetic", ("toy-world",), ("x",), (0,))
     metrics = metrics_frame([{"scene": js.scenes[0], "localizer": "x", "seed": 0}])
     metrics["dataset"] = "synthetic"
     published = literature.published("synthetic", js.scenes)
-    table = tables.paper_table(statistics.summarize(metrics, js), published=published)
+    table = tables.paper_table(run_statistics.summarize(metrics, js), published=published)
     assert list(table.columns) == ["Scene", "x"]
     note = tables.published_note("synthetic", js.scenes, published)
     assert "none are bundled for synthetic" in note and "\n" not in note

@@ -1,4 +1,4 @@
-"""locbench.statistics: typed results, and the boundary between statistics and reports."""
+"""locbench.run_statistics: typed results, and the boundary between statistics and reports."""
 
 import ast
 import math
@@ -9,11 +9,11 @@ import pandas as pd
 import pytest
 
 from locbench import metrics as metrics_module
-from locbench import statistics
+from locbench import run_statistics
 
-PACKAGE = Path(statistics.__file__).parent
+PACKAGE = Path(run_statistics.__file__).parent
 # The modules that compute statistics: per-frame errors, per-job scores, cross-seed cells.
-STATISTICS_MODULES = ("statistics.py", "metrics.py", "evaluation.py")
+STATISTICS_MODULES = ("run_statistics.py", "metrics.py", "evaluation.py")
 
 
 def imported_modules(path: Path) -> set[str]:
@@ -36,10 +36,10 @@ def test_statistics_modules_import_nothing_from_the_reports():
 
 def test_tables_only_format():
     """tables.py computes nothing: no numpy, no column names parsed back into numbers,
-    its numbers typed values from locbench.statistics."""
+    its numbers typed values from locbench.run_statistics."""
     path = PACKAGE / "report" / "tables.py"
     imported = imported_modules(path)
-    assert "numpy" not in imported and "locbench.statistics" in imported
+    assert "numpy" not in imported and "locbench.run_statistics" in imported
     tree = ast.parse(path.read_text())
     defined = {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}
     for statistic in ("summary_table", "details_table", "mark_within_noise", "recall_columns",
@@ -53,13 +53,13 @@ def test_the_contract_kit_needs_nothing_from_the_tests():
     assert not [m for m in imported if m.split(".")[0] in ("tests", "testdata", "conftest")]
 
 
-def query_errors(errors: np.ndarray, sequence_length: int = 100) -> statistics.QueryErrors:
+def query_errors(errors: np.ndarray, sequence_length: int = 100) -> run_statistics.QueryErrors:
     """A cell's errors (S, N), queries in walks of ``sequence_length`` frames."""
     errors = np.atleast_2d(errors)
     n = errors.shape[1]
     names = tuple(f"seq{i // sequence_length}/frame{i:05d}.png" for i in range(n))
     sequences = tuple(f"seq{i // sequence_length}" for i in range(n))
-    return statistics.QueryErrors(names, sequences, tuple(range(len(errors))), errors)
+    return run_statistics.QueryErrors(names, sequences, tuple(range(len(errors))), errors)
 
 
 def lognormal(rng: np.random.Generator, seeds: int, n: int = 300, median: float = 0.5):
@@ -80,9 +80,9 @@ def marks_of(cells: dict, scenes=("a",), seeds=1) -> dict[tuple[str, str], str]:
     """The marks summarize gives to ``{(scene, localizer): errors (S, N)}``."""
     rows = [r for (scene, loc), e in cells.items() for r in metrics_rows(scene, loc, e)]
     localizers = tuple(dict.fromkeys(loc for _, loc in cells))
-    job_set = statistics.JobSet("toy", tuple(scenes), localizers, tuple(range(seeds)))
+    job_set = run_statistics.JobSet("toy", tuple(scenes), localizers, tuple(range(seeds)))
     errors = {key: query_errors(e) for key, e in cells.items()}
-    summary = statistics.summarize(pd.DataFrame(rows), job_set, errors)
+    summary = run_statistics.summarize(pd.DataFrame(rows), job_set, errors)
     return {(c.scene, c.localizer): c.mark for c in summary.cells}
 
 
@@ -93,7 +93,7 @@ def test_a_constant_8cm_worse_localizer_is_never_within_noise(seeds):
         got = marks_of({("a", "x"): a, ("a", "y"): a + 0.08}, seeds=seeds)
         assert got == {("a", "x"): "best", ("a", "y"): "", ("Average", "x"): "best",
                        ("Average", "y"): ""}  # fmt: skip
-        d = statistics.paired_difference(query_errors(a), query_errors(a + 0.08))
+        d = run_statistics.paired_difference(query_errors(a), query_errors(a + 0.08))
         assert d.difference_m == pytest.approx(0.08) and d.low_m == pytest.approx(0.08)
 
 
@@ -103,7 +103,7 @@ def test_two_draws_of_one_distribution_are_within_noise_about_95_percent():
         rng = np.random.default_rng(100 + repetition)
         a, b = lognormal(rng, 1), lognormal(rng, 1)
         got = marks_of({("a", "x"): a, ("a", "y"): b})
-        within.append(statistics.WITHIN_NOISE in (got["a", "x"], got["a", "y"]))
+        within.append(run_statistics.WITHIN_NOISE in (got["a", "x"], got["a", "y"]))
     rate = float(np.mean(within))
     # 95% expected; the interval-overlap rule gave ~100%, an anti-conservative one far less.
     assert 0.85 <= rate < 1.0, rate
@@ -139,33 +139,33 @@ def test_moving_blocks_cover_correlated_frames_where_single_frames_do_not():
         rng = np.random.default_rng(500 + repetition)
         a, b = query_errors(walk(rng)), query_errors(walk(rng))
         for block in within:
-            within[block] += not statistics.paired_difference(a, b, block=block).separated
+            within[block] += not run_statistics.paired_difference(a, b, block=block).separated
     assert within[1] <= 28 and within[10] >= within[1] + 6, within
 
 
 def test_block_indices_stay_inside_each_sequence_and_keep_runs_of_frames():
     sequences = ["s0"] * 23 + ["s1"] * 5
-    idx = statistics.block_indices(sequences, 10, 50, np.random.default_rng(0))
+    idx = run_statistics.block_indices(sequences, 10, 50, np.random.default_rng(0))
     assert idx.shape == (50, 28)
     assert ((idx[:, :23] < 23).all()) and ((idx[:, 23:] >= 23).all())
     assert (np.diff(idx[:, :10], axis=1) == 1).all()  # the first block: 10 consecutive frames
     assert (idx[:, 23:] == np.arange(23, 28)).all()  # a walk shorter than a block: itself
     with pytest.raises(ValueError):
-        statistics.block_indices(sequences, 0, 5, np.random.default_rng(0))
+        run_statistics.block_indices(sequences, 0, 5, np.random.default_rng(0))
 
 
 def test_failures_and_unpaired_queries():
     a = query_errors(np.full((1, 30), 1.0))
     failed = query_errors(np.full((1, 30), np.inf))
-    d = statistics.paired_difference(a, failed)
+    d = run_statistics.paired_difference(a, failed)
     assert d.difference_m == np.inf and d.separated  # a failure is worse than any result
-    assert not statistics.paired_difference(failed, failed).separated  # and equals itself
+    assert not run_statistics.paired_difference(failed, failed).separated  # and equals itself
     mostly = np.full((1, 30), 1.0)
     mostly[0, :14] = np.inf  # 14 of 30 failed: the median is finite, some replicates inf
-    d = statistics.paired_difference(a, query_errors(mostly))
+    d = run_statistics.paired_difference(a, query_errors(mostly))
     assert d.difference_m == 0.0 and d.high_m == np.inf and not d.separated
-    other = statistics.QueryErrors(("x",) * 30, a.sequences, (0,), a.errors)
-    assert statistics.paired_difference(a, other) is None  # different queries: no pairing
+    other = run_statistics.QueryErrors(("x",) * 30, a.sequences, (0,), a.errors)
+    assert run_statistics.paired_difference(a, other) is None  # different queries: no pairing
     shuffled = a.aligned_to(a.queries[::-1])
     assert shuffled is not None and shuffled.queries == a.queries[::-1]
 
@@ -175,7 +175,7 @@ def test_query_errors_align_seeds_by_frame_name_and_fail_what_is_missing():
                           "localized": [True, False, True],
                           "translation_error_m": [0.5, np.inf, 2.0]})  # fmt: skip
     later = frame.iloc[[2, 0]]  # another seed, rows in another order, one missing
-    got = statistics.query_errors({1: later, 0: frame})
+    got = run_statistics.query_errors({1: later, 0: frame})
     assert got.queries == ("s/1", "s/2", "t/1") and got.seeds == (0, 1)
     assert got.sequences == ("s", "s", "t")
     np.testing.assert_array_equal(got.errors, [[0.5, np.inf, 2.0], [0.5, np.inf, 2.0]])
@@ -198,23 +198,23 @@ def test_summarize_gives_typed_cells_and_marks_by_the_paired_rule():
             for r in rows
         ]
     )  # fmt: skip
-    job_set = statistics.JobSet("toy", ("a",), ("x", "y"), (0, 1))
-    summary = statistics.summarize(metrics, job_set)
+    job_set = run_statistics.JobSet("toy", ("a",), ("x", "y"), (0, 1))
+    summary = run_statistics.summarize(metrics, job_set)
     assert [(c.scene, c.localizer) for c in summary.cells] == [
         ("a", "x"), ("a", "y"), ("Average", "x"), ("Average", "y")
     ]  # fmt: skip
     x, y = summary.cell("a", "x"), summary.cell("a", "y")
-    assert isinstance(x, statistics.Cell) and x.median_translation_m == 1.1
+    assert isinstance(x, run_statistics.Cell) and x.median_translation_m == 1.1
     assert x.mark == y.mark == ""  # no per-query errors: nothing to judge noise by
     assert math.isclose(x.median_translation_std_m, 0.1414213562373095)
-    assert list(summary.to_frame().columns) == statistics.CELL_COLUMNS
+    assert list(summary.to_frame().columns) == run_statistics.CELL_COLUMNS
     errors = {("a", "x"): query_errors(np.array([[1.0] * 9, [1.2] * 9])),
               ("a", "y"): query_errors(np.array([[1.3] * 9, [9.0] * 9]))}  # fmt: skip
-    marked = statistics.summarize(metrics, job_set, errors)
+    marked = run_statistics.summarize(metrics, job_set, errors)
     x, y = marked.cell("a", "x"), marked.cell("a", "y")
-    assert x.mark == statistics.BEST and y.mark == ""
+    assert x.mark == run_statistics.BEST and y.mark == ""
     assert y.difference_to_best_m == pytest.approx(4.05)
     assert math.isnan(x.difference_to_best_m)
     # errors that do not cover the seeds the cell averages leave the row unmarked
     partial = {**errors, ("a", "y"): query_errors(np.array([[1.3] * 9]))}
-    assert {c.mark for c in statistics.summarize(metrics, job_set, partial).cells} == {""}
+    assert {c.mark for c in run_statistics.summarize(metrics, job_set, partial).cells} == {""}

@@ -1,0 +1,125 @@
+"""A study's variants, each a comparison into ``<out>/runs/<variant>``, run as one matrix."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from locbench.aggregate import aggregate, check_dataset
+from locbench.config import merge
+from locbench.runner import RunConfig, Runner, RunResult
+from locbench.studies.common import (
+    StudyContext,
+    options_for,
+    prepare_scenes,
+    scene_root,
+    synthetic_config,
+)
+
+log = logging.getLogger(__name__)
+
+
+def variant_runner(
+    context: StudyContext,
+    label: str,
+    *,
+    scenes: Sequence[str],
+    localizers: Sequence[str],
+    scene_conf: Mapping[str, Any],
+    options: Mapping[str, Any] | None = None,
+) -> Runner:
+    """The comparison of one variant of the study, into ``<out>/runs/<label>``.
+
+    Args:
+        label: the variant's folder name (e.g. ``T3``).
+        scenes: synthetic scene names ``<world>-<camera>``.
+        localizers: localizer names.
+        scene_conf: generator options (:class:`SyntheticConfig` fields).
+        options: localizer options for this variant, on top of the context's.
+    """
+    config = synthetic_config(scene_conf)
+    root = scene_root(context.workdir, config)
+    prepare_scenes(root, scenes, config)
+    overrides = merge(
+        options_for(context.localizer_options, localizers), options or {}, strict=False
+    )
+    return Runner(
+        RunConfig(
+            dataset="synthetic",
+            root=root,
+            scenes=tuple(scenes),
+            localizers=tuple(localizers),
+            seeds=context.seeds,
+            overrides=overrides,
+            device=context.device,
+            out=Path(context.out) / "runs" / label,
+            workdir=Path(context.workdir),
+            overwrite=context.overwrite,
+            command=context.command,
+            reference=context.reference,
+            block=context.block,
+        )
+    )
+
+
+def run_variants(context: StudyContext, runners: Sequence[Runner]) -> list[RunResult]:
+    """Every variant's jobs as one matrix through the context's executor, then each
+    variant's folder aggregated and its report rendered."""
+    from locbench.executors import SerialExecutor
+    from locbench.report import render_report
+
+    started = time.time()
+    executor = context.executor or SerialExecutor()
+    with executor:
+        specs = []
+        for runner in runners:
+            check_dataset(runner.run_dir, runner.dataset.name)
+            planned = runner.plan(executor)
+            runner.check_folder(planned)  # identities and ground truth, before any write
+            specs += planned
+        try:
+            executor.run(specs)
+        finally:
+            results = []
+            for runner in runners:
+                invocation = runner.invocation(started)
+                found = aggregate(runner.run_dir, invocation, block=runner.config.block)
+                scored = {r["job_id"]: r for r in found.records}
+                records = [scored[j] for j in invocation.jobs if j in scored]
+                results.append(RunResult(runner.run_dir, records))
+    for result in results:
+        render_report(result.run_dir)
+    return results
+
+
+def run_variant(context: StudyContext, label: str, **kwargs: Any) -> RunResult:
+    """One variant (:func:`variant_runner`) run and rendered."""
+    return run_variants(context, [variant_runner(context, label, **kwargs)])[0]
+
+
+def run_sweep(
+    context: StudyContext,
+    parameter: str,
+    variants: Mapping[str, Mapping[str, Any]],
+    *,
+    scene: str,
+    localizers: Sequence[str],
+    scene_conf: Mapping[str, Any],
+) -> list[RunResult]:
+    """One variant per ``{label: localizer options}`` on one scene, all as one matrix."""
+    log.info("%s: %d variants, %s", parameter, len(variants), ", ".join(variants))
+    runners = [
+        variant_runner(
+            context,
+            label,
+            scenes=[scene],
+            localizers=localizers,
+            scene_conf=scene_conf,
+            options=options,
+        )
+        for label, options in variants.items()
+    ]
+    return run_variants(context, runners)
