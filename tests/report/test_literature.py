@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
+import fnmatch
 import math
+import sys
+from importlib import resources
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,10 +15,108 @@ import pytest
 from locbench.report import literature
 from locbench.report.literature import AVERAGE, RECORDS, SOURCES
 
+if sys.version_info >= (3, 11):
+    import tomllib
+else:
+    import tomli as tomllib
+
+ROOT = Path(__file__).parents[2]
+
 PAPER_SCENES = {
     "cambridge": ["KingsCollege", "ShopFacade", "OldHospital", "StMarysChurch"],
     "7scenes": ["chess", "fire", "heads", "office", "pumpkin", "redkitchen", "stairs"],
 }
+
+
+def _data() -> dict:
+    return tomllib.loads(
+        resources.files("locbench.report").joinpath(literature.DATA_FILE).read_text("utf-8")
+    )
+
+
+# The dataclass fields' annotations (strings: the module has postponed annotations).
+_TYPES = {"str": str, "float": float, "tuple[str, ...]": tuple}
+
+
+def _well_typed(record) -> None:
+    for field in dataclasses.fields(record):
+        value = getattr(record, field.name)
+        assert type(value) is _TYPES[field.type], (record, field.name)
+        if isinstance(value, tuple):
+            assert all(type(item) is str and item for item in value), (record, field.name)
+
+
+REQUIRED_ROW_KEYS = {"scene", "translation", "rotation_deg", "printed"}
+OPTIONAL_ROW_KEYS = {"source_scene", "note"}
+
+
+def test_the_data_file_schema_every_record_has_a_source_a_table_and_a_ground_truth():
+    data = _data()
+    assert list(data) == ["references", "sources", "tables", "disagreements", "gaps"]
+    assert all(type(v) is str and v for v in data["references"].values())
+    for key, entry in data["sources"].items():
+        for name in ("citation", "read_in", "ground_truth", "tag"):  # read_in: the table
+            assert type(entry[name]) is str and entry[name].strip(), (key, name)
+        assert entry["references"] and set(entry["references"]) <= set(data["references"])
+        assert entry.get("translation_unit", "m") in ("m", "cm")
+        assert type(entry.get("remark", "")) is str
+    for table in data["tables"]:
+        assert set(table) == {"source", "dataset", "method", "twin", "rows"}, table
+        assert table["source"] in data["sources"] and table["rows"], table
+        assert all(type(table[k]) is str and table[k] for k in ("dataset", "method", "twin"))
+        for row in table["rows"]:
+            assert REQUIRED_ROW_KEYS <= set(row) <= REQUIRED_ROW_KEYS | OPTIONAL_ROW_KEYS, row
+            for name in ("translation", "rotation_deg"):  # in the source's unit; degrees
+                assert type(row[name]) in (int, float) and row[name] > 0, (row, name)
+            for name in ("scene", "printed", "source_scene", "note"):
+                assert type(row.get(name, "x")) is str and row.get(name, "x"), (row, name)
+    assert all(type(t) is str for texts in data["disagreements"].values() for t in texts)
+    assert all(type(t) is str and t for t in data["gaps"]["missing"])
+    # What the module makes of it: every record typed as declared, with its source's
+    # table (read_in) and ground truth; one record per row, in the file's order.
+    for record in RECORDS:
+        _well_typed(record)
+        assert SOURCES[record.source].read_in and SOURCES[record.source].ground_truth
+    for source in SOURCES.values():
+        _well_typed(source)
+    rows = [(t["source"], t["method"], row["scene"]) for t in data["tables"] for row in t["rows"]]
+    assert [(r.source, r.method, r.scene) for r in RECORDS] == rows
+    assert type(literature.MISSING) is tuple and literature.MISSING
+    assert all(type(texts) is tuple for texts in literature.DISAGREEMENTS.values())
+
+
+def test_a_misspelled_or_missing_key_in_the_data_file_is_an_error():
+    table = {"source": "fishnet-t1", "dataset": "cambridge", "method": "PoseNet", "twin": "posenet"}
+    row = {
+        "scene": "ShopFacade",
+        "translation": 1.46,
+        "rotation_deg": 8.08,
+        "printed": "1.46m,8.08°",
+    }
+    by_key = {(r.source, r.method, r.scene): r for r in RECORDS}
+    (record,) = literature._table_records({**table, "rows": [row]}, SOURCES)
+    assert record == by_key[("fishnet-t1", "PoseNet", "ShopFacade")]
+    with pytest.raises(ValueError, match=r"literature.toml: .*unknown keys \['rotation'\]"):
+        literature._table_records({**table, "rows": [{**row, "rotation": 8.08}]}, SOURCES)
+    with pytest.raises(ValueError, match=r"missing keys \['printed'\]"):
+        unprinted = {k: v for k, v in row.items() if k != "printed"}
+        literature._table_records({**table, "rows": [unprinted]}, SOURCES)
+    with pytest.raises(ValueError, match=r"no \[sources.somebook\]"):
+        literature._table_records({**table, "source": "somebook", "rows": [row]}, SOURCES)
+    entry = dataclasses.asdict(SOURCES["hloc-7scenes"])
+    assert literature._source("hloc-7scenes", entry) == SOURCES["hloc-7scenes"]
+    with pytest.raises(ValueError, match=r"\[sources.x\]: translation_unit"):
+        literature._source("x", {**entry, "translation_unit": "mm"})
+    with pytest.raises(ValueError, match=r"\[sources.x\]: .*missing keys \['ground_truth'\]"):
+        literature._source("x", {k: v for k, v in entry.items() if k != "ground_truth"})
+
+
+def test_the_data_file_ships_with_the_package():
+    """The wheel carries literature.toml: pyproject's package-data names it."""
+    with open(ROOT / "pyproject.toml", "rb") as f:
+        patterns = tomllib.load(f)["tool"]["setuptools"]["package-data"]["locbench"]
+    assert any(fnmatch.fnmatch(f"report/{literature.DATA_FILE}", p) for p in patterns)
+    assert (ROOT / "locbench" / "report" / literature.DATA_FILE).is_file()
 
 
 def test_every_record_is_traceable_to_a_source_table_and_its_printed_cell():
