@@ -31,7 +31,7 @@ reports: $(BIN)/.installed
 	$(BIN)/locbench study delta --out reports/delta
 	$(BIN)/locbench study seq-length --out reports/seq-length
 	$(BIN)/locbench bench render --save-frames reports/synthetic
-	$(BIN)/python -m locbench.report.reference_table
+	$(BIN)/python tools/reference_table.py
 
 test: $(BIN)/.installed-dev
 	$(BIN)/ruff check .

@@ -1,10 +1,11 @@
 """The README's reference table, copied from the committed default comparison.
 
-``make reports`` runs ``python -m locbench.report.reference_table`` after it has
-regenerated ``reports/compare``: the block between the README's two markers becomes
-the table of ``reports/compare/table.md`` (its lines up to the caption), byte for
+``make reports`` runs ``python tools/reference_table.py`` (from the repository root)
+after it has regenerated ``reports/compare``: the block between the README's two markers
+becomes the table of ``reports/compare/table.md`` (its lines up to the caption), byte for
 byte, so the README never shows numbers the landed code did not produce.
-``--check`` only compares and exits 1 when they differ.
+``--check`` only compares and exits 1 when they differ. Repository tooling: it is not part
+of the installed package.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from locbench.errors import LocbenchError
 
 BEGIN = "<!-- reference table: copied from reports/compare/table.md by `make reports` -->"
 END = "<!-- end of reference table -->"
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]  # the repository root
 
 
 def table_lines(table_md: str) -> str:

@@ -1,13 +1,25 @@
 """The README's reference table is the committed default comparison's, byte for byte."""
 
+import importlib.util
 from pathlib import Path
 
 import pytest
 
 from locbench.errors import LocbenchError
-from locbench.report import reference_table
 
 ROOT = Path(__file__).parents[2]
+TOOL = ROOT / "tools" / "reference_table.py"
+
+
+def _load_tool():
+    """tools/ is repository tooling, not an installed package: import the file by path."""
+    spec = importlib.util.spec_from_file_location("reference_table", TOOL)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+reference_table = _load_tool()
 
 
 def test_readme_table_is_reports_compare_table():
@@ -44,3 +56,14 @@ def test_check_mode_reports_a_stale_readme(tmp_path):
     assert reference_table.main([*args, "--check"]) == 0
     assert "| new |" in readme.read_text()
     assert reference_table.main(["--readme", str(tmp_path / "missing.md")]) == 2
+
+
+def test_make_reports_runs_the_tool_from_tools_and_the_package_does_not_ship_it(
+    tmp_path, monkeypatch
+):
+    """The Makefile's command; from any directory its defaults are the repository's files."""
+    assert "\t$(BIN)/python tools/reference_table.py\n" in (ROOT / "Makefile").read_text()
+    assert reference_table.ROOT == ROOT
+    monkeypatch.chdir(tmp_path)
+    assert reference_table.main(["--check"]) == 0
+    assert not (ROOT / "locbench" / "report" / "reference_table.py").exists()
