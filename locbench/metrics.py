@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from locbench.bootstrap import block_indices, percentile_interval
 from locbench.geometry import Pose, rotation_error_deg, translation_error_m
 
 FAILED_TRANSLATION_M = float("inf")
@@ -64,7 +65,7 @@ def _mean(values: np.ndarray) -> float:
 def bootstrap_median_ci(
     values: np.ndarray, *, resamples: int = 1000, level: float = 0.95, seed: int = 0
 ) -> tuple[float, float]:
-    """Percentile bootstrap interval of the median.
+    """Percentile bootstrap interval of the median, queries resampled i.i.d.
 
     Args:
         values: (N,) per-query errors; inf (failures) allowed.
@@ -77,14 +78,9 @@ def bootstrap_median_ci(
     values = np.asarray(values, dtype=np.float64)
     if len(values) == 0:
         return float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(values), size=(resamples, len(values)))
-    medians = np.median(values[idx], axis=1)
-    alpha = (1 - level) / 2
-    # The interval's ends are order statistics of the replicates ("inverted_cdf"):
-    # interpolating between an inf replicate and its neighbour would give nan.
-    low, high = np.quantile(medians, [alpha, 1 - alpha], method="inverted_cdf")
-    return float(low), float(high)
+    # i.i.d. over all the job's queries: blocks of one frame, one sequence.
+    idx = block_indices(("",) * len(values), 1, resamples, np.random.default_rng(seed))
+    return percentile_interval(np.median(values[idx], axis=1), level)
 
 
 def summarize(

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from locbench.bootstrap import block_indices, percentile_interval
 from locbench.metrics import DEFAULT_THRESHOLDS, recall_key
 
 AVERAGE = "Average"
@@ -311,33 +312,6 @@ class PairedDifference:
         return not (self.low_m <= 0.0 <= self.high_m)
 
 
-def block_indices(
-    sequences: Sequence[str], block: int, resamples: int, rng: np.random.Generator
-) -> np.ndarray:
-    """Moving-block bootstrap indices (resamples, N) of N queries in test order.
-
-    Within each test sequence (a run of equal labels in ``sequences``, length n) the
-    replicate concatenates ceil(n / L) blocks of L = min(block, n) consecutive frames,
-    each starting uniformly at one of the n - L + 1 positions, cut to n; so every
-    replicate keeps each sequence's size and never joins frames of two sequences.
-    """
-    if block < 1:
-        raise ValueError(f"block length must be >= 1, got {block}")
-    labels = np.asarray(sequences, dtype=object)
-    n_total = len(labels)
-    breaks = np.flatnonzero(labels[1:] != labels[:-1]) + 1 if n_total else np.array([], int)
-    bounds = np.r_[0, breaks, n_total].astype(np.int64)
-    parts = []
-    for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
-        n = int(stop - start)
-        length = min(block, n)
-        count = -(-n // length)
-        starts = rng.integers(0, n - length + 1, size=(resamples, count))
-        idx = (starts[:, :, None] + np.arange(length)).reshape(resamples, -1)[:, :n]
-        parts.append(idx + start)
-    return np.hstack(parts) if parts else np.zeros((resamples, 0), dtype=np.int64)
-
-
 def _mean_of_medians(errors: np.ndarray, idx: np.ndarray | None) -> np.ndarray | float:
     """Mean over seeds (rows of ``errors``, (S, N)) of the median over queries, for the
     original sample (``idx`` None: a float) or each replicate (``idx`` (R, N): (R,))."""
@@ -371,10 +345,8 @@ def _replicates(
 
 
 def _interval(point: float, replicates: np.ndarray, level: float, block: int) -> PairedDifference:
-    alpha = (1 - level) / 2
-    # Order statistics ("inverted_cdf"): interpolating towards an inf replicate gives nan.
-    low, high = np.quantile(replicates, [alpha, 1 - alpha], method="inverted_cdf")
-    return PairedDifference(point, float(low), float(high), level, block, len(replicates))
+    low, high = percentile_interval(replicates, level)
+    return PairedDifference(point, low, high, level, block, len(replicates))
 
 
 def paired_difference(
@@ -388,10 +360,10 @@ def paired_difference(
 ) -> PairedDifference | None:
     """The paired moving-block bootstrap of ``median(b) - median(a)`` on shared queries.
 
-    Each replicate draws one set of query indices (:func:`block_indices`) and applies it
-    to both cells and to every seed of each, so what the two cells share (the same hard
-    and easy frames) cancels in the difference; a cell's median is the mean over its
-    seeds of the per-seed medians, which is how seed-to-seed spread enters. Returns None
+    Each replicate draws one set of query indices (:func:`locbench.bootstrap.block_indices`)
+    and applies it to both cells and to every seed of each, so what the two cells share
+    (the same hard and easy frames) cancels in the difference; a cell's median is the mean
+    over its seeds of the per-seed medians, which is how seed-to-seed spread enters. Returns None
     when the two cells were not scored on the same queries.
 
     Why moving blocks: consecutive video frames are correlated (a localizer that is off

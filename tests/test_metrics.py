@@ -59,3 +59,15 @@ def test_bootstrap_interval_brackets_the_median_and_is_reproducible():
     assert low < np.median(values) < high
     assert (low, high) == bootstrap_median_ci(values, seed=3)
     assert bootstrap_median_ci(np.full(5, np.inf)) == (np.inf, np.inf)
+
+
+def test_bootstrap_interval_is_the_iid_percentile_bootstrap_of_all_queries():
+    """The interval metrics.csv records: medians of N queries drawn i.i.d. with
+    ``default_rng(seed).integers``, the ends order statistics of the replicates."""
+    values = np.random.default_rng(1).exponential(1.0, size=60)
+    values[::7] = np.inf
+    rng = np.random.default_rng(4)
+    medians = np.median(values[rng.integers(0, 60, size=(200, 60))], axis=1)
+    expected = np.quantile(medians, [0.05, 0.95], method="inverted_cdf")
+    assert bootstrap_median_ci(values, resamples=200, level=0.9, seed=4) == tuple(expected)
+    assert np.isnan(bootstrap_median_ci(np.array([]))).all()

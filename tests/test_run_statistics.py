@@ -13,7 +13,7 @@ from locbench import run_statistics
 
 PACKAGE = Path(run_statistics.__file__).parent
 # The modules that compute statistics: per-frame errors, per-job scores, cross-seed cells.
-STATISTICS_MODULES = ("run_statistics.py", "metrics.py", "evaluation.py")
+STATISTICS_MODULES = ("run_statistics.py", "metrics.py", "evaluation.py", "bootstrap.py")
 
 
 def imported_modules(path: Path) -> set[str]:
@@ -141,17 +141,6 @@ def test_moving_blocks_cover_correlated_frames_where_single_frames_do_not():
         for block in within:
             within[block] += not run_statistics.paired_difference(a, b, block=block).separated
     assert within[1] <= 28 and within[10] >= within[1] + 6, within
-
-
-def test_block_indices_stay_inside_each_sequence_and_keep_runs_of_frames():
-    sequences = ["s0"] * 23 + ["s1"] * 5
-    idx = run_statistics.block_indices(sequences, 10, 50, np.random.default_rng(0))
-    assert idx.shape == (50, 28)
-    assert ((idx[:, :23] < 23).all()) and ((idx[:, 23:] >= 23).all())
-    assert (np.diff(idx[:, :10], axis=1) == 1).all()  # the first block: 10 consecutive frames
-    assert (idx[:, 23:] == np.arange(23, 28)).all()  # a walk shorter than a block: itself
-    with pytest.raises(ValueError):
-        run_statistics.block_indices(sequences, 0, 5, np.random.default_rng(0))
 
 
 def test_failures_and_unpaired_queries():
