@@ -369,6 +369,8 @@ def _car_textures(tex: _Textures, rng, ppm) -> tuple[int, ...]:
 
 
 def _urban(seed: int, detail: float) -> World:
+    """The urban canyon: rows of buildings along a straight street with street furniture,
+    raised pavements and a building across each end; walks follow the street's centre."""
     tex = _Textures()
     plain = tex.add(solid((110, 110, 110)))
     ppm = 25.0 * detail
@@ -376,60 +378,12 @@ def _urban(seed: int, detail: float) -> World:
     x_lo, x_hi = STREET_X
     number = 1
     for side, sign in ((0, 1.0), (1, -1.0)):
-        rng = _rng(seed, 1, side)
-        x = x_lo - 8.0
-        while x < x_hi + 8.0:
-            width = float(rng.uniform(6.0, 16.0))
-            height = float(rng.uniform(7.0, 24.0))
-            setback = float(rng.choice([0.0, 0.0, 0.0, 0.5, 1.0, 2.0, 3.5]))
-            depth = 10.0
-            front = FRONT_M + setback
-            shop = bool(rng.random() < 0.55)
-            facade = tex.add(_facade(rng, width, height, ppm, shop, number))
-            number += 1
-            wall_a = tex.add(_side_wall(rng, depth, height, ppm * 0.6))
-            wall_b = tex.add(_side_wall(rng, depth, height, ppm * 0.6))
-            y0, y1 = (front, front + depth) if sign > 0 else (-front - depth, -front)
-            faces = [wall_a, wall_b, plain, plain, plain, plain]
-            faces[2 if sign > 0 else 3] = facade
-            items.append(Box((x, y0, 0.0), (x + width, y1, height), tuple(faces)))
-            if rng.random() < 0.6:  # cornice
-                cornice = tex.add(_cornice(rng, width, ppm))
-                cy0, cy1 = (front - 0.35, front) if sign > 0 else (-front, -front + 0.35)
-                cf = [plain] * 6
-                cf[2 if sign > 0 else 3] = cornice
-                items.append(Box((x, cy0, height - 0.45), (x + width, cy1, height), tuple(cf)))
-            if shop and rng.random() < 0.5:  # awning
-                awning = tex.add(_awning(rng, width - 1.0, ppm))
-                ay0, ay1 = (front - 1.3, front) if sign > 0 else (-front, -front + 1.3)
-                af = [plain] * 6
-                af[2 if sign > 0 else 3] = awning
-                af[5] = awning
-                af[4] = tex.add(solid(jitter(rng, (120, 120, 120), 30)))
-                items.append(Box((x + 0.5, ay0, 2.75), (x + width - 0.5, ay1, 2.95), tuple(af)))
-            x += width
+        number = _building_row(items, tex, _rng(seed, 1, side), sign, ppm, plain, number)
         _street_furniture(items, tex, _rng(seed, 2, side), sign, ppm)
-    # The street's ends: wide buildings across it.
-    rng = _rng(seed, 3)
-    for xe, face in ((x_lo - 10.0, 1), (x_hi, 0)):
-        facade = tex.add(_facade(rng, 40.0, 26.0, ppm * 0.7, True, number))
-        number += 1
-        faces = [plain] * 6
-        faces[face] = facade
-        items.append(Box((xe, -20.0, 0.0), (xe + 10.0, 20.0, 26.0), tuple(faces)))
-    # Raised pavements, their road-facing side is the curb.
-    length = x_hi - x_lo
+    _street_ends(items, tex, _rng(seed, 3), ppm, plain, number)
     for side, sign in ((0, 1.0), (1, -1.0)):
-        rng = _rng(seed, 4, side)
-        top = tex.add(_pavement(rng, length, 12.0, ppm * 0.8))
-        curb = Canvas(length, CURB_M, ppm * 0.8, (150, 150, 145))
-        curb.shade_noise(rng, 0.2, 0.5)
-        faces = [plain] * 6
-        faces[2 if sign > 0 else 3] = tex.add(curb.image)
-        faces[5] = top
-        y0, y1 = (ROAD_HALF_M, ROAD_HALF_M + 12.0) if sign > 0 else (-ROAD_HALF_M - 12.0,
-                                                                    -ROAD_HALF_M)  # fmt: skip
-        items.append(Box((x_lo, y0, 0.0), (x_hi, y1, CURB_M), tuple(faces)))
+        _pavement_box(items, tex, _rng(seed, 4, side), sign, ppm, plain)
+    length = x_hi - x_lo
     road = tex.add(_road(_rng(seed, 5), length, ppm * 0.8, x_lo))
     sky = tex.add(_sky(_rng(seed, 6), 330.0 * detail))
     car = _car_textures(tex, _rng(seed, 7), ppm)
@@ -442,21 +396,7 @@ def _urban(seed: int, detail: float) -> World:
         sky_tex=sky,
     )
     path = np.stack([np.linspace(2.0, 178.0, 881), np.zeros(881)], axis=1)
-    day = Lighting(
-        sun_dir=_unit((0.35, 0.55, 0.76)),
-        sun_rgb=(0.55, 0.53, 0.48),
-        ambient_rgb=(0.62, 0.64, 0.68),
-        fog_m=450.0,
-        fog_rgb=(200.0, 212.0, 226.0),
-    )
-    evening = Lighting(
-        sun_dir=_unit((-0.6, -0.45, 0.25)),
-        sun_rgb=(0.75, 0.45, 0.25),
-        ambient_rgb=(0.42, 0.40, 0.48),
-        sky_rgb=(1.05, 0.72, 0.55),
-        fog_m=300.0,
-        fog_rgb=(200.0, 150.0, 120.0),
-    )
+    day, evening = _urban_lighting()
     return World(
         name="urban-canyon",
         seed=seed,
@@ -474,6 +414,97 @@ def _urban(seed: int, detail: float) -> World:
         occluder_distance_m=6.0,
         occluder_sweep_m=7.0,
     )
+
+
+def _building_row(
+    items: list[Box], tex: _Textures, rng, sign: float, ppm: float, plain: int, number: int
+) -> int:
+    """One side's buildings (``sign`` +1: y > 0) from beyond one end of the street to beyond
+    the other, each with its facade, side walls, maybe a cornice and (shops) an awning.
+
+    ``number`` is the first house number; returns the next one.
+    """
+    x_lo, x_hi = STREET_X
+    x = x_lo - 8.0
+    while x < x_hi + 8.0:
+        width = float(rng.uniform(6.0, 16.0))
+        height = float(rng.uniform(7.0, 24.0))
+        setback = float(rng.choice([0.0, 0.0, 0.0, 0.5, 1.0, 2.0, 3.5]))
+        depth = 10.0
+        front = FRONT_M + setback
+        shop = bool(rng.random() < 0.55)
+        facade = tex.add(_facade(rng, width, height, ppm, shop, number))
+        number += 1
+        wall_a = tex.add(_side_wall(rng, depth, height, ppm * 0.6))
+        wall_b = tex.add(_side_wall(rng, depth, height, ppm * 0.6))
+        y0, y1 = (front, front + depth) if sign > 0 else (-front - depth, -front)
+        faces = [wall_a, wall_b, plain, plain, plain, plain]
+        faces[2 if sign > 0 else 3] = facade
+        items.append(Box((x, y0, 0.0), (x + width, y1, height), tuple(faces)))
+        if rng.random() < 0.6:  # cornice
+            cornice = tex.add(_cornice(rng, width, ppm))
+            cy0, cy1 = (front - 0.35, front) if sign > 0 else (-front, -front + 0.35)
+            cf = [plain] * 6
+            cf[2 if sign > 0 else 3] = cornice
+            items.append(Box((x, cy0, height - 0.45), (x + width, cy1, height), tuple(cf)))
+        if shop and rng.random() < 0.5:  # awning
+            awning = tex.add(_awning(rng, width - 1.0, ppm))
+            ay0, ay1 = (front - 1.3, front) if sign > 0 else (-front, -front + 1.3)
+            af = [plain] * 6
+            af[2 if sign > 0 else 3] = awning
+            af[5] = awning
+            af[4] = tex.add(solid(jitter(rng, (120, 120, 120), 30)))
+            items.append(Box((x + 0.5, ay0, 2.75), (x + width - 0.5, ay1, 2.95), tuple(af)))
+        x += width
+    return number
+
+
+def _street_ends(
+    items: list[Box], tex: _Textures, rng, ppm: float, plain: int, number: int
+) -> None:
+    """The street's ends: wide buildings across it, house numbers ``number`` and the next."""
+    x_lo, x_hi = STREET_X
+    for xe, face in ((x_lo - 10.0, 1), (x_hi, 0)):
+        facade = tex.add(_facade(rng, 40.0, 26.0, ppm * 0.7, True, number))
+        number += 1
+        faces = [plain] * 6
+        faces[face] = facade
+        items.append(Box((xe, -20.0, 0.0), (xe + 10.0, 20.0, 26.0), tuple(faces)))
+
+
+def _pavement_box(items: list[Box], tex: _Textures, rng, sign: float, ppm: float, plain: int):
+    """One side's raised pavement (``sign`` +1: y > 0); its road-facing side is the curb."""
+    x_lo, x_hi = STREET_X
+    length = x_hi - x_lo
+    top = tex.add(_pavement(rng, length, 12.0, ppm * 0.8))
+    curb = Canvas(length, CURB_M, ppm * 0.8, (150, 150, 145))
+    curb.shade_noise(rng, 0.2, 0.5)
+    faces = [plain] * 6
+    faces[2 if sign > 0 else 3] = tex.add(curb.image)
+    faces[5] = top
+    y0, y1 = (ROAD_HALF_M, ROAD_HALF_M + 12.0) if sign > 0 else (-ROAD_HALF_M - 12.0,
+                                                                -ROAD_HALF_M)  # fmt: skip
+    items.append(Box((x_lo, y0, 0.0), (x_hi, y1, CURB_M), tuple(faces)))
+
+
+def _urban_lighting() -> tuple[Lighting, Lighting]:
+    """The street's day (training walks) and evening (test walks, illumination change)."""
+    day = Lighting(
+        sun_dir=_unit((0.35, 0.55, 0.76)),
+        sun_rgb=(0.55, 0.53, 0.48),
+        ambient_rgb=(0.62, 0.64, 0.68),
+        fog_m=450.0,
+        fog_rgb=(200.0, 212.0, 226.0),
+    )
+    evening = Lighting(
+        sun_dir=_unit((-0.6, -0.45, 0.25)),
+        sun_rgb=(0.75, 0.45, 0.25),
+        ambient_rgb=(0.42, 0.40, 0.48),
+        sky_rgb=(1.05, 0.72, 0.55),
+        fog_m=300.0,
+        fog_rgb=(200.0, 150.0, 120.0),
+    )
+    return day, evening
 
 
 def _cornice(rng, width, ppm) -> np.ndarray:
@@ -589,6 +620,9 @@ CORRIDOR_HALF_M = 1.5
 ROOM_DEPTH_M = 7.0
 CEILING_M = 2.8
 DOOR_W, DOOR_H = 1.6, 2.1
+ROOM_INNER_M = CORRIDOR_HALF_M + WALL_M  # |y| of the rooms' corridor side
+ROOM_OUTER_M = ROOM_INNER_M + ROOM_DEPTH_M  # |y| of the rooms' outer side
+Room = tuple[float, float, float, float, float]  # x0, x1, y0, y1, door centre x
 INDOOR_X = (0.0, 30.0)
 _PAINT = [(230, 225, 210), (200, 215, 225), (225, 205, 190), (205, 220, 195), (240, 240, 235),
           (215, 200, 220), (250, 235, 200), (190, 200, 205)]  # fmt: skip
@@ -759,92 +793,31 @@ def _ceiling(rng, size_x, size_y, ppm) -> np.ndarray:
 
 
 def _indoor(seed: int, detail: float) -> World:
+    """The indoor floor: a corridor along x between two rows of furnished rooms; walks
+    follow the corridor with a loop through one room on each side."""
     tex = _Textures()
     plain = tex.add(solid((170, 170, 170)))
     ppm = 60.0 * detail
     x_lo, x_hi = INDOOR_X
-    inner = CORRIDOR_HALF_M + WALL_M  # room side of the corridor walls
-    outer = inner + ROOM_DEPTH_M
+    outer = ROOM_OUTER_M
     items: list[Box] = []
-    rooms: list[tuple[float, float, float, float, float]] = []  # x0, x1, y0, y1, door centre
+    rooms: list[Room] = []
     layout_rng = _rng(seed, 10)
     corridor_paint = jitter(layout_rng, (220, 222, 215), 10)
     for side, sign in ((0, 1.0), (1, -1.0)):
-        edges = [x_lo]
-        while edges[-1] < x_hi - 9.0:
-            edges.append(edges[-1] + float(layout_rng.uniform(5.0, 8.0)))
-        edges.append(x_hi)
-        doors = []
-        for a, b in zip(edges[:-1], edges[1:], strict=True):
-            door = float(layout_rng.uniform(a + 0.6 + DOOR_W / 2, b - 0.6 - DOOR_W / 2))
-            doors.append(door)
-            y0, y1 = (inner, outer) if sign > 0 else (-outer, -inner)
-            rooms.append((a, b, y0, y1, door))
-        # Corridor wall with door gaps: segments, and lintels above the doors.
-        wy0, wy1 = (CORRIDOR_HALF_M, inner) if sign > 0 else (-inner, -CORRIDOR_HALF_M)
-        gaps = [(d - DOOR_W / 2, d + DOOR_W / 2) for d in doors]
+        edges, side_rooms = _room_layout(layout_rng, sign)
+        rooms += side_rooms
         rng = _rng(seed, 11, side)
-
-        def to_u(x: float, sign: float = sign) -> float:
-            # Texture columns as the corridor sees the wall: +x on the left, -x on the right.
-            return x - x_lo if sign > 0 else x_hi - x
-
-        door_u = sorted(tuple(sorted((to_u(g0), to_u(g1)))) for g0, g1 in gaps)
-        wall_img = _room_wall(rng, x_hi - x_lo, ppm, corridor_paint, door_u, True)
-        cuts = [x_lo] + [v for g in gaps for v in g] + [x_hi]
-        for k in range(0, len(cuts), 2):
-            a, b = cuts[k], cuts[k + 1]
-            if b - a < 0.05:
-                continue
-            c0, c1 = sorted((int(round(to_u(a) * ppm)), int(round(to_u(b) * ppm))))
-            segment = tex.add(wall_img[:, c0 : max(c1, c0 + 2)])
-            paint = jitter(rng, _PAINT[int(rng.integers(len(_PAINT)))], 10)
-            room_side = tex.add(_room_wall(rng, b - a, ppm, paint, [], False))
-            faces = [plain] * 6
-            # Left wall (y > 0): the corridor sees its -y face; right wall: its +y face.
-            faces[2 if sign > 0 else 3] = segment
-            faces[3 if sign > 0 else 2] = room_side
-            items.append(Box((a, wy0, 0.0), (b, wy1, CEILING_M), tuple(faces)))
-        for g0, g1 in gaps:
-            lintel = tex.add(solid((240, 240, 240)))
-            items.append(Box((g0, wy0, DOOR_H), (g1, wy1, CEILING_M), (lintel,) * 6))
-        # Partitions between rooms and the outer wall.
-        for e in edges[1:-1]:
-            faces = [plain] * 6
-            faces[0] = tex.add(_plain_wall(rng, ROOM_DEPTH_M, ppm))
-            faces[1] = tex.add(_plain_wall(rng, ROOM_DEPTH_M, ppm))
-            py0, py1 = (inner, outer) if sign > 0 else (-outer, -inner)
-            lo, hi = (e - WALL_M / 2, py0, 0.0), (e + WALL_M / 2, py1, CEILING_M)
-            items.append(Box(lo, hi, tuple(faces)))
-        faces = [plain] * 6
-        faces[2 if sign > 0 else 3] = tex.add(_plain_wall(rng, x_hi - x_lo, ppm))
-        oy0, oy1 = (outer, outer + WALL_M) if sign > 0 else (-outer - WALL_M, -outer)
-        items.append(Box((x_lo, oy0, 0.0), (x_hi, oy1, CEILING_M), tuple(faces)))
+        doors = [room[4] for room in side_rooms]
+        _corridor_wall(items, tex, rng, sign, doors, ppm, corridor_paint, plain)
+        _partitions_and_outer_wall(items, tex, rng, sign, edges, ppm, plain)
     # End walls of the floor.
     rng = _rng(seed, 12)
     for xe, face in ((x_lo - WALL_M, 1), (x_hi, 0)):
         faces = [plain] * 6
         faces[face] = tex.add(_room_wall(rng, 2 * outer, ppm, corridor_paint, [], True))
         items.append(Box((xe, -outer, 0.0), (xe + WALL_M, outer, CEILING_M), tuple(faces)))
-    # The walking path: the corridor, with loops through two rooms.
-    path_rng = _rng(seed, 13)
-    north = [r for r in rooms if r[2] > 0]
-    south = [r for r in rooms if r[2] < 0]
-    visit = sorted([north[1], south[len(south) - 2]], key=lambda r: r[4])
-    waypoints = [(x_lo + 1.2, 0.0)]
-    for x0, x1, y0, y1, door in visit:
-        sign = 1.0 if y0 > 0 else -1.0
-        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
-        radius = min(1.5, (x1 - x0) / 2 - 1.2)
-        waypoints += [(door - 1.5, 0.0), (door, sign * 0.6), (door, sign * (inner + 0.4))]
-        start = math.atan2(sign * (inner + 0.4) - cy, door - cx)
-        direction = 1.0 if path_rng.random() < 0.5 else -1.0
-        for k in range(1, 17):
-            angle = start + direction * 2 * math.pi * k / 16
-            waypoints.append((cx + radius * math.cos(angle), cy + radius * math.sin(angle)))
-        waypoints += [(door, sign * (inner + 0.4)), (door, sign * 0.6), (door + 1.5, 0.0)]
-    waypoints.append((x_hi - 1.2, 0.0))
-    path = _smooth_path(np.array(waypoints), 0.05)
+    path = _indoor_path(_rng(seed, 13), rooms)
     # Furniture, kept clear of the path.
     furniture_rng = _rng(seed, 14)
     for k, (x0, x1, y0, y1, _door) in enumerate(rooms):
@@ -864,16 +837,7 @@ def _indoor(seed: int, detail: float) -> World:
         ceiling=PlaneTexture(CEILING_M, ceiling, (x_lo - WALL_M, -outer - WALL_M), floor_size),
         sky_tex=sky,
     )
-    cool = Lighting(
-        sun_dir=_unit((0.2, 0.3, 0.93)),
-        sun_rgb=(0.35, 0.35, 0.36),
-        ambient_rgb=(0.72, 0.73, 0.76),
-    )
-    warm = Lighting(
-        sun_dir=_unit((-0.7, -0.2, 0.4)),
-        sun_rgb=(0.45, 0.32, 0.18),
-        ambient_rgb=(0.50, 0.44, 0.38),
-    )
+    cool, warm = _indoor_lighting()
     return World(
         name="indoor",
         seed=seed,
@@ -891,6 +855,122 @@ def _indoor(seed: int, detail: float) -> World:
         occluder_distance_m=2.5,
         occluder_sweep_m=1.8,
     )
+
+
+def _room_layout(layout_rng, sign: float) -> tuple[list[float], list[Room]]:
+    """One side's rooms (``sign`` +1: y > 0): the x of the walls between them (from
+    :data:`INDOOR_X`'s start to its end) and each room with its door's centre."""
+    x_lo, x_hi = INDOOR_X
+    inner, outer = ROOM_INNER_M, ROOM_OUTER_M
+    edges = [x_lo]
+    while edges[-1] < x_hi - 9.0:
+        edges.append(edges[-1] + float(layout_rng.uniform(5.0, 8.0)))
+    edges.append(x_hi)
+    rooms = []
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        door = float(layout_rng.uniform(a + 0.6 + DOOR_W / 2, b - 0.6 - DOOR_W / 2))
+        y0, y1 = (inner, outer) if sign > 0 else (-outer, -inner)
+        rooms.append((a, b, y0, y1, door))
+    return edges, rooms
+
+
+def _corridor_wall(
+    items: list[Box],
+    tex: _Textures,
+    rng,
+    sign: float,
+    doors: list[float],
+    ppm: float,
+    corridor_paint,
+    plain: int,
+) -> None:
+    """One side's corridor wall with door gaps: segments, and lintels above the doors."""
+    x_lo, x_hi = INDOOR_X
+    inner = ROOM_INNER_M
+    wy0, wy1 = (CORRIDOR_HALF_M, inner) if sign > 0 else (-inner, -CORRIDOR_HALF_M)
+    gaps = [(d - DOOR_W / 2, d + DOOR_W / 2) for d in doors]
+
+    def to_u(x: float) -> float:
+        # Texture columns as the corridor sees the wall: +x on the left, -x on the right.
+        return x - x_lo if sign > 0 else x_hi - x
+
+    door_u = sorted(tuple(sorted((to_u(g0), to_u(g1)))) for g0, g1 in gaps)
+    wall_img = _room_wall(rng, x_hi - x_lo, ppm, corridor_paint, door_u, True)
+    cuts = [x_lo] + [v for g in gaps for v in g] + [x_hi]
+    for k in range(0, len(cuts), 2):
+        a, b = cuts[k], cuts[k + 1]
+        if b - a < 0.05:
+            continue
+        c0, c1 = sorted((int(round(to_u(a) * ppm)), int(round(to_u(b) * ppm))))
+        segment = tex.add(wall_img[:, c0 : max(c1, c0 + 2)])
+        paint = jitter(rng, _PAINT[int(rng.integers(len(_PAINT)))], 10)
+        room_side = tex.add(_room_wall(rng, b - a, ppm, paint, [], False))
+        faces = [plain] * 6
+        # Left wall (y > 0): the corridor sees its -y face; right wall: its +y face.
+        faces[2 if sign > 0 else 3] = segment
+        faces[3 if sign > 0 else 2] = room_side
+        items.append(Box((a, wy0, 0.0), (b, wy1, CEILING_M), tuple(faces)))
+    for g0, g1 in gaps:
+        lintel = tex.add(solid((240, 240, 240)))
+        items.append(Box((g0, wy0, DOOR_H), (g1, wy1, CEILING_M), (lintel,) * 6))
+
+
+def _partitions_and_outer_wall(
+    items: list[Box], tex: _Textures, rng, sign: float, edges: list[float], ppm: float, plain: int
+) -> None:
+    """One side's partitions between rooms (at the inner ``edges``) and its outer wall."""
+    x_lo, x_hi = INDOOR_X
+    inner, outer = ROOM_INNER_M, ROOM_OUTER_M
+    for e in edges[1:-1]:
+        faces = [plain] * 6
+        faces[0] = tex.add(_plain_wall(rng, ROOM_DEPTH_M, ppm))
+        faces[1] = tex.add(_plain_wall(rng, ROOM_DEPTH_M, ppm))
+        py0, py1 = (inner, outer) if sign > 0 else (-outer, -inner)
+        lo, hi = (e - WALL_M / 2, py0, 0.0), (e + WALL_M / 2, py1, CEILING_M)
+        items.append(Box(lo, hi, tuple(faces)))
+    faces = [plain] * 6
+    faces[2 if sign > 0 else 3] = tex.add(_plain_wall(rng, x_hi - x_lo, ppm))
+    oy0, oy1 = (outer, outer + WALL_M) if sign > 0 else (-outer - WALL_M, -outer)
+    items.append(Box((x_lo, oy0, 0.0), (x_hi, oy1, CEILING_M), tuple(faces)))
+
+
+def _indoor_path(path_rng, rooms: list[Room]) -> np.ndarray:
+    """The walking path: the corridor, with loops through two rooms; (P, 2) metres."""
+    x_lo, x_hi = INDOOR_X
+    inner = ROOM_INNER_M
+    north = [r for r in rooms if r[2] > 0]
+    south = [r for r in rooms if r[2] < 0]
+    visit = sorted([north[1], south[len(south) - 2]], key=lambda r: r[4])
+    waypoints = [(x_lo + 1.2, 0.0)]
+    for x0, x1, y0, y1, door in visit:
+        sign = 1.0 if y0 > 0 else -1.0
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        radius = min(1.5, (x1 - x0) / 2 - 1.2)
+        waypoints += [(door - 1.5, 0.0), (door, sign * 0.6), (door, sign * (inner + 0.4))]
+        start = math.atan2(sign * (inner + 0.4) - cy, door - cx)
+        direction = 1.0 if path_rng.random() < 0.5 else -1.0
+        for k in range(1, 17):
+            angle = start + direction * 2 * math.pi * k / 16
+            waypoints.append((cx + radius * math.cos(angle), cy + radius * math.sin(angle)))
+        waypoints += [(door, sign * (inner + 0.4)), (door, sign * 0.6), (door + 1.5, 0.0)]
+    waypoints.append((x_hi - 1.2, 0.0))
+    return _smooth_path(np.array(waypoints), 0.05)
+
+
+def _indoor_lighting() -> tuple[Lighting, Lighting]:
+    """The floor's cool light (training walks) and warm light (test walks, illumination
+    change)."""
+    cool = Lighting(
+        sun_dir=_unit((0.2, 0.3, 0.93)),
+        sun_rgb=(0.35, 0.35, 0.36),
+        ambient_rgb=(0.72, 0.73, 0.76),
+    )
+    warm = Lighting(
+        sun_dir=_unit((-0.7, -0.2, 0.4)),
+        sun_rgb=(0.45, 0.32, 0.18),
+        ambient_rgb=(0.50, 0.44, 0.38),
+    )
+    return cool, warm
 
 
 def _smooth_path(points: np.ndarray, step: float) -> np.ndarray:
