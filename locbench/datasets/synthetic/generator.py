@@ -240,90 +240,21 @@ def generate_scene(
     Returns:
         ``out_dir``.
     """
-    import cv2
-    from tqdm import tqdm
-
     config = config or SyntheticConfig()
     config.validate()
     check_world(world)
     lens = parse_camera(camera, config.width, config.height)
     out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise LocbenchError(f"--out {out_dir}: exists and is not a folder")
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / SCENE_INFO_FILE).is_file():
-        raise LocbenchError(
-            f"--out {out_dir}: folder is not empty and is not a synthetic scene; not replacing it"
-        )
-    try:
-        out_dir.parent.mkdir(parents=True, exist_ok=True)
-        tmp = store.make_temp_dir(out_dir.parent, f"{out_dir.name}.partial")
-    except OSError as exc:
-        raise LocbenchError(
-            f"--out {out_dir}: cannot write to {out_dir.parent} ({exc.strerror or exc})"
-        ) from None
+    tmp = _partial_scene_dir(out_dir)
     started = time.perf_counter()
     try:
         planned = plan_scene(world, config)
-        renderer = Renderer(
-            planned.world.geometry, lens, config.supersample, image_circle_deg(lens)
-        )
         circle = image_circle_deg(lens)
+        renderer = Renderer(planned.world.geometry, lens, config.supersample, circle)
         fill = mean_fill_colour(planned, lens) if circle is not None else (0.0, 0.0, 0.0)
-        total = sum(len(w) for w in planned.train) + sum(len(w) for w in planned.test)
-        bar = tqdm(
-            total=total,
-            desc=f"rendering {world}-{camera}",
-            unit="frame",
-            disable=not progress,
-            file=sys.stderr,
-        )
-        splits: dict[str, list] = {"train": [], "test": []}
-        occluded: dict[str, list[str]] = {}
-        coverage: dict[str, float] = {}
-        number = 0
-        with bar:
-            for split, walks in (("train", planned.train), ("test", planned.test)):
-                lighting = (
-                    planned.world.lighting_test
-                    if split == "test" and config.illumination_change
-                    else planned.world.lighting_train
-                )
-                for w, walk in enumerate(walks):
-                    number += 1
-                    sequence = f"seq{number}"
-                    (tmp / sequence).mkdir()
-                    events = occluder_steps(config, len(walk)) if split == "test" else {}
-                    for k, pose in enumerate(walk):
-                        extra = None
-                        if k in events:
-                            heading = planned.test_headings[w][k]
-                            extra = occluder_boxes(
-                                planned.world, pose, heading, events[k], len(events)
-                            )
-                        result = renderer.render(pose, lighting, extra)
-                        name = f"{sequence}/frame{k + 1:05d}.png"
-                        image = result.finish(fill)
-                        if not cv2.imwrite(str(tmp / name), image[..., ::-1]):
-                            raise LocbenchError(f"--out {out_dir}: cannot write {name}")
-                        fraction = result.tag_fraction.get(OCCLUDER_TAG, 0.0)
-                        if fraction > 0:
-                            occluded.setdefault(sequence, []).append(name)
-                            coverage[name] = round(fraction, 4)
-                        splits[split].append((name, pose))
-                        bar.update(1)
-        write_split_file(tmp / "dataset_train.txt", splits["train"])
-        write_split_file(tmp / "dataset_test.txt", splits["test"])
-        (tmp / "cameras.txt").write_text(
-            "# Camera list with one line of data per camera:\n"
-            "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
-            f"{lens.to_colmap_line(1)}\n",
-            encoding="utf-8",
-        )
-        if circle is not None:
-            mask = lens.angle_mask(circle)
-        else:
-            mask = np.ones((lens.height, lens.width), bool)
-        cv2.imwrite(str(tmp / "mask.png"), mask.astype(np.uint8) * 255)
+        title = f"rendering {world}-{camera}"
+        frames = _render_walks(tmp, out_dir, planned, config, renderer, fill, title, progress)
+        _write_scene_files(tmp, frames.splits, lens, circle)
         info = {
             "environment": planned.world.environment,
             "world": world,
@@ -337,8 +268,8 @@ def generate_scene(
             "frame_spacing_m": planned.spacing_m,
             "fill_rgb": [round(v, 3) for v in fill],
             "illumination_change": config.illumination_change,
-            "occluded_frames": occluded,
-            "occluder_coverage": coverage,
+            "occluded_frames": frames.occluded,
+            "occluder_coverage": frames.coverage,
             "render_seconds": round(time.perf_counter() - started, 2),
         }
         (tmp / SCENE_INFO_FILE).write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
@@ -349,6 +280,121 @@ def generate_scene(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out_dir
+
+
+def _partial_scene_dir(out_dir: Path) -> Path:
+    """The hidden sibling folder a scene for ``out_dir`` is rendered into, created after
+    checking that ``out_dir`` may be replaced (absent, empty or a synthetic scene).
+
+    Raises:
+        LocbenchError: ``out_dir`` is a file or a foreign folder, or its parent is not
+            writable.
+    """
+    if out_dir.exists() and not out_dir.is_dir():
+        raise LocbenchError(f"--out {out_dir}: exists and is not a folder")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / SCENE_INFO_FILE).is_file():
+        raise LocbenchError(
+            f"--out {out_dir}: folder is not empty and is not a synthetic scene; not replacing it"
+        )
+    try:
+        out_dir.parent.mkdir(parents=True, exist_ok=True)
+        return store.make_temp_dir(out_dir.parent, f"{out_dir.name}.partial")
+    except OSError as exc:
+        raise LocbenchError(
+            f"--out {out_dir}: cannot write to {out_dir.parent} ({exc.strerror or exc})"
+        ) from None
+
+
+@dataclass
+class _RenderedFrames:
+    """What rendering the walks leaves for the split files and the scene description.
+
+    Attributes:
+        splits: ``train`` and ``test``: (frame name, cam_from_world) of every frame, in order.
+        occluded: test sequence -> names of its frames the occluder shows in.
+        coverage: frame name -> fraction of its pixels the occluder covers (4 decimals).
+    """
+
+    splits: dict[str, list]
+    occluded: dict[str, list[str]]
+    coverage: dict[str, float]
+
+
+def _render_walks(
+    tmp: Path,
+    out_dir: Path,
+    planned: PlannedScene,
+    config: SyntheticConfig,
+    renderer: Renderer,
+    fill: tuple[float, float, float],
+    title: str,
+    progress: bool,
+) -> _RenderedFrames:
+    """Render every walk to ``tmp/seqN/frameXXXXX.png`` (training walks first, N and the
+    frames 1-based), the occluder crossing test walks and test walks lit by the test
+    lighting when ``config`` asks; a progress bar ``title`` on stderr if ``progress``.
+
+    Raises:
+        LocbenchError: a frame cannot be written (names ``out_dir``).
+    """
+    import cv2
+    from tqdm import tqdm
+
+    total = sum(len(w) for w in planned.train) + sum(len(w) for w in planned.test)
+    bar = tqdm(total=total, desc=title, unit="frame", disable=not progress, file=sys.stderr)
+    frames = _RenderedFrames({"train": [], "test": []}, {}, {})
+    number = 0
+    with bar:
+        for split, walks in (("train", planned.train), ("test", planned.test)):
+            lighting = (
+                planned.world.lighting_test
+                if split == "test" and config.illumination_change
+                else planned.world.lighting_train
+            )
+            for w, walk in enumerate(walks):
+                number += 1
+                sequence = f"seq{number}"
+                (tmp / sequence).mkdir()
+                events = occluder_steps(config, len(walk)) if split == "test" else {}
+                for k, pose in enumerate(walk):
+                    extra = None
+                    if k in events:
+                        heading = planned.test_headings[w][k]
+                        extra = occluder_boxes(planned.world, pose, heading, events[k], len(events))
+                    result = renderer.render(pose, lighting, extra)
+                    name = f"{sequence}/frame{k + 1:05d}.png"
+                    image = result.finish(fill)
+                    if not cv2.imwrite(str(tmp / name), image[..., ::-1]):
+                        raise LocbenchError(f"--out {out_dir}: cannot write {name}")
+                    fraction = result.tag_fraction.get(OCCLUDER_TAG, 0.0)
+                    if fraction > 0:
+                        frames.occluded.setdefault(sequence, []).append(name)
+                        frames.coverage[name] = round(fraction, 4)
+                    frames.splits[split].append((name, pose))
+                    bar.update(1)
+    return frames
+
+
+def _write_scene_files(
+    tmp: Path, splits: dict[str, list], lens: Camera, circle: float | None
+) -> None:
+    """The split files, the COLMAP cameras file and the valid-pixel mask (all 255 without
+    an image circle) of a scene rendered into ``tmp``."""
+    import cv2
+
+    write_split_file(tmp / "dataset_train.txt", splits["train"])
+    write_split_file(tmp / "dataset_test.txt", splits["test"])
+    (tmp / "cameras.txt").write_text(
+        "# Camera list with one line of data per camera:\n"
+        "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
+        f"{lens.to_colmap_line(1)}\n",
+        encoding="utf-8",
+    )
+    if circle is not None:
+        mask = lens.angle_mask(circle)
+    else:
+        mask = np.ones((lens.height, lens.width), bool)
+    cv2.imwrite(str(tmp / "mask.png"), mask.astype(np.uint8) * 255)
 
 
 def scene_info(folder: Path) -> dict | None:
