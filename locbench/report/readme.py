@@ -110,6 +110,17 @@ def readme_text(
         files: the table files written (relative name -> what it holds).
         localizer_order: the tables' column order, for the configuration list.
     """
+    lines = _heading_lines(manifest, sections)
+    lines += _table_lines(sections)
+    lines += _note_lines(manifest, failed_jobs)
+    lines += _plot_lines(plots)
+    lines += _configuration_lines(manifest, localizer_order)
+    lines += _regenerate_lines(files)
+    return "\n".join(lines)
+
+
+def _heading_lines(manifest: Mapping[str, Any], sections: Sequence[TableSection]) -> list[str]:
+    """The title, the run's facts (created, version, times) and its command."""
     dataset = manifest.get("dataset") or ", ".join(s.title for s in sections)
     lines = [f"# locbench run: {dataset}", ""]
     facts = []
@@ -126,8 +137,13 @@ def readme_text(
         lines += [text[0].upper() + text[1:] + ".", ""]
     if manifest.get("command"):
         lines += ["Command:", "", "```", _command(manifest["command"]), "```", ""]
+    return lines
 
-    lines += ["## Results", ""]
+
+def _table_lines(sections: Sequence[TableSection]) -> list[str]:
+    """Results (the paper tables), the published numbers' legends and the wide tables;
+    a heading per job set when there are several."""
+    lines = ["## Results", ""]
     for section in sections:
         if len(sections) > 1:
             lines += [f"### {section.title}", ""]
@@ -144,7 +160,12 @@ def readme_text(
         if len(sections) > 1:
             lines += [f"### {section.title}", ""]
         lines += [section.details_md.rstrip("\n"), "", section.details_caption, ""]
+    return lines
 
+
+def _note_lines(manifest: Mapping[str, Any], failed_jobs: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The Notes section (the manifest's notes, dropped frames, ground truth sources,
+    unusable and failed jobs); nothing when there is none."""
     notes = [*(manifest.get("notes") or []), *_dropped_frame_notes(manifest)]
     gt_files = manifest.get("ground_truth_files") or {}
     for scene, what in (manifest.get("ground_truth") or {}).items():
@@ -154,35 +175,45 @@ def readme_text(
         )
     for job in manifest.get("unusable_jobs") or []:
         notes.append(f"unusable job left out: {job.get('job_id')}: {job.get('reason')}")
-    if notes or failed_jobs:
-        lines += ["## Notes", ""]
-        lines += [f"- {note}" for note in notes]
-        for job in failed_jobs:
-            message = str(job.get("message") or "no message").strip().replace("\n", " ")
-            lines.append(
-                f"- failed: {job['dataset']} / {job['scene']} / {job['localizer']} "
-                f"/ seed {job['seed']}: {message}"
-            )
-        lines.append("")
+    if not (notes or failed_jobs):
+        return []
+    lines = ["## Notes", ""]
+    lines += [f"- {note}" for note in notes]
+    for job in failed_jobs:
+        message = str(job.get("message") or "no message").strip().replace("\n", " ")
+        lines.append(
+            f"- failed: {job['dataset']} / {job['scene']} / {job['localizer']} "
+            f"/ seed {job['seed']}: {message}"
+        )
+    lines.append("")
+    return lines
 
-    if plots:
-        lines += [
-            "## Plots",
-            "",
-            "Error CDFs: the fraction of all queries with an error at most x (log x); a "
-            "curve ends at the localized fraction. Trajectories: top view in the plane of "
-            "the two largest principal axes of the scene's ground-truth camera centres; "
-            "frames that were not localized are not drawn and are counted in the legend.",
-            "",
-        ]
-        current = None
-        for plot in plots:
-            if plot.section != current:
-                lines += [f"### {plot.section}", ""]
-                current = plot.section
-            lines += [f"![{plot.caption}]({plot.path})", "", f"*{plot.caption}*", ""]
 
-    lines += ["## Configuration", ""]
+def _plot_lines(plots: Sequence[PlotLink]) -> list[str]:
+    """The Plots section, a heading per plot section; nothing without plots."""
+    if not plots:
+        return []
+    lines = [
+        "## Plots",
+        "",
+        "Error CDFs: the fraction of all queries with an error at most x (log x); a "
+        "curve ends at the localized fraction. Trajectories: top view in the plane of "
+        "the two largest principal axes of the scene's ground-truth camera centres; "
+        "frames that were not localized are not drawn and are counted in the legend.",
+        "",
+    ]
+    current = None
+    for plot in plots:
+        if plot.section != current:
+            lines += [f"### {plot.section}", ""]
+            current = plot.section
+        lines += [f"![{plot.caption}]({plot.path})", "", f"*{plot.caption}*", ""]
+    return lines
+
+
+def _configuration_lines(manifest: Mapping[str, Any], localizer_order: Sequence[str]) -> list[str]:
+    """The Configuration section: run options, localizers, machine and versions."""
+    lines = ["## Configuration", ""]
     config = {
         key: manifest[key]
         for key in ("dataset", "scenes", "seeds", "preset", "device", "reference", "thresholds")
@@ -195,8 +226,12 @@ def readme_text(
     lines += _key_values(manifest.get("machine") or {})
     lines += ["### Versions", ""]
     lines += _key_values(manifest.get("versions") or {})
+    return lines
 
-    lines += ["## Files and how to regenerate", ""]
+
+def _regenerate_lines(files: Mapping[str, str] | None) -> list[str]:
+    """The files written (when given) and how to re-render the folder."""
+    lines = ["## Files and how to regenerate", ""]
     if files:
         lines += [f"- `{name}`: {what}" for name, what in files.items()]
         lines += [
@@ -216,7 +251,7 @@ def readme_text(
         "with RUN_DIR this folder; the command above reruns the experiment itself.",
         "",
     ]
-    return "\n".join(lines)
+    return lines
 
 
 def _dropped_frame_notes(manifest: dict) -> list[str]:
