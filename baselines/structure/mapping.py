@@ -380,8 +380,6 @@ def build_model(
     Raises:
         JobFailed: too few verified pairs or 3D points (the images do not reconstruct).
     """
-    import pycolmap
-
     if conf["mapping"] not in ("triangulate", "incremental"):
         raise ValueError(f"mapping must be 'triangulate' or 'incremental', got {conf['mapping']}")
     workdir = Path(workdir)
@@ -394,6 +392,59 @@ def build_model(
         conf["spatial_max_angle_deg"],
     )
     camera_ids, pycolmap_cameras = _pycolmap_cameras(cameras)
+    verified, info = _verified_pairs(
+        features, camera_ids, pycolmap_cameras, pairs, conf, seed, cam_from_world, cameras
+    )
+    start = time.perf_counter()
+    database = workdir / "database.db"
+    database.unlink(missing_ok=True)
+    _write_database(database, names, features, camera_ids, pycolmap_cameras, verified)
+    image_index = {i + 1: i for i in range(len(names))}
+    options = _pipeline_options(conf, seed, threads)
+    output = workdir / conf["mapping"]
+    output.mkdir(exist_ok=True)
+    if conf["mapping"] == "triangulate":
+        images = (names, features, camera_ids, cam_from_world)
+        reconstruction = _triangulate_known_poses(
+            images, pycolmap_cameras, database, image_dir or workdir, output, options
+        )
+        info["registered_images"] = len(names)
+    else:
+        reconstruction = _incremental_mapping(database, image_dir or workdir, output, options)
+        info.update(align_to_poses(reconstruction, cam_from_world, conf["sim3_max_error_m"]))
+    info["fit_reconstruction_s"] = time.perf_counter() - start
+    model = _model_from_reconstruction(reconstruction, image_index)
+    info["points3D"] = int(len(model.points_world))
+    info["observations"] = int(len(model.obs_point))
+    model.info = info
+    if len(model.points_world) < conf["min_points"]:
+        raise JobFailed(
+            f"sfm-sift: only {len(model.points_world)} 3D points triangulated from "
+            f"{len(verified)} verified pairs (need {conf['min_points']}): the training "
+            "images do not reconstruct"
+        )
+    return model
+
+
+def _verified_pairs(
+    features: list[ImageFeatures],
+    camera_ids: list[int],
+    pycolmap_cameras: dict[int, Any],
+    pairs: np.ndarray,
+    conf: Mapping[str, Any],
+    seed: int,
+    cam_from_world: list[Pose],
+    cameras: list[Camera],
+) -> tuple[dict[tuple[int, int], Any], dict[str, Any]]:
+    """Match and verify the image ``pairs`` (with the known poses when ``conf`` triangulates
+    with ``verification = known_poses``).
+
+    Returns the verified two-view geometries by pair and the first fit facts (matching
+    time, pair counts, mean verified matches).
+
+    Raises:
+        JobFailed: no pair verified.
+    """
     start = time.perf_counter()
     known = conf["mapping"] == "triangulate" and conf["verification"] == "known_poses"
     verified = verify_pairs(
@@ -420,48 +471,55 @@ def build_model(
             f"verified SIFT matches ({sum(len(f) for f in features)} features in "
             f"{len(features)} images): the training images do not reconstruct"
         )
-    start = time.perf_counter()
-    database = workdir / "database.db"
-    database.unlink(missing_ok=True)
-    _write_database(database, names, features, camera_ids, pycolmap_cameras, verified)
-    image_index = {i + 1: i for i in range(len(names))}
-    options = _pipeline_options(conf, seed, threads)
-    output = workdir / conf["mapping"]
-    output.mkdir(exist_ok=True)
+    return verified, info
 
-    if conf["mapping"] == "triangulate":
-        reconstruction = pycolmap.Reconstruction()
-        for camera in pycolmap_cameras.values():
-            reconstruction.add_camera_with_trivial_rig(camera)
-        for index, (name, feats) in enumerate(zip(names, features, strict=True)):
-            image = pycolmap.Image(
-                name=name, keypoints=feats.xy, camera_id=camera_ids[index], image_id=index + 1
-            )
-            reconstruction.add_image_with_trivial_frame(image, cam_from_world[index].to_pycolmap())
-        reconstruction = pycolmap.triangulate_points(
-            reconstruction, database, image_dir or workdir, output, options=options
+
+def _triangulate_known_poses(
+    images: tuple[list[str], list[ImageFeatures], list[int], list[Pose]],
+    pycolmap_cameras: dict[int, Any],
+    database: Path,
+    image_dir: Path,
+    output: Path,
+    options: Any,
+) -> Any:
+    """pycolmap's point triangulation with every image at its known pose.
+
+    Args:
+        images: the N images' names, features, pycolmap camera ids and cam_from_world.
+        pycolmap_cameras: camera id -> pycolmap camera.
+        database, image_dir, output: the matches database, the folder the names are
+            relative to, the reconstruction's folder.
+        options: pycolmap pipeline options.
+    Returns:
+        the pycolmap reconstruction.
+    """
+    import pycolmap
+
+    names, features, camera_ids, cam_from_world = images
+    reconstruction = pycolmap.Reconstruction()
+    for camera in pycolmap_cameras.values():
+        reconstruction.add_camera_with_trivial_rig(camera)
+    for index, (name, feats) in enumerate(zip(names, features, strict=True)):
+        image = pycolmap.Image(
+            name=name, keypoints=feats.xy, camera_id=camera_ids[index], image_id=index + 1
         )
-        info["registered_images"] = len(names)
-    else:
-        models = pycolmap.incremental_mapping(
-            database, image_dir or workdir, output, options=options
-        )
-        if not models:
-            raise JobFailed("sfm-sift: incremental SfM registered no image pair")
-        reconstruction = max(models.values(), key=lambda r: r.num_reg_images())
-        info.update(align_to_poses(reconstruction, cam_from_world, conf["sim3_max_error_m"]))
-    info["fit_reconstruction_s"] = time.perf_counter() - start
-    model = _model_from_reconstruction(reconstruction, image_index)
-    info["points3D"] = int(len(model.points_world))
-    info["observations"] = int(len(model.obs_point))
-    model.info = info
-    if len(model.points_world) < conf["min_points"]:
-        raise JobFailed(
-            f"sfm-sift: only {len(model.points_world)} 3D points triangulated from "
-            f"{len(verified)} verified pairs (need {conf['min_points']}): the training "
-            "images do not reconstruct"
-        )
-    return model
+        reconstruction.add_image_with_trivial_frame(image, cam_from_world[index].to_pycolmap())
+    return pycolmap.triangulate_points(reconstruction, database, image_dir, output, options=options)
+
+
+def _incremental_mapping(database: Path, image_dir: Path, output: Path, options: Any) -> Any:
+    """pycolmap's incremental SfM; returns the model with the most registered images
+    (in SfM's own frame, see :func:`align_to_poses`).
+
+    Raises:
+        JobFailed: SfM registered no image pair.
+    """
+    import pycolmap
+
+    models = pycolmap.incremental_mapping(database, image_dir, output, options=options)
+    if not models:
+        raise JobFailed("sfm-sift: incremental SfM registered no image pair")
+    return max(models.values(), key=lambda r: r.num_reg_images())
 
 
 def align_to_poses(reconstruction, cam_from_world: list[Pose], max_error_m: float) -> dict:
