@@ -310,6 +310,56 @@ def train(
             good epoch.
     """
     log = log or (lambda _msg: None)
+    run = _prepare(setup, checkpoint_dir)
+    resumed_from = _resume(run, log)
+    start_epoch = resumed_from or 0
+    run.saved_at, run.saved_epoch = time.monotonic(), start_epoch
+    if resumed_from is None:
+        _checkpoint(run, 0, force=True)  # so that a divergence in epoch 1 leaves a good checkpoint
+    lengths = [len(s) for s in setup.train_sequences]
+    epoch, finished = start_epoch, run.result.stopped_early
+    while not finished and epoch < setup.epochs:
+        epoch += 1
+        record = _end_epoch(run, epoch, _train_epoch(run, epoch, lengths))
+        finished = run.result.stopped_early
+        log(
+            f"{setup.name}: epoch {epoch} loss {record['train_loss']:.4g}"
+            + (f" val {record['val_median_m']:.3g} m" if "val_median_m" in record else "")
+        )
+    run.result.epochs_run = run.result.selected_epoch = epoch
+    _select(run)
+    run.network.eval()
+    return run.result
+
+
+@dataclass
+class _Training:
+    """One call of :func:`train`: the network, its optimizer and random state, what the run
+    has recorded so far and where its checkpoints go.
+
+    Attributes:
+        best_score: the best validation score so far (minus the epoch without validation).
+        bad_epochs: epochs since the last improvement (early stopping's count).
+        saved_at, saved_epoch: when (``time.monotonic``) and at which epoch ``last.pt``
+            was last written.
+    """
+
+    setup: TrainSetup
+    network: nn.Module
+    optimizer: torch.optim.Optimizer
+    rng: np.random.Generator
+    last_path: Path
+    best_path: Path
+    result: TrainResult = field(default_factory=TrainResult)
+    best_score: float = math.inf
+    bad_epochs: int = 0
+    saved_at: float = 0.0
+    saved_epoch: int = 0
+
+
+def _prepare(setup: TrainSetup, checkpoint_dir: Path) -> _Training:
+    """The network on its device (channels-last where it pays), Adam over the trainable
+    parameters, the seeded generator and the checkpoint folder."""
     network = setup.network.to(setup.device)
     if channels_last(setup.device, setup.precision):
         network = network.to(memory_format=torch.channels_last)
@@ -319,127 +369,153 @@ def train(
         params, lr=setup.lr, weight_decay=setup.weight_decay, fused=bool(params)
     )
     rng = np.random.default_rng(setup.seed)
-    result = TrainResult()
-    best_score, bad_epochs, start_epoch, finished = math.inf, 0, 0, False
     checkpoint_dir.mkdir(parents=True, exist_ok=True)
     last_path, best_path = checkpoint_dir / "last.pt", checkpoint_dir / "best.pt"
+    return _Training(setup, network, optimizer, rng, last_path, best_path)
 
-    state = _load(last_path) if last_path.exists() else None
-    if state is not None and state.get("digest") == setup.digest:
-        network.load_state_dict(state["network"])
-        optimizer.load_state_dict(state["optimizer"])
-        torch.set_rng_state(state["torch_rng"])
-        rng.bit_generator.state = state["np_rng"]
-        result.history = list(state["history"])
-        best_score, bad_epochs = state["best_score"], state["bad_epochs"]
-        result.best_epoch, start_epoch = state["best_epoch"], state["epoch"]
-        # a run that stopped early stays stopped; one that ran out of epochs may get more
-        finished = result.stopped_early = state["stopped_early"]
-        result.resumed_from = start_epoch
-        log(f"{setup.name}: resuming from epoch {start_epoch} ({last_path})")
 
-    saved_at, saved_epoch = time.monotonic(), start_epoch
-
-    def checkpoint(epoch: int, force: bool = False) -> None:
-        """Write ``last.pt``; between the first and the final epoch at most every
-        :data:`CHECKPOINT_SECONDS`, so an interrupted fit loses at most that much."""
-        nonlocal saved_at, saved_epoch
-        if not force and time.monotonic() - saved_at < CHECKPOINT_SECONDS:
-            return
-        saved_at, saved_epoch = time.monotonic(), epoch
-        save_file(
-            last_path,
-            {
-                "digest": setup.digest,
-                "epoch": epoch,
-                "network": network.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "torch_rng": torch.get_rng_state(),
-                "np_rng": rng.bit_generator.state,
-                "history": result.history,
-                "best_score": best_score,
-                "bad_epochs": bad_epochs,
-                "best_epoch": result.best_epoch,
-                "stopped_early": result.stopped_early,
-            },
-        )
-
+def _resume(run: _Training, log: Callable[[str], None]) -> int | None:
+    """Restore ``run`` from a ``last.pt`` of the same configuration digest (network,
+    optimizer, both random states, history, early-stopping state); returns its epoch,
+    or None when there is none to resume."""
+    setup = run.setup
+    state = _load(run.last_path) if run.last_path.exists() else None
     if state is None or state.get("digest") != setup.digest:
-        checkpoint(0, force=True)  # so that a divergence in epoch 1 leaves a good checkpoint
-    lengths = [len(s) for s in setup.train_sequences]
-    epoch = start_epoch
-    while not finished and epoch < setup.epochs:
-        epoch += 1
-        for group in optimizer.param_groups:  # a function of the epoch: resumes exactly
-            group["lr"] = epoch_lr(setup.lr, setup.lr_schedule, epoch, setup.epochs)
-        network.train()
-        if setup.windows_per_epoch > 0:
-            windows = sampled_windows(lengths, setup.steps, setup.windows_per_epoch, rng)
-        else:
-            windows = epoch_windows(lengths, setup.steps, rng)
-        order = rng.permutation(len(windows))
-        total, seen = 0.0, 0
-        for start in range(0, len(order), setup.batch_size):
-            batch = [windows[i] for i in order[start : start + setup.batch_size]]
-            indices, valid = _window_batch(setup, batch, setup.train_sequences)
-            x = setup.inputs.batch(indices.ravel(), True, rng)
-            x = x.reshape(*indices.shape, *x.shape[1:]).to(setup.device, non_blocking=True)
-            target = setup.targets[indices].to(setup.device)
-            with autocast(setup.device, setup.precision):
-                predicted = network(x)
-            parts = pose_loss(
-                predicted.float(),
-                target,
-                valid.to(setup.device),
-                beta=setup.beta,
-                delta=setup.delta,
-                log_vars=network.log_vars,
-            )
-            loss = parts.total
-            if not torch.isfinite(loss):
-                kept = saved_epoch
-                raise NonFiniteLoss(
-                    f"{setup.name}: training loss became {float(loss.detach())} in epoch {epoch} "
-                    f"(batch {start // setup.batch_size + 1}); likely cause: the learning rate "
-                    f"(train.lr = {setup.lr:g}) or β (loss.beta = {setup.beta:g}) is too high. "
-                    f"The last good checkpoint (epoch {kept}) is kept at {last_path}"
-                )
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            total += float(loss.detach()) * len(batch)
-            seen += len(batch)
-        record = {"epoch": epoch, "train_loss": total / max(seen, 1)}
-        if setup.val_sequences:
-            record.update(validate(setup))
-            improved = record["val_score"] < best_score
-        else:
-            improved = True  # nothing held back: the last epoch is the selected one
-        if improved:
-            best_score = record.get("val_score", -epoch)
-            result.best_epoch, bad_epochs = epoch, 0
-            if setup.select == "best":  # the only use of best.pt
-                save_file(
-                    best_path,
-                    {"digest": setup.digest, "epoch": epoch, "network": network.state_dict()},
-                )
-        else:
-            bad_epochs += 1
-        result.history.append(record)
-        result.stopped_early = finished = bad_epochs > setup.patience
-        checkpoint(epoch, force=finished or epoch == setup.epochs)
-        log(
-            f"{setup.name}: epoch {epoch} loss {record['train_loss']:.4g}"
-            + (f" val {record['val_median_m']:.3g} m" if "val_median_m" in record else "")
-        )
+        return None
+    run.network.load_state_dict(state["network"])
+    run.optimizer.load_state_dict(state["optimizer"])
+    torch.set_rng_state(state["torch_rng"])
+    run.rng.bit_generator.state = state["np_rng"]
+    result = run.result
+    result.history = list(state["history"])
+    run.best_score, run.bad_epochs = state["best_score"], state["bad_epochs"]
+    result.best_epoch, start_epoch = state["best_epoch"], state["epoch"]
+    # a run that stopped early stays stopped; one that ran out of epochs may get more
+    result.stopped_early = state["stopped_early"]
+    result.resumed_from = start_epoch
+    log(f"{setup.name}: resuming from epoch {start_epoch} ({run.last_path})")
+    return start_epoch
 
-    result.epochs_run = result.selected_epoch = epoch
+
+def _checkpoint(run: _Training, epoch: int, force: bool = False) -> None:
+    """Write ``last.pt``; between the first and the final epoch at most every
+    :data:`CHECKPOINT_SECONDS`, so an interrupted fit loses at most that much."""
+    if not force and time.monotonic() - run.saved_at < CHECKPOINT_SECONDS:
+        return
+    run.saved_at, run.saved_epoch = time.monotonic(), epoch
+    save_file(
+        run.last_path,
+        {
+            "digest": run.setup.digest,
+            "epoch": epoch,
+            "network": run.network.state_dict(),
+            "optimizer": run.optimizer.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "np_rng": run.rng.bit_generator.state,
+            "history": run.result.history,
+            "best_score": run.best_score,
+            "bad_epochs": run.bad_epochs,
+            "best_epoch": run.result.best_epoch,
+            "stopped_early": run.result.stopped_early,
+        },
+    )
+
+
+def _train_epoch(run: _Training, epoch: int, lengths: list[int]) -> float:
+    """Epoch ``epoch`` (1-based): its learning rate, its windows over the fitting
+    sequences (``lengths`` frames each) in random order, one Adam step per batch.
+    Returns the mean loss per window."""
+    setup = run.setup
+    for group in run.optimizer.param_groups:  # a function of the epoch: resumes exactly
+        group["lr"] = epoch_lr(setup.lr, setup.lr_schedule, epoch, setup.epochs)
+    run.network.train()
+    if setup.windows_per_epoch > 0:
+        windows = sampled_windows(lengths, setup.steps, setup.windows_per_epoch, run.rng)
+    else:
+        windows = epoch_windows(lengths, setup.steps, run.rng)
+    order = run.rng.permutation(len(windows))
+    total, seen = 0.0, 0
+    for start in range(0, len(order), setup.batch_size):
+        batch = [windows[i] for i in order[start : start + setup.batch_size]]
+        loss = _batch_step(run, batch, epoch, start // setup.batch_size + 1)
+        total += loss * len(batch)
+        seen += len(batch)
+    return total / max(seen, 1)
+
+
+def _batch_step(run: _Training, batch: list, epoch: int, number: int) -> float:
+    """One Adam step on the windows ``batch`` (batch ``number`` of ``epoch``, 1-based);
+    returns its loss.
+
+    Raises:
+        NonFiniteLoss: the loss is NaN or infinite (no step is taken); the message names
+            the epoch, the batch, the likely causes and the last good checkpoint.
+    """
+    setup, network = run.setup, run.network
+    indices, valid = _window_batch(setup, batch, setup.train_sequences)
+    x = setup.inputs.batch(indices.ravel(), True, run.rng)
+    x = x.reshape(*indices.shape, *x.shape[1:]).to(setup.device, non_blocking=True)
+    target = setup.targets[indices].to(setup.device)
+    with autocast(setup.device, setup.precision):
+        predicted = network(x)
+    parts = pose_loss(
+        predicted.float(),
+        target,
+        valid.to(setup.device),
+        beta=setup.beta,
+        delta=setup.delta,
+        log_vars=network.log_vars,
+    )
+    loss = parts.total
+    if not torch.isfinite(loss):
+        raise NonFiniteLoss(
+            f"{setup.name}: training loss became {float(loss.detach())} in epoch {epoch} "
+            f"(batch {number}); likely cause: the learning rate "
+            f"(train.lr = {setup.lr:g}) or β (loss.beta = {setup.beta:g}) is too high. "
+            f"The last good checkpoint (epoch {run.saved_epoch}) is kept at {run.last_path}"
+        )
+    run.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    run.optimizer.step()
+    return float(loss.detach())
+
+
+def _end_epoch(run: _Training, epoch: int, train_loss: float) -> dict:
+    """Validate epoch ``epoch``, keep it in ``best.pt`` if it improved (``select = best``),
+    count it for early stopping, record it in the history and checkpoint.
+    Returns the epoch's history record."""
+    setup, result = run.setup, run.result
+    record = {"epoch": epoch, "train_loss": train_loss}
+    if setup.val_sequences:
+        record.update(validate(setup))
+        improved = record["val_score"] < run.best_score
+    else:
+        improved = True  # nothing held back: the last epoch is the selected one
+    if improved:
+        run.best_score = record.get("val_score", -epoch)
+        result.best_epoch, run.bad_epochs = epoch, 0
+        if setup.select == "best":  # the only use of best.pt
+            save_file(
+                run.best_path,
+                {"digest": setup.digest, "epoch": epoch, "network": run.network.state_dict()},
+            )
+    else:
+        run.bad_epochs += 1
+    result.history.append(record)
+    result.stopped_early = finished = run.bad_epochs > setup.patience
+    _checkpoint(run, epoch, force=finished or epoch == setup.epochs)
+    return record
+
+
+def _select(run: _Training) -> None:
+    """Leave the network at the epoch in ``best.pt`` when ``select = best`` and it holds
+    this configuration's; otherwise at the last epoch trained."""
+    setup = run.setup
+    best_path = run.best_path
     best = _load(best_path) if best_path.exists() and setup.select == "best" else None
     if best is not None and best.get("digest") == setup.digest:
-        network.load_state_dict(best["network"])
-        result.selected_epoch = int(best["epoch"])
-    network.eval()
-    return result
+        run.network.load_state_dict(best["network"])
+        run.result.selected_epoch = int(best["epoch"])
 
 
 LR_SCHEDULES = ("constant", "cosine")
