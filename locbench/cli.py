@@ -16,7 +16,7 @@ import sys
 from importlib import import_module
 from pathlib import Path
 
-from locbench import __version__
+from locbench import __version__, benchmarks
 from locbench.config import parse_assignments
 from locbench.errors import ConfigError, LocbenchError
 from locbench.studies import PRESETS as STUDY_PRESETS
@@ -26,14 +26,6 @@ log = logging.getLogger("locbench")
 OWN_LOGGERS = ("locbench", "baselines")  # the suite's modules log under their package
 
 DEFAULT_DATASET = "synthetic"
-BENCHMARKS = {
-    "render": "locbench.datasets.synthetic.bench",
-    "learning": "baselines.learning.bench",
-    "structure": "baselines.structure.bench",
-    "executors": "locbench.bench_executors",
-}
-# What `locbench bench` (all) passes each benchmark: the learners' whole fits too.
-ALL_ARGS = {"learning": ("--fit",)}
 GENERATORS = {"synthetic": "locbench.datasets.synthetic.cli"}
 REFERENCES = ("paper", "literature")  # bundled published numbers: locbench/report/literature.py
 
@@ -323,7 +315,9 @@ def build_parser() -> argparse.ArgumentParser:
         _optional_module(module, "add_arguments", gen_parser)
 
     bench = sub.add_parser("bench", help="benchmarks (not tests): speed figures for this machine")
-    bench.add_argument("which", nargs="?", default="all", choices=["all", *sorted(BENCHMARKS)])
+    bench.add_argument(
+        "which", nargs="?", default="all", choices=["all", *sorted(benchmarks.BENCHMARKS)]
+    )
     bench.add_argument("args", nargs=argparse.REMAINDER, help="passed to the benchmark")
     return parser
 
@@ -563,15 +557,12 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    names = sorted(BENCHMARKS) if args.which == "all" else [args.which]
+    names = sorted(benchmarks.BENCHMARKS) if args.which == "all" else [args.which]
     status = 0
     for name in names:
-        try:
-            module = import_module(BENCHMARKS[name])
-        except ImportError as exc:
-            raise LocbenchError(f"benchmark {name!r} is not available ({exc})") from None
+        module = benchmarks.load(name)
         print(f"== locbench bench {name} ==", flush=True)
-        own = args.args if args.which != "all" else list(ALL_ARGS.get(name, ()))
+        own = args.args if args.which != "all" else list(benchmarks.BENCHMARKS[name].all_args)
         status = max(status, module.main(own))
     return status
 

@@ -29,7 +29,7 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from testdata import FUZZ_CASES, TINY_LEARNER_CONF, write_cambridge_scene
+from testdata import FUZZ_CASES, TINY_LEARNER_CONF, make_learner_scene, write_cambridge_scene
 
 from locbench import store
 from locbench.errors import DatasetError
@@ -209,12 +209,8 @@ def test_a_damaged_feature_cache_is_rebuilt_with_one_warning(tmp_path, monkeypat
     from locbench.config import merge
     from locbench.localizer import RunContext
 
-    sys_path = Path(__file__).parent / "baselines" / "learning"
-    monkeypatch.syspath_prepend(str(sys_path))
-    from conftest import make_scene  # the learners' tiny scene
-
     monkeypatch.setattr(bb, "default_weights_path", lambda: tmp_path / "absent.pth")
-    scene = make_scene(tmp_path / "scene", lengths=(3, 3), size=32)
+    scene = make_learner_scene(tmp_path / "scene", lengths=(3, 3), size=32)
     frames = [f for s in scene.train for f in s]
     # the first stage frozen, one random crop cached: a small entry of (N, 2, C, H, W)
     cut = {"backbone": {"freeze_until": "conv1", "cached_crops": 1}}

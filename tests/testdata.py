@@ -18,6 +18,9 @@ import cv2
 import numpy as np
 import pytest
 
+from locbench.cameras import PinholeCamera
+from locbench.datasets.base import Frame, Scene, Sequence
+from locbench.geometry import Pose, look_at
 from locbench.testing import (  # noqa: F401 (re-exported for the tests)
     CambridgeFixture,
     textured_image,
@@ -86,6 +89,47 @@ TINY_LEARNER_CONF = {
     },
     "inference_batch": 8,
 }
+
+
+def _learner_image(centre: np.ndarray, yaw: float, size: int) -> np.ndarray:
+    """An RGB image whose colours, blob and stripes depend on the camera pose."""
+    v, u = np.mgrid[0:size, 0:size] / size
+    image = np.empty((size, size, 3))
+    image[..., 0] = 0.5 + 0.4 * np.sin(2 * np.pi * (u * (1 + abs(centre[0])) + 0.2 * yaw))
+    image[..., 1] = np.clip(0.2 + 0.15 * centre[1] + 0.3 * v, 0, 1)
+    cx, cy = 0.5 + 0.3 * np.tanh(centre[0] / 3), 0.5 + 0.3 * np.tanh(yaw)
+    image[..., 2] = np.exp(-((u - cx) ** 2 + (v - cy) ** 2) / (0.02 + 0.01 * abs(centre[1])))
+    return (np.clip(image, 0, 1) * 255).astype(np.uint8)
+
+
+def make_learner_scene(
+    root: Path,
+    lengths: tuple[int, ...] = (6, 6),
+    size: int = 32,
+    environment: str = "outdoor",
+) -> Scene:
+    """A tiny scene of pose-dependent images for the learners' tests (tests/baselines/learning,
+    the learning benchmark's): sequences of ``lengths`` frames (size x size) walking along x
+    at different y."""
+    root.mkdir(parents=True, exist_ok=True)
+    camera = PinholeCamera.from_fov(size, size, 60.0)
+    sequences = []
+    for s, n in enumerate(lengths):
+        frames = []
+        for i in range(n):
+            centre = np.array([-3.0 + 6.0 * i / max(n - 1, 1), 1.5 * s, 1.0])
+            yaw = 0.4 * np.sin(i + s)
+            target = centre + np.array([np.sin(yaw), np.cos(yaw), 0.0])
+            pose: Pose = look_at(centre, target)
+            name = f"seq{s}/frame{i:05d}.png"
+            path = root / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(
+                str(path), cv2.cvtColor(_learner_image(centre, yaw, size), cv2.COLOR_RGB2BGR)
+            )
+            frames.append(Frame(name, path, pose, camera))
+        sequences.append(Sequence(f"seq{s}", tuple(frames)))
+    return Scene("tiny", "tiny", root, tuple(sequences), tuple(sequences), environment)
 
 
 NOBODY = 65534  # the unprivileged uid and gid of most Unix systems

@@ -2,13 +2,13 @@
 
 import pytest
 
-from locbench import bench_inputs
+from locbench.benchmarks import inputs
 from locbench.errors import LocbenchError
 from locbench.evaluate import EvaluateConfig, evaluate
 
 
 def test_the_benchmark_inputs_give_the_error_they_promise(tmp_path, capsys):
-    bench_inputs.main(["write", str(tmp_path), "--size-mb", "0.05", "--queries", "30"])
+    inputs.main(["write", str(tmp_path), "--size-mb", "0.05", "--queries", "30"])
     assert (tmp_path / "bad.txt").stat().st_size >= 50_000
     config = EvaluateConfig(
         dataset="cambridge",
@@ -19,5 +19,5 @@ def test_the_benchmark_inputs_give_the_error_they_promise(tmp_path, capsys):
     )
     with pytest.raises(LocbenchError, match=r"bad.txt:41: seq9/not-a-query.png is not a test"):
         evaluate(config)
-    bench_inputs.main(["valid", str(tmp_path), "--queries", "30"])
+    inputs.main(["valid", str(tmp_path), "--queries", "30"])
     assert "scene of 30 test frames" in capsys.readouterr().out

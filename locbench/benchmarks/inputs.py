@@ -1,6 +1,6 @@
 """Benchmark (not a test): the results reader on big files, time and peak memory.
 
-``python -m locbench.bench_inputs write DIR`` writes the inputs:
+``python -m locbench.benchmarks.inputs write DIR`` writes the inputs:
 
 - ``DIR/Cambridge/Toy``: a small Cambridge-format scene (60 test queries);
 - ``DIR/bad.txt``: a results file of ``--size-mb`` MB whose line ``--error-line``
@@ -10,7 +10,7 @@
   --predictions DIR/bad.txt --name bad --out DIR/run``;
 - ``DIR/valid.txt``: one valid line for each of ``--queries`` test queries.
 
-``python -m locbench.bench_inputs valid DIR`` builds a scene of ``--queries`` test
+``python -m locbench.benchmarks.inputs valid DIR`` builds a scene of ``--queries`` test
 frames in memory (as a loader does: Frame, Pose and camera per image, no image files)
 and reads ``DIR/valid.txt`` through the streaming reader and the matcher
 (:func:`locbench.results.iter_pose_file`, :func:`locbench.evaluation.match_results`),

@@ -11,7 +11,7 @@ Both time tensor -> pose (image decoding is left out of both). torchvision's
 GoogLeNet is not Caffe's (batch norm, 3x3 in place of 5x5): the paper's
 numbers are for another network on another machine.
 
-Usage: ``python -m baselines.learning.bench [--size 224] [--batch 8] [--iters 5]``
+Usage: ``python -m locbench.benchmarks.learning [--size 224] [--batch 8] [--iters 5]``
 (``locbench bench learning`` forwards the same options).
 
 ``--fit`` also times what a run does: on the synthetic default scene (rendered
@@ -33,15 +33,15 @@ from pathlib import Path
 import torch
 from torchvision.models.googlenet import GoogLeNet
 
-from .backbone import count_parameters, load_backbone
-from .localizers import (
+from baselines.learning.backbone import count_parameters, load_backbone
+from baselines.learning.localizers import (
     BayesianPoseNetLocalizer,
     LstmLocalizer,
     LstmRegLocalizer,
     PoseNetLocalizer,
 )
-from .losses import pose_loss
-from .train import autocast, set_threads
+from baselines.learning.losses import pose_loss
+from baselines.learning.train import autocast, set_threads
 
 MODELS = {
     "posenet": PoseNetLocalizer,
@@ -139,10 +139,9 @@ def bench_model(
 def default_scene():
     """The synthetic default scene (rendered into the dataset cache when missing)."""
     from locbench.datasets import get_dataset
-    from locbench.runner import dataset_root
 
     dataset = get_dataset("synthetic")
-    root = dataset_root(dataset, None)
+    root = dataset.default_root()
     return dataset.load_scene(root, dataset.default_scenes(dataset.scene_names(root))[0])
 
 

@@ -1,6 +1,6 @@
 """Benchmark of ``sfm-sift`` on the synthetic scenes: accuracy, mapping and query time.
 
-``locbench bench structure`` (or ``python -m baselines.structure.bench``) renders the
+``locbench bench structure`` (or ``python -m locbench.benchmarks.structure``) renders the
 requested synthetic scenes (cached under ``--data``; by default the default scene,
 300 training and 100 test frames at 640x480), maps each from its training walks,
 localizes every test frame, and prints two Markdown tables, one row per scene:
@@ -24,41 +24,33 @@ import json
 import sys
 import tempfile
 import time
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from locbench.config import parse_assignments
+from locbench.datasets.synthetic.cli import config_from_args
+from locbench.datasets.synthetic.generator import SyntheticConfig, ensure_scene
+from locbench.errors import LocbenchError
+
 WORLDS = ("urban-canyon", "indoor")
 CAMERAS = ("perspective-90", "fisheye-130", "fisheye-180")
 DEFAULT_WORLDS = ("urban-canyon",)  # the default scene; the others on request
 DEFAULT_CAMERAS = ("perspective-90",)
+SCENE = SyntheticConfig()  # the default scene's options
 
 
-def _parse_set(items: list[str]) -> dict[str, Any]:
-    import ast
+def scene_dir(data: Path, world: str, camera: str, config: SyntheticConfig) -> Path:
+    """The folder of one synthetic scene under ``data``, rendered unless it holds one
+    rendered with ``config`` whose files match its manifest.
 
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--set expects key=value, got {item!r}")
-        try:
-            out[key] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            out[key] = value
-    return out
-
-
-def scene_dir(data: Path, world: str, camera: str, config) -> Path:
-    """Render (once) and return the folder of one synthetic scene."""
-    from locbench.datasets.synthetic import generate_scene
-
-    key = hashlib.sha256(json.dumps(asdict(config), sort_keys=True).encode()).hexdigest()[:10]
-    folder = data / f"{world}-{camera}-{key}"
-    if not (folder / "dataset_test.txt").is_file():
-        generate_scene(folder, world, camera, config=config, progress=False)
+    The folder's name, ``<world>-<camera>-<key>`` (``key``: of ``config``), is the
+    scene's name in the tables; scenes of other options sit beside it.
+    """
+    text = json.dumps(config.to_dict(), sort_keys=True)
+    folder = data / f"{world}-{camera}-{hashlib.sha256(text.encode()).hexdigest()[:10]}"
+    ensure_scene(folder, world, camera, config, required=config)
     return folder
 
 
@@ -206,13 +198,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--worlds", nargs="+", default=list(DEFAULT_WORLDS), choices=WORLDS)
     parser.add_argument("--cameras", nargs="+", default=list(DEFAULT_CAMERAS), choices=CAMERAS)
     parser.add_argument("--data", type=Path, default=Path("bench_data/structure"))
-    parser.add_argument("--width", type=int, default=640)
-    parser.add_argument("--height", type=int, default=480)
-    parser.add_argument("--train-sequences", type=int, default=4)
-    parser.add_argument("--train-frames", type=int, default=75)
-    parser.add_argument("--test-sequences", type=int, default=2)
-    parser.add_argument("--test-frames", type=int, default=50)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--width", type=int, default=SCENE.width)
+    parser.add_argument("--height", type=int, default=SCENE.height)
+    parser.add_argument("--train-sequences", type=int, default=SCENE.train_sequences)
+    parser.add_argument("--train-frames", type=int, default=SCENE.train_frames)
+    parser.add_argument("--test-sequences", type=int, default=SCENE.test_sequences)
+    parser.add_argument("--test-frames", type=int, default=SCENE.test_frames)
+    parser.add_argument("--seed", type=int, default=SCENE.seed)
+    # The scene options this benchmark does not offer, as config_from_args reads them.
+    parser.set_defaults(
+        supersample=SCENE.supersample,
+        frame_spacing=SCENE.frame_spacing_m,
+        occluder=SCENE.occluder,
+        occluder_frames=SCENE.occluder_frames,
+        illumination_change=SCENE.illumination_change,
+    )
     parser.add_argument(
         "--set",
         action="append",
@@ -227,19 +227,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--json", type=Path, help="also write the rows to this file")
     args = parser.parse_args(argv)
-
-    from locbench.datasets.synthetic import SyntheticConfig
-
-    config = SyntheticConfig(
-        seed=args.seed,
-        width=args.width,
-        height=args.height,
-        train_sequences=args.train_sequences,
-        train_frames=args.train_frames,
-        test_sequences=args.test_sequences,
-        test_frames=args.test_frames,
-    )
-    conf = _parse_set(args.set)
+    config = config_from_args(args)
+    conf = parse_assignments(args.set)
     rows = []
     for world in args.worlds:
         for camera in args.cameras:
@@ -260,4 +249,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except LocbenchError as exc:  # a mistake in the options: one line, as before
+        sys.exit(f"locbench: error: {exc}")
