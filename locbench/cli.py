@@ -484,7 +484,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     if study_file.is_file() and not (args.run_dir / RUN_FILE).is_file():
         # A study folder: its variants are run folders; the study's own tables come from
         # its command, which reuses every finished job.
-        from locbench.studies.common import read_study_variants
+        from locbench.runfolder import read_study_variants
 
         study, variants = read_study_variants(args.run_dir)
         for variant in variants:  # each all or nothing

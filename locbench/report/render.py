@@ -1,7 +1,7 @@
 """Render a run folder's report from its saved files alone.
 
 Reads ``run.json``, ``metrics.csv`` and ``jobs/<job>/{job.json,predictions.csv}``
-(see :mod:`locbench.store`) and writes into the run folder::
+(through :mod:`locbench.runfolder`) and writes into the run folder::
 
     table.md / table.tex / table.csv        the paper table (CSV: numbers, not strings)
     details.md / details.tex / details.csv  the wide table (recall, time, intervals)
@@ -28,13 +28,19 @@ import numpy as np
 import pandas as pd
 
 from locbench import run_statistics, store
-from locbench.errors import LocbenchError
-from locbench.records import DamagedRecord
 from locbench.report import literature, plots, tables
 from locbench.report.readme import PlotLink, TableSection, readme_text
 from locbench.run_statistics import ordered_unique
+from locbench.runfolder import (
+    Predictions,
+    RunFiles,
+    load_run,
+    prediction_centres,
+    run_block,
+    run_query_errors,
+    scene_jobs,
+)
 
-_TEXT_COLUMNS = ("dataset", "scene", "localizer", "status", "message")
 _PLOTS_DIR = "plots"
 TABLE_FILES = {
     "table.md": "the paper table (Markdown)",
@@ -49,81 +55,6 @@ TABLE_FILES = {
     "details.csv": "the wide table's numbers",
 }
 _PLOT_PREFIXES = ("errors_", "trajectory_")
-
-
-@dataclass(frozen=True)
-class RunFiles:
-    """What a run folder holds, as read from disk.
-
-    Attributes:
-        run_dir: the folder.
-        manifest: ``run.json``.
-        metrics: ``metrics.csv`` (one row per job), numeric columns as floats.
-        jobs: ``(job_id, job.json record)`` of every finished job, in matrix order.
-        tx: the transaction it was read through (its staged files), or None.
-    """
-
-    run_dir: Path
-    manifest: dict[str, Any]
-    metrics: pd.DataFrame
-    jobs: tuple[tuple[str, dict[str, Any]], ...]
-    tx: store.Transaction | None = None
-
-
-def _read_metrics(path: Path) -> pd.DataFrame:
-    # Names as text even when they look like numbers (a scene called "01").
-    dtypes = dict.fromkeys(_TEXT_COLUMNS, str)
-    frame = pd.read_csv(path, keep_default_na=False, na_values=["", "nan", "NaN"], dtype=dtypes)
-    return _normalize_metrics(frame)
-
-
-def _normalize_metrics(frame: pd.DataFrame) -> pd.DataFrame:
-    frame = frame.copy()
-    for column in frame.columns:
-        if column in _TEXT_COLUMNS:
-            frame[column] = frame[column].fillna("").astype(str)
-        elif column == "seed":
-            frame[column] = pd.to_numeric(frame[column], errors="coerce").fillna(0).astype(int)
-        else:
-            frame[column] = pd.to_numeric(frame[column], errors="coerce").astype(float)
-    if "status" not in frame.columns:
-        frame["status"] = "done"
-    return frame
-
-
-def load_run(run_dir: Path, tx: store.Transaction | None = None) -> RunFiles:
-    """Read a run folder (through ``tx``'s staged files when given).
-
-    Raises:
-        LocbenchError: the folder has no ``run.json``.
-        DamagedRecord: ``run.json`` does not parse or holds a bad field.
-    """
-    from locbench.aggregate import read_manifest
-
-    run_dir = Path(run_dir)
-    manifest_path = run_dir / store.RUN_FILE
-    source = tx.source(manifest_path) if tx is not None else manifest_path
-    if source is None or not source.is_file():
-        raise LocbenchError(f"{run_dir}: not a locbench run folder (no {store.RUN_FILE})")
-    manifest = read_manifest(run_dir, tx)
-    job_ids = [str(j) for j in manifest.get("jobs") or []]
-    if not job_ids:
-        job_ids = store.job_ids_on_disk(run_dir, tx)
-    jobs = []
-    for job_id in job_ids:
-        try:
-            record = store.read_job(store.job_dir(run_dir, job_id), tx)
-        except DamagedRecord:  # named among the run's unusable jobs by aggregate
-            continue
-        if record is not None:
-            jobs.append((job_id, record))
-    metrics_path = run_dir / store.RUN_METRICS_FILE
-    metrics_source = tx.source(metrics_path) if tx is not None else metrics_path
-    if metrics_source is not None and metrics_source.is_file():
-        metrics = _read_metrics(metrics_source)
-    else:  # a run interrupted before metrics.csv: the job records hold the same rows
-        metrics = _normalize_metrics(store.metrics_table(record for _, record in jobs))
-    return RunFiles(run_dir, manifest, metrics, tuple(jobs), tx)
 
 
 def localizers_given(manifest: Mapping[str, Any]) -> bool:
@@ -179,32 +110,8 @@ class PaperTable:
         return f"{self.caption}\n\n{self.note}" if self.note else self.caption
 
 
-def run_block(run: RunFiles) -> int:
-    """The moving-block length (frames) of the run's ≈ rule: ``run.json``'s
-    ``bootstrap_block`` (``--block``), else :data:`locbench.run_statistics.DEFAULT_BLOCK`."""
-    return int(run.manifest.get("bootstrap_block") or run_statistics.DEFAULT_BLOCK)
-
-
-def run_query_errors(
-    run: RunFiles, job_set: run_statistics.JobSet, predictions: _Predictions | None = None
-) -> dict[tuple[str, str], run_statistics.QueryErrors]:
-    """(scene, localizer) -> the per-query errors of its finished jobs' predictions, one
-    row per seed (:func:`locbench.run_statistics.query_errors`)."""
-    predictions = predictions or _Predictions(run)
-    out = {}
-    for scene in job_set.scenes:
-        frames: dict[str, dict[int, pd.DataFrame]] = {}
-        for name, job_id, seed, _ in _scene_jobs(run, job_set, scene):
-            frame = predictions.get(job_id)
-            if frame is not None and len(frame):
-                frames.setdefault(name, {})[seed] = frame
-        for name, by_seed in frames.items():
-            out[(scene, name)] = run_statistics.query_errors(by_seed)
-    return out
-
-
 def run_paper_table(
-    run: RunFiles, job_set: run_statistics.JobSet, predictions: _Predictions | None = None
+    run: RunFiles, job_set: run_statistics.JobSet, predictions: Predictions | None = None
 ) -> PaperTable:
     """The paper table of a job set; the manifest's ``reference`` says whether published
     numbers are set beside the measured ones (absent in older runs: no reference). The ≈
@@ -257,63 +164,22 @@ def run_thresholds(run: RunFiles) -> tuple[run_statistics.Threshold, ...]:
     return run_statistics.recall_thresholds(run.manifest.get("thresholds") or ())
 
 
-class _Predictions:
-    """Predictions of finished jobs, read once each; a job whose predictions do not match
-    its record (emptied, edited: the run's unusable jobs) has none."""
-
-    def __init__(self, run: RunFiles):
-        self._run = run
-        self._records = dict(run.jobs)
-        self._cache: dict[str, pd.DataFrame | None] = {}
-
-    def get(self, job_id: str) -> pd.DataFrame | None:
-        if job_id not in self._cache:
-            directory = store.job_dir(self._run.run_dir, job_id)
-            try:
-                frame = store.load_predictions(
-                    directory, self._records.get(job_id, {}), self._run.tx
-                )
-            except store.UnusableJob:
-                frame = None
-            if frame is not None:
-                frame["sequence"] = frame["sequence"].astype(str)
-                frame["frame"] = frame["frame"].astype(str)
-            self._cache[job_id] = frame
-        return self._cache[job_id]
-
-
 def _scene_jobs(
     run: RunFiles, job_set: run_statistics.JobSet, scene: str
 ) -> list[tuple[str, str, int, str]]:
     """(localizer, job_id, seed, colour) of the scene's finished jobs, in column then seed order."""
-    seed_rank = {seed: i for i, seed in enumerate(job_set.seeds)}
-    found = []
-    for job_id, record in run.jobs:
-        if (
-            str(record.get("dataset")) == job_set.dataset
-            and str(record.get("scene")) == scene
-            and record.get("status", "done") == "done"
-            and record.get("localizer") in job_set.localizers
-        ):
-            found.append((str(record["localizer"]), job_id, int(record.get("seed", 0))))
     column = {name: i for i, name in enumerate(job_set.localizers)}
-    found.sort(key=lambda j: (column[j[0]], seed_rank.get(j[2], len(seed_rank)), j[2]))
     return [
-        (name, job_id, seed, plots.localizer_color(column[name])) for name, job_id, seed in found
+        (name, job_id, seed, plots.localizer_color(column[name]))
+        for name, job_id, seed in scene_jobs(run, job_set, scene)
     ]
-
-
-def prediction_centres(frame: pd.DataFrame, prefix: str = "") -> np.ndarray:
-    """Camera centres (N, 3), metres, of a predictions table: the estimates, or the ground
-    truth with ``prefix="gt_"``; NaN rows are queries that were not localized."""
-    return frame[[f"{prefix}cx", f"{prefix}cy", f"{prefix}cz"]].to_numpy(dtype=np.float64)
 
 
 def _scene_plots(
     run: RunFiles,
     job_set: run_statistics.JobSet,
     scene: str,
-    predictions: _Predictions,
+    predictions: Predictions,
     thresholds: Sequence[tuple[float, float]],
 ) -> list[tuple[PlotLink, bytes]]:
     jobs = [
@@ -417,7 +283,7 @@ def render_report(run_dir: Path, tx: store.Transaction | None = None) -> list[Pa
         [],
         [],
     )
-    predictions = _Predictions(run)
+    predictions = Predictions(run)
     for job_set in sets:
         paper = run_paper_table(run, job_set, predictions)
         details = run_statistics.details(run.metrics, job_set, run_thresholds(run))

@@ -1,6 +1,7 @@
 """The paper's studies, one command and one report each (``locbench study NAME``).
 
-Each study is a module (see :mod:`locbench.studies.common`) imported on demand.
+Each study is a module imported on demand that declares its configuration and its
+steps; one driver (:mod:`locbench.studies.pipeline`) runs them.
 """
 
 from __future__ import annotations
@@ -41,11 +42,12 @@ def run_study(name: str, assignments: Mapping[str, Any], context_args: Mapping[s
         name: a key of :data:`STUDIES`.
         assignments: ``--set`` values; keys the study declares configure it, the
             rest are localizer options.
-        context_args: :class:`~locbench.studies.common.StudyContext` fields
+        context_args: :class:`~locbench.studies.configuration.StudyContext` fields
             (``preset`` selects the study preset, default ``full``; ``seeds`` absent or
             None: :data:`DEFAULT_SEEDS` of the preset).
     """
-    from locbench.studies.common import StudyContext, resolve_conf
+    from locbench.studies import pipeline
+    from locbench.studies.configuration import StudyContext, resolve_conf
 
     study = load_study(name)
     if context_args.get("reference") and not getattr(study, "has_published_numbers", False):
@@ -58,4 +60,4 @@ def run_study(name: str, assignments: Mapping[str, Any], context_args: Mapping[s
     seeds = context_args.get("seeds") or tuple(range(DEFAULT_SEEDS.get(preset, 3)))
     context = StudyContext(**{**context_args, "preset": preset, "seeds": tuple(seeds),
                               "localizer_options": localizer_options})  # fmt: skip
-    return study.main(conf, context)
+    return pipeline.run(study.name, study.steps, conf, context)

@@ -8,9 +8,8 @@ motion is from the true one, which the term is meant to reduce.
 
 from __future__ import annotations
 
-import time
-from collections.abc import Mapping
-from pathlib import Path
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -20,8 +19,16 @@ from matplotlib.figure import Figure
 from locbench.datasets.synthetic import scene_name
 from locbench.errors import ConfigError
 from locbench.jobs import job_id
-from locbench.report.render import prediction_centres
-from locbench.studies import common, running
+from locbench.runfolder import prediction_centres, read_job_predictions, read_metrics
+from locbench.runner import RunResult
+from locbench.studies import formatting, output, pipeline
+from locbench.studies.configuration import (
+    MINIATURE_LOCALIZERS,
+    MINIATURE_SCENE,
+    STUDY_SCENE,
+    StudyContext,
+)
+from locbench.studies.findings import PAIRED_RULE, compare_cells, verdict
 
 name = "delta"
 description = "the temporal-regularization weight δ of LSTM-Reg swept on a log scale"
@@ -30,13 +37,13 @@ default_conf: dict[str, Any] = {
     "deltas": [0.0, 2e-4, 2e-3, 2e-2, 2e-1, 2.0],
     "world": "urban-canyon",
     "camera": "perspective-90",
-    "scene": common.STUDY_SCENE,
+    "scene": STUDY_SCENE,
 }
 presets: dict[str, dict[str, Any]] = {
     "full": {},
     "miniature": {
-        "conf": {"deltas": [0.0, 2e-4, 2e-2], "scene": common.MINIATURE_SCENE},
-        "localizers": common.MINIATURE_LOCALIZERS,
+        "conf": {"deltas": [0.0, 2e-4, 2e-2], "scene": MINIATURE_SCENE},
+        "localizers": MINIATURE_LOCALIZERS,
     },
 }
 
@@ -78,26 +85,51 @@ def sweep_figure(numbers: pd.DataFrame) -> Figure:
     return figure
 
 
-def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
-    """Run the study; returns the README path."""
-    started = time.time()
+def check(conf: Mapping[str, Any]) -> None:
+    """The weights are >= 0."""
     deltas = [float(d) for d in conf["deltas"]]
     if not deltas or min(deltas) < 0:
         raise ConfigError("option --set deltas: needs weights >= 0")
+
+
+def variants(conf: Mapping[str, Any]) -> pipeline.Variants:
+    """One variant per δ on the study's scene."""
     scene = scene_name(conf["world"], conf["camera"])
-    results = running.run_sweep(
-        context,
-        "δ",
-        {label(d): {LOCALIZER: {"loss": {"delta": d}}} for d in deltas},
-        scene=scene,
-        localizers=[LOCALIZER],
-        scene_conf=conf["scene"],
+    options = {label(float(d)): {LOCALIZER: {"loss": {"delta": float(d)}}} for d in conf["deltas"]}
+    return pipeline.Variants(
+        tuple(pipeline.Variant(k, (scene,), (LOCALIZER,), v) for k, v in options.items()),
+        sweep="δ",
     )
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """What the variant folders hold.
+
+    Attributes:
+        runs: δ -> its variant, in the study's order.
+        numbers: one row per δ and seed: status, median errors (m, °), jitter (m).
+        means: ``numbers``' mean over seeds per δ.
+    """
+
+    conf: Mapping[str, Any]
+    context: StudyContext
+    results: tuple[RunResult, ...]
+    scene: str
+    runs: dict[float, RunResult]
+    numbers: pd.DataFrame
+    means: pd.DataFrame
+
+
+def measure(conf: Mapping[str, Any], context: StudyContext, results: Sequence[RunResult]) -> Sweep:
+    """The per-seed errors and jitter of every δ, from its run folder."""
+    deltas = [float(d) for d in conf["deltas"]]
+    scene = scene_name(conf["world"], conf["camera"])
     rows = []
     for delta, result in zip(deltas, results, strict=True):
-        metrics = common.read_metrics(result.run_dir)
+        metrics = read_metrics(result.run_dir)
         for seed in context.seeds:
-            frame = common.read_job_predictions(
+            frame = read_job_predictions(
                 result.run_dir, job_id("synthetic", scene, LOCALIZER, seed)
             )
             row = metrics[(metrics["seed"] == seed) & (metrics["localizer"] == LOCALIZER)]
@@ -115,18 +147,41 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
             )  # fmt: skip
     numbers = pd.DataFrame(rows)
     means = numbers.groupby("delta", sort=False).mean(numeric_only=True)
+    runs = dict(zip(deltas, results, strict=True))
+    return Sweep(conf, context, tuple(results), scene, runs, numbers, means)
+
+
+def make_tables(sweep: Sweep) -> pipeline.Tables:
+    """The cells and jitter per δ, and the sweep's plot."""
+    deltas = [float(d) for d in sweep.conf["deltas"]]
     table = pd.DataFrame(
         {
             "δ": [f"{d:g}" for d in deltas],
             LOCALIZER: [
-                common.cell_text(common.read_metrics(r.run_dir), scene, LOCALIZER, context.seeds)
-                for r in results
+                formatting.cell_text(
+                    read_metrics(r.run_dir), sweep.scene, LOCALIZER, sweep.context.seeds
+                )
+                for r in sweep.results
             ],
-            "jitter (m)": [f"{means.loc[d, 'jitter_m']:.2f}" for d in deltas],
+            "jitter (m)": [f"{sweep.means.loc[d, 'jitter_m']:.2f}" for d in deltas],
         }
     )
+    caption = f"{sweep.scene}: {description}"
+    return pipeline.Tables(
+        {
+            "table.md": formatting.markdown_table(table),
+            "table.tex": formatting.latex_table(table, caption, "tab:delta"),
+            "table.csv": sweep.numbers.to_csv(index=False, lineterminator="\n"),
+        },
+        {"delta_sweep.png": sweep_figure(sweep.numbers)},
+    )
+
+
+def make_findings(sweep: Sweep) -> list[str]:
+    """The lowest error's δ, every δ against the baseline by the paired rule, the jitter."""
+    deltas = [float(d) for d in sweep.conf["deltas"]]
+    means, runs, scene = sweep.means, sweep.runs, sweep.scene
     best = min(deltas, key=lambda d: means.loc[d, "median_translation_m"])
-    runs = dict(zip(deltas, results, strict=True))
     found = [
         f"lowest median translation error at δ = {best:g} "
         f"({means.loc[best, 'median_translation_m']:.2f} m)"
@@ -137,11 +192,11 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
     for delta in deltas:
         if delta == baseline:
             continue
-        compared = common.compare_cells(
+        compared = compare_cells(
             runs[baseline].run_dir, (LOCALIZER, scene), (LOCALIZER, scene), runs[delta].run_dir
         )
         gap = compared.median_b_m - compared.median_a_m
-        line = f"δ = {delta:g} against δ = {baseline:g}: {gap:+.2f} m, {common.verdict(compared)}"
+        line = f"δ = {delta:g} against δ = {baseline:g}: {gap:+.2f} m, {verdict(compared)}"
         if compared.separated:
             line = f"δ = {delta:g} {'lowers' if gap < 0 else 'raises'} the error: " + line
         found.append(line)
@@ -149,39 +204,30 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
         f"jitter: {means.loc[baseline, 'jitter_m']:.2f} m at δ = {baseline:g}, "
         f"{means.loc[max(deltas), 'jitter_m']:.2f} m at δ = {max(deltas):g}"
     )
-    md = common.markdown_table(table)
-    readme = "\n".join(
+    return found
+
+
+def make_readme(sweep: Sweep, tables: pipeline.Tables, found: list[str]) -> str:
+    """The study's README: the table, the findings, the plot."""
+    return "\n".join(
         [
-            common.readme_header(
+            output.readme_header(
                 "Study: temporal regularization weight",
-                f"{description[0].upper()}{description[1:]}, on `{scene}` "
+                f"{description[0].upper()}{description[1:]}, on `{sweep.scene}` "
                 "(the paper uses δ = 2e-4).",
-                context,
-                results,
+                sweep.context,
+                sweep.results,
             ),
             "## Errors and jitter against δ\n",
-            md,
-            common.CELL_NOTE + " Jitter: median over consecutive frames of the distance "
+            tables.files["table.md"],
+            formatting.CELL_NOTE + " Jitter: median over consecutive frames of the distance "
             "between the estimated and the true frame-to-frame motion (m). "
-            f"{common.PAIRED_RULE}\n",
+            f"{PAIRED_RULE}\n",
             *[f"- {line}" for line in found],
-            *[f"- failed: {line}" for line in common.failed_notes(results)],
+            *[f"- failed: {line}" for line in output.failed_notes(sweep.results)],
             "\n![errors and jitter against δ](plots/delta_sweep.png)\n",
         ]
     )
-    return common.write_study(
-        context,
-        name,
-        conf,
-        started=started,
-        readme=readme,
-        tables={
-            "table.md": md,
-            "table.tex": common.latex_table(table, f"{scene}: {description}", "tab:delta"),
-            "table.csv": numbers.to_csv(index=False, lineterminator="\n"),
-        },
-        plots={"delta_sweep.png": sweep_figure(numbers)},
-        results=results,
-        variants={label(d): f"runs/{label(d)}" for d in deltas},
-        extra={"findings": found},
-    )
+
+
+steps = pipeline.Pipeline(check, variants, measure, make_tables, make_findings, make_readme)

@@ -7,8 +7,8 @@ rows, an Average row, localizers as columns) in the paper's layout.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -17,11 +17,21 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from locbench import run_statistics
-from locbench.datasets.synthetic import CAMERAS, WORLDS
+from locbench.datasets.synthetic import CAMERAS, WORLDS, scene_name
 from locbench.report import literature, tables
 from locbench.report.plots import localizer_color
-from locbench.report.render import load_run, run_block, run_query_errors
-from locbench.studies import common, running
+from locbench.runfolder import RunFiles, load_run, read_metrics, run_block, run_query_errors
+from locbench.runner import RunResult
+from locbench.studies import formatting, output, pipeline
+from locbench.studies.configuration import (
+    MINIATURE_LOCALIZERS,
+    MINIATURE_SCENE,
+    STUDY_SCENE,
+    StudyContext,
+    check_names,
+)
+from locbench.studies.findings import PAIRED_RULE, compare_cells, seed_medians, verdict
+from locbench.studies.scenes import scene_names
 
 name = "fov"
 description = (
@@ -32,7 +42,7 @@ default_conf: dict[str, Any] = {
     "worlds": list(WORLDS),
     "cameras": list(CAMERAS),
     "localizers": ["posenet", "lstm", "lstm-reg", "sfm-sift", "retrieval"],
-    "scene": common.STUDY_SCENE,
+    "scene": STUDY_SCENE,
 }
 presets: dict[str, dict[str, Any]] = {
     "full": {},
@@ -40,9 +50,9 @@ presets: dict[str, dict[str, Any]] = {
         "conf": {
             "cameras": ["perspective-90", "fisheye-180"],
             "localizers": ["posenet", "lstm-reg", "retrieval"],
-            "scene": common.MINIATURE_SCENE,
+            "scene": MINIATURE_SCENE,
         },
-        "localizers": common.MINIATURE_LOCALIZERS,
+        "localizers": MINIATURE_LOCALIZERS,
     },
 }
 
@@ -78,7 +88,7 @@ def world_table(
     it, else the paper's. Returns the cells (their ``job_set`` in the table's order), the
     table and the README legend of the published columns (empty without them).
     """
-    scenes = tuple(common.scene_names([world], conf["cameras"]))
+    scenes = tuple(scene_names([world], conf["cameras"]))
     job_set = run_statistics.JobSet("synthetic", scenes, tuple(conf["localizers"]), tuple(seeds))
     published = literature.published("synthetic", scenes, reference) if reference else []
     given = list(conf["localizers"]) != list(default_conf["localizers"])
@@ -88,7 +98,7 @@ def world_table(
         )
     summary = run_statistics.summarize(metrics, job_set, errors, block=block)
     table = tables.paper_table(summary, published=published, order_given=given)
-    labels = {common.scene_name(world, c): camera_label(c) for c in conf["cameras"]}
+    labels = {scene_name(world, c): camera_label(c) for c in conf["cameras"]}
     table["Scene"] = [labels.get(s, s) for s in table["Scene"]]
     first = world == conf["worlds"][0]
     legend = (
@@ -100,19 +110,15 @@ def world_table(
 def findings(run_dir: Path, conf: Mapping[str, Any]) -> list[str]:
     """Per world and localizer: the camera with the lowest median and its margin over the
     runner-up and, when a fisheye lens has it, over the perspective lens (the paper's
-    question), each judged by the paired rule (:func:`common.compare_cells`); a camera is
+    question), each judged by the paired rule (:func:`compare_cells`); a camera is
     called best, or a fisheye said to help, only when the rule separates it."""
-    metrics = common.read_metrics(run_dir)
+    metrics = read_metrics(run_dir)
     lines = []
     perspective = "perspective-90"
     for world in conf["worlds"]:
         for localizer in conf["localizers"]:
             medians = {
-                camera: float(
-                    np.mean(
-                        common.seed_medians(metrics, localizer, common.scene_name(world, camera))
-                    )
-                )
+                camera: float(np.mean(seed_medians(metrics, localizer, scene_name(world, camera))))
                 for camera in conf["cameras"]
             }
             ranked = sorted(conf["cameras"], key=medians.__getitem__)
@@ -126,15 +132,15 @@ def findings(run_dir: Path, conf: Mapping[str, Any]) -> list[str]:
                 others.append(perspective)
             parts, apart = [], []
             for other in others:
-                found = common.compare_cells(
+                found = compare_cells(
                     run_dir,
-                    (localizer, common.scene_name(world, ranked[0])),
-                    (localizer, common.scene_name(world, other)),
+                    (localizer, scene_name(world, ranked[0])),
+                    (localizer, scene_name(world, other)),
                 )
                 apart.append(found.separated)
                 parts.append(
                     f"{found.median_b_m - found.median_a_m:.3g} m below {camera_label(other)} "
-                    f"({found.median_b_m:.3g} m), {common.verdict(found)}"
+                    f"({found.median_b_m:.3g} m), {verdict(found)}"
                 )
             best = camera_label(ranked[0])
             if apart[0]:
@@ -160,8 +166,7 @@ def error_figure(metrics: pd.DataFrame, conf: Mapping[str, Any]) -> Figure:
         x = np.arange(len(cameras))
         for i, localizer in enumerate(localizers):
             values = [
-                np.mean(common.seed_medians(metrics, localizer, common.scene_name(world, c)))
-                for c in cameras
+                np.mean(seed_medians(metrics, localizer, scene_name(world, c))) for c in cameras
             ]
             heights = [v if np.isfinite(v) else np.nan for v in values]
             ax.bar(x + (i - (len(localizers) - 1) / 2) * width, heights, width,
@@ -176,20 +181,42 @@ def error_figure(metrics: pd.DataFrame, conf: Mapping[str, Any]) -> Figure:
     return figure
 
 
-def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
-    """Run the study; returns the README path."""
-    started = time.time()
-    common.check_names("worlds", conf["worlds"], WORLDS)
-    common.check_names("cameras", conf["cameras"], CAMERAS)
-    scenes = common.scene_names(conf["worlds"], conf["cameras"])
-    result = running.run_variant(
-        context, "all", scenes=scenes, localizers=conf["localizers"], scene_conf=conf["scene"]
-    )
-    run = load_run(result.run_dir)
+def check(conf: Mapping[str, Any]) -> None:
+    """Known worlds and cameras."""
+    check_names("worlds", conf["worlds"], WORLDS)
+    check_names("cameras", conf["cameras"], CAMERAS)
+
+
+def variants(conf: Mapping[str, Any]) -> pipeline.Variants:
+    """One variant, ``all``: every world through every lens."""
+    scenes = tuple(scene_names(conf["worlds"], conf["cameras"]))
+    return pipeline.Variants((pipeline.Variant("all", scenes, tuple(conf["localizers"])),))
+
+
+@dataclass(frozen=True)
+class Lenses:
+    """What the variant folder holds: ``run``, the one variant (``all``), loaded."""
+
+    conf: Mapping[str, Any]
+    context: StudyContext
+    results: tuple[RunResult, ...]
+    run: RunFiles
+
+
+def measure(conf: Mapping[str, Any], context: StudyContext, results: Sequence[RunResult]) -> Lenses:
+    """The one variant's run folder."""
+    (result,) = results
+    return Lenses(conf, context, tuple(results), load_run(result.run_dir))
+
+
+def make_tables(m: Lenses) -> pipeline.Tables:
+    """One paper table per world (with ``--reference``, the published columns beside the
+    measured ones) and the errors per camera."""
+    conf, context, run = m.conf, m.context, m.run
     metrics, block = run.metrics, run_block(run)
     md, tex, csv, legends = [], [], [], []
     for world in conf["worlds"]:
-        scenes = tuple(common.scene_names([world], conf["cameras"]))
+        scenes = tuple(scene_names([world], conf["cameras"]))
         errors = run_query_errors(
             run,
             run_statistics.JobSet("synthetic", scenes, tuple(conf["localizers"]), context.seeds),
@@ -203,50 +230,54 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
             published = literature.published("synthetic", job_set.scenes, context.reference)
             note = tables.published_note("synthetic", job_set.scenes, published, context.reference)
             caption += f" {note}"
-            md.append(f"### {world}\n\n{common.markdown_table(table)}\n{note}\n")
+            md.append(f"### {world}\n\n{formatting.markdown_table(table)}\n{note}\n")
             rows = tables.published_rows(published, job_set)
             summary = pd.concat([summary.assign(source=""), rows], ignore_index=True)
             legends += [f"### {world}\n", *legend]
         else:
-            md.append(f"### {world}\n\n{common.markdown_table(table)}")
-        tex.append(common.latex_table(table, caption, f"tab:fov-{world}"))
+            md.append(f"### {world}\n\n{formatting.markdown_table(table)}")
+        tex.append(formatting.latex_table(table, caption, f"tab:fov-{world}"))
         csv.append(summary)
-    found = findings(result.run_dir, conf)
-    readme = "\n".join(
-        [
-            common.readme_header(
-                "Study: field of view",
-                f"{description[0].upper()}{description[1:]}.",
-                context,
-                [result],
-            ),
-            "## Tables\n",
-            *md,
-            common.CELL_NOTE + "\n",
-            *(["## Published numbers\n", *legends] if legends else []),
-            "## Findings\n",
-            "Which camera gives each localizer its lowest median translation error, and "
-            "whether its margin over the runner-up (and over the perspective lens when a "
-            f"fisheye has it) is separated. {common.PAIRED_RULE}\n",
-            *[f"- {line}" for line in found],
-            "",
-            *[f"- failed: {line}" for line in common.failed_notes([result])],
-            "\n![median translation error per camera](plots/errors_by_camera.png)\n",
-        ]
-    )
-    return common.write_study(
-        context,
-        name,
-        conf,
-        started=started,
-        readme=readme,
-        tables={
+    return pipeline.Tables(
+        {
             "table.md": "\n".join(md),
             "table.tex": "\n".join(tex),
             "table.csv": pd.concat(csv).to_csv(index=False, lineterminator="\n"),
         },
-        plots={"errors_by_camera.png": error_figure(metrics, conf)},
-        results=[result],
-        variants={"all": "runs/all"},
-        extra={"findings": found},
+        {"errors_by_camera.png": error_figure(metrics, conf)},
+        legend=tuple(legends),
     )
+
+
+def make_findings(m: Lenses) -> list[str]:
+    """:func:`findings` of the one variant."""
+    return findings(m.run.run_dir, m.conf)
+
+
+def make_readme(m: Lenses, tables: pipeline.Tables, found: list[str]) -> str:
+    """The study's README: the tables, the published numbers' sources, the findings."""
+    return "\n".join(
+        [
+            output.readme_header(
+                "Study: field of view",
+                f"{description[0].upper()}{description[1:]}.",
+                m.context,
+                m.results,
+            ),
+            "## Tables\n",
+            tables.files["table.md"],
+            formatting.CELL_NOTE + "\n",
+            *(["## Published numbers\n", *tables.legend] if tables.legend else []),
+            "## Findings\n",
+            "Which camera gives each localizer its lowest median translation error, and "
+            "whether its margin over the runner-up (and over the perspective lens when a "
+            f"fisheye has it) is separated. {PAIRED_RULE}\n",
+            *[f"- {line}" for line in found],
+            "",
+            *[f"- failed: {line}" for line in output.failed_notes(m.results)],
+            "\n![median translation error per camera](plots/errors_by_camera.png)\n",
+        ]
+    )
+
+
+steps = pipeline.Pipeline(check, variants, measure, make_tables, make_findings, make_readme)

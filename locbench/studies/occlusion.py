@@ -13,8 +13,8 @@ rows ``<name> (blocks)``), as the paper's Fig. 6 suggests.
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,8 +30,19 @@ from locbench.jobs import job_id
 from locbench.localizer import load_localizer_class
 from locbench.report import tables
 from locbench.report.plots import localizer_color
-from locbench.report.render import load_run, run_block, run_query_errors
-from locbench.studies import common, running
+from locbench.runfolder import RunFiles, load_run, read_job_predictions, run_block, run_query_errors
+from locbench.runner import RunResult
+from locbench.studies import formatting, output, pipeline
+from locbench.studies.configuration import (
+    MINIATURE_LOCALIZERS,
+    MINIATURE_SCENE,
+    STUDY_SCENE,
+    StudyContext,
+    check_names,
+    test_windowings,
+)
+from locbench.studies.findings import windowing_findings
+from locbench.studies.scenes import scene_folder
 
 name = "occlusion"
 description = "a test walk with a passing car: per-frame errors and the LSTM's input gate over time"
@@ -40,7 +51,7 @@ default_conf: dict[str, Any] = {
     "world": "urban-canyon",
     "camera": "perspective-90",
     "localizers": ["posenet", "lstm", "lstm-reg", "sfm-sift", "retrieval"],
-    "scene": {**common.STUDY_SCENE, "occluder": True, "occluder_frames": 6},
+    "scene": {**STUDY_SCENE, "occluder": True, "occluder_frames": 6},
     # test windowings of the LSTMs (a query option: one fit); the first is the main run's
     "test_windows": ["sliding", "blocks"],
 }
@@ -49,9 +60,9 @@ presets: dict[str, dict[str, Any]] = {
     "miniature": {
         "conf": {
             "localizers": ["posenet", "lstm", "retrieval"],
-            "scene": {**common.MINIATURE_SCENE, "occluder": True, "occluder_frames": 2},
+            "scene": {**MINIATURE_SCENE, "occluder": True, "occluder_frames": 2},
         },
-        "localizers": common.MINIATURE_LOCALIZERS,
+        "localizers": MINIATURE_LOCALIZERS,
     },
 }
 
@@ -84,7 +95,7 @@ def occlusion_table(
             t = part["translation_error_m"].to_numpy(dtype=float)
             r = part["rotation_error_deg"].to_numpy(dtype=float)
             row[label] = (
-                common.format_pair(float(np.median(t)), float(np.median(r))) if len(t) else "—"
+                formatting.format_pair(float(np.median(t)), float(np.median(r))) if len(t) else "—"
             )
         row["occluded / clear (translation)"] = _ratio(frame, mask)
         gate = gates(frame)
@@ -224,82 +235,152 @@ def timeline_figure(
     return figure
 
 
-def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
-    """Run the study; returns the README path."""
-    started = time.time()
-    common.check_names("world", [conf["world"]], WORLDS)
+def check(conf: Mapping[str, Any]) -> None:
+    """A known world, an occluder in the scene, known test windowings."""
+    check_names("world", [conf["world"]], WORLDS)
     if not conf["scene"]["occluder"]:
         raise ConfigError("option --set scene.occluder: the occlusion study needs True")
+    test_windowings(conf)
+
+
+def temporal_localizers(conf: Mapping[str, Any]) -> list[str]:
+    """The study's localizers that answer in test windows (the LSTMs)."""
+    return [n for n in conf["localizers"] if "test_windows" in load_localizer_class(n).default_conf]
+
+
+def variants(conf: Mapping[str, Any]) -> pipeline.Variants:
+    """``occluded`` (every localizer, the first test windowing), then one variant of the
+    LSTMs per other test windowing, from the same fits."""
     scene = scene_name(conf["world"], conf["camera"])
-    localizers = list(conf["localizers"])
-    windowings = common.test_windowings(conf)
-    temporal = [n for n in localizers if "test_windows" in load_localizer_class(n).default_conf]
-    runners = [
-        running.variant_runner(
-            context,
-            "occluded" if k == 0 else f"occluded-{tw}",
-            scenes=[scene],
-            localizers=localizers if k == 0 else temporal,
-            scene_conf=conf["scene"],
-            options={n: {"test_windows": tw} for n in temporal},
+    localizers = tuple(conf["localizers"])
+    temporal = temporal_localizers(conf)
+    return pipeline.Variants(
+        tuple(
+            pipeline.Variant(
+                "occluded" if k == 0 else f"occluded-{tw}",
+                (scene,),
+                localizers if k == 0 else tuple(temporal),
+                {n: {"test_windows": tw} for n in temporal},
+            )
+            for k, tw in enumerate(test_windowings(conf))
+            if k == 0 or temporal
         )
-        for k, tw in enumerate(windowings)
-        if k == 0 or temporal
-    ]
-    result, *others = running.run_variants(context, runners)
-    info = scene_info(common.scene_folder(context, conf["scene"], scene)) or {}
-    occluded_by_walk = info.get("occluded_frames") or {}
-    occluded = {f for frames in occluded_by_walk.values() for f in frames}
+    )
+
+
+@dataclass(frozen=True)
+class Occlusion:
+    """What the variant folders hold.
+
+    Attributes:
+        run: the main variant (``occluded``), loaded.
+        others: test windowing -> the LSTMs' variant of it.
+        info: the scene's ``locbench_scene.json`` (its occluded frames and coverage).
+        occluded: the occluded frames' names, over every test walk.
+        by_seed: localizer -> seed -> its predictions in the main variant.
+        rows: the tables' rows: the main variant's localizers, then
+            ``<name> (<windowing>)`` of the other windowings that have predictions.
+        predictions: row -> the first seed's predictions (absent: none).
+    """
+
+    conf: Mapping[str, Any]
+    context: StudyContext
+    results: tuple[RunResult, ...]
+    scene: str
+    temporal: list[str]
+    run: RunFiles
+    others: dict[str, Path]
+    info: Mapping[str, Any]
+    occluded: set[str]
+    by_seed: dict[str, dict[int, pd.DataFrame]]
+    rows: list[str]
+    predictions: dict[str, pd.DataFrame]
+
+
+def measure(
+    conf: Mapping[str, Any], context: StudyContext, results: Sequence[RunResult]
+) -> Occlusion:
+    """The scene's occluded frames and every localizer's predictions."""
+    scene = scene_name(conf["world"], conf["camera"])
+    windowings, temporal = test_windowings(conf), temporal_localizers(conf)
+    result, *others = results
+    info = scene_info(scene_folder(context, conf["scene"], scene)) or {}
+    occluded = {f for frames in (info.get("occluded_frames") or {}).values() for f in frames}
     seed = context.seeds[0]
     by_seed: dict[str, dict[int, pd.DataFrame]] = {}
-    for localizer in localizers:
+    for localizer in conf["localizers"]:
         for s in context.seeds:
-            frame = common.read_job_predictions(
-                result.run_dir, job_id("synthetic", scene, localizer, s)
-            )
+            frame = read_job_predictions(result.run_dir, job_id("synthetic", scene, localizer, s))
             if frame is not None and not frame.empty:
                 by_seed.setdefault(localizer, {})[s] = frame
     predictions = {name: f[seed] for name, f in by_seed.items() if seed in f}
-    rows = list(localizers)
+    rows = list(conf["localizers"])
     for tw, other in zip(windowings[1:], others, strict=False):
         for localizer in temporal:  # the other windowing's rows after the main run's
-            frame = common.read_job_predictions(
-                other.run_dir, job_id("synthetic", scene, localizer, seed)
-            )
+            frame = read_job_predictions(other.run_dir, job_id("synthetic", scene, localizer, seed))
             if frame is not None and not frame.empty:
                 predictions[f"{localizer} ({tw})"] = frame
                 rows.append(f"{localizer} ({tw})")
     if not predictions:
         raise LocbenchError("occlusion study: no localizer produced predictions")
-    run = load_run(result.run_dir)
-    job_set = run_statistics.JobSet("synthetic", (scene,), tuple(localizers), tuple(context.seeds))
-    errors = run_query_errors(run, job_set)
-    overall = tables.paper_table(
-        run_statistics.summarize(run.metrics, job_set, errors, block=run_block(run))
-    )
-    found = gate_findings(by_seed, occluded, _backbone_weights(run.manifest.get("notes") or []))
-    split = occlusion_table(predictions, occluded, rows)
     by_windows = {tw: o.run_dir for tw, o in zip(windowings[1:], others, strict=False)}
-    found += common.windowing_findings(
-        result.run_dir, by_windows, temporal, scene, base=windowings[0]
+    return Occlusion(conf, context, tuple(results), scene, temporal, load_run(result.run_dir),
+                     by_windows, info, occluded, by_seed, rows, predictions)  # fmt: skip
+
+
+def make_tables(m: Occlusion) -> pipeline.Tables:
+    """The paper table of the main variant, the occluded against clear frames of the first
+    seed, and the errors and input gate over time."""
+    job_set = run_statistics.JobSet(
+        "synthetic", (m.scene,), tuple(m.conf["localizers"]), tuple(m.context.seeds)
     )
+    errors = run_query_errors(m.run, job_set)
+    overall = tables.paper_table(
+        run_statistics.summarize(m.run.metrics, job_set, errors, block=run_block(m.run))
+    )
+    split = occlusion_table(m.predictions, m.occluded, m.rows)
     md = (
-        f"{common.markdown_table(overall)}\n{common.CELL_NOTE}\n\n"
-        f"Seed {seed}, occluded against clear test frames:\n\n{common.markdown_table(split)}"
+        f"{formatting.markdown_table(overall)}\n{formatting.CELL_NOTE}\n\n"
+        f"Seed {m.context.seeds[0]}, occluded against clear test frames:\n\n"
+        f"{formatting.markdown_table(split)}"
     )
-    readme = "\n".join(
+    caption = f"{m.scene}: occluded vs clear"
+    return pipeline.Tables(
+        {
+            "table.md": md,
+            "table.tex": formatting.latex_table(split, caption, "tab:occ"),
+            "table.csv": split.to_csv(index=False, lineterminator="\n"),
+        },
+        {"occlusion_timeline.png": timeline_figure(m.predictions, m.occluded, m.rows)},
+    )
+
+
+def make_findings(m: Occlusion) -> list[str]:
+    """The input gate on occluded against clear frames, then the other test windowings
+    against the first."""
+    weights = _backbone_weights(m.run.manifest.get("notes") or [])
+    found = gate_findings(m.by_seed, m.occluded, weights)
+    found += windowing_findings(
+        m.run.run_dir, m.others, m.temporal, m.scene, base=test_windowings(m.conf)[0]
+    )
+    return found
+
+
+def make_readme(m: Occlusion, tables: pipeline.Tables, found: list[str]) -> str:
+    """The study's README: the tables, the paper's gate observation, the findings."""
+    return "\n".join(
         [
-            common.readme_header(
+            output.readme_header(
                 "Study: occlusion",
-                f"{description[0].upper()}{description[1:]}, on `{scene}` with an occluder in "
-                f"every test walk ({len(occluded)} occluded frames in all, occluder coverage "
-                "per frame in `study.json`).",
-                context,
-                [result, *others],
+                f"{description[0].upper()}{description[1:]}, on `{m.scene}` with an occluder "
+                f"in every test walk ({len(m.occluded)} occluded frames in all, occluder "
+                "coverage per frame in `study.json`).",
+                m.context,
+                m.results,
             ),
             "## Errors\n",
-            md,
-            *[f"- failed: {line}" for line in common.failed_notes([result, *others])],
+            tables.files["table.md"],
+            *[f"- failed: {line}" for line in output.failed_notes(m.results)],
             "\n## Errors and input gate over time\n",
             "The LSTM's input gate i_t decides how much of frame t enters its memory. "
             f"{PAPER_GATE}\n",
@@ -309,23 +390,14 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
             "![errors and input gate over time](plots/occlusion_timeline.png)\n",
         ]
     )
-    return common.write_study(
-        context,
-        name,
-        conf,
-        started=started,
-        readme=readme,
-        tables={
-            "table.md": md,
-            "table.tex": common.latex_table(split, f"{scene}: occluded vs clear", "tab:occ"),
-            "table.csv": split.to_csv(index=False, lineterminator="\n"),
-        },
-        plots={"occlusion_timeline.png": timeline_figure(predictions, occluded, rows)},
-        results=[result, *others],
-        variants={r.run_dir.name: f"runs/{r.run_dir.name}" for r in [result, *others]},
-        extra={
-            "findings": found,
-            "occluded_frames": occluded_by_walk,
-            "occluder_coverage": info.get("occluder_coverage", {}),
-        },
-    )
+
+
+def facts(m: Occlusion) -> dict[str, Any]:
+    """The occluded frames per test walk and the occluder's coverage, for ``study.json``."""
+    return {
+        "occluded_frames": m.info.get("occluded_frames") or {},
+        "occluder_coverage": m.info.get("occluder_coverage", {}),
+    }
+
+
+steps = pipeline.Pipeline(check, variants, measure, make_tables, make_findings, make_readme, facts)

@@ -11,13 +11,8 @@ from typing import Any
 from locbench.aggregate import aggregate, check_dataset
 from locbench.config import merge
 from locbench.runner import RunConfig, Runner, RunResult
-from locbench.studies.common import (
-    StudyContext,
-    options_for,
-    prepare_scenes,
-    scene_root,
-    synthetic_config,
-)
+from locbench.studies.configuration import StudyContext, options_for
+from locbench.studies.scenes import prepare_scenes, scene_root, synthetic_config
 
 log = logging.getLogger(__name__)
 

@@ -12,8 +12,8 @@ figure on T = 2, 4, 5, 10).
 
 from __future__ import annotations
 
-import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,8 +25,23 @@ from locbench.datasets.synthetic import scene_name
 from locbench.errors import ConfigError
 from locbench.jobs import job_id
 from locbench.report.plots import localizer_color, plot_trajectory, top_view
-from locbench.report.render import prediction_centres
-from locbench.studies import common, running
+from locbench.runfolder import prediction_centres, read_job_predictions, read_metrics
+from locbench.runner import RunResult
+from locbench.studies import formatting, output, pipeline
+from locbench.studies.configuration import (
+    MINIATURE_LOCALIZERS,
+    MINIATURE_SCENE,
+    STUDY_SCENE,
+    StudyContext,
+    test_windowings,
+)
+from locbench.studies.findings import (
+    PAIRED_RULE,
+    brief_verdict,
+    compare_cells,
+    seed_medians,
+    windowing_findings,
+)
 
 name = "seq-length"
 description = "window length T in {2, 3, 4, 5, 10} for the LSTM models: errors and trajectories"
@@ -35,7 +50,7 @@ default_conf: dict[str, Any] = {
     "localizers": ["lstm", "lstm-reg"],
     "world": "urban-canyon",
     "camera": "perspective-90",
-    "scene": common.STUDY_SCENE,
+    "scene": STUDY_SCENE,
     "test_windows": ["sliding", "blocks"],  # the first one's variants carry the findings
     # training windows per epoch for every T: 4 walks x 40 frames / 3, what T = 3's
     # non-overlapping windows give (train.windows_per_epoch; 0: those, fewer at larger T)
@@ -44,8 +59,8 @@ default_conf: dict[str, Any] = {
 presets: dict[str, dict[str, Any]] = {
     "full": {},
     "miniature": {
-        "conf": {"windows": [2, 4], "scene": common.MINIATURE_SCENE, "windows_per_epoch": 4},
-        "localizers": common.MINIATURE_LOCALIZERS,
+        "conf": {"windows": [2, 4], "scene": MINIATURE_SCENE, "windows_per_epoch": 4},
+        "localizers": MINIATURE_LOCALIZERS,
     },
 }
 
@@ -101,7 +116,7 @@ def trajectory_figure(
         ax = figure.add_subplot(len(windows), 1, k + 1)
         drawn = False
         for i, localizer in enumerate(conf["localizers"]):
-            frame = common.read_job_predictions(
+            frame = read_job_predictions(
                 run_dirs[window], job_id("synthetic", scene, localizer, seed)
             )
             if frame is None or frame.empty:
@@ -120,17 +135,20 @@ def trajectory_figure(
     return figure
 
 
-def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
-    """Run the study; returns the README path."""
-    started = time.time()
+def check(conf: Mapping[str, Any]) -> None:
+    """Window lengths >= 1, the test windowings known, ``windows_per_epoch`` >= 0."""
     windows = [int(w) for w in conf["windows"]]
     if not windows or min(windows) < 1:
         raise ConfigError("option --set windows: needs window lengths >= 1")
-    scene = scene_name(conf["world"], conf["camera"])
-    windowings = common.test_windowings(conf)
+    test_windowings(conf)
     if int(conf["windows_per_epoch"]) < 0:
         raise ConfigError("option --set windows_per_epoch: must be >= 0")
-    variants = {
+
+
+def variants(conf: Mapping[str, Any]) -> pipeline.Variants:
+    """One variant per T and test windowing, every T on as many windows per epoch."""
+    scene = scene_name(conf["world"], conf["camera"])
+    options = {
         label(w, tw): {
             localizer: {
                 "window": w,
@@ -139,125 +157,155 @@ def main(conf: Mapping[str, Any], context: common.StudyContext) -> Path:
             }
             for localizer in conf["localizers"]
         }
-        for w in windows
-        for tw in windowings
+        for w in [int(w) for w in conf["windows"]]
+        for tw in test_windowings(conf)
     }
-    results = dict(
-        zip(
-            variants,
-            running.run_sweep(
-                context,
-                "T",
-                variants,
-                scene=scene,
-                localizers=conf["localizers"],
-                scene_conf=conf["scene"],
-            ),
-            strict=True,
-        )
+    localizers = tuple(conf["localizers"])
+    return pipeline.Variants(
+        tuple(pipeline.Variant(k, (scene,), localizers, v) for k, v in options.items()),
+        sweep="T",
     )
-    by_windowing = {
-        tw: {w: common.read_metrics(results[label(w, tw)].run_dir) for w in windows}
-        for tw in windowings
-    }
-    per_window = by_windowing[windowings[0]]
-    run_dirs = {w: results[label(w, windowings[0])].run_dir for w in windows}
-    rows = [(w, tw) for tw in windowings for w in windows]
+
+
+@dataclass(frozen=True)
+class Windows:
+    """What the variant folders hold.
+
+    Attributes:
+        windows: the window lengths T, in the study's order.
+        windowings: the test windowings; the first one's variants carry the findings.
+        runs: variant label -> its run folder.
+        metrics: test windowing -> T -> the variant's ``metrics.csv``.
+    """
+
+    conf: Mapping[str, Any]
+    context: StudyContext
+    results: tuple[RunResult, ...]
+    scene: str
+    windows: list[int]
+    windowings: list[str]
+    runs: dict[str, Path]
+    metrics: dict[str, dict[int, pd.DataFrame]]
+
+    def run_dirs(self, windowing: str | None = None) -> dict[int, Path]:
+        """T -> the run folder of ``windowing`` (default: the findings' one)."""
+        windowing = windowing or self.windowings[0]
+        return {w: self.runs[label(w, windowing)] for w in self.windows}
+
+
+def measure(
+    conf: Mapping[str, Any], context: StudyContext, results: Sequence[RunResult]
+) -> Windows:
+    """Every variant's metrics, by test windowing and T."""
+    windows = [int(w) for w in conf["windows"]]
+    windowings = test_windowings(conf)
+    labels = [label(w, tw) for w in windows for tw in windowings]
+    runs = dict(zip(dict.fromkeys(labels), (r.run_dir for r in results), strict=True))
+    metrics = {tw: {w: read_metrics(runs[label(w, tw)]) for w in windows} for tw in windowings}
+    scene = scene_name(conf["world"], conf["camera"])
+    return Windows(conf, context, tuple(results), scene, windows, windowings, runs, metrics)
+
+
+def make_tables(m: Windows) -> pipeline.Tables:
+    """The cells per T and test windowing, the errors against T, the trajectories."""
+    rows = [(w, tw) for tw in m.windowings for w in m.windows]
     table = pd.DataFrame(
         {
             "T": [str(w) for w, _ in rows],
             "test windows": [tw for _, tw in rows],
             **{
                 localizer: [
-                    common.cell_text(by_windowing[tw][w], scene, localizer, context.seeds)
+                    formatting.cell_text(m.metrics[tw][w], m.scene, localizer, m.context.seeds)
                     for w, tw in rows
                 ]
-                for localizer in conf["localizers"]
+                for localizer in m.conf["localizers"]
             },
         }
     )
     numbers = pd.concat(
-        [by_windowing[tw][w].assign(window=w, test_windows=tw) for w, tw in rows],
+        [m.metrics[tw][w].assign(window=w, test_windows=tw) for w, tw in rows],
         ignore_index=True,
     )[["window", "test_windows", "scene", "localizer", "seed", "status",
        "median_translation_m",
        "median_rotation_deg", "localized_fraction", "median_translation_ci_low_m",
        "median_translation_ci_high_m"]]  # fmt: skip
+    dashed = m.metrics.get("blocks") if m.windowings[0] != "blocks" else None
+    per_window = m.metrics[m.windowings[0]]
+    caption = f"{m.scene}: {description}"
+    return pipeline.Tables(
+        {
+            "table.md": formatting.markdown_table(table),
+            "table.tex": formatting.latex_table(table, caption, "tab:seq-length"),
+            "table.csv": numbers.to_csv(index=False, lineterminator="\n"),
+        },
+        {
+            "errors_by_window.png": error_figure(per_window, m.conf, m.scene, dashed),
+            "trajectories_by_window.png": trajectory_figure(
+                m.run_dirs(), m.conf, m.scene, m.context.seeds[0]
+            ),
+        },
+    )
+
+
+def make_findings(m: Windows) -> list[str]:
+    """Per LSTM: the T with the lowest median, every T against the paper's T = 3 by the
+    paired rule; then per T, the other test windowings against the findings' one."""
     found = []
+    run_dirs, per_window, windows = m.run_dirs(), m.metrics[m.windowings[0]], m.windows
     reference = 3 if 3 in windows else windows[0]  # the paper's T
-    for localizer in conf["localizers"]:
-        medians = {w: np.mean(common.seed_medians(per_window[w], localizer)) for w in windows}
+    for localizer in m.conf["localizers"]:
+        medians = {w: np.mean(seed_medians(per_window[w], localizer)) for w in windows}
         best = min(windows, key=medians.__getitem__)
         against = []
         for w in windows:
             if w != reference:
-                c = common.compare_cells(
-                    run_dirs[reference], (localizer, scene), (localizer, scene), run_dirs[w]
+                c = compare_cells(
+                    run_dirs[reference], (localizer, m.scene), (localizer, m.scene), run_dirs[w]
                 )
-                against.append(f"T = {w} {c.median_b_m:.2f} m ({common.brief_verdict(c)})")
+                against.append(f"T = {w} {c.median_b_m:.2f} m ({brief_verdict(c)})")
         line = f"{localizer}: lowest median translation error at T = {best}"
         if against:  # a finding only where the paired rule separates it
             base = medians[reference]
             line += f"; against the paper's T = {reference} ({base:.2f} m): " + "; ".join(against)
         found.append(line + ".")
     for w in windows:  # the other windowings against the findings' one, per T
-        found += common.windowing_findings(
+        found += windowing_findings(
             run_dirs[w],
-            {tw: results[label(w, tw)].run_dir for tw in windowings[1:]},
-            conf["localizers"],
-            scene,
-            base=windowings[0],
+            {tw: m.runs[label(w, tw)] for tw in m.windowings[1:]},
+            m.conf["localizers"],
+            m.scene,
+            base=m.windowings[0],
             prefix=f"T = {w}, ",
         )
-    md = common.markdown_table(table)
-    results = list(results.values())
-    readme = "\n".join(
+    return found
+
+
+def make_readme(m: Windows, tables: pipeline.Tables, found: list[str]) -> str:
+    """The study's README: the table, the findings, the plots."""
+    return "\n".join(
         [
-            common.readme_header(
+            output.readme_header(
                 "Study: sequence length",
-                f"{description[0].upper()}{description[1:]}, on `{scene}`. Only the window "
+                f"{description[0].upper()}{description[1:]}, on `{m.scene}`. Only the window "
                 "length changes between variants (`runs/T<k>`), and the test windowing "
                 "(`runs/T<k>-blocks`: blocks of T frames, the LSTM state reset at each; "
                 "`runs/T<k>`: sliding causal windows); every T is trained on "
-                f"{conf['windows_per_epoch']} randomly drawn windows per epoch, so on as "
+                f"{m.conf['windows_per_epoch']} randomly drawn windows per epoch, so on as "
                 "many Adam steps. The findings are for the "
-                f"{windowings[0]} windows.",
-                context,
-                results,
+                f"{m.windowings[0]} windows.",
+                m.context,
+                m.results,
             ),
             "## Errors against T\n",
-            md,
-            f"{common.CELL_NOTE} {common.PAIRED_RULE}\n",
+            tables.files["table.md"],
+            f"{formatting.CELL_NOTE} {PAIRED_RULE}\n",
             *[f"- {line}" for line in found],
-            *[f"- failed: {line}" for line in common.failed_notes(results)],
+            *[f"- failed: {line}" for line in output.failed_notes(m.results)],
             "\n![errors against T](plots/errors_by_window.png)\n",
             "## Trajectories per T (first test walk, top view)\n",
             "![trajectories per T](plots/trajectories_by_window.png)\n",
         ]
     )
-    return common.write_study(
-        context,
-        name,
-        conf,
-        started=started,
-        readme=readme,
-        tables={
-            "table.md": md,
-            "table.tex": common.latex_table(table, f"{scene}: {description}", "tab:seq-length"),
-            "table.csv": numbers.to_csv(index=False, lineterminator="\n"),
-        },
-        plots={
-            "errors_by_window.png": error_figure(
-                per_window,
-                conf,
-                scene,
-                by_windowing.get("blocks") if windowings[0] != "blocks" else None,
-            ),
-            "trajectories_by_window.png": trajectory_figure(
-                run_dirs, conf, scene, context.seeds[0]
-            ),
-        },
-        results=results,
-        variants={v: f"runs/{v}" for v in variants},
-        extra={"findings": found},
-    )
+
+
+steps = pipeline.Pipeline(check, variants, measure, make_tables, make_findings, make_readme)

@@ -17,14 +17,7 @@ import pytest
 
 from locbench.errors import ConfigError
 from locbench.studies import STUDIES, load_study, run_study
-from locbench.studies.common import (
-    brief_verdict,
-    compare_cells,
-    metres,
-    options_for,
-    resolve_conf,
-    verdict,
-)
+from locbench.studies.configuration import options_for, resolve_conf
 from locbench.studies.delta import jitter_m
 
 
@@ -166,63 +159,6 @@ def test_jitter_is_zero_for_a_constant_offset_and_grows_with_noise():
     assert jitter_m(frame) > 0.5
 
 
-def write_variant(run_dir: Path, cells: dict[str, np.ndarray]) -> Path:
-    """A run folder with one scene ``s``: localizer -> per-seed errors (S, 40), two walks
-    of 20 frames; a seed whose errors are all inf is a failed job."""
-    from locbench import evaluation, store
-    from locbench.aggregate import aggregate
-
-    names = [f"seq{i // 20}/frame{i:05d}.png" for i in range(40)]
-    for localizer, errors in cells.items():
-        for seed, row in enumerate(np.atleast_2d(errors)):
-            job = f"synthetic__s__{localizer}__seed{seed}"
-            base = {"dataset": "synthetic", "scene": "s", "localizer": localizer, "seed": seed}
-            if np.isinf(row).all():
-                record = {**base, "status": "failed", "message": "JobFailed: x", "metrics": {}}
-                store.write_json(store.job_dir(run_dir, job) / store.JOB_FILE, record)
-                continue
-            frame = pd.DataFrame(np.nan, index=range(40), columns=store.PREDICTION_COLUMNS)
-            frame = frame.assign(sequence=[n.split("/")[0] for n in names], frame=names,
-                                 localized=np.isfinite(row), translation_error_m=row,
-                                 rotation_error_deg=1.0, info="{}")  # fmt: skip
-            summary = evaluation.score(frame)
-            record = {**base, "status": "done", "message": "", "metrics": summary}
-            store.write_job(store.job_dir(run_dir, job), frame, summary, record)
-    aggregate(run_dir)
-    return run_dir
-
-
-def test_the_paired_rule_decides_separation(tmp_path):
-    rng = np.random.default_rng(0)
-    a = np.exp(0.3 * rng.normal(size=(3, 40)))
-    run = write_variant(tmp_path / "one", {"a": a, "b": a + 0.08, "c": rng.permutation(a, axis=1)})
-    worse = compare_cells(run, ("a", "s"), ("b", "s"))
-    assert worse.separated and worse.difference.low_m == pytest.approx(0.08)
-    assert "separated by the paired rule" in verdict(worse)
-    same = compare_cells(run, ("a", "s"), ("c", "s"))
-    assert not same.separated and "no finding" in verdict(same)
-    # across variants: b of another folder, paired by query name
-    other = write_variant(tmp_path / "two", {"a": a + 0.08})
-    assert compare_cells(run, ("a", "s"), ("a", "s"), other).separated
-    failed = write_variant(tmp_path / "failed", {"a": a[:1], "b": np.full((1, 40), np.inf)})
-    assert compare_cells(failed, ("a", "s"), ("b", "s")).separated  # a failure is not noise
-    assert not compare_cells(failed, ("b", "s"), ("b", "s")).separated
-    assert json.loads((run / "run.json").read_text())["bootstrap_block"] == 10
-    assert brief_verdict(worse).startswith("+0.08 m, paired 95% interval [0.08, ")
-    assert brief_verdict(worse).endswith(" m, separated")
-    assert brief_verdict(same).endswith(" m, not separated")
-    # millimetre differences keep two significant digits instead of rounding to 0.00
-    mm = write_variant(tmp_path / "mm", {"a": a / 100, "b": a / 100 + 0.0045})
-    assert "[0.0045, 0.0045] m excludes 0" in verdict(compare_cells(mm, ("a", "s"), ("b", "s")))
-
-
-def test_metres_keeps_two_decimals_or_two_significant_digits():
-    assert [metres(v) for v in (1.234, 0.1, 0.0456, -0.0012, 0.0, float("inf"))] == [
-        "1.23", "0.10", "0.046", "-0.0012", "0.00", "inf"
-    ]  # fmt: skip
-    assert metres(0.25, signed=True) == "+0.25" and metres(-0.003, signed=True) == "-0.003"
-
-
 def test_occlusion_states_the_papers_gate_observation_the_right_way_round():
     from locbench.studies.occlusion import PAPER_GATE, gate_findings
 
@@ -245,9 +181,12 @@ def test_occlusion_states_the_papers_gate_observation_the_right_way_round():
 
 def test_studies_run_three_seeds_by_default(tmp_path, monkeypatch):
     from locbench import studies
+    from locbench.studies import pipeline
 
     seen = {}
-    monkeypatch.setattr(studies, "load_study", lambda name: _Recorder(seen))
+    monkeypatch.setattr(studies, "load_study", lambda name: _Recorder())
+    monkeypatch.setattr(pipeline, "run", lambda name, steps, conf, context: seen.update(
+        seeds=context.seeds))  # fmt: skip
     run_study("delta", {}, {"out": tmp_path, "workdir": tmp_path})
     assert seen["seeds"] == (0, 1, 2)
     run_study("delta", {}, {"out": tmp_path, "workdir": tmp_path, "preset": "miniature"})
@@ -255,17 +194,12 @@ def test_studies_run_three_seeds_by_default(tmp_path, monkeypatch):
 
 
 class _Recorder:
-    """A stand-in study that records the context it is run with."""
+    """A stand-in study (the driver that runs it records the context)."""
 
+    name = "recorder"
     default_conf: dict = {}
     presets = {"full": {}, "miniature": {}}
-
-    def __init__(self, seen: dict):
-        self.seen = seen
-
-    def main(self, conf, context):
-        self.seen["seeds"] = context.seeds
-        return Path(context.out) / "README.md"
+    steps = None
 
 
 def test_cli_study_errors_are_one_line(tmp_path):

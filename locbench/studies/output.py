@@ -1,0 +1,128 @@
+"""The study folder: its tables, plots, README and ``study.json``, written all or nothing.
+
+::
+
+    <out>/study.json          study, preset, configuration, variants, versions
+    <out>/README.md           the study's tables and plots, and how to regenerate them
+    <out>/table.md|.tex|.csv  the study's table(s)
+    <out>/plots/*.png
+    <out>/runs/<variant>/     a full run folder (``locbench report`` works on it)
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from locbench import __version__, store
+from locbench.aggregate import job_seconds as runner_job_seconds
+from locbench.config import thaw
+from locbench.records import StudyManifest
+from locbench.report.plots import figure_png
+from locbench.runfolder import STUDY_FILE
+from locbench.runner import RunResult, machine_info, package_versions
+from locbench.studies.configuration import StudyContext
+
+PLOTS_DIR = "plots"
+
+
+def write_study(
+    context: StudyContext,
+    name: str,
+    conf: Mapping[str, Any],
+    *,
+    started: float,
+    readme: str,
+    tables: Mapping[str, str],
+    plots: Mapping[str, Any],
+    variants: Mapping[str, str],
+    results: Sequence[RunResult],
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write the study folder's files (atomically each) and return its README path.
+
+    Args:
+        tables: ``{"table.md": text, ...}``.
+        plots: ``{"name.png": matplotlib Figure}`` written under ``plots/``.
+        variants: ``{label: run folder relative to out}``.
+        results: the variants' run results (for the jobs' time and failures).
+        extra: more facts for ``study.json`` (e.g. the occluded frames).
+    """
+    out = Path(context.out)
+    with store.Transaction(out) as tx:  # all or nothing, never outside the study folder
+        for relative, text in tables.items():
+            tx.write_text(out / relative, text)
+        for relative, figure in plots.items():
+            tx.write_bytes(out / PLOTS_DIR / relative, figure_png(figure))
+        tx.write_text(out / "README.md", readme)
+        tx.write_json(
+            out / STUDY_FILE,
+            _study_manifest(context, name, conf, started, variants, results, extra),
+        )
+    return out / "README.md"
+
+
+def _study_manifest(
+    context: StudyContext,
+    name: str,
+    conf: Mapping[str, Any],
+    started: float,
+    variants: Mapping[str, str],
+    results: Sequence[RunResult],
+    extra: Mapping[str, Any] | None,
+) -> dict[str, Any]:
+    manifest = {
+        "study": name,
+        "locbench_version": __version__,
+        "command": context.command,
+        "created": datetime.fromtimestamp(started, timezone.utc).isoformat(timespec="seconds"),
+        "preset": context.preset,
+        "conf": thaw(conf),
+        "localizer_options": thaw(context.localizer_options or {}),
+        "seeds": list(context.seeds),
+        "device": context.device,
+        "reference": context.reference,
+        "variants": dict(variants),
+        "machine": machine_info(context.device),
+        "versions": package_versions(),
+        "wall_s": time.time() - started,  # this invocation (short when jobs are reused)
+        "job_s": job_seconds(results),
+        "failed_jobs": failed_notes(results),
+        **(extra or {}),
+    }
+    return StudyManifest.from_json(
+        store.json_safe(manifest), Path(context.out) / STUDY_FILE
+    ).to_json()
+
+
+def failed_notes(results: Sequence[RunResult]) -> list[str]:
+    """One line per failed job of the study's runs (they count as failures in the tables)."""
+    return [
+        f"{r['scene']} {r['localizer']} seed {r['seed']}: {r.get('message')}"
+        for result in results
+        for r in result.failed
+    ]
+
+
+def job_seconds(results: Sequence[RunResult]) -> float:
+    """:func:`locbench.aggregate.job_seconds` over every variant of the study."""
+    return runner_job_seconds([r for result in results for r in result.records])
+
+
+def readme_header(
+    title: str, description: str, context: StudyContext, results: Sequence[RunResult]
+) -> str:
+    """The opening lines of a study README: what it is and how to regenerate it."""
+    command = context.command or "locbench study ..."
+    return (
+        f"# {title}\n\n{description}\n\n"
+        f"Regenerate with `{command}` (finished jobs are reused; add `--overwrite` to redo "
+        f"them). Preset `{context.preset}`, seeds {', '.join(map(str, context.seeds))}, "
+        f"device {context.device}; the jobs took {job_seconds(results) / 60:.1f} min to fit "
+        "and localize (scene rendering not included; a model already in the cache counts "
+        "0). Each variant is a complete run folder under `runs/`, with its own README, "
+        "tables and plots; `study.json` records the configuration and versions.\n"
+    )
