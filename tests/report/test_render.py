@@ -321,7 +321,8 @@ def test_without_localizers_in_the_command_columns_are_in_the_paper_order(fake_r
 def test_reference_without_bundled_numbers_or_unknown_is_a_note(fake_run):
     import dataclasses
 
-    from locbench.report.render import load_run, run_job_sets, run_paper_table
+    from locbench.report.render import run_job_sets, run_paper_table
+    from locbench.runfolder import load_run
 
     set_reference(fake_run.run_dir, "paper")
     run = load_run(fake_run.run_dir)
