@@ -44,8 +44,8 @@ class Invocation:
         seeds: the seeds it planned.
         jobs: the job ids it planned, in matrix order.
         device: the resolved device.
-        machine: :func:`locbench.runner.machine_info`.
-        versions: :func:`locbench.runner.package_versions`.
+        machine: :func:`locbench.machine.machine_info`.
+        versions: :func:`locbench.machine.package_versions`.
         preset: the ``--preset`` given.
         reference: ``--reference``.
         scored_on: scene -> what it is scored on (:func:`scene_scored_on`).

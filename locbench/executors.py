@@ -29,12 +29,13 @@ import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 from locbench import jobs, store
 from locbench.errors import ConfigError, LocbenchError
 from locbench.jobs import JobSpec
 from locbench.localizer import Resources
+from locbench.machine import resolve_device
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +54,35 @@ OPTIONS: dict[str, tuple[str, ...]] = {
     "--sbatch": ("slurm",),
     "--detach": ("slurm",),
 }
+
+
+@runtime_checkable
+class Executor(Protocol):
+    """What the runner asks of an executor (:class:`SerialExecutor`, :class:`RayExecutor`,
+    :class:`SlurmExecutor`): a context manager that holds its engine while the jobs run.
+
+    Attributes:
+        name: the ``--executor`` value (named in errors).
+    """
+
+    name: str
+
+    def __enter__(self) -> Executor: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+
+    def gpus(self) -> int:
+        """GPUs this executor can give a job (0: none)."""
+        ...
+
+    def resources(self, declared: Resources) -> Resources:
+        """The CPUs and GPUs a job gets when its localizer declares ``declared``."""
+        ...
+
+    def run(self, specs: Sequence[JobSpec]) -> list[dict]:
+        """Run every job (:func:`locbench.jobs.execute`) and return the records it got
+        back, in the order they came."""
+        ...
 
 
 def check_options(name: str, given: Iterable[str]) -> None:
@@ -134,8 +164,6 @@ class SerialExecutor:
 
     def gpus(self) -> int:
         """GPUs this executor can give jobs: this machine's, if torch sees one."""
-        from locbench.runner import resolve_device
-
         return 1 if resolve_device("auto") == "cuda" else 0
 
     def resources(self, declared: Resources) -> Resources:
@@ -745,7 +773,7 @@ def detached_status(run_dir: Path) -> str | None:
     )
 
 
-def make_executor(name: str, options: Mapping[str, Any], run_dir: Path):
+def make_executor(name: str, options: Mapping[str, Any], run_dir: Path) -> Executor:
     """The executor named by ``--executor`` with its options.
 
     Args:

@@ -6,6 +6,8 @@ localizers and their configurations; a bad value is an error naming the option),
 (scene, localizer, seed), an executor (:mod:`locbench.executors`) runs them
 through :func:`locbench.jobs.execute`, and :func:`locbench.aggregate.aggregate`
 writes the run folder's ``metrics.csv`` and ``run.json`` from the job folders.
+:func:`run_matrix` is that path for any number of runners at once (a comparison is
+one, a study's variants are several) through one executor.
 Fitted models are cached under ``<workdir>/models`` by a key derived from the
 scene's content fingerprint, the localizer, the part of its configuration the fit
 depends on (:meth:`~locbench.localizer.Localizer.fit_conf`), the seed and the package
@@ -15,20 +17,16 @@ with the same key, so an interrupted run loses at most the jobs in flight.
 
 from __future__ import annotations
 
-import glob
 import logging
-import os
-import platform
-import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
-from locbench import __version__, store
+from locbench import store
 from locbench.aggregate import (
+    Aggregate,
     Invocation,
     PlannedJob,
     aggregate,
@@ -39,21 +37,12 @@ from locbench.aggregate import (
 )
 from locbench.datasets import Dataset
 from locbench.errors import ConfigError, LocbenchError
+from locbench.executors import Executor, SerialExecutor
 from locbench.jobs import JobSpec, class_identity, job_id, load_scene, open_dataset
 from locbench.localizer import Localizer, list_localizers, load_localizer_class
+from locbench.machine import machine_info, package_versions, resolve_device
 
 log = logging.getLogger(__name__)
-
-TRACKED_PACKAGES = (
-    "numpy",
-    "scipy",
-    "pandas",
-    "torch",
-    "torchvision",
-    "pycolmap",
-    "opencv-contrib-python-headless",
-    "matplotlib",
-)
 
 
 @dataclass(frozen=True)
@@ -125,23 +114,6 @@ class RunResult:
         return [r for r in self.records if r.get("status") != "done"]
 
 
-def resolve_device(device: str) -> str:
-    """``auto`` -> ``cuda`` when torch sees a GPU here, else ``cpu``; ``cpu`` and ``cuda``
-    as given (whether a ``cuda`` job gets a GPU is the executor's to say: see
-    :meth:`Runner.plan`)."""
-    if device not in ("auto", "cpu", "cuda"):
-        raise ConfigError(f"option --device: expected auto, cpu or cuda, got {device!r}")
-    if device != "auto":
-        return device
-    if not glob.glob("/dev/nvidia*"):
-        return "cpu"  # no NVIDIA device node: skip importing torch just to learn that
-    try:
-        import torch
-    except ImportError:
-        return "cpu"
-    return "cuda" if torch.cuda.is_available() else "cpu"
-
-
 def installed_localizers() -> list[str]:
     """Names of the installed localizers that load (a broken plug-in is skipped)."""
     return [name for name, _, loads in list_localizers() if loads]
@@ -172,31 +144,6 @@ def setup_localizers(
         cls.validate_conf(conf)  # a bad value stops the run before any job or folder
         setups.append(LocalizerSetup(cls.name, spec, cls, chosen, conf))
     return setups
-
-
-def machine_info(device: str) -> dict[str, Any]:
-    info = {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "python": sys.version.split()[0],
-        "device": device,
-    }
-    if device == "cuda":
-        import torch
-
-        info["gpu"] = torch.cuda.get_device_name(0)
-    return info
-
-
-def package_versions() -> dict[str, str]:
-    out = {"locbench": __version__}
-    for name in TRACKED_PACKAGES:
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            out[name] = "not installed"
-    return out
 
 
 def dataset_root(dataset: Dataset, root: Path | None) -> Path:
@@ -260,12 +207,7 @@ class Runner:
                 s.name: {"spec": s.spec, "preset": s.preset, "conf": s.conf} for s in self.setups
             },
             seeds=tuple(self.config.seeds),
-            jobs=tuple(
-                job_id(self.dataset.name, scene, setup.name, seed)
-                for scene in self.scenes
-                for setup in self.setups
-                for seed in self.config.seeds
-            ),
+            jobs=self.job_ids(),
             device=self.device,
             machine=machine_info(self.device),
             versions=package_versions(),
@@ -274,7 +216,16 @@ class Runner:
             scored_on=dict(self.scored_on),
         )
 
-    def plan(self, executor=None) -> list[JobSpec]:
+    def job_ids(self) -> tuple[str, ...]:
+        """The ids of the jobs this run plans, in matrix order (scene, localizer, seed)."""
+        return tuple(
+            job_id(self.dataset.name, scene, setup.name, seed)
+            for scene in self.scenes
+            for setup in self.setups
+            for seed in self.config.seeds
+        )
+
+    def plan(self, executor: Executor | None = None) -> list[JobSpec]:
         """One :class:`JobSpec` per (scene, localizer, seed), in matrix order.
 
         A job runs on a GPU when ``--device cuda`` asks for it, or with ``auto`` when
@@ -282,8 +233,6 @@ class Runner:
         configuration are resolved for that device here, and its CPUs and GPUs are
         what the localizer declares, as the executor grants them.
         """
-        from locbench.executors import SerialExecutor
-
         executor = executor or SerialExecutor()
         gpus = executor.gpus() if self.config.device != "cpu" else 0
         if self.config.device == "cuda" and not gpus:
@@ -356,39 +305,28 @@ class Runner:
             "--localizers",
         )
 
-    def run(self, executor=None, tx: store.Transaction | None = None) -> RunResult:
-        """Plan, execute through ``executor`` (default: serial), aggregate.
+    def run(
+        self, executor: Executor | None = None, tx: store.Transaction | None = None
+    ) -> RunResult:
+        """Plan, execute through ``executor`` (default: serial), aggregate
+        (:func:`run_matrix`).
 
         Nothing is written before every check passed and the executor started its jobs;
         a run that ends before any job finished (a failed start, Ctrl-C at once) leaves
         the folder as it was (a new one is removed). The aggregate files are written
         through ``tx`` (default: a transaction of their own).
+
+        Returns:
+            The executor's records, in the order it returned them, each scored as the
+            folder now scores it.
         """
-        from locbench.executors import SerialExecutor
+        matrix = run_matrix([self], executor, tx=tx)
+        scored = {r["job_id"]: r for r in matrix.folders[0].records}
+        return RunResult(
+            self.run_dir, [{**r, **scored.get(r["job_id"], {})} for r in matrix.records]
+        )
 
-        started = time.time()
-        check_dataset(self.run_dir, self.dataset.name)
-        executor = executor or SerialExecutor()
-        records: list[dict] = []
-        existed = self.run_dir.exists()
-        with executor:
-            specs = self.plan(executor)
-            self.check_folder(specs)
-            before = store.job_states(self.run_dir)
-            try:
-                records = executor.run(specs)
-            except BaseException:
-                if store.job_states(self.run_dir) != before:  # finished jobs are counted
-                    self._aggregate(started, None)
-                elif not existed:
-                    store.remove_new_folder(self.run_dir)
-                raise
-        result = self._aggregate(started, tx)
-        # this run's records, scored as the folder now scores them
-        scored = {r["job_id"]: r for r in result.records}
-        return RunResult(self.run_dir, [{**r, **scored.get(r["job_id"], {})} for r in records])
-
-    def _aggregate(self, started: float, tx: store.Transaction | None):
+    def _aggregate(self, started: float, tx: store.Transaction | None) -> Aggregate:
         return aggregate(
             self.run_dir,
             self.invocation(started),
@@ -398,6 +336,69 @@ class Runner:
         )
 
 
-def run(config: RunConfig, executor=None, tx: store.Transaction | None = None) -> RunResult:
+@dataclass(frozen=True)
+class MatrixRun:
+    """What :func:`run_matrix` did.
+
+    Attributes:
+        records: the executor's job records (every runner's jobs), in the order it
+            returned them.
+        folders: each runner's folder as aggregated afterwards, in the runners' order.
+    """
+
+    records: list[dict]
+    folders: list[Aggregate]
+
+
+def run_matrix(
+    runners: Sequence[Runner],
+    executor: Executor | None = None,
+    *,
+    tx: store.Transaction | None = None,
+    keep_untouched: bool = True,
+) -> MatrixRun:
+    """Every runner's jobs as one matrix through one ``executor`` (default: serial),
+    then each runner's folder aggregated.
+
+    Before anything is written each folder is checked: its dataset, then, with the
+    executor started, its plan (the ground truth it scores on, the localizer identities
+    of the jobs it would replace). When the executor raises (a failed start, Ctrl-C, a
+    full disk) the folders are aggregated, each through a transaction of its own, before
+    the exception goes on, so the jobs that finished are counted.
+
+    Args:
+        runners: the runs, each into its own folder.
+        tx: what a successful run's aggregate files are written through (one folder's;
+            None: each folder a transaction of its own).
+        keep_untouched: after a failure, leave a folder where no job finished as it was
+            (a new one is removed); False: aggregate every folder all the same.
+    """
+    started = time.time()
+    for runner in runners:
+        check_dataset(runner.run_dir, runner.dataset.name)
+    executor = executor or SerialExecutor()
+    existed = [runner.run_dir.exists() for runner in runners]
+    with executor:
+        specs: list[JobSpec] = []
+        for runner in runners:
+            planned = runner.plan(executor)
+            runner.check_folder(planned)
+            specs += planned
+        before = [store.job_states(runner.run_dir) for runner in runners]
+        try:
+            records = executor.run(specs)
+        except BaseException:
+            for runner, old, states in zip(runners, existed, before, strict=True):
+                if not keep_untouched or store.job_states(runner.run_dir) != states:
+                    runner._aggregate(started, None)  # finished jobs are counted
+                elif not old:
+                    store.remove_new_folder(runner.run_dir)
+            raise
+        return MatrixRun(records, [runner._aggregate(started, tx) for runner in runners])
+
+
+def run(
+    config: RunConfig, executor: Executor | None = None, tx: store.Transaction | None = None
+) -> RunResult:
     """Run a comparison; see :class:`Runner`."""
     return Runner(config).run(executor, tx)

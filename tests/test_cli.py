@@ -392,7 +392,7 @@ def test_a_value_that_looks_like_a_negative_number_reaches_its_option_check(caps
 
 
 def test_device_cuda_without_a_gpu_is_said_before_any_weights_problem(tmp_path, capsys):
-    from locbench.runner import resolve_device
+    from locbench.machine import resolve_device
 
     if resolve_device("auto") == "cuda":
         pytest.skip("this machine has a GPU")

@@ -23,7 +23,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -34,9 +34,13 @@ from locbench.config import digest, freeze, merge, thaw
 from locbench.datasets.synthetic import SyntheticConfig, scene_name
 from locbench.datasets.synthetic.generator import ensure_scene, split_scene_name
 from locbench.errors import ConfigError, LocbenchError
+from locbench.machine import machine_info, package_versions, resolve_device
 from locbench.records import StudyManifest
 from locbench.report.plots import figure_png
-from locbench.runner import RunResult, machine_info, package_versions
+from locbench.runner import RunResult
+
+if TYPE_CHECKING:
+    from locbench.executors import Executor
 
 log = logging.getLogger(__name__)
 
@@ -106,7 +110,7 @@ class StudyContext:
     localizer_options: Mapping[str, Any] | None = None
     overwrite: bool = False
     command: str = ""
-    executor: Any = None
+    executor: Executor | None = None
     reference: str | None = None
     block: int | None = None
 
@@ -294,10 +298,10 @@ def _study_manifest(
         "conf": thaw(conf),
         "localizer_options": thaw(context.localizer_options or {}),
         "seeds": list(context.seeds),
-        "device": context.device,
+        "device": resolve_device(context.device),  # resolved, as in run.json
         "reference": context.reference,
         "variants": dict(variants),
-        "machine": machine_info(context.device),
+        "machine": machine_info(resolve_device(context.device)),
         "versions": package_versions(),
         "wall_s": time.time() - started,  # this invocation (short when jobs are reused)
         "job_s": job_seconds(results),

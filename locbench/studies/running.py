@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from locbench.aggregate import aggregate, check_dataset
 from locbench.config import merge
-from locbench.runner import RunConfig, Runner, RunResult
+from locbench.runner import RunConfig, Runner, RunResult, run_matrix
 from locbench.studies.common import (
     StudyContext,
     options_for,
@@ -66,30 +64,21 @@ def variant_runner(
 
 
 def run_variants(context: StudyContext, runners: Sequence[Runner]) -> list[RunResult]:
-    """Every variant's jobs as one matrix through the context's executor, then each
-    variant's folder aggregated and its report rendered."""
-    from locbench.executors import SerialExecutor
+    """Every variant's jobs as one matrix through the context's executor
+    (:func:`~locbench.runner.run_matrix`), then each variant's folder aggregated (after a
+    failure too, every folder) and its report rendered.
+
+    Returns:
+        Per variant, its folder's records of the jobs it planned, in matrix order.
+    """
     from locbench.report import render_report
 
-    started = time.time()
-    executor = context.executor or SerialExecutor()
-    with executor:
-        specs = []
-        for runner in runners:
-            check_dataset(runner.run_dir, runner.dataset.name)
-            planned = runner.plan(executor)
-            runner.check_folder(planned)  # identities and ground truth, before any write
-            specs += planned
-        try:
-            executor.run(specs)
-        finally:
-            results = []
-            for runner in runners:
-                invocation = runner.invocation(started)
-                found = aggregate(runner.run_dir, invocation, block=runner.config.block)
-                scored = {r["job_id"]: r for r in found.records}
-                records = [scored[j] for j in invocation.jobs if j in scored]
-                results.append(RunResult(runner.run_dir, records))
+    matrix = run_matrix(runners, context.executor, keep_untouched=False)
+    results = []
+    for runner, found in zip(runners, matrix.folders, strict=True):
+        scored = {r["job_id"]: r for r in found.records}
+        records = [scored[j] for j in runner.job_ids() if j in scored]
+        results.append(RunResult(runner.run_dir, records))
     for result in results:
         render_report(result.run_dir)
     return results
