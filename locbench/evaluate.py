@@ -11,13 +11,16 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import pandas as pd
 
-from locbench import __version__, evaluation, store
+from locbench import evaluation, store
 from locbench.aggregate import (
     Invocation,
     PlannedJob,
@@ -28,8 +31,10 @@ from locbench.aggregate import (
     scene_scored_on,
 )
 from locbench.config import digest
+from locbench.datasets import Scene
 from locbench.errors import ConfigError, LocbenchError
 from locbench.jobs import RESULTS_SPEC, job_id, open_dataset, results_identity, scene_facts
+from locbench.records import JobRecord
 from locbench.results import iter_pose_file
 from locbench.runner import RunResult, dataset_root, select_scenes
 
@@ -85,6 +90,36 @@ def _check_names(config: EvaluateConfig) -> None:
         raise ConfigError(f"option --name: a name is given twice ({', '.join(config.names)})")
 
 
+@dataclass(frozen=True)
+class _ResultsFile:
+    """One ``--predictions`` file, read and matched to the test queries."""
+
+    path: Path
+    name: str
+    matched: evaluation.MatchedResults
+    sha256: str
+
+
+@dataclass(frozen=True)
+class _Job:
+    """One (scene, results file) job: the file's poses of the scene's test queries."""
+
+    scene: Scene
+    file: _ResultsFile
+    poses: Mapping[str, Any]
+    job_id: str
+
+
+@dataclass(frozen=True)
+class _Scored:
+    """A job scored, before anything is written."""
+
+    job: _Job
+    key: str
+    table: pd.DataFrame
+    summary: dict
+
+
 def evaluate(config: EvaluateConfig, tx: store.Transaction | None = None) -> RunResult:
     """Score results files against a dataset's test queries; see the module docstring.
 
@@ -109,103 +144,27 @@ def evaluate(config: EvaluateConfig, tx: store.Transaction | None = None) -> Run
     scenes = [
         dataset.load_scene(root, name) for name in select_scenes(dataset, root, config.scenes)
     ]
-
-    files = []
-    for path, name in zip(config.predictions, config.names, strict=True):
-        # Streamed: each line is matched as it is read, so the first bad one stops the
-        # reading, and memory holds at most one line per test query.
-        matched = evaluation.match_results(iter_pose_file(path), scenes, str(path))
-        if not matched.poses and config.scenes is None:
-            raise LocbenchError(f"{path}: results file lists no pose (give --scenes to score it)")
-        sha256 = store.file_sha256(Path(path))
-        files.append((Path(path), name, matched, sha256))
+    files = _read_files(config, scenes)
     if config.scenes is None:  # the scenes the files speak of, in the dataset's order
-        touched = {scene for _, _, matched, _ in files for scene in matched.scenes}
+        touched = {scene for file in files for scene in file.matched.scenes}
         scenes = [scene for scene in scenes if scene.name in touched]
     resolved_root = str(Path(root).resolve())
     scored_on = {
         scene.name: scene_scored_on(scene, config.ground_truth, resolved_root) for scene in scenes
     }
     check_scored_on(run_dir, scored_on, config)
-
-    jobs, localizers = [], {}
-    for path, name, matched, sha256 in files:
-        localizers[name] = {"spec": RESULTS_SPEC, "source": str(path.resolve()), "sha256": sha256}
-        for scene in scenes:
-            jid = job_id(scene.dataset, scene.name, name, 0)
-            jobs.append((scene, name, path, sha256, matched.poses.get(scene.name, {}), jid))
-    check_jobs(
-        run_dir,
-        [
-            PlannedJob(jid, scene.dataset, scene.name, name, 0, results_identity(sha256))
-            for scene, name, _, sha256, _, jid in jobs
-        ],  # fmt: skip
-        config.overwrite,
-        "--name",
-    )
-
-    # Every table scored before anything is written: a value that overflows once
-    # converted (a quaternion component of 1e308) is found here, in any file.
-    prepared = []
-    for scene, name, path, sha256, poses, jid in jobs:
-        key = digest("results", scene.dataset, scene.name, scene.fingerprint(), name, sha256)
-        previous = _previous(run_dir, jid, tx)
-        if previous and previous.get("key") == key and not config.overwrite:
-            continue
-        try:
-            with np.errstate(over="raise", invalid="raise"):
-                table = evaluation.results_table(scene, poses)
-            _check_finite(table, path)
-            summary = evaluation.score(table, config.thresholds)
-        except (ValueError, ArithmeticError) as exc:
-            raise LocbenchError(
-                f"{path}: a pose of scene {scene.name} cannot be scored ({exc}); "
-                "nothing was written"
-            ) from None
-        prepared.append((scene, name, path, sha256, jid, key, table, summary))
-
-    for scene, name, path, sha256, jid, key, table, summary in prepared:
-        record = {
-            "job_id": jid,
-            "dataset": scene.dataset,
-            "scene": scene.name,
-            "localizer": name,
-            "seed": 0,
-            "key": key,
-            "spec": RESULTS_SPEC,
-            "identity": results_identity(sha256),
-            "preset": None,
-            "conf": {},
-            "source": {"path": str(path.resolve()), "sha256": sha256},
-            **scene_facts(scene),
-            "locbench_version": __version__,
-            "status": "done",
-            "message": "",
-            "fit_s": 0.0,
-            "localize_s": 0.0,
-            "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        }
-        store.write_job(store.job_dir(run_dir, jid), table, summary, record, tx)
-        log.info(
-            "%s %s: median %.3g m, %.3g°, localized %.0f%% (%d of %d queries in %s)",
-            scene.name,
-            name,
-            summary["median_translation_m"],
-            summary["median_rotation_deg"],
-            100 * summary["localized_fraction"],
-            summary["localized"],
-            summary["queries"],
-            path,
-        )
+    jobs = _plan_jobs(config, run_dir, files, scenes)
+    for scored in _score_jobs(config, run_dir, jobs, tx):
+        _write_job(run_dir, scored, tx)
     invocation = Invocation(
         command=config.command,
         started=started,
         dataset=dataset.name,
         root=str(root),
         scenes=tuple(scene.name for scene in scenes),
-        localizers=localizers,
+        localizers={file.name: _localizer_facts(file) for file in files},
         seeds=(0,),
-        jobs=tuple(jid for *_, jid in jobs),
+        jobs=tuple(job.job_id for job in jobs),
         reference=config.reference,
         scored_on=scored_on,
     )
@@ -214,6 +173,130 @@ def evaluate(config: EvaluateConfig, tx: store.Transaction | None = None) -> Run
     )
     planned = set(invocation.jobs)
     return RunResult(run_dir, [r for r in result.records if r["job_id"] in planned])
+
+
+def _read_files(config: EvaluateConfig, scenes: Sequence[Scene]) -> list[_ResultsFile]:
+    """Every results file read and matched to the test queries of ``scenes``.
+
+    Raises:
+        LocbenchError: a bad line (file and line named), or a file that lists no pose
+            while no ``--scenes`` says what to score it on.
+    """
+    files = []
+    for path, name in zip(config.predictions, config.names, strict=True):
+        # Streamed: each line is matched as it is read, so the first bad one stops the
+        # reading, and memory holds at most one line per test query.
+        matched = evaluation.match_results(iter_pose_file(path), scenes, str(path))
+        if not matched.poses and config.scenes is None:
+            raise LocbenchError(f"{path}: results file lists no pose (give --scenes to score it)")
+        files.append(_ResultsFile(Path(path), name, matched, store.file_sha256(Path(path))))
+    return files
+
+
+def _localizer_facts(file: _ResultsFile) -> dict[str, str]:
+    """What run.json's ``localizers`` records of a results file's column."""
+    return {"spec": RESULTS_SPEC, "source": str(file.path.resolve()), "sha256": file.sha256}
+
+
+def _plan_jobs(
+    config: EvaluateConfig, run_dir: Path, files: Sequence[_ResultsFile], scenes: Sequence[Scene]
+) -> list[_Job]:
+    """One job per (results file, scene), checked against the folder's jobs: none may
+    replace a job of another localizer identity unless ``--overwrite``."""
+    jobs = [
+        _Job(
+            scene,
+            file,
+            file.matched.poses.get(scene.name, {}),
+            job_id(scene.dataset, scene.name, file.name, 0),
+        )
+        for file in files
+        for scene in scenes
+    ]
+    check_jobs(
+        run_dir,
+        [
+            PlannedJob(
+                job.job_id,
+                job.scene.dataset,
+                job.scene.name,
+                job.file.name,
+                0,
+                results_identity(job.file.sha256),
+            )
+            for job in jobs
+        ],  # fmt: skip
+        config.overwrite,
+        "--name",
+    )
+    return jobs
+
+
+def _score_jobs(
+    config: EvaluateConfig, run_dir: Path, jobs: Sequence[_Job], tx: store.Transaction
+) -> list[_Scored]:
+    """Every job whose folder does not hold its result yet, scored before anything is
+    written: a value that overflows once converted (a quaternion component of 1e308) is
+    found here, in any file.
+
+    Raises:
+        LocbenchError: a pose that cannot be scored (the file and scene named).
+    """
+    prepared = []
+    for job in jobs:
+        scene, path = job.scene, job.file.path
+        facts = (scene.dataset, scene.name, scene.fingerprint(), job.file.name, job.file.sha256)
+        key = digest("results", *facts)
+        previous = _previous(run_dir, job.job_id, tx)
+        if previous and previous.get("key") == key and not config.overwrite:
+            continue
+        try:
+            with np.errstate(over="raise", invalid="raise"):
+                table = evaluation.results_table(scene, job.poses)
+            _check_finite(table, path)
+            summary = evaluation.score(table, config.thresholds)
+        except (ValueError, ArithmeticError) as exc:
+            raise LocbenchError(
+                f"{path}: a pose of scene {scene.name} cannot be scored ({exc}); "
+                "nothing was written"
+            ) from None
+        prepared.append(_Scored(job, key, table, summary))
+    return prepared
+
+
+def _write_job(run_dir: Path, scored: _Scored, tx: store.Transaction) -> None:
+    """A scored job's folder, staged in ``tx``, and its log line."""
+    job, summary = scored.job, scored.summary
+    scene, file = job.scene, job.file
+    record = JobRecord.new(
+        job_id=job.job_id,
+        dataset=scene.dataset,
+        scene=scene.name,
+        localizer=file.name,
+        seed=0,
+        key=scored.key,
+        spec=RESULTS_SPEC,
+        identity=results_identity(file.sha256),
+        preset=None,
+        conf={},
+        source={"path": str(file.path.resolve()), "sha256": file.sha256},
+        **scene_facts(scene),
+        status="done",
+        message="",
+        finished=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    )
+    store.write_job(store.job_dir(run_dir, job.job_id), scored.table, summary, record, tx)
+    log.info(
+        "%s %s: median %.3g m, %.3g°, localized %.0f%% (%d of %d queries in %s)",
+        scene.name,
+        file.name,
+        summary["median_translation_m"],
+        summary["median_rotation_deg"],
+        100 * summary["localized_fraction"],
+        summary["localized"],
+        summary["queries"],
+        file.path,
+    )
 
 
 def _previous(run_dir: Path, jid: str, tx: store.Transaction) -> dict | None:

@@ -39,6 +39,7 @@ from locbench.config import digest, thaw
 from locbench.datasets import Dataset, Scene, get_dataset
 from locbench.errors import DatasetError, JobFailed, LocbenchError
 from locbench.localizer import Localizer, RunContext, check_predictions, load_localizer_class
+from locbench.records import JobRecord
 
 log = logging.getLogger(__name__)
 
@@ -281,38 +282,40 @@ def execute(spec: JobSpec | Mapping[str, Any]) -> dict:
         lock.release()
 
 
-def _base_record(spec: JobSpec) -> dict:
-    return {
-        "job_id": spec.job_id,
-        "dataset": spec.dataset,
-        "scene": spec.scene,
-        "localizer": spec.localizer,
-        "seed": spec.seed,
-        "spec": spec.spec,
-        "preset": spec.preset,
-        "conf": thaw(spec.conf),
-        **({"identity": spec.identity} if spec.identity else {}),
-        "device": spec.device,
-        "locbench_version": __version__,
-        "fit_s": 0.0,
-        "localize_s": 0.0,
-    }
+def _spec_record(spec: JobSpec, status: str, message: str, facts: Mapping[str, Any]) -> JobRecord:
+    """The record of ``spec``'s job, with what running it found (``facts``: its key, the
+    scene's facts, the fit's, its times, ...)."""
+    return JobRecord.new(
+        job_id=spec.job_id,
+        dataset=spec.dataset,
+        scene=spec.scene,
+        localizer=spec.localizer,
+        seed=spec.seed,
+        spec=spec.spec,
+        preset=spec.preset,
+        conf=spec.conf,
+        identity=spec.identity,
+        device=spec.device,
+        status=status,
+        message=message,
+        **facts,
+    )
 
 
 def _execute_locked(spec: JobSpec) -> dict:
-    record = _base_record(spec)
+    facts: dict[str, Any] = {}  # what the job found so far, kept in a failure's record too
     try:
         scene = spec_scene(spec)
         key = job_key(scene, spec)
         done = _reused_record(spec, key)
         if done is not None:
             return done
-        record.update(key=key, **scene_facts(scene))
-        return _fit_and_localize(spec, scene, record)
+        facts.update(key=key, **scene_facts(scene))
+        return _fit_and_localize(spec, scene, facts)
     except (KeyboardInterrupt, DatasetError, store.DiskFull):
         raise  # Ctrl-C, broken data that every job of the scene would meet, a full disk: the run's
     except BaseException as exc:  # any plug-in fault is this job's failure, not the run's
-        return write_failure(spec, exc, record)
+        return write_failure(spec, exc, facts)
 
 
 def _reused_record(spec: JobSpec, key: str) -> dict | None:
@@ -333,27 +336,30 @@ def finished_record(spec: JobSpec) -> dict | None:
 
 
 def write_failure(
-    spec: JobSpec, exc: BaseException | str, record: dict | None = None, trace: str | None = None
+    spec: JobSpec,
+    exc: BaseException | str,
+    facts: Mapping[str, Any] | None = None,
+    trace: str | None = None,
 ) -> dict:
-    """Record ``spec`` as failed with the exception's message; its traceback (when there
-    is one, or ``trace``: what an executor knows of a dead worker) goes into the job
-    folder's ``log.txt``."""
-    record = {**(record or _base_record(spec))}
-    if not isinstance(record.get("runtime_info", {}), Mapping):  # not a record field's type
-        record.pop("runtime_info")
+    """Record ``spec`` as failed with the exception's message, and with ``facts`` (what
+    the job found before it failed); its traceback (when there is one, or ``trace``: what
+    an executor knows of a dead worker) goes into the job folder's ``log.txt``."""
+    facts = dict(facts or {})
+    if not isinstance(facts.get("runtime_info", {}), Mapping):  # not a record field's type
+        facts.pop("runtime_info")
     if isinstance(exc, BaseException):
         message = str(exc) if isinstance(exc, JobFailed) else f"{type(exc).__name__}: {exc}"
         trace = trace or "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
     else:
         message, trace = str(exc), (trace or str(exc)).rstrip("\n") + "\n"
-    record.update(status="failed", message=message)
+    record = _spec_record(spec, "failed", message, facts)
     store.write_text(spec.directory / LOG_FILE, trace)
     log.error("%s on %s failed: %s", spec.localizer, spec.scene, message)
     empty = pd.DataFrame(columns=store.PREDICTION_COLUMNS)
     return store.write_job(spec.directory, empty, {}, record)
 
 
-def _fit_and_localize(spec: JobSpec, scene: Scene, record: dict) -> dict:
+def _fit_and_localize(spec: JobSpec, scene: Scene, facts: dict[str, Any]) -> dict:
     cls = load_localizer_class(spec.spec)
     context = RunContext(
         spec.seed,
@@ -366,21 +372,20 @@ def _fit_and_localize(spec: JobSpec, scene: Scene, record: dict) -> dict:
     seed_everything(spec.seed)
     localizer = cls(conf=spec.conf, context=context)
     try:
-        record.update(_fit(localizer, scene, spec))
+        facts.update(_fit(localizer, scene, spec))
         predictions, times_s, localize_s = _localize(localizer, scene, spec.localizer)
     except JobFailed as exc:
-        record["runtime_info"] = localizer.runtime_info()
-        return write_failure(spec, exc, record)
+        facts["runtime_info"] = localizer.runtime_info()
+        return write_failure(spec, exc, facts)
     table = evaluation.predictions_table(scene, predictions, times_s)
     summary = evaluation.score(table, spec.thresholds, bootstrap_seed=spec.seed)
     (spec.directory / LOG_FILE).unlink(missing_ok=True)  # a failed earlier attempt's
-    record.update(
-        status="done",
-        message="",
+    facts.update(
         localize_s=localize_s,
         runtime_info=localizer.runtime_info(),
         finished=datetime.now(timezone.utc).isoformat(timespec="seconds"),
     )
+    record = _spec_record(spec, "done", "", facts)
     return {**store.write_job(spec.directory, table, summary, record), "metrics": summary}
 
 

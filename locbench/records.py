@@ -17,6 +17,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path, PurePosixPath
 from typing import Any
 
+from locbench import __version__
+from locbench.config import thaw
 from locbench.errors import LocbenchError
 
 JOB_STATUSES = ("done", "failed")
@@ -26,6 +28,18 @@ class DamagedRecord(LocbenchError):
     """A run-folder record that does not parse or holds a bad field (exit code 1)."""
 
     exit_code = 1
+
+
+def restore_non_finite(value: Any) -> Any:
+    """Parsed JSON with the strings ``"inf"``, ``"-inf"``, ``"nan"`` as floats again (the
+    inverse of :func:`locbench.store.json_safe`)."""
+    if value in ("inf", "-inf", "nan"):
+        return float(value)
+    if isinstance(value, dict):
+        return {k: restore_non_finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [restore_non_finite(v) for v in value]
+    return value
 
 
 # -- field checks: each returns the value (possibly normalized) or raises ValueError -----
@@ -188,20 +202,18 @@ class _Record:
 
     @classmethod
     def read(cls, path: Path):
-        """The record in the file ``path`` (non-finite floats restored as
-        :func:`locbench.store.read_json` does).
+        """The record in the file ``path`` (non-finite floats restored:
+        :func:`restore_non_finite`).
 
         Raises:
             DamagedRecord: the file does not parse or is not a valid record.
             OSError: it cannot be read.
         """
-        from locbench.store import _json_restore
-
         try:
             data = json.loads(Path(path).read_text(encoding="utf-8"))
         except (ValueError, UnicodeDecodeError) as exc:
             raise DamagedRecord(f"{path}: not valid JSON ({_first_line(exc)})") from None
-        return cls.from_json(_json_restore(data), path)
+        return cls.from_json(restore_non_finite(data), path)
 
     def to_json(self) -> dict[str, Any]:
         """The record as written: its known fields that are set, then the extra ones."""
@@ -254,18 +266,18 @@ class JobRecord(_Record):
     localizer: str
     seed: int
     status: str
-    job_id: Any = _UNSET
-    spec: Any = _UNSET
-    identity: Any = _UNSET
-    key: Any = _UNSET
-    queries: Any = _UNSET
-    predictions_sha256: Any = _UNSET
-    fit_s: Any = _UNSET
-    localize_s: Any = _UNSET
-    runtime_info: Any = _UNSET
-    conf: Any = _UNSET
-    preset: Any = _UNSET
-    message: Any = _UNSET
+    job_id: str = _UNSET
+    spec: str = _UNSET
+    identity: str = _UNSET
+    key: str = _UNSET
+    queries: int = _UNSET
+    predictions_sha256: str = _UNSET
+    fit_s: float | None = _UNSET
+    localize_s: float | None = _UNSET
+    runtime_info: dict = _UNSET
+    conf: dict = _UNSET
+    preset: str | None = _UNSET
+    message: str = _UNSET
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     WHAT = "job record"
@@ -288,6 +300,62 @@ class JobRecord(_Record):
         "preset": (_opt_str, False),
         "message": (_str, False),
     }
+
+    @classmethod
+    def new(
+        cls,
+        *,
+        job_id: str,
+        dataset: str,
+        scene: str,
+        localizer: str,
+        seed: int,
+        spec: str,
+        preset: str | None,
+        conf: Mapping[str, Any],
+        status: str,
+        message: str,
+        identity: str = "",
+        device: str | None = None,
+        fit_s: float = 0.0,
+        localize_s: float = 0.0,
+        **facts: Any,
+    ) -> JobRecord:
+        """The record a job writes (:func:`locbench.jobs.execute` and
+        :func:`locbench.evaluate.evaluate` alike); :func:`locbench.store.write_job` adds
+        ``queries`` and ``predictions_sha256`` and checks every field.
+
+        Args:
+            conf: the resolved configuration (written as plain JSON).
+            identity: the localizer's identity ("": not recorded).
+            device: where the job ran (None: not recorded, as for a results file).
+            facts: further fields in the order given: ``key``, ``runtime_info``, the
+                scene's facts (:func:`locbench.jobs.scene_facts`), a fit's
+                (``fit_cached``, ``model_dir``), ``source``, ``finished``, ...
+        """
+        data: dict[str, Any] = {
+            "job_id": job_id,
+            "dataset": dataset,
+            "scene": scene,
+            "localizer": localizer,
+            "seed": seed,
+            "spec": spec,
+            "preset": preset,
+            "conf": thaw(conf),
+            **({"identity": identity} if identity else {}),
+            **({"device": device} if device is not None else {}),
+            "locbench_version": __version__,
+            "fit_s": fit_s,
+            "localize_s": localize_s,
+            **facts,
+            "status": status,
+            "message": message,
+        }
+        known = {f.name for f in fields(cls)} - {"extra"}
+        return cls(
+            **{k: v for k, v in data.items() if k in known},
+            extra={k: v for k, v in data.items() if k not in known},
+        )
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,7 @@ import numpy as np
 import pandas as pd
 
 from locbench.errors import ConfigError, LocbenchError
+from locbench.records import DamagedRecord, JobRecord, restore_non_finite
 
 JOB_FILE, PREDICTIONS_FILE, METRICS_FILE = "job.json", "predictions.csv", "metrics.json"
 POSES_FILE = "poses.txt"
@@ -456,16 +457,6 @@ def json_safe(value: Any) -> Any:
     return value
 
 
-def _json_restore(value: Any) -> Any:
-    if value in ("inf", "-inf", "nan"):
-        return float(value)
-    if isinstance(value, dict):
-        return {k: _json_restore(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_json_restore(v) for v in value]
-    return value
-
-
 def dumps_json(value: Any) -> str:
     return json.dumps(json_safe(value), indent=2, sort_keys=True) + "\n"
 
@@ -477,7 +468,7 @@ def write_json(path: Path, value: Any) -> None:
 
 def read_json(path: Path) -> Any:
     """Read JSON written by :func:`write_json` (restoring inf/nan)."""
-    return _json_restore(json.loads(Path(path).read_text(encoding="utf-8")))
+    return restore_non_finite(json.loads(Path(path).read_text(encoding="utf-8")))
 
 
 def csv_text(frame: pd.DataFrame) -> str:
@@ -565,8 +556,6 @@ def read_job(directory: Path, tx: Transaction | None = None) -> dict | None:
     Raises:
         locbench.records.DamagedRecord: job.json does not parse or holds a bad field.
     """
-    from locbench.records import DamagedRecord, JobRecord
-
     path = Path(directory) / JOB_FILE
     source = tx.source(path) if tx is not None else path
     if source is None or not source.is_file():
@@ -594,7 +583,7 @@ def write_job(
     directory: Path,
     predictions: pd.DataFrame,
     metrics: dict,
-    record: dict,
+    record: JobRecord | Mapping[str, Any],
     tx: Transaction | None = None,
 ) -> dict:
     """Write a finished job; job.json goes last and marks it complete.
@@ -602,18 +591,18 @@ def write_job(
     With ``tx`` the files are staged in the transaction (the folder appears whole at its
     commit); without, each file is written atomically in place.
 
+    Args:
+        record: the job's record (:meth:`locbench.records.JobRecord.new`) or its JSON.
     Returns:
         The record as written (checked as a :class:`locbench.records.JobRecord`):
         ``record`` plus the predictions' row count (``queries``) and
         ``predictions_sha256``, which :func:`load_predictions` checks before anything
         trusts the file.
     """
-    from locbench.records import JobRecord
-
     directory = Path(directory)
     text = csv_text(predictions[PREDICTION_COLUMNS])
     record = {
-        **record,
+        **(record.to_json() if isinstance(record, JobRecord) else record),
         "queries": len(predictions),
         "predictions_sha256": hashlib.sha256(text.encode("utf-8")).hexdigest(),
     }
