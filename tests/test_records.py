@@ -113,3 +113,40 @@ def test_a_record_that_would_be_written_damaged_is_refused(tmp_path):
             {"dataset": "d", "scene": "s", "localizer": "l", "seed": "0", "status": "done"},
         )
     assert not (tmp_path / "job").exists()
+
+
+def test_a_new_job_record_has_the_fields_a_job_writes():
+    """JobRecord.new: the one constructor of jobs.py's and evaluate.py's records."""
+    from types import MappingProxyType
+
+    from locbench import __version__
+    from locbench.records import JobRecord
+
+    common = dict(job_id="d__s__l__seed1", dataset="d", scene="s", localizer="l", seed=1,
+                  spec="l", preset=None, status="done", message="")  # fmt: skip
+    record = JobRecord.new(
+        **common, conf=MappingProxyType({"a": (1, 2)}), key="k", finished="2026-01-01"
+    )
+    assert record.to_json() == {
+        **common,
+        "conf": {"a": [1, 2]},
+        "locbench_version": __version__,
+        "fit_s": 0.0,
+        "localize_s": 0.0,
+        "key": "k",
+        "finished": "2026-01-01",
+    }
+    assert record.extra == {"locbench_version": __version__, "finished": "2026-01-01"}
+    assert JobRecord.from_json(record.to_json()) == record
+    # identity and device only when there is one
+    full = JobRecord.new(**common, conf={}, identity="class m:C", device="cpu", fit_s=2.5)
+    assert full.identity == "class m:C" and full.extra["device"] == "cpu" and full.fit_s == 2.5
+
+
+def test_non_finite_values_are_restored_from_their_strings():
+    from locbench.records import restore_non_finite
+
+    restored = restore_non_finite({"a": ["inf", "-inf", {"b": "nan"}], "c": "text", "d": 1})
+    assert restored["a"][:2] == [float("inf"), float("-inf")]
+    assert restored["a"][2]["b"] != restored["a"][2]["b"]  # nan
+    assert restored["c"] == "text" and restored["d"] == 1

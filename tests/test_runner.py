@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 from testdata import write_cambridge_scene
 
 from locbench import store
-from locbench.errors import ConfigError
+from locbench.errors import ConfigError, LocbenchError
 from locbench.runner import RunConfig, run
 
 FIRST = "plugins:FirstPoseLocalizer"
@@ -330,3 +330,97 @@ def test_a_cached_model_that_is_a_file_is_refitted(cambridge_scene, tmp_path, ca
     (warning,) = _model_warnings(caplog)
     assert "is not a folder" in warning
     store.verify_entry(model_dir, "locbench_model.json")
+
+
+class _Recording:
+    """A serial executor that notes every call of ``run`` (or fails there)."""
+
+    name = "recording"
+
+    def __init__(self, fail: bool = False):
+        from locbench.executors import SerialExecutor
+
+        self.serial, self.fail, self.calls, self.entered = SerialExecutor(), fail, [], 0
+
+    def __enter__(self):
+        self.entered += 1
+        return self
+
+    def __exit__(self, *exc):
+        return None
+
+    def gpus(self):
+        return 0
+
+    def resources(self, declared):
+        return self.serial.resources(declared)
+
+    def run(self, specs):
+        self.calls.append([(s.run_dir, s.job_id) for s in specs])
+        if self.fail:
+            raise KeyboardInterrupt
+        return self.serial.run(specs)
+
+
+def _runners(cambridge_scene, tmp_path, names=("a", "b")):
+    from locbench.runner import Runner
+
+    return [
+        Runner(
+            config(cambridge_scene.root, tmp_path, localizers=("mean-pose",), out=tmp_path / name)
+        )  # fmt: skip
+        for name in names
+    ]
+
+
+def test_every_executor_is_what_the_runner_asks_for(tmp_path):
+    from locbench.executors import Executor, RayExecutor, SerialExecutor, SlurmExecutor
+
+    for executor in (SerialExecutor(), RayExecutor(), SlurmExecutor(folder=tmp_path), _Recording()):
+        assert isinstance(executor, Executor), executor
+    assert not isinstance(object(), Executor)
+
+
+def test_run_matrix_runs_every_runners_jobs_through_one_executor_call(cambridge_scene, tmp_path):
+    from locbench.runner import run_matrix
+
+    runners = _runners(cambridge_scene, tmp_path)
+    executor = _Recording()
+    matrix = run_matrix(runners, executor)
+    assert executor.entered == 1 and len(executor.calls) == 1
+    assert sorted(run_dir for run_dir, _ in executor.calls[0]) == [
+        str((tmp_path / "a").resolve()),
+        str((tmp_path / "b").resolve()),
+    ]
+    assert [r["status"] for r in matrix.records] == ["done", "done"]
+    for runner, found in zip(runners, matrix.folders, strict=True):
+        assert [r["job_id"] for r in found.records] == list(runner.job_ids())
+        assert store.read_json(runner.run_dir / "run.json")["finished"]
+
+
+def test_run_matrix_checks_every_folders_dataset_before_the_executor_starts(
+    cambridge_scene, tmp_path
+):
+    from locbench.runner import run_matrix
+
+    (tmp_path / "b").mkdir()
+    store.write_json(tmp_path / "b" / "run.json", {"dataset": "7scenes"})
+    executor = _Recording()
+    with pytest.raises(LocbenchError, match="holds a 7scenes run"):
+        run_matrix(_runners(cambridge_scene, tmp_path), executor)
+    assert executor.entered == 0 and not (tmp_path / "a").exists()
+
+
+@pytest.mark.parametrize("keep_untouched", [True, False])
+def test_after_a_failed_run_untouched_folders_are_kept_or_aggregated(
+    cambridge_scene, tmp_path, keep_untouched
+):
+    """compare (keep_untouched): a folder where no job finished stays as it was; the
+    studies: every folder gets its aggregate files all the same."""
+    from locbench.runner import run_matrix
+
+    with pytest.raises(KeyboardInterrupt):
+        run_matrix(_runners(cambridge_scene, tmp_path), _Recording(fail=True),
+                   keep_untouched=keep_untouched)  # fmt: skip
+    for name in ("a", "b"):
+        assert (tmp_path / name / "run.json").exists() is not keep_untouched

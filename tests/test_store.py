@@ -175,3 +175,20 @@ def test_a_cache_entry_is_trusted_only_as_its_manifest_lists_it(tmp_path):
     store.move_into_place(fresh, entry)  # replaces the file
     assert store.verify_entry(entry)["files"] == {}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["entry"]  # nothing left aside
+
+
+def test_a_job_written_from_its_record_or_its_json_is_the_same_bytes(tmp_path):
+    import pandas as pd
+
+    from locbench.records import JobRecord
+
+    record = JobRecord.new(job_id="j", dataset="d", scene="s", localizer="l", seed=0, spec="l",
+                           preset=None, conf={"x": 1.5}, status="failed", message="boom",
+                           device="cpu", key="k")  # fmt: skip
+    empty = pd.DataFrame(columns=store.PREDICTION_COLUMNS)
+    written = store.write_job(tmp_path / "a", empty, {}, record)
+    assert store.write_job(tmp_path / "b", empty, {}, record.to_json()) == written
+    text = (tmp_path / "a" / store.JOB_FILE).read_text()
+    assert text == (tmp_path / "b" / store.JOB_FILE).read_text()
+    assert store.read_job(tmp_path / "a") == written
+    assert written["queries"] == 0 and written["message"] == "boom"

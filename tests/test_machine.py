@@ -1,0 +1,32 @@
+"""The machine facts a run records: the resolved device, the platform, package versions."""
+
+import pytest
+
+from locbench import __version__, machine
+from locbench.errors import ConfigError
+
+
+def test_cpu_and_cuda_are_taken_as_given_and_anything_else_names_the_option():
+    assert machine.resolve_device("cpu") == "cpu"
+    assert machine.resolve_device("cuda") == "cuda"
+    with pytest.raises(ConfigError, match="option --device: expected auto, cpu or cuda, got 'gpu'"):
+        machine.resolve_device("gpu")
+
+
+def test_auto_without_an_nvidia_device_node_is_the_cpu(monkeypatch):
+    monkeypatch.setattr(machine.glob, "glob", lambda pattern: [])
+    assert machine.resolve_device("auto") == "cpu"
+
+
+def test_machine_info_names_the_device_and_the_python():
+    info = machine.machine_info("cpu")
+    assert info["device"] == "cpu" and "gpu" not in info
+    assert info["python"].count(".") == 2 and info["cpu_count"] >= 1
+
+
+def test_package_versions_say_which_are_not_installed(monkeypatch):
+    monkeypatch.setattr(machine, "TRACKED_PACKAGES", ("numpy", "no-such-package-xyz"))
+    versions = machine.package_versions()
+    assert versions["locbench"] == __version__
+    assert versions["numpy"][0].isdigit()
+    assert versions["no-such-package-xyz"] == "not installed"
