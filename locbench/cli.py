@@ -15,12 +15,16 @@ import signal
 import sys
 from importlib import import_module
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from locbench import __version__
 from locbench.config import parse_assignments
 from locbench.errors import ConfigError, LocbenchError
 from locbench.studies import PRESETS as STUDY_PRESETS
 from locbench.studies import STUDIES
+
+if TYPE_CHECKING:
+    from locbench.executors import Executor
 
 log = logging.getLogger("locbench")
 OWN_LOGGERS = ("locbench", "baselines")  # the suite's modules log under their package
@@ -190,7 +194,7 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
-def _executor(args: argparse.Namespace, run_dir: Path):
+def _executor(args: argparse.Namespace, run_dir: Path) -> Executor:
     """The executor the run options name (locbench.executors.make_executor)."""
     from locbench.executors import OPTIONS, check_options, make_executor
 
@@ -374,7 +378,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_device(device: str, executor) -> None:
+def _check_device(device: str, executor: Executor) -> None:
     """``--device cuda`` with an executor that has no GPU to give is a ConfigError,
     before any localizer is set up (a learner's weights check would speak first).
     Ray's GPUs are the cluster's: the runner asks it when it plans the jobs."""

@@ -245,8 +245,8 @@ def _score_jobs(
     prepared = []
     for job in jobs:
         scene, path = job.scene, job.file.path
-        facts = (scene.dataset, scene.name, scene.fingerprint(), job.file.name, job.file.sha256)
-        key = digest("results", *facts)
+        parts = (scene.dataset, scene.name, scene.fingerprint(), job.file.name, job.file.sha256)
+        key = digest("results", *parts)
         previous = _previous(run_dir, job.job_id, tx)
         if previous and previous.get("key") == key and not config.overwrite:
             continue
