@@ -1,0 +1,39 @@
+"""What a job writes as its record (job.json): the fields of a finished and of a failed job,
+one constructor for both (locbench.records.JobRecord.new)."""
+
+import json
+
+from locbench import __version__
+from locbench.runner import RunConfig, run
+
+# every job record has these; a finished one also its fit's facts and when it finished
+COMMON = {"job_id", "dataset", "scene", "localizer", "seed", "spec", "preset", "conf",
+          "identity", "device", "locbench_version", "fit_s", "localize_s", "status", "message",
+          "queries", "predictions_sha256"}  # fmt: skip
+
+
+def _job_json(run_dir, record):
+    return json.loads((run_dir / "jobs" / record["job_id"] / "job.json").read_text())
+
+
+def test_a_finished_and_a_failed_job_record_their_fields(cambridge_scene, tmp_path):
+    result = run(
+        RunConfig(
+            dataset="cambridge",
+            root=cambridge_scene.root,
+            localizers=("mean-pose", "plugins:FirstPoseLocalizer"),
+            overrides={"plugins:FirstPoseLocalizer": {"job_fails": True}},
+            out=tmp_path / "run",
+            workdir=tmp_path / "cache",
+            device="cpu",
+        )
+    )
+    done, failed = (_job_json(result.run_dir, r) for r in result.records)
+    assert set(done) == COMMON | {"key", "fit_cached", "model_dir", "runtime_info", "finished"}
+    assert done["status"] == "done" and done["message"] == "" and done["queries"] == 4
+    assert done["device"] == "cpu" and done["locbench_version"] == __version__
+    assert done["identity"].startswith("class ") and done["fit_s"] >= 0
+    # failed in fit: it keeps what it found (its key), not what it never reached
+    assert set(failed) == COMMON | {"key", "runtime_info"}
+    assert failed["status"] == "failed" and "too few matches" in failed["message"]
+    assert failed["queries"] == 0 and failed["fit_s"] == 0.0 and failed["localize_s"] == 0.0
