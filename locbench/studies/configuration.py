@@ -11,11 +11,14 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from locbench.config import freeze, merge
 from locbench.datasets.synthetic import SyntheticConfig
 from locbench.errors import ConfigError
+
+if TYPE_CHECKING:
+    from locbench.executors import Executor
 
 SCENE_DEFAULTS: dict[str, Any] = SyntheticConfig().to_dict()
 # The studies' scenes: the default worlds and walks at half the image size and about half
@@ -81,7 +84,7 @@ class StudyContext:
     localizer_options: Mapping[str, Any] | None = None
     overwrite: bool = False
     command: str = ""
-    executor: Any = None
+    executor: Executor | None = None
     reference: str | None = None
     block: int | None = None
 

@@ -20,10 +20,11 @@ from typing import Any
 from locbench import __version__, store
 from locbench.aggregate import job_seconds as runner_job_seconds
 from locbench.config import thaw
+from locbench.machine import machine_info, package_versions, resolve_device
 from locbench.records import StudyManifest
 from locbench.report.plots import figure_png
 from locbench.runfolder import STUDY_FILE
-from locbench.runner import RunResult, machine_info, package_versions
+from locbench.runner import RunResult
 from locbench.studies.configuration import StudyContext
 
 PLOTS_DIR = "plots"
@@ -83,10 +84,10 @@ def _study_manifest(
         "conf": thaw(conf),
         "localizer_options": thaw(context.localizer_options or {}),
         "seeds": list(context.seeds),
-        "device": context.device,
+        "device": resolve_device(context.device),  # resolved, as in run.json
         "reference": context.reference,
         "variants": dict(variants),
-        "machine": machine_info(context.device),
+        "machine": machine_info(resolve_device(context.device)),
         "versions": package_versions(),
         "wall_s": time.time() - started,  # this invocation (short when jobs are reused)
         "job_s": job_seconds(results),
