@@ -31,7 +31,7 @@ OWN_LOGGERS = ("locbench", "baselines")  # the suite's modules log under their p
 
 DEFAULT_DATASET = "synthetic"
 GENERATORS = {"synthetic": "locbench.datasets.synthetic.cli"}
-REFERENCES = ("paper", "literature")  # bundled published numbers: locbench/report/literature.py
+REFERENCES = ("paper", "literature")  # bundled published numbers: locbench/report/literature.toml
 
 
 class _Parser(argparse.ArgumentParser):
