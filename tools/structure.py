@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import ast
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 
 PACKAGES = ("locbench", "baselines")
@@ -94,11 +95,19 @@ def package_imports_only(graph: dict[str, set[str]]) -> dict[str, set[str]]:
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--top", type=int, default=10, help="longest functions to list")
-    args = parser.parse_args()
-    root = Path.cwd()
+@dataclass(frozen=True)
+class Structure:
+    """What :func:`measure` finds: module imports, their cycles, every function's length."""
+
+    modules: int
+    graph: dict[str, set[str]]  # module -> the project modules it imports
+    rooms: dict[str, set[str]]  # top-level module or subpackage -> the rooms it imports
+    cycles: list[list[str]]
+    functions: list[tuple[int, str]]  # (lines, "path:line name"), longest first
+
+
+def measure(root: Path) -> Structure:
+    """Read every module of :data:`PACKAGES` under ``root`` (nothing is imported or run)."""
     files = [p for pkg in PACKAGES for p in sorted((root / pkg).rglob("*.py"))]
     names = {module_name(p, root): p for p in files}
     graph: dict[str, set[str]] = {}
@@ -115,18 +124,26 @@ def main() -> None:
     for name, targets in graph.items():
         room = ".".join(name.split(".")[:2])
         rooms[room] |= {".".join(t.split(".")[:2]) for t in targets} - {room}
-    arrows = sum(len(t) for t in graph.values())
-    print(f"{len(names)} modules, {arrows} import arrows between them")
-    print(
-        f"{len(rooms)} rooms (top-level modules and subpackages), "
-        f"{sum(len(t) for t in rooms.values())} arrows between rooms"
+    return Structure(
+        len(names), graph, dict(rooms), strongly_connected(graph), sorted(functions, reverse=True)
     )
-    cycles = strongly_connected(graph)
-    print(f"import cycles (lazy imports included): {len(cycles)}")
-    for cycle in cycles:
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--top", type=int, default=10, help="longest functions to list")
+    args = parser.parse_args()
+    found = measure(Path.cwd())
+    arrows = sum(len(t) for t in found.graph.values())
+    print(f"{found.modules} modules, {arrows} import arrows between them")
+    room_arrows = sum(len(t) for t in found.rooms.values())
+    rooms = len(found.rooms)
+    print(f"{rooms} rooms (top-level modules and subpackages), {room_arrows} arrows between them")
+    print(f"import cycles (lazy imports included): {len(found.cycles)}")
+    for cycle in found.cycles:
         print("  " + " <-> ".join(cycle))
     print(f"the {args.top} longest functions (lines, decorators excluded):")
-    for length, where in sorted(functions, reverse=True)[: args.top]:
+    for length, where in found.functions[: args.top]:
         print(f"  {length:4d}  {where}")
 
 
