@@ -5,6 +5,7 @@ import sys
 
 import pytest
 from test_cli import TESTS, locbench
+from testdata import QUICK_RETRIEVAL
 
 from locbench import store
 from locbench.aggregate import aggregate
@@ -18,6 +19,7 @@ def _config(scene, tmp_path, localizers, **kw):
         localizers=localizers,
         out=tmp_path / "run",
         workdir=tmp_path / "cache",
+        overrides={"retrieval": QUICK_RETRIEVAL} if "retrieval" in localizers else {},
         **kw,
     )
 

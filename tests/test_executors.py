@@ -12,6 +12,7 @@ import tempfile
 
 import pytest
 from test_cli import TESTS, assert_one_line_error, locbench, run_args
+from testdata import QUICK_RETRIEVAL
 
 from locbench import store
 from locbench.executors import RayExecutor, SlurmExecutor, plugin_modules
@@ -66,13 +67,20 @@ def _medians(run_dir):
 
 def test_ray_gives_the_serial_runs_numbers(cambridge_scene, tmp_path, ray_instance):
     localizers = ("mean-pose", "retrieval", "plugins:FirstPoseLocalizer")
-    serial = run(_config(cambridge_scene, tmp_path, localizers, "serial", seeds=(0, 1)))
+    quick = {"retrieval": QUICK_RETRIEVAL}
+    serial = run(
+        _config(cambridge_scene, tmp_path, localizers, "serial", seeds=(0, 1), overrides=quick)
+    )
     parallel = run(
-        _config(cambridge_scene, tmp_path, localizers, "ray", seeds=(0, 1)), RayExecutor()
+        _config(cambridge_scene, tmp_path, localizers, "ray", seeds=(0, 1), overrides=quick),
+        RayExecutor(),
     )
     assert len(parallel.records) == 6 and not parallel.failed
     assert _medians(serial.run_dir).equals(_medians(parallel.run_dir))
-    again = run(_config(cambridge_scene, tmp_path, localizers, "ray", seeds=(0, 1)), RayExecutor())
+    again = run(
+        _config(cambridge_scene, tmp_path, localizers, "ray", seeds=(0, 1), overrides=quick),
+        RayExecutor(),
+    )
     assert all(r.get("reused") for r in again.records)
 
 
@@ -206,7 +214,7 @@ def test_ctrl_c_during_a_ray_run_keeps_finished_jobs_and_a_rerun_does_the_rest(
         sys.executable, "-m", "locbench", "compare", "--dataset", "cambridge",
         "--root", str(cambridge_scene.root),
         "--localizers", "executor_plugins:GpuRecorderLocalizer",
-        "--set", f"trace_dir={tmp_path}", "--set", "sleep_s=3", "--device", "cpu", "--seeds", "6",
+        "--set", f"trace_dir={tmp_path}", "--set", "sleep_s=1", "--device", "cpu", "--seeds", "6",
         "--out", str(run_dir), "--workdir", str(tmp_path / "cache"),
         "--executor", "ray", "--workers", "1",
     ]  # fmt: skip

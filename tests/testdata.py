@@ -88,6 +88,13 @@ TINY_LEARNER_CONF = {
 }
 
 
+# The retrieval localizer at the test scenes' own size (64 x 48 pixels) instead of
+# upsampled to 320: the same fit and query code, about a tenth of the seconds. Tests
+# where retrieval is one real localizer among others take it as options.
+QUICK_RETRIEVAL = {"image_size": 64}
+QUICK_RETRIEVAL_SET = ("--set", "retrieval.image_size=64")
+
+
 NOBODY = 65534  # the unprivileged uid and gid of most Unix systems
 
 
