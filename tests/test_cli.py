@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from testdata import QUICK_RETRIEVAL_SET
 
 from locbench import store
 
@@ -53,6 +54,7 @@ def test_compare_writes_tables_and_report_reproduces_them(cambridge_scene, tmp_p
         cambridge_scene.root,
         "--workdir",
         tmp_path / "cache",
+        *QUICK_RETRIEVAL_SET,
     ]
     out = locbench("compare", *common, "--localizers", "mean-pose,retrieval", "--out", run_dir)
     assert out.returncode == 0, out.stderr
@@ -220,7 +222,7 @@ def test_compare_with_published_reference_and_seeds(tmp_path):
     out = locbench(
         "compare", "--dataset", "cambridge", "--root", scene.root, "--localizers",
         "mean-pose,retrieval", "--seeds", "2", "--reference", "paper", "--out", tmp_path / "run",
-        "--workdir", tmp_path / "cache",
+        "--workdir", tmp_path / "cache", *QUICK_RETRIEVAL_SET,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     header = next(line for line in out.stdout.splitlines() if line.startswith("| Scene"))

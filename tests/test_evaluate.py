@@ -5,7 +5,7 @@ import hashlib
 import numpy as np
 import pytest
 from test_cli import locbench
-from testdata import write_cambridge_scene
+from testdata import QUICK_RETRIEVAL, write_cambridge_scene
 
 from locbench import store
 from locbench.errors import LocbenchError
@@ -86,7 +86,7 @@ def test_a_jobs_own_poses_reproduce_its_metrics_exactly(scene, tmp_path):
             dataset="cambridge",
             root=scene.root,
             localizers=("mean-pose", "retrieval", "plugins:FirstPoseLocalizer"),
-            overrides={"fail_every": 3},
+            overrides={"fail_every": 3, "retrieval": QUICK_RETRIEVAL},
             out=run_dir,
             workdir=tmp_path / "cache",
         )
