@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from testdata import QUICK_RETRIEVAL
 
 from locbench.errors import ConfigError
 from locbench.studies import STUDIES, load_study, run_study
@@ -108,7 +109,7 @@ def test_occlusion_shades_the_occluded_frames_and_exports_gates(tmp_path, workdi
 
 
 def test_fov_one_table_per_world_with_an_average_row_and_the_papers_tables(tmp_path, workdir):
-    text = _run("fov", tmp_path / "fov", workdir, reference="paper")
+    text = _run("fov", tmp_path / "fov", workdir, reference="paper", retrieval=QUICK_RETRIEVAL)
     assert "### urban-canyon" in text and "### indoor" in text
     assert text.count("| Average") == 2 and "Fisheye 180°" in text and "Perspective 90°" in text
     assert "## Findings" in text and "paired rule" in text
