@@ -13,8 +13,9 @@ from locbench import Localizer, Prediction
 
 class _Constant(Localizer):
     # trace_dir: where the plug-ins leave their traces (an option, so that it reaches
-    # workers whose environment was fixed before the test started)
-    default_conf = {"sleep_s": 0.0, "trace_dir": ""}
+    # workers whose environment was fixed before the test started); seed k sleeps
+    # sleep_s + k * stagger_s, so that the seeds finish at distinct moments
+    default_conf = {"sleep_s": 0.0, "stagger_s": 0.0, "trace_dir": ""}
 
     def _trace_dir(self) -> Path:
         return Path(self.conf["trace_dir"])
@@ -23,7 +24,7 @@ class _Constant(Localizer):
         self.pose = train[0][0].cam_from_world
 
     def localize(self, sequence):
-        time.sleep(float(self.conf["sleep_s"]))
+        time.sleep(float(self.conf["sleep_s"]) + self.context.seed * float(self.conf["stagger_s"]))
         return [Prediction(self.pose) for _ in sequence]
 
 

@@ -272,9 +272,13 @@ def test_sigterm_on_a_ray_cluster_run_a_killed_worker_and_a_rerun_that_does_the_
     args = _args(
         cambridge_scene, tmp_path,
         ("executor_plugins:GpuRecorderLocalizer", "executor_plugins:DyingLocalizer"),
-        "--executor", "ray", "--address", ray_cluster.address, seeds=3, sets=("sleep_s=2",),
+        "--executor", "ray", "--address", ray_cluster.address, seeds=3,
+        sets=("sleep_s=2", "stagger_s=2"),
     )  # fmt: skip
-    code, err = _interrupt(args, env, run_dir, signal.SIGTERM)
+    # SIGTERM once seed 1's plug-in bug and both seed-0 jobs are recorded, while no task
+    # is finishing: Ray's cancel racing a task's reply aborts the driver (a Ray bug,
+    # ray-project/ray#54798), which is not what this test is about
+    code, err = _interrupt(args, env, run_dir, signal.SIGTERM, count=3)
     assert code == 128 + signal.SIGTERM, err
     assert err.strip().splitlines()[-1] == INTERRUPTED
     assert "SIGTERM received" not in err and "Traceback" not in err
