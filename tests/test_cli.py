@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from runfolders import call
 from testdata import QUICK_RETRIEVAL_SET
 
 from locbench import store
@@ -29,15 +30,15 @@ def locbench(*args, cwd=None, extra_path=(), env=None):
     )
 
 
-def test_help_and_listings():
-    assert locbench("--help").returncode == 0
-    listing = locbench("localizers")
-    assert listing.returncode == 0
-    assert "mean-pose" in listing.stdout and "retrieval" in listing.stdout
-    datasets = locbench("datasets")
-    assert (
-        datasets.returncode == 0 and "cambridge" in datasets.stdout and "7scenes" in datasets.stdout
-    )
+def test_help_and_listings(capsys):
+    assert locbench("--help").returncode == 0  # the console entry point starts
+    # the listings in this process: an interpreter start each (torch and every baseline
+    # imported) would test the start-up again, not the listings
+    code, listing, _ = call(capsys, "localizers")
+    assert code == 0
+    assert "mean-pose" in listing and "retrieval" in listing
+    code, datasets, _ = call(capsys, "datasets")
+    assert code == 0 and "cambridge" in datasets and "7scenes" in datasets
 
 
 def test_datasets_lists_scenes_under_a_root(cambridge_scene):
@@ -45,7 +46,7 @@ def test_datasets_lists_scenes_under_a_root(cambridge_scene):
     assert "scenes: Toy" in out.stdout
 
 
-def test_compare_writes_tables_and_report_reproduces_them(cambridge_scene, tmp_path):
+def test_compare_writes_tables_and_report_reproduces_them(cambridge_scene, tmp_path, capsys):
     run_dir = tmp_path / "run"
     common = [
         "--dataset",
@@ -65,8 +66,8 @@ def test_compare_writes_tables_and_report_reproduces_them(cambridge_scene, tmp_p
     assert list(metrics["localizer"]) == ["mean-pose", "retrieval"]
     for path in run_dir.glob("table*"):
         path.unlink()
-    again = locbench("report", run_dir)
-    assert again.returncode == 0, again.stderr
+    code, _, err = call(capsys, "report", run_dir)  # in this process: compare starts one
+    assert code == 0, err
     assert {p.name: p.read_bytes() for p in run_dir.glob("table*")} == tables
     rerun = locbench("compare", *common, "--localizers", "mean-pose,retrieval", "--out", run_dir)
     assert rerun.returncode == 0 and "reused" in rerun.stderr
@@ -128,7 +129,7 @@ def test_bad_dataset_input_is_one_line_with_exit_code_2(cambridge_scene, tmp_pat
     assert locbench("report", tmp_path / "nothing").returncode == 2
 
 
-def test_generate_synthetic_then_compare_on_it(tmp_path):
+def test_generate_synthetic_then_compare_on_it(tmp_path, capsys):
     scenes = tmp_path / "scenes"
     size = ["--width", "64", "--height", "48", "--supersample", "1", "--no-progress"]
     walks = ["--train-sequences", "2", "--train-frames", "3", "--test-sequences", "1",
@@ -138,13 +139,14 @@ def test_generate_synthetic_then_compare_on_it(tmp_path):
         "--out", scenes / "indoor-fisheye-180", *size, *walks,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
-    bad = locbench("generate", "synthetic", "--world", "moon", "--camera", "fisheye-180",
-                   "--out", tmp_path / "x", *size)  # fmt: skip
-    assert bad.returncode == 2 and "moon" in bad.stderr and "Traceback" not in bad.stderr
+    code, _, err = call(capsys, "generate", "synthetic", "--world", "moon", "--camera",
+                        "fisheye-180", "--out", tmp_path / "x", *size)  # fmt: skip
+    assert code == 2 and "moon" in err and "Traceback" not in err
     run_dir = tmp_path / "run"
     out = locbench(
         "compare", "--dataset", "synthetic", "--root", scenes, "--scenes", "indoor-fisheye-180",
         "--localizers", "mean-pose,retrieval", "--out", run_dir, "--workdir", tmp_path / "cache",
+        *QUICK_RETRIEVAL_SET,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     rows = store.read_csv(run_dir / "metrics.csv")

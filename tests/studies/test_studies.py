@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from testdata import QUICK_RETRIEVAL
+from runfolders import call
 
 from locbench.errors import ConfigError
 from locbench.studies import STUDIES, load_study, run_study
@@ -102,7 +102,10 @@ def test_occlusion_shades_the_occluded_frames_and_exports_gates(tmp_path, workdi
 
 
 def test_fov_one_table_per_world_with_an_average_row_and_the_papers_tables(tmp_path, workdir):
-    text = _run("fov", tmp_path / "fov", workdir, reference="paper", retrieval=QUICK_RETRIEVAL)
+    # posenet and lstm-reg: the two columns with published twins (Tables 3 and 4); the
+    # miniature's retrieval column has none and adds nothing that this test checks
+    text = _run("fov", tmp_path / "fov", workdir, reference="paper",
+                localizers=["posenet", "lstm-reg"])  # fmt: skip
     assert "### urban-canyon" in text and "### indoor" in text
     assert text.count("| Average") == 2 and "Fisheye 180°" in text and "Perspective 90°" in text
     assert "## Findings" in text and "paired rule" in text
@@ -219,7 +222,7 @@ def test_cli_study_errors_are_one_line(tmp_path):
         assert needle in done.stderr and len(done.stderr.strip().splitlines()) == 1
 
 
-def test_cli_runs_a_study_and_reuses_its_jobs(tmp_path, workdir):
+def test_cli_runs_a_study_and_reuses_its_jobs(tmp_path, workdir, capsys):
     command = [sys.executable, "-m", "locbench", "study", "delta", "--preset", "miniature",
                "--out", str(tmp_path / "delta"), "--workdir", str(workdir),
                "--set", "deltas=[0.0, 0.02]"]  # fmt: skip
@@ -231,11 +234,7 @@ def test_cli_runs_a_study_and_reuses_its_jobs(tmp_path, workdir):
     assert (tmp_path / "delta" / "README.md").read_text() in again.stdout
     table = tmp_path / "delta" / "runs" / "delta0" / "table.md"
     table.unlink()
-    report = subprocess.run(
-        [sys.executable, "-m", "locbench", "report", str(tmp_path / "delta")],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert report.returncode == 0 and "2 variant run folder(s)" in report.stdout
+    # `report` in this process (the two `study` runs start the interpreter)
+    code, out, _ = call(capsys, "report", tmp_path / "delta")
+    assert code == 0 and "2 variant run folder(s)" in out
     assert table.is_file()
