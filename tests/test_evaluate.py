@@ -4,6 +4,7 @@ import hashlib
 
 import numpy as np
 import pytest
+from runfolders import call
 from test_cli import locbench
 from testdata import QUICK_RETRIEVAL, write_cambridge_scene
 
@@ -175,7 +176,9 @@ def test_a_bad_results_line_is_one_error_and_changes_nothing(scene, tmp_path, li
     assert _snapshot(run_dir) == before
 
 
-def test_cli_evaluate_adds_a_column_and_report_rescores_without_refitting(scene, tmp_path):
+def test_cli_evaluate_adds_a_column_and_report_rescores_without_refitting(
+    scene, tmp_path, capsys, monkeypatch
+):
     run_dir = tmp_path / "run"
     calls = tmp_path / "calls.txt"
     common = ["--dataset", "cambridge", "--root", scene.root, "--out", run_dir]
@@ -186,14 +189,16 @@ def test_cli_evaluate_adds_a_column_and_report_rescores_without_refitting(scene,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     results = _write_results(tmp_path / "truth.txt", list(scene.test.items()))
-    out = locbench("evaluate", *common, "--predictions", results, "--name", "oracle")
-    assert out.returncode == 0, out.stderr
-    assert "oracle" in out.stdout and "FirstPoseLocalizer" in out.stdout
+    # evaluate and report in this process (compare above starts the interpreter)
+    code, out, err = call(capsys, "evaluate", *common, "--predictions", results, "--name", "oracle")
+    assert code == 0, err
+    assert "oracle" in out and "FirstPoseLocalizer" in out
     records = {p: p.read_bytes() for p in run_dir.glob("jobs/*/job.json")}
     assert len(records) == 3
     fits = calls.read_text()
-    out = locbench("report", run_dir, "--threshold", "1,10", env=env)
-    assert out.returncode == 0, out.stderr
+    monkeypatch.setenv("LOCBENCH_TEST_CALL_LOG", str(calls))  # a fit report made shows here
+    code, _, err = call(capsys, "report", run_dir, "--threshold", "1,10")
+    assert code == 0, err
     metrics = store.read_csv(run_dir / "metrics.csv")
     assert "recall_1m_10deg" in metrics.columns
     assert metrics.set_index("localizer").loc["oracle", "recall_1m_10deg"] == 1.0
