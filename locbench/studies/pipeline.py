@@ -21,6 +21,7 @@ so an interrupted study resumes); the tables are written from those folders' fil
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -33,6 +34,7 @@ from locbench.runner import RunResult
 from locbench.studies import output, running
 from locbench.studies.configuration import StudyContext
 
+log = logging.getLogger(__name__)
 Measured = TypeVar("Measured")
 
 
@@ -107,15 +109,8 @@ def run_variants(
     """Every variant of ``plan`` on the scenes of ``scene_conf`` (generator options), as
     one matrix; the results in the plan's order."""
     if plan.sweep is not None:
-        first = plan.variants[0]
-        return running.run_sweep(
-            context,
-            plan.sweep,
-            {v.label: v.options or {} for v in plan.variants},
-            scene=first.scenes[0],
-            localizers=first.localizers,
-            scene_conf=scene_conf,
-        )
+        labels = [v.label for v in plan.variants]
+        log.info("%s: %d variants, %s", plan.sweep, len(labels), ", ".join(labels))
     runners = [
         running.variant_runner(
             context,

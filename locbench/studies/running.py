@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -11,8 +10,6 @@ from locbench.config import merge
 from locbench.runner import RunConfig, Runner, RunResult, run_matrix
 from locbench.studies.configuration import StudyContext, options_for
 from locbench.studies.scenes import prepare_scenes, scene_root, synthetic_config
-
-log = logging.getLogger(__name__)
 
 
 def variant_runner(
@@ -77,33 +74,3 @@ def run_variants(context: StudyContext, runners: Sequence[Runner]) -> list[RunRe
     for result in results:
         render_report(result.run_dir)
     return results
-
-
-def run_variant(context: StudyContext, label: str, **kwargs: Any) -> RunResult:
-    """One variant (:func:`variant_runner`) run and rendered."""
-    return run_variants(context, [variant_runner(context, label, **kwargs)])[0]
-
-
-def run_sweep(
-    context: StudyContext,
-    parameter: str,
-    variants: Mapping[str, Mapping[str, Any]],
-    *,
-    scene: str,
-    localizers: Sequence[str],
-    scene_conf: Mapping[str, Any],
-) -> list[RunResult]:
-    """One variant per ``{label: localizer options}`` on one scene, all as one matrix."""
-    log.info("%s: %d variants, %s", parameter, len(variants), ", ".join(variants))
-    runners = [
-        variant_runner(
-            context,
-            label,
-            scenes=[scene],
-            localizers=localizers,
-            scene_conf=scene_conf,
-            options=options,
-        )
-        for label, options in variants.items()
-    ]
-    return run_variants(context, runners)
