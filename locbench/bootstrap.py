@@ -2,7 +2,10 @@
 
 :func:`block_indices` draws moving-block bootstrap indices of queries in test order,
 blocks kept within each test sequence; blocks of one frame are the i.i.d. bootstrap.
-:func:`percentile_interval` reads the percentile interval off the replicates. Users:
+:func:`seed_indices` and :func:`resampled_seed_means` are the upper level of the
+hierarchical bootstrap (a cell's training seeds drawn with replacement).
+:func:`percentile_interval` reads the percentile interval off the replicates and
+:func:`two_sided_p_value` the p-value of "no difference". Users:
 :func:`locbench.metrics.bootstrap_median_ci` (a job's median, i.i.d.: blocks of one frame
 over all its queries) and :mod:`locbench.run_statistics` (paired differences of medians,
 moving blocks within each sequence).
@@ -56,3 +59,50 @@ def percentile_interval(replicates: np.ndarray, level: float) -> tuple[float, fl
     alpha = (1 - level) / 2
     low, high = np.quantile(replicates, [alpha, 1 - alpha], method="inverted_cdf")
     return float(low), float(high)
+
+
+def seed_indices(seeds: int, resamples: int, rng: np.random.Generator) -> np.ndarray:
+    """Bootstrap draws (resamples, seeds) of ``seeds`` seeds with replacement, one row per
+    replicate: the upper level of a hierarchical bootstrap."""
+    if seeds < 1:
+        raise ValueError(f"need at least one seed, got {seeds}")
+    return rng.integers(0, seeds, size=(resamples, seeds))
+
+
+def resampled_seed_means(values: np.ndarray, draws: np.ndarray) -> np.ndarray:
+    """Per replicate, the mean over the drawn seeds of a per-seed statistic, (R,).
+
+    Args:
+        values: (S, R) the statistic of each seed in each replicate (e.g. its median
+            over that replicate's queries).
+        draws: (R, S) seed draws from :func:`seed_indices`.
+
+    The deviations of the drawn mean from the mean over all S seeds are scaled by
+    sqrt(S / (S - 1)): the plain bootstrap variance of a mean of S draws is (S - 1) / S
+    of the unbiased one, s^2 / S, a third too small at S = 3 (Davison & Hinkley 1997,
+    *Bootstrap Methods and their Application*, sections 2.4 and 3.8). A replicate with
+    an infinite value is left unscaled (inf - inf has no deviation).
+    """
+    n_seeds = values.shape[0]
+    every = values.mean(axis=0)
+    if n_seeds == 1:
+        return every
+    drawn = np.take_along_axis(values, draws.T, axis=0).mean(axis=0)
+    scale = np.sqrt(n_seeds / (n_seeds - 1))
+    with np.errstate(invalid="ignore"):
+        scaled = every + scale * (drawn - every)
+    return np.where(np.isfinite(every) & np.isfinite(drawn), scaled, drawn)
+
+
+def two_sided_p_value(replicates: np.ndarray) -> float:
+    """The two-sided bootstrap p-value of "the difference is 0": twice the smaller share of
+    (R,) replicates at or below 0 and at or above 0, at most 1.
+
+    It agrees with :func:`percentile_interval` (both read the same replicate ranks): the
+    interval of level 1 - alpha excludes 0 when p < alpha, and only when p <= alpha."""
+    count = len(replicates)
+    if not count:
+        return 1.0
+    below = int(np.count_nonzero(replicates <= 0.0))
+    above = int(np.count_nonzero(replicates >= 0.0))
+    return min(1.0, 2.0 * min(below, above) / count)

@@ -42,9 +42,16 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from scipy.special import ndtri, stdtrit
 
-from locbench.bootstrap import block_indices, percentile_interval
-from locbench.metrics import DEFAULT_THRESHOLDS, recall_key
+from locbench.bootstrap import (
+    block_indices,
+    percentile_interval,
+    resampled_seed_means,
+    seed_indices,
+    two_sided_p_value,
+)
+from locbench.metrics import DEFAULT_THRESHOLDS, FAILED_ROTATION_DEG, recall_key
 
 AVERAGE = "Average"
 BEST, WITHIN_NOISE = "best", "within_noise"  # values of a cell's ``mark``
@@ -228,7 +235,7 @@ BOOTSTRAP_SEED = 0  # the replicates are reproducible from it
 
 @dataclass(frozen=True, eq=False)
 class QueryErrors:
-    """Per-query translation errors of one cell's seeds, the queries in test order.
+    """Per-query errors of one cell's seeds, the queries in test order.
 
     Attributes:
         queries: (N,) query names (a predictions table's ``frame``); the key that pairs
@@ -237,12 +244,14 @@ class QueryErrors:
             consecutive frames, in frame order.
         seeds: the seeds, one row of ``errors`` each.
         errors: (S, N) translation errors in metres; a failed query is inf.
+        rotation_errors: (S, N) rotation errors in degrees; a failed query is 180.
     """
 
     queries: tuple[str, ...]
     sequences: tuple[str, ...]
     seeds: tuple[int, ...]
     errors: np.ndarray
+    rotation_errors: np.ndarray
 
     def aligned_to(self, queries: Sequence[str]) -> QueryErrors | None:
         """These errors in the order of ``queries``; None when the query sets differ
@@ -254,7 +263,13 @@ class QueryErrors:
             return None
         order = np.array([position[q] for q in queries], dtype=np.int64)
         sequences = tuple(self.sequences[i] for i in order)
-        return QueryErrors(tuple(queries), sequences, self.seeds, self.errors[:, order])
+        return QueryErrors(
+            tuple(queries),
+            sequences,
+            self.seeds,
+            self.errors[:, order],
+            self.rotation_errors[:, order],
+        )
 
 
 def query_errors(frames: Mapping[int, pd.DataFrame]) -> QueryErrors:
@@ -262,41 +277,56 @@ def query_errors(frames: Mapping[int, pd.DataFrame]) -> QueryErrors:
 
     Args:
         frames: seed -> predictions table (``sequence``, ``frame``, ``localized``,
-            ``translation_error_m``; one row per test frame, in test order). The first
-            seed's table gives the query order; the others are aligned to it by frame
-            name, and a query a seed's table lacks counts as a failure.
+            ``translation_error_m``, ``rotation_error_deg``; one row per test frame, in
+            test order). The first seed's table gives the query order; the others are
+            aligned to it by frame name, and a query a seed's table lacks counts as a
+            failure (inf m, 180°).
     """
     seeds = sorted(frames)
     if not seeds:
         raise ValueError("query_errors needs at least one seed's predictions")
     first = frames[seeds[0]]
     queries = tuple(str(q) for q in first["frame"])
-    rows = []
+    translations, rotations = [], []
     for seed in seeds:
         frame = frames[seed]
-        # A query not localized is a failure (inf m) whatever its stored error says.
-        errors = np.where(
-            frame["localized"].to_numpy(dtype=bool),
-            frame["translation_error_m"].to_numpy(dtype=np.float64),
-            np.inf,
-        )
-        by_name = pd.Series(errors, index=[str(q) for q in frame["frame"]])
-        by_name = by_name[~by_name.index.duplicated(keep="last")]
-        rows.append(by_name.reindex(list(queries), fill_value=np.inf).to_numpy(np.float64))
+        names = [str(q) for q in frame["frame"]]
+        localized = frame["localized"].to_numpy(dtype=bool)
+        # A query not localized is a failure whatever its stored errors say.
+        for column, failed, out in (
+            ("translation_error_m", np.inf, translations),
+            ("rotation_error_deg", FAILED_ROTATION_DEG, rotations),
+        ):
+            values = np.where(localized, frame[column].to_numpy(dtype=np.float64), failed)
+            by_name = pd.Series(values, index=names)
+            by_name = by_name[~by_name.index.duplicated(keep="last")]
+            out.append(by_name.reindex(list(queries), fill_value=failed).to_numpy(np.float64))
     sequences = tuple(str(s) for s in first["sequence"])
-    return QueryErrors(queries, sequences, tuple(int(s) for s in seeds), np.vstack(rows))
+    return QueryErrors(
+        queries,
+        sequences,
+        tuple(int(s) for s in seeds),
+        np.vstack(translations),
+        np.vstack(rotations),
+    )
 
 
 @dataclass(frozen=True)
 class PairedDifference:
-    """The paired bootstrap of ``b - a``, the difference of two cells' median translation
-    errors (each the mean over its seeds of the per-seed medians), metres.
+    """The paired hierarchical bootstrap of ``b - a``, the differences of two cells' median
+    errors (each the mean over its seeds of the per-seed medians over all queries).
 
     Attributes:
-        difference_m: the difference itself (inf when only b's median is inf, -inf when
-            only a's is, 0 when both are).
-        low_m, high_m: its percentile bootstrap interval (possibly infinite ends).
-        level, block, resamples: how the interval was made.
+        difference_m: the translation difference, metres (inf when only b's median is inf,
+            -inf when only a's is, 0 when both are).
+        low_m, high_m: its interval (:func:`decide`; possibly infinite ends).
+        level, block, resamples: how the intervals were made.
+        rotation_difference_deg, rotation_low_deg, rotation_high_deg: the same for the
+            median rotation errors, degrees.
+        p_translation, p_rotation: two-sided bootstrap p-values of "no difference", from
+            the same (widened) replicates as the intervals (for Holm's correction).
+        seeds_a, seeds_b: each cell's number of seeds; with one seed in either cell the
+            interval cannot see that cell's training noise (:attr:`covers_seeds`).
     """
 
     difference_m: float
@@ -305,22 +335,75 @@ class PairedDifference:
     level: float = LEVEL
     block: int = DEFAULT_BLOCK
     resamples: int = RESAMPLES
+    rotation_difference_deg: float = 0.0
+    rotation_low_deg: float = 0.0
+    rotation_high_deg: float = 0.0
+    p_translation: float = 1.0
+    p_rotation: float = 1.0
+    seeds_a: int = 1
+    seeds_b: int = 1
+
+    @property
+    def translation_separated(self) -> bool:
+        """Whether the translation interval excludes 0."""
+        return not (self.low_m <= 0.0 <= self.high_m)
+
+    @property
+    def rotation_separated(self) -> bool:
+        """Whether the rotation interval excludes 0."""
+        return not (self.rotation_low_deg <= 0.0 <= self.rotation_high_deg)
 
     @property
     def separated(self) -> bool:
-        """Whether the interval excludes 0: the data tell the two cells apart."""
-        return not (self.low_m <= 0.0 <= self.high_m)
+        """Whether either interval excludes 0: a cell is within noise only when both
+        its translation and its rotation intervals contain 0."""
+        return self.translation_separated or self.rotation_separated
+
+    @property
+    def covers_seeds(self) -> bool:
+        """Whether the intervals cover training noise: both cells have several seeds."""
+        return min(self.seeds_a, self.seeds_b) > 1
 
 
-def _mean_of_medians(errors: np.ndarray, idx: np.ndarray | None) -> np.ndarray | float:
-    """Mean over seeds (rows of ``errors``, (S, N)) of the median over queries, for the
-    original sample (``idx`` None: a float) or each replicate (``idx`` (R, N): (R,))."""
-    if idx is None:
-        return float(np.mean(np.median(errors, axis=1)))
-    total = np.zeros(len(idx))
-    for row in errors:  # seed by seed: (R, N) at a time, not (S, R, N)
-        total += np.median(row[idx], axis=1)
-    return total / len(errors)
+@dataclass(frozen=True)
+class Replicates:
+    """The bootstrap of one metric's difference ``b - a`` before it is decided.
+
+    Attributes:
+        point: the difference of the mean-of-seed-medians on the original sample.
+        replicates: (R,) the hierarchical replicates (queries and seeds resampled).
+        query_replicates: (R,) the same query draws with every seed kept: the test-sample
+            part alone (today's rule read its interval off these).
+        shared_variance: the part of the query replicates' variance that the seeds of a
+            cell share (the test sample; nan when unknown, e.g. infinite replicates).
+        seed_terms: per cell with two seeds or more and finite medians, (the unbiased
+            variance of its mean over seeds, s^2 / S; its degrees of freedom, S - 1).
+    """
+
+    point: float
+    replicates: np.ndarray
+    query_replicates: np.ndarray
+    shared_variance: float
+    seed_terms: tuple[tuple[float, int], ...]
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What :func:`decide` reads off :class:`Replicates`: the interval (low, high) of
+    coverage ``level``, the p-value, the effective degrees of freedom (inf when no seed
+    term) and the widening factor of the replicates' spread (1 when none)."""
+
+    low: float
+    high: float
+    p_value: float
+    dof: float
+    widening: float
+
+
+def _medians(errors: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """(S, R) each seed's median over each replicate's queries (``idx`` (R, N))."""
+    # Seed by seed: (R, N) at a time, not (S, R, N).
+    return np.stack([np.median(row[idx], axis=1) for row in errors])
 
 
 def _difference(b: np.ndarray | float, a: np.ndarray | float) -> np.ndarray:
@@ -330,23 +413,156 @@ def _difference(b: np.ndarray | float, a: np.ndarray | float) -> np.ndarray:
         return np.where(a == b, 0.0, b - a)
 
 
+def _seed_term(medians: np.ndarray) -> tuple[tuple[float, int], ...]:
+    """A cell's (s^2 / S, S - 1) from its (S,) seed medians; none with one seed or inf."""
+    n = len(medians)
+    if n < 2 or not np.all(np.isfinite(medians)):
+        return ()
+    return ((float(np.var(medians, ddof=1)) / n, n - 1),)
+
+
+def _shared_variance(med_a: np.ndarray, med_b: np.ndarray) -> float:
+    """The variance over replicates of mean(med_b) - mean(med_a) ((S, R) each) that the
+    seeds of a cell share: a seed's own variance (the diagonal of their covariance) is
+    replaced by the mean covariance between two seeds of its cell, where there are two."""
+    values = np.vstack([med_a, med_b])
+    if not np.all(np.isfinite(values)):
+        return math.nan
+    n_a, n_b = len(med_a), len(med_b)
+    covariance = np.atleast_2d(np.cov(values, ddof=0))
+    weights = np.r_[np.full(n_a, -1.0 / n_a), np.full(n_b, 1.0 / n_b)]
+    for cell in (slice(0, n_a), slice(n_a, n_a + n_b)):
+        block = covariance[cell, cell]
+        n = len(block)
+        if n > 1:
+            between = (block.sum() - np.trace(block)) / (n * (n - 1))
+            covariance[cell, cell] = block - np.diag(np.diag(block)) + np.eye(n) * between
+    return max(float(weights @ covariance @ weights), 0.0)
+
+
+def difference_replicates(
+    a: np.ndarray, b: np.ndarray, idx: np.ndarray, draws_a: np.ndarray, draws_b: np.ndarray
+) -> Replicates:
+    """The hierarchical bootstrap of ``b - a`` for one metric.
+
+    Args:
+        a, b: (S_a, N), (S_b, N) per-query errors of the two cells' seeds, the same
+            queries in the same order.
+        idx: (R, N) query indices (:func:`locbench.bootstrap.block_indices`), the same
+            for both cells and every seed: what the cells share cancels.
+        draws_a, draws_b: (R, S_a), (R, S_b) seed draws
+            (:func:`locbench.bootstrap.seed_indices`), independent per cell.
+
+    Replicate r is ``point + lambda (q_r - point) + e_b,r - e_a,r``: q_r the difference of
+    the means over all seeds of the medians over query draw r, shrunk by lambda^2 = shared
+    / total variance of q to the part the seeds share; e_x,r the deviation of the mean
+    of cell x's drawn seeds' medians from their mean (deviations scaled by
+    sqrt(S / (S - 1))). A seed's own query noise is in its median already, so the seed
+    level counts it and the query level does not count it again. With a single seed in
+    a cell nothing of its query noise is removed; with infinite medians the replicate
+    is the plain two-level one, the mean over drawn seeds of their medians over draw r.
+    """
+    point_a, point_b = np.median(a, axis=1), np.median(b, axis=1)
+    med_a, med_b = _medians(a, idx), _medians(b, idx)
+    point = float(_difference(point_b.mean(), point_a.mean()))
+    queries = _difference(med_b.mean(axis=0), med_a.mean(axis=0))
+    shared = _shared_variance(med_a, med_b)
+    total = float(np.var(queries)) if np.all(np.isfinite(queries)) else math.nan
+    finite = np.all(np.isfinite(point_a)) and np.all(np.isfinite(point_b))
+    if math.isfinite(shared) and math.isfinite(point) and finite:
+        shrink = math.sqrt(shared / total) if total > 0 else 0.0
+        seeds_b = resampled_seed_means(np.repeat(point_b[:, None], len(idx), 1), draws_b)
+        seeds_a = resampled_seed_means(np.repeat(point_a[:, None], len(idx), 1), draws_a)
+        seed_part = (seeds_b - point_b.mean()) - (seeds_a - point_a.mean())
+        replicates = point + shrink * (queries - point) + seed_part
+    else:
+        replicates = _difference(
+            resampled_seed_means(med_b, draws_b), resampled_seed_means(med_a, draws_a)
+        )
+    return Replicates(
+        point=point,
+        replicates=replicates,
+        query_replicates=queries,
+        shared_variance=shared,
+        seed_terms=_seed_term(point_a) + _seed_term(point_b),
+    )
+
+
+def decide(found: Replicates, level: float = LEVEL) -> Decision:
+    """The interval and p-value of a difference from its hierarchical replicates.
+
+    Without seed terms (one seed per cell) the interval is the replicates' percentile
+    interval. With them the replicates' spread about the point is widened by the larger
+    of t_df(q) / z(q) and t_df(q) sqrt(V) / h, q = (1 + level) / 2, h the half-width of
+    the unwidened percentile interval: the interval is at least Welch's
+    point ± t_df(q) sqrt(V) (Welch 1947, Biometrika 34:28), with
+    V = shared query variance + sum(v_i), v_i = s_i^2 / S_i each cell's seed variance of
+    its mean, and the Welch-Satterthwaite degrees of freedom
+    df = V^2 / sum(v_i^2 / (S_i - 1)) (Satterthwaite 1946, Biometrics Bulletin 2:110).
+    Why: the percentile interval of a mean of 3 or 5 resampled seeds has lighter tails
+    than the t law of the seeds' mean (the bootstrap's distribution of a mean of few
+    values is too short-tailed), so alone it separates too often. When the shared
+    variance is unknown (infinite replicates) it counts as 0: the widest df correction.
+    """
+    terms = found.seed_terms
+    seed_variance = sum(v for v, _ in terms)
+    replicates = found.replicates
+    dof, widening = math.inf, 1.0
+    if seed_variance > 0 and math.isfinite(found.point) and np.all(np.isfinite(replicates)):
+        shared = found.shared_variance if math.isfinite(found.shared_variance) else 0.0
+        total = shared + seed_variance
+        dof = total**2 / sum(v**2 / d for v, d in terms)
+        q = (1 + level) / 2
+        t = float(stdtrit(dof, q))
+        low, high = percentile_interval(replicates, level)
+        half = (high - low) / 2
+        widening = t / float(ndtri(q))
+        if half > 0:
+            widening = max(widening, t * math.sqrt(total) / half)
+        replicates = found.point + widening * (replicates - found.point)
+    low, high = percentile_interval(replicates, level)
+    return Decision(low, high, two_sided_p_value(replicates), dof, widening)
+
+
 def _replicates(
     a: QueryErrors, b: QueryErrors, block: int, resamples: int, seed: Sequence[int]
-) -> tuple[float, np.ndarray] | None:
-    """(b - a, its (R,) bootstrap replicates), both cells resampled at the same queries;
-    None when the two were not scored on the same queries."""
+) -> tuple[Replicates, Replicates] | None:
+    """The (translation, rotation) replicates of b - a, one set of query and seed draws
+    for both metrics; None when the two were not scored on the same queries."""
     b = b.aligned_to(a.queries)
     if b is None or not len(a.queries):
         return None
-    idx = block_indices(a.sequences, block, resamples, np.random.default_rng(list(seed)))
-    point = float(_difference(_mean_of_medians(b.errors, None), _mean_of_medians(a.errors, None)))
-    replicates = _difference(_mean_of_medians(b.errors, idx), _mean_of_medians(a.errors, idx))
-    return point, replicates
+    rng = np.random.default_rng(list(seed))
+    # Query indices first: with one seed per cell the replicates are the query bootstrap's.
+    idx = block_indices(a.sequences, block, resamples, rng)
+    draws_a = seed_indices(len(a.seeds), resamples, rng)
+    draws_b = seed_indices(len(b.seeds), resamples, rng)
+    return (
+        difference_replicates(a.errors, b.errors, idx, draws_a, draws_b),
+        difference_replicates(a.rotation_errors, b.rotation_errors, idx, draws_a, draws_b),
+    )
 
 
-def _interval(point: float, replicates: np.ndarray, level: float, block: int) -> PairedDifference:
-    low, high = percentile_interval(replicates, level)
-    return PairedDifference(point, low, high, level, block, len(replicates))
+def _paired(
+    found: tuple[Replicates, Replicates], level: float, block: int, seeds: tuple[int, int]
+) -> PairedDifference:
+    translation, rotation = found
+    t, r = decide(translation, level), decide(rotation, level)
+    return PairedDifference(
+        difference_m=translation.point,
+        low_m=t.low,
+        high_m=t.high,
+        level=level,
+        block=block,
+        resamples=len(translation.replicates),
+        rotation_difference_deg=rotation.point,
+        rotation_low_deg=r.low,
+        rotation_high_deg=r.high,
+        p_translation=t.p_value,
+        p_rotation=r.p_value,
+        seeds_a=seeds[0],
+        seeds_b=seeds[1],
+    )
 
 
 def paired_difference(
@@ -358,23 +574,40 @@ def paired_difference(
     level: float = LEVEL,
     seed: int = BOOTSTRAP_SEED,
 ) -> PairedDifference | None:
-    """The paired moving-block bootstrap of ``median(b) - median(a)`` on shared queries.
+    """The paired hierarchical bootstrap of ``median(b) - median(a)`` on shared queries,
+    translation and rotation (the rule: the module docstring).
 
     Each replicate draws one set of query indices (:func:`locbench.bootstrap.block_indices`)
-    and applies it to both cells and to every seed of each, so what the two cells share
-    (the same hard and easy frames) cancels in the difference; a cell's median is the mean
-    over its seeds of the per-seed medians, which is how seed-to-seed spread enters. Returns None
-    when the two cells were not scored on the same queries.
-
-    Why moving blocks: consecutive video frames are correlated (a localizer that is off
-    at frame t is usually off at t + 1), so an i.i.d. bootstrap of frames treats N
-    correlated errors as N independent ones and gives intervals that are too narrow.
-    Blocks of ``block`` consecutive frames keep the correlation within a block; with
-    blocks longer than the correlation length the interval is valid (Künsch 1989, Ann.
-    Statist. 17:1217), and a block of 1 is the i.i.d. bootstrap within each sequence.
+    and applies it to both cells, both metrics and every seed, so what the two cells share
+    (the same hard and easy frames) cancels in the difference; and it draws each cell's
+    seeds with replacement (:func:`locbench.bootstrap.seed_indices`), independently per
+    cell, so the spread of the training runs enters too. Returns None when the two cells
+    were not scored on the same queries.
     """
     found = _replicates(a, b, block, resamples, (seed, 0))
-    return None if found is None else _interval(*found, level, block)
+    if found is None:
+        return None
+    return _paired(found, level, block, (len(a.seeds), len(b.seeds)))
+
+
+def _mean_over_scenes(found: Sequence[Replicates]) -> Replicates:
+    """The Average's replicates: per replicate the mean over scenes (drawn independently)."""
+    with np.errstate(invalid="ignore"):
+        # inf in one scene and -inf in another: no defined difference, counted as none.
+        point = np.nan_to_num(
+            np.mean([f.point for f in found]), nan=0.0, posinf=np.inf, neginf=-np.inf
+        )
+        replicates = np.mean([f.replicates for f in found], axis=0)
+        queries = np.mean([f.query_replicates for f in found], axis=0)
+    scenes = len(found)
+    return Replicates(
+        point=float(point),
+        replicates=np.where(np.isnan(replicates), 0.0, replicates),
+        query_replicates=np.where(np.isnan(queries), 0.0, queries),
+        shared_variance=sum(f.shared_variance for f in found) / scenes**2,
+        # The mean over K scenes scales every variance by 1 / K^2; the df are unchanged.
+        seed_terms=tuple((v / scenes**2, d) for f in found for v, d in f.seed_terms),
+    )
 
 
 def average_paired_difference(
@@ -385,22 +618,18 @@ def average_paired_difference(
     level: float = LEVEL,
     seed: int = BOOTSTRAP_SEED,
 ) -> PairedDifference | None:
-    """The paired bootstrap of the Average row's difference: per replicate, the mean over
+    """The paired bootstrap of the Average row's differences: per replicate, the mean over
     scenes of each scene's ``median(b) - median(a)`` (scenes resampled independently, as
-    their queries are). ``pairs``: one (a, b) per scene; None when a pair cannot be paired
-    or there is none."""
+    their queries and seeds are). ``pairs``: one (a, b) per scene; None when a pair cannot
+    be paired or there is none. ``seeds_a``, ``seeds_b``: the fewest over the scenes."""
     # Scene k draws from stream (seed, k): the scenes' resamples are independent.
     found = [_replicates(a, b, block, resamples, (seed, k)) for k, (a, b) in enumerate(pairs)]
     if not found or any(f is None for f in found):
         return None
-    with np.errstate(invalid="ignore"):
-        # inf in one scene and -inf in another: no defined difference, counted as none.
-        point = np.nan_to_num(
-            np.mean([f[0] for f in found]), nan=0.0, posinf=np.inf, neginf=-np.inf
-        )
-        replicates = np.mean([f[1] for f in found], axis=0)
-    replicates = np.where(np.isnan(replicates), 0.0, replicates)
-    return _interval(float(point), replicates, level, block)
+    translation = _mean_over_scenes([f[0] for f in found])
+    rotation = _mean_over_scenes([f[1] for f in found])
+    seeds = (min(len(a.seeds) for a, _ in pairs), min(len(b.seeds) for _, b in pairs))
+    return _paired((translation, rotation), level, block, seeds)
 
 
 # --- the paper table's cells --------------------------------------------------------------

@@ -53,13 +53,18 @@ def test_the_contract_kit_needs_nothing_from_the_tests():
     assert not [m for m in imported if m.split(".")[0] in ("tests", "testdata", "conftest")]
 
 
-def query_errors(errors: np.ndarray, sequence_length: int = 100) -> run_statistics.QueryErrors:
-    """A cell's errors (S, N), queries in walks of ``sequence_length`` frames."""
+def query_errors(
+    errors: np.ndarray, sequence_length: int = 100, rotation: np.ndarray | None = None
+) -> run_statistics.QueryErrors:
+    """A cell's errors (S, N), queries in walks of ``sequence_length`` frames; rotation
+    errors (degrees) ``rotation``, else ten times the translation errors' numbers."""
     errors = np.atleast_2d(errors)
+    rotation = np.minimum(10 * errors, 180.0) if rotation is None else np.atleast_2d(rotation)
     n = errors.shape[1]
     names = tuple(f"seq{i // sequence_length}/frame{i:05d}.png" for i in range(n))
     sequences = tuple(f"seq{i // sequence_length}" for i in range(n))
-    return run_statistics.QueryErrors(names, sequences, tuple(range(len(errors))), errors)
+    seeds = tuple(range(len(errors)))
+    return run_statistics.QueryErrors(names, sequences, seeds, errors, rotation)
 
 
 def lognormal(rng: np.random.Generator, seeds: int, n: int = 300, median: float = 0.5):
@@ -94,7 +99,11 @@ def test_a_constant_8cm_worse_localizer_is_never_within_noise(seeds):
         assert got == {("a", "x"): "best", ("a", "y"): "", ("Average", "x"): "best",
                        ("Average", "y"): ""}  # fmt: skip
         d = run_statistics.paired_difference(query_errors(a), query_errors(a + 0.08))
-        assert d.difference_m == pytest.approx(0.08) and d.low_m == pytest.approx(0.08)
+        assert d.difference_m == pytest.approx(0.08) and d.translation_separated
+        if seeds == 1:  # the same queries drawn for both: the difference never varies
+            assert d.low_m == pytest.approx(0.08) == d.high_m and not d.covers_seeds
+        else:  # each cell's seeds drawn on their own: the seeds' spread widens it
+            assert 0 < d.low_m < 0.08 < d.high_m and d.covers_seeds
 
 
 def test_two_draws_of_one_distribution_are_within_noise_about_95_percent():
@@ -153,7 +162,7 @@ def test_failures_and_unpaired_queries():
     mostly[0, :14] = np.inf  # 14 of 30 failed: the median is finite, some replicates inf
     d = run_statistics.paired_difference(a, query_errors(mostly))
     assert d.difference_m == 0.0 and d.high_m == np.inf and not d.separated
-    other = run_statistics.QueryErrors(("x",) * 30, a.sequences, (0,), a.errors)
+    other = run_statistics.QueryErrors(("x",) * 30, a.sequences, (0,), a.errors, a.rotation_errors)
     assert run_statistics.paired_difference(a, other) is None  # different queries: no pairing
     shuffled = a.aligned_to(a.queries[::-1])
     assert shuffled is not None and shuffled.queries == a.queries[::-1]
@@ -162,20 +171,23 @@ def test_failures_and_unpaired_queries():
 def test_query_errors_align_seeds_by_frame_name_and_fail_what_is_missing():
     frame = pd.DataFrame({"sequence": ["s", "s", "t"], "frame": ["s/1", "s/2", "t/1"],
                           "localized": [True, False, True],
-                          "translation_error_m": [0.5, np.inf, 2.0]})  # fmt: skip
+                          "translation_error_m": [0.5, np.inf, 2.0],
+                          "rotation_error_deg": [3.0, 7.0, 4.0]})  # fmt: skip
     later = frame.iloc[[2, 0]]  # another seed, rows in another order, one missing
     got = run_statistics.query_errors({1: later, 0: frame})
     assert got.queries == ("s/1", "s/2", "t/1") and got.seeds == (0, 1)
     assert got.sequences == ("s", "s", "t")
     np.testing.assert_array_equal(got.errors, [[0.5, np.inf, 2.0], [0.5, np.inf, 2.0]])
+    # not localized: 180 degrees whatever is stored; missing in a seed's table: 180 too
+    np.testing.assert_array_equal(got.rotation_errors, [[3.0, 180.0, 4.0], [3.0, 180.0, 4.0]])
 
 
 def test_summarize_gives_typed_cells_and_marks_by_the_paired_rule():
     rows = [
         {"localizer": "x", "seed": 0, "median_translation_m": 1.0},
         {"localizer": "x", "seed": 1, "median_translation_m": 1.2},
-        {"localizer": "y", "seed": 0, "median_translation_m": 1.3},
-        {"localizer": "y", "seed": 1, "median_translation_m": 9.0},
+        {"localizer": "y", "seed": 0, "median_translation_m": 5.0},
+        {"localizer": "y", "seed": 1, "median_translation_m": 5.2},
     ]
     metrics = pd.DataFrame(
         [
@@ -198,11 +210,11 @@ def test_summarize_gives_typed_cells_and_marks_by_the_paired_rule():
     assert math.isclose(x.median_translation_std_m, 0.1414213562373095)
     assert list(summary.to_frame().columns) == run_statistics.CELL_COLUMNS
     errors = {("a", "x"): query_errors(np.array([[1.0] * 9, [1.2] * 9])),
-              ("a", "y"): query_errors(np.array([[1.3] * 9, [9.0] * 9]))}  # fmt: skip
+              ("a", "y"): query_errors(np.array([[5.0] * 9, [5.2] * 9]))}  # fmt: skip
     marked = run_statistics.summarize(metrics, job_set, errors)
     x, y = marked.cell("a", "x"), marked.cell("a", "y")
     assert x.mark == run_statistics.BEST and y.mark == ""
-    assert y.difference_to_best_m == pytest.approx(4.05)
+    assert y.difference_to_best_m == pytest.approx(4.0)
     assert math.isnan(x.difference_to_best_m)
     # errors that do not cover the seeds the cell averages leave the row unmarked
     partial = {**errors, ("a", "y"): query_errors(np.array([[1.3] * 9]))}

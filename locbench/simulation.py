@@ -1,0 +1,303 @@
+"""The paired rule checked by simulation: simulated tables whose truth is known. Pure numpy.
+
+A simulated cell's per-query translation errors, seed s, query i of sequence k:
+
+    e[s, i] = mu + shift + o_s + m * exp(sigma * z[s, i]),   o_s ~ Normal(0, sigma_s)
+
+``o_s`` is the seed's training noise (one offset per trained model), ``m exp(sigma z)``
+the per-query error, a log-normal marginal (heavy right tail: a few frames far off).
+``z = sqrt(w) h + sqrt(1 - w) u`` has unit variance, ``h`` shared by every seed of both
+cells (the same hard frames: the test sample) and ``u`` a seed's own; both are AR(1)
+along each test sequence (rho = 0.9: a localizer off at frame t is off at t + 1),
+started from the stationary law, and the sequences are independent. Two cells have the
+same distribution when ``shift`` is 0. Every table draws from its own stream
+``numpy.random.default_rng([seed, case, table])``: the numbers are the same for a seed.
+
+Each comparison is decided by :func:`locbench.run_statistics.difference_replicates` and
+:func:`~locbench.run_statistics.decide` (the rule of the tables and studies) and, side by
+side, by today's rule (the percentile interval of the query-only replicates, seeds'
+medians averaged, nothing widened). Rates are fractions of tables with their Monte Carlo
+standard error sqrt(p (1 - p) / n).
+
+:func:`seeds_for_power` reads the committed power table (``power.csv`` beside this
+module, written by ``locbench bench statistics --write-power-table``).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from locbench.bootstrap import block_indices, percentile_interval, seed_indices
+from locbench.run_statistics import DEFAULT_BLOCK, LEVEL, decide, difference_replicates
+
+POWER_TABLE = Path(__file__).with_name("power.csv")
+POWER_COLUMNS = ("ratio", "seeds", "power", "stderr", "tables")
+
+
+@dataclass(frozen=True)
+class Conditions:
+    """What a simulated table is made of (lengths in metres).
+
+    Attributes:
+        sequences, frames: test sequences per cell and frames per sequence.
+        rho: AR(1) correlation of consecutive frames.
+        median_m, scale_m, sigma: mu and m, sigma of the per-query error above.
+        shared: w, the part of the per-query log-error variance that all seeds and both
+            cells share (the test sample).
+        seed_sigma_m: sigma_s, the spread of the training runs' offsets.
+        block, resamples, level: the rule's moving-block length, replicates and level.
+    """
+
+    sequences: int = 3
+    frames: int = 70
+    rho: float = 0.9
+    median_m: float = 2.0
+    scale_m: float = 0.5
+    sigma: float = 0.8
+    shared: float = 0.5
+    seed_sigma_m: float = 1.0
+    block: int = DEFAULT_BLOCK
+    resamples: int = 1000
+    level: float = LEVEL
+
+    @property
+    def queries(self) -> int:
+        return self.sequences * self.frames
+
+
+@dataclass(frozen=True)
+class Rate:
+    """A fraction of ``n`` simulated tables and its Monte Carlo standard error."""
+
+    rate: float
+    stderr: float
+    n: int
+
+    @classmethod
+    def of(cls, hits: Sequence[bool]) -> Rate:
+        n = len(hits)
+        p = float(np.mean(hits)) if n else math.nan
+        return cls(p, math.sqrt(p * (1 - p) / n) if n else math.nan, n)
+
+
+def _ar1(rng: np.random.Generator, shape: tuple[int, ...], frames: int, rho: float):
+    """Unit-variance AR(1) series (*shape, frames), stationary from the first frame."""
+    eps = rng.standard_normal((*shape, frames))
+    out = np.empty_like(eps)
+    out[..., 0] = eps[..., 0]
+    innovation = math.sqrt(1 - rho**2)
+    for t in range(1, frames):
+        out[..., t] = rho * out[..., t - 1] + innovation * eps[..., t]
+    return out
+
+
+def simulate_pair(
+    conditions: Conditions, seeds: tuple[int, int], shift_m: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+    """Two cells' errors, (S_a, N) and (S_b, N) metres, and the (N,) sequence labels; cell
+    b is worse by ``shift_m`` on every query."""
+    c = conditions
+    shared = _ar1(rng, (c.sequences,), c.frames, c.rho).reshape(-1)
+    cells = []
+    for n_seeds, shift in zip(seeds, (0.0, shift_m), strict=True):
+        own = _ar1(rng, (n_seeds, c.sequences), c.frames, c.rho).reshape(n_seeds, -1)
+        z = math.sqrt(c.shared) * shared + math.sqrt(1 - c.shared) * own
+        offsets = c.seed_sigma_m * rng.standard_normal((n_seeds, 1))
+        cells.append(c.median_m + shift + offsets + c.scale_m * np.exp(c.sigma * z))
+    labels = tuple(f"s{k}" for k in range(c.sequences) for _ in range(c.frames))
+    return cells[0], cells[1], labels
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """One simulated comparison: whether each rule separates, and the rule's p-value."""
+
+    today: bool
+    new: bool
+    p_value: float
+
+
+def compare(
+    conditions: Conditions, seeds: tuple[int, int], shift_m: float, rng: np.random.Generator
+) -> Verdict:
+    """One simulated table's comparison of cell b against cell a by both rules."""
+    a, b, labels = simulate_pair(conditions, seeds, shift_m, rng)
+    idx = block_indices(labels, conditions.block, conditions.resamples, rng)
+    draws_a = seed_indices(seeds[0], conditions.resamples, rng)
+    draws_b = seed_indices(seeds[1], conditions.resamples, rng)
+    found = difference_replicates(a, b, idx, draws_a, draws_b)
+    low, high = percentile_interval(found.query_replicates, conditions.level)
+    decision = decide(found, conditions.level)
+    return Verdict(
+        today=not (low <= 0.0 <= high),
+        new=not (decision.low <= 0.0 <= decision.high),
+        p_value=decision.p_value,
+    )
+
+
+def _verdicts(
+    conditions: Conditions, seeds: int, shift_m: float, tables: int, seed: int, case: int
+) -> list[Verdict]:
+    return [
+        compare(conditions, (seeds, seeds), shift_m, np.random.default_rng([seed, case, t]))
+        for t in range(tables)
+    ]
+
+
+@dataclass(frozen=True)
+class FalseSeparation:
+    """Both rules' false separation rates for two cells of one distribution."""
+
+    seeds: int
+    seed_sigma_m: float
+    today: Rate
+    new: Rate
+
+
+def false_separation(
+    conditions: Conditions, seeds: int, tables: int, seed: int = 0
+) -> FalseSeparation:
+    """How often each rule separates two cells of ``seeds`` seeds each that have the
+    same distribution, over ``tables`` simulated tables."""
+    case = 1000 + seeds + int(round(conditions.seed_sigma_m * 1000)) * 100
+    verdicts = _verdicts(conditions, seeds, 0.0, tables, seed, case)
+    return FalseSeparation(
+        seeds,
+        conditions.seed_sigma_m,
+        Rate.of([v.today for v in verdicts]),
+        Rate.of([v.new for v in verdicts]),
+    )
+
+
+@dataclass(frozen=True)
+class Power:
+    """The rule's power when cell b is worse by ``ratio`` sigma_s on every query."""
+
+    ratio: float
+    seeds: int
+    power: Rate
+
+
+def power(conditions: Conditions, seeds: int, ratio: float, tables: int, seed: int = 0) -> Power:
+    """How often the rule separates cells that differ by ``ratio`` * sigma_s."""
+    case = 2000 + seeds + int(round(ratio * 100)) * 100
+    shift = ratio * conditions.seed_sigma_m
+    verdicts = _verdicts(conditions, seeds, shift, tables, seed, case)
+    return Power(ratio, seeds, Rate.of([v.new for v in verdicts]))
+
+
+def _holm(p_values: Sequence[float], alpha: float = 0.05) -> list[bool]:
+    """Holm's step-down rejections (Holm 1979, Scand. J. Statist. 6:65): the k-th smallest
+    p-value (k from 0) is rejected while it is below alpha / (m - k)."""
+    order = np.argsort(p_values, kind="stable")
+    rejected = [False] * len(p_values)
+    for k, i in enumerate(order):
+        if p_values[i] >= alpha / (len(p_values) - k):
+            break
+        rejected[i] = True
+    return rejected
+
+
+@dataclass(frozen=True)
+class FamilyRate:
+    """A study's family-wise false-finding rate under the null: the share of simulated
+    studies with at least one separated comparison, without and with Holm."""
+
+    comparisons: int
+    seeds: int
+    without_holm: Rate
+    with_holm: Rate
+
+
+def family_rate(
+    conditions: Conditions, seeds: int, comparisons: int, studies: int, seed: int = 0
+) -> FamilyRate:
+    """A study of ``comparisons`` independent null comparisons (every pair of cells of one
+    distribution), ``studies`` times; seq-length: 2 localizers x 4 T x 2 windowings = 16."""
+    without, with_holm = [], []
+    for study in range(studies):
+        rng = np.random.default_rng([seed, 3000 + comparisons, study])
+        verdicts = [compare(conditions, (seeds, seeds), 0.0, rng) for _ in range(comparisons)]
+        without.append(any(v.new for v in verdicts))
+        alpha = 1 - conditions.level
+        with_holm.append(any(_holm([v.p_value for v in verdicts], alpha)))
+    return FamilyRate(comparisons, seeds, Rate.of(without), Rate.of(with_holm))
+
+
+def power_table(
+    conditions: Conditions,
+    ratios: Sequence[float],
+    seeds: Sequence[int],
+    tables: int,
+    seed: int = 0,
+) -> list[Power]:
+    """The rule's power for every (ratio, seeds)."""
+    return [power(conditions, n, r, tables, seed) for r in ratios for n in seeds]
+
+
+def write_power_table(rows: Sequence[Power], path: Path = POWER_TABLE) -> None:
+    """The power table as CSV (:data:`POWER_COLUMNS`), read by :func:`seeds_for_power`."""
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(POWER_COLUMNS)
+        for row in rows:
+            p = row.power
+            writer.writerow([row.ratio, row.seeds, f"{p.rate:.4f}", f"{p.stderr:.4f}", p.n])
+
+
+def read_power_table(path: Path = POWER_TABLE) -> list[Power]:
+    """The rows :func:`write_power_table` wrote."""
+    with open(path, newline="") as f:
+        return [
+            Power(
+                float(r["ratio"]),
+                int(r["seeds"]),
+                Rate(float(r["power"]), float(r["stderr"]), int(r["tables"])),
+            )
+            for r in csv.DictReader(f)
+        ]
+
+
+def seeds_for_power(
+    seed_spread_m: float, difference_m: float, power: float = 0.8, path: Path = POWER_TABLE
+) -> int | None:
+    """The fewest seeds per cell whose simulated power reaches ``power`` for a difference
+    of ``difference_m`` between cells whose seeds' medians spread by ``seed_spread_m``
+    (their standard deviation); None when no seed count in the table does.
+
+    The table is read at the largest tabulated ratio difference / spread not above the
+    asked one (a smaller difference needs at least as many seeds); a ratio below the
+    table's smallest gives None, and so does an unknown spread (nan or 0 with a nonzero
+    difference gives the largest ratio).
+    """
+    if not (seed_spread_m >= 0 and math.isfinite(difference_m)):
+        return None
+    ratio = math.inf if seed_spread_m == 0 else abs(difference_m) / seed_spread_m
+    rows = read_power_table(path)
+    below = [r.ratio for r in rows if r.ratio <= ratio]
+    if not below:
+        return None
+    at = max(below)
+    enough = [r.seeds for r in rows if r.ratio == at and r.power.rate >= power]
+    return min(enough) if enough else None
+
+
+def as_rows(values: Sequence[object]) -> list[dict[str, object]]:
+    """Dataclass records as flat dicts (a Rate as rate/stderr/n columns), for a CSV."""
+    out = []
+    for value in values:
+        row: dict[str, object] = {}
+        for key, field in dataclasses.asdict(value).items():
+            if isinstance(field, dict):
+                row.update({f"{key}_{k}": v for k, v in field.items()})
+            else:
+                row[key] = field
+        out.append(row)
+    return out
