@@ -403,6 +403,9 @@ class Decision:
 def _medians(errors: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """(S, R) each seed's median over each replicate's queries (``idx`` (R, N))."""
     # Seed by seed: (R, N) at a time, not (S, R, N).
+    n = idx.shape[1]
+    if n % 2 and n > 1:  # odd: the middle order statistic, one partition (np.median's value)
+        return np.stack([np.partition(row[idx], n // 2, axis=1)[:, n // 2] for row in errors])
     return np.stack([np.median(row[idx], axis=1) for row in errors])
 
 

@@ -56,7 +56,7 @@ class Conditions:
     """
 
     sequences: int = 3
-    frames: int = 70
+    frames: int = 67
     rho: float = 0.9
     median_m: float = 2.0
     scale_m: float = 0.5

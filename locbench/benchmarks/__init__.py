@@ -6,6 +6,7 @@ module has a ``main(argv) -> int`` that parses its own options and prints its fi
 - ``executors``: one CPU-bound job matrix, serial against Ray;
 - ``learning``: the learners' training and inference time per frame (``--fit``: whole fits);
 - ``render``: the synthetic renderer's throughput, SIFT counts, one scene's generation;
+- ``statistics``: the paired rule on simulated tables (false separation, power, Holm);
 - ``structure``: sfm-sift's accuracy, mapping and query time on synthetic scenes;
 - ``inputs`` (not a ``locbench bench`` choice; one case per fresh process, ``python -m
   locbench.benchmarks.inputs``): the results reader on big files, time and peak memory.
@@ -41,6 +42,7 @@ BENCHMARKS = {
     "executors": Benchmark("locbench.benchmarks.executors"),
     "learning": Benchmark("locbench.benchmarks.learning", all_args=("--fit",)),  # whole fits
     "render": Benchmark("locbench.benchmarks.render"),
+    "statistics": Benchmark("locbench.benchmarks.statistics"),
     "structure": Benchmark("locbench.benchmarks.structure"),
 }
 

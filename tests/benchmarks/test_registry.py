@@ -36,7 +36,10 @@ def test_bench_help_offers_the_registry_and_all(capsys):
         main(["bench", "--help"])
     assert stop.value.code == 0
     usage = capsys.readouterr().out.splitlines()[0]
-    assert usage == "usage: locbench bench [-h] [{all,executors,learning,render,structure}] ..."
+    assert (
+        usage
+        == "usage: locbench bench [-h] [{all,executors,learning,render,statistics,structure}] ..."
+    )
 
 
 @pytest.fixture

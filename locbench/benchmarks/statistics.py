@@ -1,0 +1,212 @@
+"""``locbench bench statistics``: the paired rule checked on simulated tables.
+
+Simulates pairs of cells whose truth is known (:mod:`locbench.simulation`: per-seed
+offsets sigma_s, AR(1) frames with rho = 0.9, log-normal per-query errors) and prints,
+each over ``--tables`` tables: the false separation rate of two cells of one
+distribution for 1, 3 and 5 seeds, today's rule (queries only) beside the hierarchical
+one, with sigma_s = 0 and large; the rule's power when the cells differ by 1, 2 and 4
+sigma_s and the fewest seeds reaching 80 %; and a seq-length-sized study's family-wise
+false-finding rate (16 null comparisons) without and with Holm's correction. ``--out
+DIR`` writes ``statistics.csv`` (every rate) and ``statistics.png`` (the figure);
+``--write-power-table`` rewrites the package's ``power.csv``
+(:func:`locbench.simulation.seeds_for_power` reads it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from locbench import simulation
+from locbench.simulation import Conditions, FalseSeparation, FamilyRate, Power
+
+SEEDS = (1, 3, 5)
+SIGMAS_M = (0.0, 1.0)  # sigma_s: none, and large against the per-query noise of the median
+RATIOS = (1.0, 2.0, 4.0)
+POWER_SEEDS = (2, 3, 5, 8)
+FAMILY = 16  # seq-length: 2 localizers x 4 values of T x 2 windowings
+FAMILY_SEEDS = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class Results:
+    """Every rate of one benchmark run."""
+
+    conditions: Conditions
+    false_separation: tuple[FalseSeparation, ...]
+    power: tuple[Power, ...]
+    family: FamilyRate
+    seconds: float
+
+
+def measure(
+    conditions: Conditions,
+    tables: int,
+    seed: int,
+    *,
+    seeds: Sequence[int] = SEEDS,
+    sigmas_m: Sequence[float] = SIGMAS_M,
+    ratios: Sequence[float] = RATIOS,
+    power_seeds: Sequence[int] = POWER_SEEDS,
+    family: int = FAMILY,
+    progress: bool = False,
+) -> Results:
+    """All the benchmark's rates, ``tables`` simulated tables (studies) each."""
+    start = time.perf_counter()
+
+    def note(text: str) -> None:
+        if progress:
+            print(f"  [{time.perf_counter() - start:6.0f} s] {text}", flush=True)
+
+    false = []
+    for sigma in sigmas_m:
+        for n in seeds:
+            c = dataclasses.replace(conditions, seed_sigma_m=sigma)
+            false.append(simulation.false_separation(c, n, tables, seed))
+            note(f"false separation, sigma_s {sigma} m, {n} seeds")
+    power = []
+    for ratio in ratios:
+        for n in power_seeds:
+            power.append(simulation.power(conditions, n, ratio, tables, seed))
+            note(f"power, {ratio} sigma_s, {n} seeds")
+    rate = simulation.family_rate(conditions, FAMILY_SEEDS, family, tables, seed)
+    note("family")
+    return Results(conditions, tuple(false), tuple(power), rate, time.perf_counter() - start)
+
+
+def _pct(rate: simulation.Rate) -> str:
+    return f"{100 * rate.rate:5.1f} % ± {100 * rate.stderr:.1f}"
+
+
+def conditions_text(c: Conditions, tables: int) -> str:
+    """One paragraph naming what the tables were simulated from."""
+    return (
+        f"{tables} simulated tables per entry; per cell {c.sequences} test sequences of "
+        f"{c.frames} frames; per-query error {c.median_m} m + seed offset (normal, sigma_s) "
+        f"+ {c.scale_m} m x log-normal(sigma {c.sigma}), AR(1) rho {c.rho} along each "
+        f"sequence, {c.shared:.0%} of its log-variance shared by all seeds and both cells; "
+        f"moving blocks of {c.block} frames, {c.resamples} replicates, level {c.level}; "
+        f"power and family at sigma_s {c.seed_sigma_m} m. Rates ± one Monte Carlo "
+        "standard error."
+    )
+
+
+def report(results: Results, tables: int) -> str:
+    """The benchmark's tables as text."""
+    lines = [conditions_text(results.conditions, tables), ""]
+    lines.append("False separation (two cells of one distribution; at most 5 % wanted):")
+    lines.append(f"  {'sigma_s':>8} {'seeds':>5}  {'today (queries only)':>22}  {'new':>16}")
+    for f in results.false_separation:
+        lines.append(
+            f"  {f.seed_sigma_m:>6} m {f.seeds:>5}  {_pct(f.today):>22}  {_pct(f.new):>16}"
+        )
+    lines.append("")
+    lines.append("Power of the new rule (cell b worse by ratio x sigma_s on every query):")
+    seeds = sorted({p.seeds for p in results.power})
+    lines.append("  ratio " + "".join(f"{f'{n} seeds':>16}" for n in seeds) + "   80 % from")
+    for ratio in sorted({p.ratio for p in results.power}):
+        row = {p.seeds: p.power for p in results.power if p.ratio == ratio}
+        enough = [n for n in seeds if row[n].rate >= 0.8]
+        first = f"{min(enough)} seeds" if enough else f"more than {max(seeds)}"
+        cells = "".join(f"{_pct(row[n]):>16}" for n in seeds)
+        lines.append(f"  {ratio:>5} {cells}   {first}")
+    lines.append("")
+    fam = results.family
+    lines.append(
+        f"Family-wise false-finding rate, {fam.comparisons} null comparisons of "
+        f"{fam.seeds} seeds each (a seq-length-sized study): without Holm "
+        f"{_pct(fam.without_holm)}, with Holm {_pct(fam.with_holm)}"
+    )
+    lines.append(f"({results.seconds:.0f} s)")
+    return "\n".join(lines)
+
+
+def write_csv(results: Results, path: Path) -> None:
+    """Every rate as one CSV row: kind, sigma_s, seeds, ratio, rule, rate, stderr, n."""
+    rows = []
+    for f in results.false_separation:
+        for rule, rate in (("today", f.today), ("new", f.new)):
+            rows.append(("false_separation", f.seed_sigma_m, f.seeds, 0.0, rule, rate))
+    sigma = results.conditions.seed_sigma_m
+    for p in results.power:
+        rows.append(("power", sigma, p.seeds, p.ratio, "new", p.power))
+    fam = results.family
+    rows.append(("family_wise", sigma, fam.seeds, 0.0, "new", fam.without_holm))
+    rows.append(("family_wise", sigma, fam.seeds, 0.0, "new+holm", fam.with_holm))
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["kind", "seed_sigma_m", "seeds", "ratio", "rule", "rate", "stderr", "n"])
+        for kind, s, n, ratio, rule, rate in rows:
+            writer.writerow(
+                [kind, s, n, ratio, rule, f"{rate.rate:.4f}", f"{rate.stderr:.4f}", rate.n]
+            )
+
+
+def write_figure(results: Results, path: Path) -> None:
+    """Two panels: false separation by seeds (both rules, both sigma_s), power by seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
+    for sigma in sorted({f.seed_sigma_m for f in results.false_separation}):
+        rows = [f for f in results.false_separation if f.seed_sigma_m == sigma]
+        x = [f.seeds for f in rows]
+        for rule, style in (("today", "--"), ("new", "-")):
+            rates = [getattr(f, rule) for f in rows]
+            left.errorbar(x, [100 * r.rate for r in rates], [200 * r.stderr for r in rates],
+                          fmt=f"o{style}", capsize=3,
+                          label=f"{'today' if rule == 'today' else 'hierarchical'}, "
+                          f"sigma_s {sigma} m")  # fmt: skip
+    left.axhline(5, color="k", lw=0.8)
+    left.set(xlabel="seeds per cell", ylabel="false separation (%)", yscale="symlog",
+             title="Two cells of one distribution")  # fmt: skip
+    left.set_xticks(sorted({f.seeds for f in results.false_separation}))
+    left.legend(fontsize=7)
+    for ratio in sorted({p.ratio for p in results.power}):
+        rows = [p for p in results.power if p.ratio == ratio]
+        right.errorbar([p.seeds for p in rows], [100 * p.power.rate for p in rows],
+                       [200 * p.power.stderr for p in rows], fmt="o-", capsize=3,
+                       label=f"difference {ratio:g} sigma_s")  # fmt: skip
+    right.axhline(80, color="k", lw=0.8)
+    right.set(xlabel="seeds per cell", ylabel="power (%)", ylim=(0, 100),
+              title="Hierarchical rule's power")  # fmt: skip
+    right.legend(fontsize=7)
+    fig.suptitle("Error bars: ± 2 Monte Carlo standard errors", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="locbench bench statistics", description=__doc__)
+    parser.add_argument("--tables", type=int, default=500, help="simulated tables per entry")
+    parser.add_argument("--seed", type=int, default=0, help="the simulation's seed")
+    parser.add_argument("--resamples", type=int, default=Conditions.resamples,
+                        help="bootstrap replicates per comparison")  # fmt: skip
+    parser.add_argument("--out", type=Path, help="folder for statistics.csv and statistics.png")
+    parser.add_argument("--write-power-table", action="store_true",
+                        help=f"rewrite {simulation.POWER_TABLE.name} in the package")  # fmt: skip
+    args = parser.parse_args(argv)
+    if args.tables < 2:
+        parser.error("--tables must be at least 2")
+    if args.resamples < 100:
+        parser.error("--resamples must be at least 100")
+    conditions = dataclasses.replace(Conditions(), resamples=args.resamples)
+    print(conditions_text(conditions, args.tables), flush=True)
+    results = measure(conditions, args.tables, args.seed, progress=True)
+    print(report(results, args.tables))
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_csv(results, args.out / "statistics.csv")
+        write_figure(results, args.out / "statistics.png")
+        print(f"wrote {args.out / 'statistics.csv'} and {args.out / 'statistics.png'}")
+    if args.write_power_table:
+        simulation.write_power_table(results.power)
+        print(f"wrote {simulation.POWER_TABLE}")
+    return 0
