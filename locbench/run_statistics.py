@@ -14,19 +14,41 @@ given only when every scene has every seed.
 
 Within-noise marking (:func:`mark_within_noise`). Per row (scene or Average) the
 localizer with the lowest median translation error is marked best, and every other
-localizer is marked within noise (≈) when the paired bootstrap 95% interval of its
-difference to the best contains 0 (:func:`paired_difference`): both cells are
-resampled at the same query indices, in moving blocks of consecutive frames within
-each test sequence (``block`` frames, default :data:`DEFAULT_BLOCK`), and a cell's
-median is the mean over its seeds of the per-seed medians, so the interval covers the
-test sample and the seeds' medians enter as measured. The Average row's interval
-averages the per-scene differences inside each replicate and is made only when both
-cells have a result in every scene. Failed cells and inf medians never take part, and
-a row with a contender whose per-query errors are unknown is not marked. Why not
-the overlap of two cells' intervals: it marks real differences as noise (the overlap
-of two 95% intervals is a far stricter test than 5%, more so as intervals joined over
-seeds widen), ignores that both cells are scored on the same queries, and an i.i.d.
-bootstrap ignores that consecutive frames are correlated.
+localizer is marked within noise (≈) when the 95% intervals of both its translation and
+its rotation differences to the best contain 0 (:func:`paired_difference`).
+
+The rule (one place; :func:`paired_difference`, :func:`difference_replicates`,
+:func:`decide`). A cell's score is the mean over its seeds of the per-seed medians over
+all queries (failures inf m / 180°). The interval of a difference b - a is a paired
+hierarchical bootstrap (Saravanan, Berman & Sober 2020, "Application of the hierarchical
+bootstrap to multi-level data in neuroscience", eLife 9:e55651) over both sources of
+noise. Queries: every replicate draws one set of query indices in moving blocks of
+consecutive frames within each test sequence (``block`` frames, default
+:data:`DEFAULT_BLOCK`; Künsch 1989, Ann. Statist. 17:1217) and applies it to both cells,
+both metrics and every seed, so the frames both cells find hard cancel and the
+correlation of consecutive frames is kept. Seeds: every replicate also draws each
+cell's seeds with replacement, independently per cell (training runs of two localizers
+are independent). Two small-sample corrections, both checked by simulation
+(:mod:`locbench.simulation`, ``locbench bench statistics``): (1) a seed's median
+already holds its own query noise, so the query level keeps only the variance the seeds
+of a cell share (the test sample) and the seed level, rescaled by sqrt(S / (S - 1)),
+gives the rest, s^2 / S (the two-stage estimator: Cochran 1977, *Sampling Techniques*,
+ch. 10-11; Davison & Hinkley 1997, *Bootstrap Methods and their Application*, 3.8);
+(2) with 3 or 5 seeds s^2 is itself uncertain, so the interval is widened to at least
+Welch's t interval at the Welch-Satterthwaite degrees of freedom (Welch 1947, Biometrika
+34:28; Satterthwaite 1946, Biometrics Bulletin 2:110). Without (2) three seeds per cell
+separate two equal cells about 12% of the time under large training noise; the
+seeds-as-measured rule (before) did so about 90% of the time. The p-values
+(``p_translation``, ``p_rotation``) are two-sided, read off the same widened replicates,
+for Holm's correction of a study's family of findings. With one seed in a cell nothing
+can see its training noise: its interval is the query bootstrap alone, and
+:attr:`PairedDifference.covers_seeds` says so. The Average row averages the per-scene
+replicates (scenes drawn independently) and is made only when both cells have a result
+in every scene. Failed cells and inf medians never take part, and a row with a
+contender whose per-query errors are unknown is not marked. Why not the overlap of two
+cells' intervals: it marks real differences as noise (the overlap of two 95% intervals
+is a far stricter test than 5%), ignores that both cells are scored on the same
+queries, and an i.i.d. bootstrap ignores that consecutive frames are correlated.
 
 Recall thresholds are data (:class:`Threshold`): the three defaults plus those a run
 records in ``run.json`` (:func:`recall_thresholds`).

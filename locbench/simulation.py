@@ -117,9 +117,12 @@ def simulate_pair(
 
 @dataclass(frozen=True)
 class Verdict:
-    """One simulated comparison: whether each rule separates, and the rule's p-value."""
+    """One simulated comparison: whether each rule separates (today's; the hierarchical
+    replicates' percentile interval without the Welch widening; the rule), and the rule's
+    p-value."""
 
     today: bool
+    unwidened: bool
     new: bool
     p_value: float
 
@@ -134,9 +137,11 @@ def compare(
     draws_b = seed_indices(seeds[1], conditions.resamples, rng)
     found = difference_replicates(a, b, idx, draws_a, draws_b)
     low, high = percentile_interval(found.query_replicates, conditions.level)
+    plain_low, plain_high = percentile_interval(found.replicates, conditions.level)
     decision = decide(found, conditions.level)
     return Verdict(
         today=not (low <= 0.0 <= high),
+        unwidened=not (plain_low <= 0.0 <= plain_high),
         new=not (decision.low <= 0.0 <= decision.high),
         p_value=decision.p_value,
     )
@@ -158,6 +163,7 @@ class FalseSeparation:
     seeds: int
     seed_sigma_m: float
     today: Rate
+    unwidened: Rate
     new: Rate
 
 
@@ -172,6 +178,7 @@ def false_separation(
         seeds,
         conditions.seed_sigma_m,
         Rate.of([v.today for v in verdicts]),
+        Rate.of([v.unwidened for v in verdicts]),
         Rate.of([v.new for v in verdicts]),
     )
 

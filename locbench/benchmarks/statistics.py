@@ -30,6 +30,7 @@ RATIOS = (1.0, 2.0, 4.0)
 POWER_SEEDS = (2, 3, 5, 8)
 FAMILY = 16  # seq-length: 2 localizers x 4 values of T x 2 windowings
 FAMILY_SEEDS = 3
+RULES = {"today": "today (queries)", "unwidened": "hierarchical, unwidened", "new": "the rule"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,13 +67,14 @@ def measure(
     for sigma in sigmas_m:
         for n in seeds:
             c = dataclasses.replace(conditions, seed_sigma_m=sigma)
-            false.append(simulation.false_separation(c, n, tables, seed))
-            note(f"false separation, sigma_s {sigma} m, {n} seeds")
+            found = simulation.false_separation(c, n, tables, seed)
+            false.append(found)
+            note(f"false separation, sigma_s {sigma} m, {n} seeds: new {_pct(found.new)}")
     power = []
     for ratio in ratios:
         for n in power_seeds:
             power.append(simulation.power(conditions, n, ratio, tables, seed))
-            note(f"power, {ratio} sigma_s, {n} seeds")
+            note(f"power, {ratio} sigma_s, {n} seeds: {_pct(power[-1].power)}")
     rate = simulation.family_rate(conditions, FAMILY_SEEDS, family, tables, seed)
     note("family")
     return Results(conditions, tuple(false), tuple(power), rate, time.perf_counter() - start)
@@ -129,7 +131,7 @@ def write_csv(results: Results, path: Path) -> None:
     """Every rate as one CSV row: kind, sigma_s, seeds, ratio, rule, rate, stderr, n."""
     rows = []
     for f in results.false_separation:
-        for rule, rate in (("today", f.today), ("new", f.new)):
+        for rule, rate in (("today", f.today), ("unwidened", f.unwidened), ("new", f.new)):
             rows.append(("false_separation", f.seed_sigma_m, f.seeds, 0.0, rule, rate))
     sigma = results.conditions.seed_sigma_m
     for p in results.power:
@@ -157,12 +159,11 @@ def write_figure(results: Results, path: Path) -> None:
     for sigma in sorted({f.seed_sigma_m for f in results.false_separation}):
         rows = [f for f in results.false_separation if f.seed_sigma_m == sigma]
         x = [f.seeds for f in rows]
-        for rule, style in (("today", "--"), ("new", "-")):
+        for rule, style in (("today", "--"), ("unwidened", ":"), ("new", "-")):
             rates = [getattr(f, rule) for f in rows]
             left.errorbar(x, [100 * r.rate for r in rates], [200 * r.stderr for r in rates],
                           fmt=f"o{style}", capsize=3,
-                          label=f"{'today' if rule == 'today' else 'hierarchical'}, "
-                          f"sigma_s {sigma} m")  # fmt: skip
+                          label=f"{RULES[rule]}, sigma_s {sigma} m")  # fmt: skip
     left.axhline(5, color="k", lw=0.8)
     left.set(xlabel="seeds per cell", ylabel="false separation (%)", yscale="symlog",
              title="Two cells of one distribution")  # fmt: skip

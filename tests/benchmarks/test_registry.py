@@ -35,7 +35,7 @@ def test_bench_help_offers_the_registry_and_all(capsys):
     with pytest.raises(SystemExit) as stop:
         main(["bench", "--help"])
     assert stop.value.code == 0
-    usage = capsys.readouterr().out.splitlines()[0]
+    usage = " ".join(capsys.readouterr().out.split("\n\n")[0].split())  # argparse wraps it
     assert (
         usage
         == "usage: locbench bench [-h] [{all,executors,learning,render,statistics,structure}] ..."
