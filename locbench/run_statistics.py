@@ -64,7 +64,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy.special import ndtri, stdtrit
+from scipy.special import ndtri, stdtr, stdtrit
 
 from locbench.bootstrap import (
     block_indices,
@@ -528,6 +528,10 @@ def decide(found: Replicates, level: float = LEVEL) -> Decision:
     than the t law of the seeds' mean (the bootstrap's distribution of a mean of few
     values is too short-tailed), so alone it separates too often. When the shared
     variance is unknown (infinite replicates) it counts as 0: the widest df correction.
+    The p-value is the widened replicates' two-sided one, but with seed terms never
+    below Welch's, 2 T_df(-|point| / sqrt(V)): so p < 1 - level still implies that the
+    interval excludes 0, and the small p-values that Holm's correction compares with
+    alpha / m are not 0 merely because no replicate reached that far.
     """
     terms = found.seed_terms
     seed_variance = sum(v for v, _ in terms)
@@ -545,6 +549,11 @@ def decide(found: Replicates, level: float = LEVEL) -> Decision:
         if half > 0:
             widening = max(widening, t * math.sqrt(total) / half)
         replicates = found.point + widening * (replicates - found.point)
+        # The far tail Holm reads is empty in the replicates (a mean of resampled seeds
+        # never leaves their range): the p-value is never below Welch's from the same V.
+        welch = 2 * float(stdtr(dof, -abs(found.point) / math.sqrt(total)))
+        low, high = percentile_interval(replicates, level)
+        return Decision(low, high, max(two_sided_p_value(replicates), welch), dof, widening)
     low, high = percentile_interval(replicates, level)
     return Decision(low, high, two_sided_p_value(replicates), dof, widening)
 

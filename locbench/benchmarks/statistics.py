@@ -30,6 +30,7 @@ RATIOS = (1.0, 2.0, 4.0)
 POWER_SEEDS = (2, 3, 5, 8)
 FAMILY = 16  # seq-length: 2 localizers x 4 values of T x 2 windowings
 FAMILY_SEEDS = 3
+PARTS = ("false", "power", "family")
 RULES = {"today": "today (queries)", "unwidened": "hierarchical, unwidened", "new": "the rule"}
 
 
@@ -40,7 +41,7 @@ class Results:
     conditions: Conditions
     false_separation: tuple[FalseSeparation, ...]
     power: tuple[Power, ...]
-    family: FamilyRate
+    family: FamilyRate | None
     seconds: float
 
 
@@ -54,29 +55,33 @@ def measure(
     ratios: Sequence[float] = RATIOS,
     power_seeds: Sequence[int] = POWER_SEEDS,
     family: int = FAMILY,
+    parts: Sequence[str] = PARTS,
     progress: bool = False,
 ) -> Results:
-    """All the benchmark's rates, ``tables`` simulated tables (studies) each."""
+    """The benchmark's rates (those of ``parts``), ``tables`` simulated tables (studies)
+    each."""
     start = time.perf_counter()
 
     def note(text: str) -> None:
         if progress:
             print(f"  [{time.perf_counter() - start:6.0f} s] {text}", flush=True)
 
-    false = []
-    for sigma in sigmas_m:
+    false: list[FalseSeparation] = []
+    for sigma in sigmas_m if "false" in parts else ():
         for n in seeds:
             c = dataclasses.replace(conditions, seed_sigma_m=sigma)
             found = simulation.false_separation(c, n, tables, seed)
             false.append(found)
             note(f"false separation, sigma_s {sigma} m, {n} seeds: new {_pct(found.new)}")
-    power = []
-    for ratio in ratios:
+    power: list[Power] = []
+    for ratio in ratios if "power" in parts else ():
         for n in power_seeds:
             power.append(simulation.power(conditions, n, ratio, tables, seed))
             note(f"power, {ratio} sigma_s, {n} seeds: {_pct(power[-1].power)}")
-    rate = simulation.family_rate(conditions, FAMILY_SEEDS, family, tables, seed)
-    note("family")
+    rate = None
+    if "family" in parts:
+        rate = simulation.family_rate(conditions, FAMILY_SEEDS, family, tables, seed)
+        note("family")
     return Results(conditions, tuple(false), tuple(power), rate, time.perf_counter() - start)
 
 
@@ -100,14 +105,38 @@ def conditions_text(c: Conditions, tables: int) -> str:
 def report(results: Results, tables: int) -> str:
     """The benchmark's tables as text."""
     lines = [conditions_text(results.conditions, tables), ""]
-    lines.append("False separation (two cells of one distribution; at most 5 % wanted):")
-    lines.append(f"  {'sigma_s':>8} {'seeds':>5}  {'today (queries only)':>22}  {'new':>16}")
+    if results.false_separation:
+        lines += _false_lines(results)
+    if results.power:
+        lines += _power_lines(results)
+    fam = results.family
+    if fam is not None:
+        lines.append(
+            f"Family-wise false-finding rate, {fam.comparisons} null comparisons of "
+            f"{fam.seeds} seeds each (a seq-length-sized study): without Holm "
+            f"{_pct(fam.without_holm)}, with Holm {_pct(fam.with_holm)}"
+        )
+    lines.append(f"({results.seconds:.0f} s)")
+    return "\n".join(lines)
+
+
+def _false_lines(results: Results) -> list[str]:
+    lines = ["False separation (two cells of one distribution; at most 5 % wanted):"]
+    lines.append(
+        f"  {'sigma_s':>8} {'seeds':>5}  {'today (queries only)':>22}  "
+        f"{'hierarchical, unwidened':>24}  {'new (the rule)':>16}"
+    )
     for f in results.false_separation:
         lines.append(
-            f"  {f.seed_sigma_m:>6} m {f.seeds:>5}  {_pct(f.today):>22}  {_pct(f.new):>16}"
+            f"  {f.seed_sigma_m:>6} m {f.seeds:>5}  {_pct(f.today):>22}  "
+            f"{_pct(f.unwidened):>24}  {_pct(f.new):>16}"
         )
     lines.append("")
-    lines.append("Power of the new rule (cell b worse by ratio x sigma_s on every query):")
+    return lines
+
+
+def _power_lines(results: Results) -> list[str]:
+    lines = ["Power of the new rule (cell b worse by ratio x sigma_s on every query):"]
     seeds = sorted({p.seeds for p in results.power})
     lines.append("  ratio " + "".join(f"{f'{n} seeds':>16}" for n in seeds) + "   80 % from")
     for ratio in sorted({p.ratio for p in results.power}):
@@ -117,14 +146,7 @@ def report(results: Results, tables: int) -> str:
         cells = "".join(f"{_pct(row[n]):>16}" for n in seeds)
         lines.append(f"  {ratio:>5} {cells}   {first}")
     lines.append("")
-    fam = results.family
-    lines.append(
-        f"Family-wise false-finding rate, {fam.comparisons} null comparisons of "
-        f"{fam.seeds} seeds each (a seq-length-sized study): without Holm "
-        f"{_pct(fam.without_holm)}, with Holm {_pct(fam.with_holm)}"
-    )
-    lines.append(f"({results.seconds:.0f} s)")
-    return "\n".join(lines)
+    return lines
 
 
 def write_csv(results: Results, path: Path) -> None:
@@ -137,8 +159,9 @@ def write_csv(results: Results, path: Path) -> None:
     for p in results.power:
         rows.append(("power", sigma, p.seeds, p.ratio, "new", p.power))
     fam = results.family
-    rows.append(("family_wise", sigma, fam.seeds, 0.0, "new", fam.without_holm))
-    rows.append(("family_wise", sigma, fam.seeds, 0.0, "new+holm", fam.with_holm))
+    if fam is not None:
+        rows.append(("family_wise", sigma, fam.seeds, 0.0, "new", fam.without_holm))
+        rows.append(("family_wise", sigma, fam.seeds, 0.0, "new+holm", fam.with_holm))
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["kind", "seed_sigma_m", "seeds", "ratio", "rule", "rate", "stderr", "n"])
@@ -190,6 +213,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0, help="the simulation's seed")
     parser.add_argument("--resamples", type=int, default=Conditions.resamples,
                         help="bootstrap replicates per comparison")  # fmt: skip
+    parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS),
+                        help="which rates to simulate (default: all)")  # fmt: skip
     parser.add_argument("--out", type=Path, help="folder for statistics.csv and statistics.png")
     parser.add_argument("--write-power-table", action="store_true",
                         help=f"rewrite {simulation.POWER_TABLE.name} in the package")  # fmt: skip
@@ -198,9 +223,11 @@ def main(argv: list[str]) -> int:
         parser.error("--tables must be at least 2")
     if args.resamples < 100:
         parser.error("--resamples must be at least 100")
+    if args.write_power_table and "power" not in args.parts:
+        parser.error("--write-power-table needs the power part (--parts ... power)")
     conditions = dataclasses.replace(Conditions(), resamples=args.resamples)
     print(conditions_text(conditions, args.tables), flush=True)
-    results = measure(conditions, args.tables, args.seed, progress=True)
+    results = measure(conditions, args.tables, args.seed, parts=args.parts, progress=True)
     print(report(results, args.tables))
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
