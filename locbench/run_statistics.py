@@ -21,8 +21,8 @@ The rule (one place; :func:`paired_difference`, :func:`difference_replicates`,
 :func:`decide`). A cell's score is the mean over its seeds of the per-seed medians over
 all queries (failures inf m / 180°). The interval of a difference b - a is a paired
 hierarchical bootstrap (Saravanan, Berman & Sober 2020, "Application of the hierarchical
-bootstrap to multi-level data in neuroscience", eLife 9:e55651) over both sources of
-noise. Queries: every replicate draws one set of query indices in moving blocks of
+bootstrap to multi-level data in neuroscience", Neurons, Behavior, Data Analysis, and
+Theory 3(5); arXiv:2007.07797) over both sources of noise. Queries: every replicate draws one set of query indices in moving blocks of
 consecutive frames within each test sequence (``block`` frames, default
 :data:`DEFAULT_BLOCK`; Künsch 1989, Ann. Statist. 17:1217) and applies it to both cells,
 both metrics and every seed, so the frames both cells find hard cancel and the
@@ -36,9 +36,10 @@ gives the rest, s^2 / S (the two-stage estimator: Cochran 1977, *Sampling Techni
 ch. 10-11; Davison & Hinkley 1997, *Bootstrap Methods and their Application*, 3.8);
 (2) with 3 or 5 seeds s^2 is itself uncertain, so the interval is widened to at least
 Welch's t interval at the Welch-Satterthwaite degrees of freedom (Welch 1947, Biometrika
-34:28; Satterthwaite 1946, Biometrics Bulletin 2:110). Without (2) three seeds per cell
-separate two equal cells about 12% of the time under large training noise; the
-seeds-as-measured rule (before) did so about 90% of the time. The p-values
+34:28; Satterthwaite 1946, Biometrics Bulletin 2:110). In the simulation (500 tables,
+training noise large against the query noise) two equal cells of 3 seeds each are separated 2.8% of
+the time (5 seeds: 3.2%); without (2) 11% (8.4%), and 92% (89%) by the former rule
+that took the seeds' medians as measured. The p-values
 (``p_translation``, ``p_rotation``) are two-sided, read off the same widened replicates,
 for Holm's correction of a study's family of findings. With one seed in a cell nothing
 can see its training noise: its interval is the query bootstrap alone, and
