@@ -22,34 +22,37 @@ The rule (one place; :func:`paired_difference`, :func:`difference_replicates`,
 all queries (failures inf m / 180°). The interval of a difference b - a is a paired
 hierarchical bootstrap (Saravanan, Berman & Sober 2020, "Application of the hierarchical
 bootstrap to multi-level data in neuroscience", Neurons, Behavior, Data Analysis, and
-Theory 3(5); arXiv:2007.07797) over both sources of noise. Queries: every replicate draws one set of query indices in moving blocks of
-consecutive frames within each test sequence (``block`` frames, default
-:data:`DEFAULT_BLOCK`; Künsch 1989, Ann. Statist. 17:1217) and applies it to both cells,
-both metrics and every seed, so the frames both cells find hard cancel and the
-correlation of consecutive frames is kept. Seeds: every replicate also draws each
-cell's seeds with replacement, independently per cell (training runs of two localizers
-are independent). Two small-sample corrections, both checked by simulation
-(:mod:`locbench.simulation`, ``locbench bench statistics``): (1) a seed's median
-already holds its own query noise, so the query level keeps only the variance the seeds
-of a cell share (the test sample) and the seed level, rescaled by sqrt(S / (S - 1)),
-gives the rest, s^2 / S (the two-stage estimator: Cochran 1977, *Sampling Techniques*,
-ch. 10-11; Davison & Hinkley 1997, *Bootstrap Methods and their Application*, 3.8);
-(2) with 3 or 5 seeds s^2 is itself uncertain, so the interval is widened to at least
-Welch's t interval at the Welch-Satterthwaite degrees of freedom (Welch 1947, Biometrika
-34:28; Satterthwaite 1946, Biometrics Bulletin 2:110). In the simulation (500 tables,
-training noise large against the query noise) two equal cells of 3 seeds each are separated 2.8% of
-the time (5 seeds: 3.2%); without (2) 11% (8.4%), and 92% (89%) by the former rule
-that took the seeds' medians as measured. The p-values
-(``p_translation``, ``p_rotation``) are two-sided, read off the same widened replicates,
-for Holm's correction of a study's family of findings. With one seed in a cell nothing
-can see its training noise: its interval is the query bootstrap alone, and
-:attr:`PairedDifference.covers_seeds` says so. The Average row averages the per-scene
-replicates (scenes drawn independently) and is made only when both cells have a result
-in every scene. Failed cells and inf medians never take part, and a row with a
+Theory 3(5); arXiv:2007.07797) over both sources of noise. Queries: every replicate
+draws one set of query indices in moving blocks of consecutive frames within each test
+sequence (``block`` frames, default :data:`DEFAULT_BLOCK`; Künsch 1989, Ann. Statist.
+17:1217) and applies it to both cells, both metrics and every seed, so the frames both
+cells find hard cancel and the correlation of consecutive frames is kept. Seeds: every
+replicate also draws each cell's seeds with replacement, independently per cell
+(training runs of two localizers are independent). Two small-sample corrections, both
+checked by simulation (:mod:`locbench.simulation`, ``locbench bench statistics``): (1) a
+seed's median already holds its own query noise, so the query level keeps only the
+variance the seeds of a cell share (the test sample) and the seed level, rescaled by
+sqrt(S / (S - 1)), gives the rest, s^2 / S (the two-stage estimator: Cochran 1977,
+*Sampling Techniques*, ch. 10-11; Davison & Hinkley 1997, *Bootstrap Methods and their
+Application*, 3.8); (2) with 3 or 5 seeds s^2 is itself uncertain, so the interval is
+widened to at least Welch's t interval at the Welch-Satterthwaite degrees of freedom
+(Welch 1947, Biometrika 34:28; Satterthwaite 1946, Biometrics Bulletin 2:110). In the
+simulation (500 tables, training noise large against the query noise) two equal cells of
+3 seeds each are separated 2.8% of the time (5 seeds: 3.2%); without (2) 11% (8.4%), and
+92% (89%) by the former rule that took the seeds' medians as measured. The p-values
+(``p_translation``, ``p_rotation``, for Holm's correction of a study's family of
+findings) are two-sided, read off the same widened replicates and never below Welch's t
+p-value. With one seed in a cell nothing can see its training noise: its interval is the
+query bootstrap alone, and :attr:`PairedDifference.covers_seeds` says so; and blocks of
+10 frames are short for frames correlated at rho = 0.9, whose one-seed cells the
+simulation separates 26% of the time without any training noise (several seeds cover
+that too: a seed's median holds its own query noise). The Average row averages the
+per-scene replicates (scenes drawn independently) and is made only when both cells have
+a result in every scene. Failed cells and inf medians never take part, and a row with a
 contender whose per-query errors are unknown is not marked. Why not the overlap of two
 cells' intervals: it marks real differences as noise (the overlap of two 95% intervals
-is a far stricter test than 5%), ignores that both cells are scored on the same
-queries, and an i.i.d. bootstrap ignores that consecutive frames are correlated.
+is a far stricter test than 5%), ignores that both cells are scored on the same queries,
+and an i.i.d. bootstrap ignores that consecutive frames are correlated.
 
 Recall thresholds are data (:class:`Threshold`): the three defaults plus those a run
 records in ``run.json`` (:func:`recall_thresholds`).

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import math
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -116,7 +117,8 @@ def report(results: Results, tables: int) -> str:
             f"{fam.seeds} seeds each (a seq-length-sized study): without Holm "
             f"{_pct(fam.without_holm)}, with Holm {_pct(fam.with_holm)}"
         )
-    lines.append(f"({results.seconds:.0f} s)")
+    if math.isfinite(results.seconds):
+        lines.append(f"({results.seconds:.0f} s)")
     return "\n".join(lines)
 
 
@@ -171,6 +173,40 @@ def write_csv(results: Results, path: Path) -> None:
             )
 
 
+def read_results(path: Path, conditions: Conditions) -> Results:
+    """The rates a :func:`write_csv` file holds (to redraw or report them again)."""
+
+    def rate(row: dict[str, str]) -> simulation.Rate:
+        return simulation.Rate(float(row["rate"]), float(row["stderr"]), int(row["n"]))
+
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    false: dict[tuple[float, int], dict[str, simulation.Rate]] = {}
+    power, family = [], {}
+    for row in rows:
+        key = (float(row["seed_sigma_m"]), int(row["seeds"]))
+        if row["kind"] == "false_separation":
+            false.setdefault(key, {})[row["rule"]] = rate(row)
+        elif row["kind"] == "power":
+            power.append(Power(float(row["ratio"]), key[1], rate(row)))
+        elif row["kind"] == "family_wise":
+            family[row["rule"]] = (key[1], rate(row))
+    fam = None
+    if family:
+        seeds = family["new"][0]
+        fam = FamilyRate(FAMILY, seeds, family["new"][1], family["new+holm"][1])
+    return Results(
+        conditions,
+        tuple(
+            FalseSeparation(n, sigma, r["today"], r["unwidened"], r["new"])
+            for (sigma, n), r in false.items()
+        ),  # fmt: skip
+        tuple(power),
+        fam,
+        math.nan,
+    )
+
+
 def write_figure(results: Results, path: Path) -> None:
     """Two panels: false separation by seeds (both rules, both sigma_s), power by seeds."""
     import matplotlib
@@ -188,8 +224,8 @@ def write_figure(results: Results, path: Path) -> None:
                           fmt=f"o{style}", capsize=3,
                           label=f"{RULES[rule]}, sigma_s {sigma} m")  # fmt: skip
     left.axhline(5, color="k", lw=0.8)
-    left.set(xlabel="seeds per cell", ylabel="false separation (%)", yscale="symlog",
-             title="Two cells of one distribution")  # fmt: skip
+    left.set(xlabel="seeds per cell", ylabel="false separation (%)", ylim=(0, 100),
+             title="Two cells of one distribution (line: 5 %)")  # fmt: skip
     left.set_xticks(sorted({f.seeds for f in results.false_separation}))
     left.legend(fontsize=7)
     for ratio in sorted({p.ratio for p in results.power}):
@@ -216,6 +252,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS),
                         help="which rates to simulate (default: all)")  # fmt: skip
     parser.add_argument("--out", type=Path, help="folder for statistics.csv and statistics.png")
+    parser.add_argument("--redraw", type=Path, metavar="CSV",
+                        help="simulate nothing: report (and draw into --out) a "
+                        "statistics.csv")  # fmt: skip
     parser.add_argument("--write-power-table", action="store_true",
                         help=f"rewrite {simulation.POWER_TABLE.name} in the package")  # fmt: skip
     args = parser.parse_args(argv)
@@ -226,6 +265,18 @@ def main(argv: list[str]) -> int:
     if args.write_power_table and "power" not in args.parts:
         parser.error("--write-power-table needs the power part (--parts ... power)")
     conditions = dataclasses.replace(Conditions(), resamples=args.resamples)
+    if args.redraw:
+        try:
+            results = read_results(args.redraw, conditions)
+        except (OSError, KeyError, ValueError) as exc:
+            parser.error(f"--redraw {args.redraw}: not a statistics.csv ({exc})")
+        tables = min((f.new.n for f in results.false_separation), default=args.tables)
+        print(report(results, tables))
+        if args.out:
+            args.out.mkdir(parents=True, exist_ok=True)
+            write_figure(results, args.out / "statistics.png")
+            print(f"wrote {args.out / 'statistics.png'}")
+        return 0
     print(conditions_text(conditions, args.tables), flush=True)
     results = measure(conditions, args.tables, args.seed, parts=args.parts, progress=True)
     print(report(results, args.tables))
