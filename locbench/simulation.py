@@ -279,7 +279,10 @@ def seeds_for_power(
     of ``difference_m`` between cells whose seeds' medians spread by ``seed_spread_m``
     (their standard deviation); None when no seed count in the table does.
 
-    The table is read at the largest tabulated ratio difference / spread not above the
+    The table was simulated with :class:`Conditions`' defaults (sigma_s 1 m, query noise
+    of the medians far smaller), so the measured spread stands for sigma_s; with query
+    noise as large, more seeds are needed. The table is read at the largest tabulated
+    ratio difference / spread not above the
     asked one (a smaller difference needs at least as many seeds); a ratio below the
     table's smallest gives None, and so does an unknown spread (nan or 0 with a nonzero
     difference gives the largest ratio).

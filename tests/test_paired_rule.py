@@ -114,3 +114,14 @@ def test_two_sided_p_value_agrees_with_the_interval():
     assert low > 0  # p = 0.06 < 0.10: the 90% interval excludes it
     assert bootstrap.two_sided_p_value(np.zeros(10)) == 1.0
     assert bootstrap.two_sided_p_value(np.array([])) == 1.0
+
+
+def test_p_values_with_few_seeds_are_never_below_welchs():
+    """Three seeds a metre apart, 10 m between the cells: no replicate reaches 0, yet the
+    p-value is Welch's (about 0.002 at 4 df), not 0: Holm compares it with alpha / m."""
+    rng = np.random.default_rng(13)
+    spread = np.array([[0.0], [1.0], [2.0]])
+    a = cell(5.0 + spread + small_noise(rng, 3))
+    b = cell(9.0 + spread + small_noise(rng, 3))
+    d = run_statistics.paired_difference(a, b)
+    assert d.translation_separated and 0.0 < d.p_translation < 0.05

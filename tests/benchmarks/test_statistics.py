@@ -39,3 +39,16 @@ def test_bad_options_exit_with_code_2(argv, capsys):
         statistics.main(argv)
     assert stop.value.code == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_redraw_reports_a_written_csv_without_simulating(tmp_path, capsys):
+    committed = statistics.Path(__file__).parents[2] / "reports" / "statistics" / "statistics.csv"
+    assert statistics.main(["--redraw", str(committed), "--out", str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    assert "500 simulated tables" in text and "with Holm" in text
+    assert (tmp_path / "statistics.png").exists()
+    bad = tmp_path / "bad.csv"
+    bad.write_text("kind,rate\nfalse_separation,x\n")
+    with pytest.raises(SystemExit) as stop:
+        statistics.main(["--redraw", str(bad)])
+    assert stop.value.code == 2 and "not a statistics.csv" in capsys.readouterr().err
