@@ -511,7 +511,10 @@ class Cell(RowIdentity):
             translation error minus the row's best one's and the paired bootstrap 95%
             interval of that difference (:func:`paired_difference`); nan for the best
             cell and for cells not compared.
-        mark: ``best``, ``within_noise`` or empty (:func:`mark_within_noise`).
+        difference_rotation_to_best_deg, difference_rotation_low_deg,
+            difference_rotation_high_deg: the same for the median rotation error, degrees.
+        mark: ``best``, ``within_noise`` (both intervals contain 0) or empty
+            (:func:`mark_within_noise`).
     """
 
     median_translation_m: float
@@ -522,6 +525,9 @@ class Cell(RowIdentity):
     difference_to_best_m: float = math.nan
     difference_low_m: float = math.nan
     difference_high_m: float = math.nan
+    difference_rotation_to_best_deg: float = math.nan
+    difference_rotation_low_deg: float = math.nan
+    difference_rotation_high_deg: float = math.nan
     mark: str = ""
 
 
@@ -655,8 +661,11 @@ def mark_within_noise(
 
     Best: the lowest median translation error among the contenders (ties: lower
     rotation error, then order in ``cells``). Within noise: a contender whose paired
-    bootstrap 95% interval of the difference to the best (:func:`paired_difference`;
-    Average: :func:`average_paired_difference` over the scenes of ``cells``) contains 0.
+    bootstrap 95% intervals of the differences to the best (:func:`paired_difference`;
+    Average: :func:`average_paired_difference` over the scenes of ``cells``), of the
+    median translation and of the median rotation error, both contain 0. Each mark is
+    per cell, at its interval's own level: marks describe a table, so no correction
+    for the many cells of a table is made (a study's findings are: :func:`holm`).
     A row is marked only with two contenders or more, and not at all when a contender
     has no per-query ``errors`` or cannot be paired with the best (nothing to judge
     noise by). Failed cells and inf medians are never contenders.
@@ -692,10 +701,14 @@ def mark_within_noise(
             for i, found in differences.items():
                 out[i] = dataclasses.replace(
                     out[i],
+                    # separated: the translation or the rotation interval excludes 0
                     mark="" if found.separated else WITHIN_NOISE,
                     difference_to_best_m=found.difference_m,
                     difference_low_m=found.low_m,
                     difference_high_m=found.high_m,
+                    difference_rotation_to_best_deg=found.rotation_difference_deg,
+                    difference_rotation_low_deg=found.rotation_low_deg,
+                    difference_rotation_high_deg=found.rotation_high_deg,
                 )
     return out
 
@@ -720,6 +733,13 @@ class DetailRow(RowIdentity):
     lower and the highest upper bound over the seeds (the noise interval). Average rows
     are the mean over the scenes that have a result (``scenes_done`` says how many).
     ``recall``: (threshold, fraction of all queries) pairs; ``median_time_ms`` per frame.
+
+    ``difference_*`` and ``mark``: the paper table's cell (:class:`Cell`): the difference
+    to the row's best and its paired bootstrap 95% intervals, translation (m) and
+    rotation (°); nan (and no mark) for the best cell, cells not compared, or without a
+    :class:`Summary`. ``seed_medians``: (seed, median translation m, median rotation °)
+    of each successful seed in seed order (Average: the mean over scenes, for the seeds
+    with a result in every scene).
     """
 
     localized_fraction: float
@@ -734,6 +754,31 @@ class DetailRow(RowIdentity):
     recall: tuple[tuple[Threshold, float], ...]
     median_time_ms: float
     fit_s: float
+    difference_to_best_m: float = math.nan
+    difference_low_m: float = math.nan
+    difference_high_m: float = math.nan
+    difference_rotation_to_best_deg: float = math.nan
+    difference_rotation_low_deg: float = math.nan
+    difference_rotation_high_deg: float = math.nan
+    mark: str = ""
+    seed_medians: tuple[tuple[int, float, float], ...] = ()
+
+
+_DIFFERENCE_FIELDS = (
+    "difference_to_best_m",
+    "difference_low_m",
+    "difference_high_m",
+    "difference_rotation_to_best_deg",
+    "difference_rotation_low_deg",
+    "difference_rotation_high_deg",
+    "mark",
+)
+
+
+def seed_median_columns(seed: int) -> tuple[str, str]:
+    """details.csv's columns of one seed's medians: ``median_translation_m_seed<k>``,
+    ``median_rotation_deg_seed<k>``."""
+    return f"{_T}_seed{seed}", f"{_R}_seed{seed}"
 
 
 @dataclass(frozen=True)
@@ -745,15 +790,20 @@ class Details:
     rows: tuple[DetailRow, ...]
 
     def to_frame(self) -> pd.DataFrame:
-        """One row per (scene, localizer), recall as ``recall_<t>m_<r>deg`` columns (the
+        """One row per (scene, localizer), recall as ``recall_<t>m_<r>deg`` columns, each
+        planned seed's medians as :func:`seed_median_columns` (nan where it has none; the
         rows of ``details.csv``)."""
-        columns = [f.name for f in dataclasses.fields(DetailRow) if f.name != "recall"]
+        nested = ("recall", "seed_medians")
+        columns = [f.name for f in dataclasses.fields(DetailRow) if f.name not in nested]
         at = columns.index("median_time_ms")
         columns[at:at] = [t.key for t in self.thresholds]
+        columns += [c for seed in self.job_set.seeds for c in seed_median_columns(seed)]
         records = []
         for row in self.rows:
-            record = {k: v for k, v in dataclasses.asdict(row).items() if k != "recall"}
+            record = {k: getattr(row, k) for k in columns if hasattr(row, k)}
             record.update({t.key: value for t, value in row.recall})
+            for seed, t, r in row.seed_medians:
+                record.update(zip(seed_median_columns(seed), (t, r), strict=True))
             records.append(record)
         return pd.DataFrame(records, columns=columns)
 
@@ -763,25 +813,46 @@ _TIME_COLUMNS = ("median_time_ms", "fit_s")
 
 
 def details(
-    metrics: pd.DataFrame, job_set: JobSet, thresholds: Sequence[Threshold] | None = None
+    metrics: pd.DataFrame,
+    job_set: JobSet,
+    thresholds: Sequence[Threshold] | None = None,
+    summary: Summary | None = None,
 ) -> Details:
     """The wide table's numbers (see :class:`DetailRow`) with recall at ``thresholds``
-    (default: :func:`recall_thresholds`, the three defaults)."""
+    (default: :func:`recall_thresholds`, the three defaults); ``summary``
+    (:func:`summarize` of the same job set) gives each row's difference to the best."""
     thresholds = tuple(thresholds) if thresholds is not None else recall_thresholds()
     columns = [*_VALUE_COLUMNS, *(t.key for t in thresholds), *_TIME_COLUMNS]
     n_seeds = max(len(job_set.seeds), 1)
     rows: list[DetailRow] = []
 
-    def row_of(identity: RowIdentity, values: dict[str, float]) -> DetailRow:
+    def row_of(
+        identity: RowIdentity,
+        values: dict[str, float],
+        seed_medians: Mapping[int, tuple[float, float]],
+    ) -> DetailRow:
         recall = tuple((t, values[t.key]) for t in thresholds)
         plain = {c: values[c] for c in (*_VALUE_COLUMNS, *_TIME_COLUMNS)}
-        return DetailRow(**identity.fields(), **plain, recall=recall)
+        cell = summary.cell(identity.scene, identity.localizer) if summary else None
+        compared = {k: getattr(cell, k) for k in _DIFFERENCE_FIELDS} if cell else {}
+        per_seed = tuple((seed, *seed_medians[seed]) for seed in sorted(seed_medians))
+        return DetailRow(
+            **identity.fields(), **plain, recall=recall, **compared, seed_medians=per_seed
+        )
 
     for localizer in job_set.localizers:
         scene_rows, with_values = [], []
+        # seed -> scene -> (median translation, median rotation) of its finished jobs
+        by_seed: dict[int, dict[str, tuple[float, float]]] = {}
         for scene in job_set.scenes:
             jobs = _cell_jobs(metrics, job_set.dataset, scene, localizer)
             done = _done(jobs)
+            seed_medians = {
+                int(seed): (float(t), float(r))
+                for seed, t, r in zip(done["seed"], done[_T], done[_R], strict=True)
+            } if len(done) else {}  # fmt: skip
+            for seed, pair in seed_medians.items():
+                by_seed.setdefault(seed, {})[scene] = pair
             identity = _identity(job_set, scene, localizer, n_seeds, len(jobs), len(done))
             values = {
                 c: mean(done[c]) if c in done.columns and len(done) else math.nan for c in columns
@@ -790,10 +861,48 @@ def details(
             for low, high in (_CI_COLUMNS[:2], _CI_COLUMNS[2:]):
                 values[low] = _extreme(done, low, np.min)
                 values[high] = _extreme(done, high, np.max)
-            scene_rows.append(row_of(identity, values))
+            scene_rows.append(row_of(identity, values, seed_medians))
             if identity.scenes_done:
                 with_values.append(values)
         rows.extend(scene_rows)
         identity = _average_identity(job_set, localizer, n_seeds, scene_rows)
-        rows.append(row_of(identity, {c: mean(v[c] for v in with_values) for c in columns}))
+        # A seed's Average only over every scene, as the paper table's spread is.
+        averages = {
+            seed: mean_over_scenes(pairs, job_set.scenes) for seed, pairs in by_seed.items()
+        }
+        averages = {seed: pair for seed, pair in averages.items() if not math.isnan(pair[0])}
+        values = {c: mean(v[c] for v in with_values) for c in columns}
+        rows.append(row_of(identity, values, averages))
     return Details(job_set, thresholds, tuple(_scene_major(rows, job_set)))
+
+
+# --- a family of findings -----------------------------------------------------------------
+
+
+def holm(p_values: Sequence[float], alpha: float = 0.05) -> list[bool]:
+    """Holm's step-down correction: which of a family of comparisons are rejected (the
+    difference is a finding) at family-wise error rate ``alpha``.
+
+    The p-values are taken in increasing order p_(1) <= ... <= p_(m); p_(k) is rejected
+    when p_(j) <= alpha / (m - j + 1) for every j <= k, so the first one that fails stops
+    the rest (Holm 1979, Scand. J. Statist. 6:65). Ties pass or fail together (the later
+    of two equal p-values has the looser threshold). A nan p-value (a comparison that
+    could not be made) is never rejected but still counts in m: the family is what a
+    study states, not what it could decide.
+
+    Args:
+        p_values: (m,) p-values in [0, 1], or nan.
+        alpha: the family-wise error rate.
+
+    Returns:
+        (m,) booleans in the order of ``p_values``.
+    """
+    p = np.asarray(list(p_values), dtype=np.float64)
+    m = len(p)
+    rejected = [False] * m
+    order = np.argsort(np.where(np.isnan(p), np.inf, p), kind="stable")
+    for j, i in enumerate(order):
+        if not p[i] <= alpha / (m - j):  # nan compares False: never rejected
+            break
+        rejected[int(i)] = True
+    return rejected
