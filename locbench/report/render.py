@@ -96,6 +96,8 @@ class PaperTable:
         note: the short "Published numbers" note, empty without a reference.
         legend: the published columns' sources, ground truths and notes, Markdown
             lines for the run's README (empty without published columns).
+        cells: the measured cells behind ``summary`` (their differences to the best feed
+            the wide table).
     """
 
     summary: pd.DataFrame
@@ -103,6 +105,7 @@ class PaperTable:
     caption: str
     note: str
     legend: tuple[str, ...] = ()
+    cells: run_statistics.Summary | None = None
 
     @property
     def footnote(self) -> str:
@@ -120,12 +123,12 @@ def run_paper_table(
     errors = run_query_errors(run, job_set, predictions)
     cells = run_statistics.summarize(run.metrics, job_set, errors, block=block)
     summary = cells.to_frame()
-    caption = tables.table_caption(job_set, run.manifest.get("ground_truth"), block)
+    caption = tables.table_caption(job_set, run.manifest.get("ground_truth"), block, cells)
     reference = run.manifest.get("reference")
     given = localizers_given(run.manifest)
     if reference is None:
         table = tables.paper_table(cells, order_given=given)
-        return PaperTable(summary, table, caption, "")
+        return PaperTable(summary, table, caption, "", cells=cells)
     if reference not in literature.REFERENCES:
         known = ", ".join(literature.REFERENCES)
         note = (
@@ -133,7 +136,7 @@ def run_paper_table(
             f"(known: {known}); no published columns."
         )
         table = tables.paper_table(cells, order_given=given)
-        return PaperTable(summary, table, caption, note)
+        return PaperTable(summary, table, caption, note, cells=cells)
     published = literature.published(job_set.dataset, job_set.scenes, reference)
     table = tables.paper_table(cells, published=published, order_given=given)
     note = tables.published_note(job_set.dataset, job_set.scenes, published, reference)
@@ -141,7 +144,7 @@ def run_paper_table(
     if published:
         rows = tables.published_rows(published, job_set)
         summary = pd.concat([summary.assign(source=""), rows], ignore_index=True)
-    return PaperTable(summary, table, caption, note, legend)
+    return PaperTable(summary, table, caption, note, legend, cells)
 
 
 def format_markdown_table(run_dir: Path, tx: store.Transaction | None = None) -> str:
@@ -286,11 +289,11 @@ def render_report(run_dir: Path, tx: store.Transaction | None = None) -> list[Pa
     predictions = Predictions(run)
     for job_set in sets:
         paper = run_paper_table(run, job_set, predictions)
-        details = run_statistics.details(run.metrics, job_set, run_thresholds(run))
+        details = run_statistics.details(run.metrics, job_set, run_thresholds(run), paper.cells)
         summaries.append(paper.summary)
         details_frames.append(details.to_frame())
         wide = tables.format_details(details)
-        wide_caption = tables.details_caption(job_set)
+        wide_caption = tables.details_caption(job_set, paper.cells)
         section = TableSection(
             job_set.dataset,
             tables.to_markdown(paper.table),

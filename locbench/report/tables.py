@@ -385,19 +385,71 @@ def published_legend(
 
 
 def paired_rule_sentence(block: int = DEFAULT_BLOCK) -> str:
-    """The ≈ rule (:func:`locbench.run_statistics.mark_within_noise`) in one sentence."""
+    """The ≈ rule (:func:`locbench.run_statistics.mark_within_noise`) and what a mark
+    claims, in two sentences."""
     return (
-        "Bold: the row's lowest median translation error; ≈: a cell whose difference to "
-        "the bold one has a paired bootstrap 95% interval that contains 0 (both cells "
-        f"resampled at the same queries, in blocks of {block} consecutive frames within "
-        "each test walk; a cell's median is the mean of its per-seed medians; Average: the "
-        "mean of the per-scene differences, only when every scene has a result), so the "
-        "table cannot tell the two apart; failed cells and inf medians are never marked."
+        "Bold: the row's lowest median translation error; ≈: a cell whose differences to "
+        "the bold one, of the median translation and of the median rotation error, both "
+        "have a paired bootstrap 95% interval that contains 0 (both cells resampled at the "
+        f"same queries, in blocks of {block} consecutive frames within each test walk, and "
+        "each cell's seeds resampled; a cell's median is the mean of its per-seed medians; "
+        "Average: the mean of the per-scene differences, only when every scene has a "
+        "result), so the table cannot tell the two apart; failed cells and inf medians are "
+        f"never marked. {MARKS_PER_CELL}"
     )
 
 
+MARKS_PER_CELL = (
+    "Each mark is per cell, at 95%: the marks describe the table and claim no finding, so "
+    "no correction for the many cells compared is made."
+)
+
+
+def _compared(summary: Summary) -> int:
+    """How many cells the ≈ rule judged (the best ones and those compared with them)."""
+    return sum(1 for c in summary.cells if c.mark == BEST or not math.isnan(c.difference_low_m))
+
+
+def one_seed_cells(summary: Summary) -> list[Cell]:
+    """The cells whose ≈ interval rests on one seed: compared cells (best or not) with
+    exactly one successful seed, so training noise is not in their interval."""
+    compared = {c.scene for c in summary.cells if c.mark == BEST}
+    return [
+        c
+        for c in summary.cells
+        if c.scene in compared and c.seeds_done == 1 and c.status in ("done", "partial")
+    ]
+
+
+def _seed_note(job_set: JobSet, summary: Summary | None) -> str:
+    """:func:`one_seed_note` of a table: its one-seed cells, or without its cells, every
+    cell when the run has one seed."""
+    if summary is None:
+        return one_seed_note(every=len(job_set.seeds) == 1)
+    single = one_seed_cells(summary)
+    return one_seed_note(single, every=bool(single) and len(single) == _compared(summary))
+
+
+def one_seed_note(cells: Sequence[Cell | DetailRow] = (), *, every: bool = False) -> str:
+    """The note that an interval of one seed covers the test queries only: for ``cells``
+    (empty: no note), or ``every`` compared cell."""
+    if not cells and not every:
+        return ""
+    why = (
+        "the interval covers which test queries were drawn, not training noise: another "
+        "training run can move a learned cell by more than its interval"
+    )
+    if every:
+        return f"One seed: {why}."
+    names = ", ".join(dict.fromkeys(f"{c.localizer} ({c.scene})" for c in cells))
+    return f"One seed in {names}: there {why}."
+
+
 def table_caption(
-    job_set: JobSet, ground_truth: Mapping[str, str] | None = None, block: int = DEFAULT_BLOCK
+    job_set: JobSet,
+    ground_truth: Mapping[str, str] | None = None,
+    block: int = DEFAULT_BLOCK,
+    summary: Summary | None = None,
 ) -> str:
     """What the paper table's cells mean (the footnote under Markdown, the LaTeX caption).
 
@@ -406,6 +458,8 @@ def table_caption(
         ground_truth: scene -> the ground truth that scored it, for scenes not scored
             with the dataset's own poses (``run.json``'s ``ground_truth``).
         block: the moving-block length (frames) of the ≈ rule.
+        summary: the table's cells; with it, the caption names the compared cells that
+            rest on one seed (:func:`one_seed_note`), without it a run of one seed says so.
     """
     text = (
         f"{job_set.dataset}: median translation and rotation error over all test queries "
@@ -430,6 +484,8 @@ def table_caption(
         )
     if len(job_set.localizers) > 1:
         text += " " + paired_rule_sentence(block)
+        note = _seed_note(job_set, summary)
+        text += f" {note}" if note else ""
     return text
 
 
@@ -464,10 +520,60 @@ def _interval(row: DetailRow, digits: int) -> str:
     )
 
 
+DIFFERENCE_HEADER = "Difference to best (95% intervals)"
+SEED_MEDIANS_HEADER = "Seed medians"
+
+
+def _signed(value: float, unit: str, digits: int) -> str:
+    if not math.isfinite(value):
+        return "-inf" if value < 0 else "+inf"
+    text = _number(value, math.nan, unit, digits)
+    return text if text.startswith("-") else f"+{text}"
+
+
+def format_difference(row: Cell | DetailRow, *, digits: int = 2) -> str:
+    """A cell's difference to its row's best and both paired 95% intervals:
+    ``+0.42m [0.10m, 0.80m], +1.20° [-0.30°, 2.50°]``; ``best`` for the best cell, ``—``
+    for a cell not compared."""
+    if row.mark == BEST:
+        return "best"
+    if math.isnan(row.difference_low_m):
+        return MISSING_CELL
+
+    def bound(value: float, unit: str) -> str:
+        return "-inf" if value == -math.inf else _number(value, math.nan, unit, digits)
+
+    t = (
+        f"{_signed(row.difference_to_best_m, 'm', digits)} "
+        f"[{bound(row.difference_low_m, 'm')}, {bound(row.difference_high_m, 'm')}]"
+    )
+    r = (
+        f"{_signed(row.difference_rotation_to_best_deg, '°', digits)} "
+        f"[{bound(row.difference_rotation_low_deg, '°')}, "
+        f"{bound(row.difference_rotation_high_deg, '°')}]"
+    )
+    return f"{t}, {r}"
+
+
+def format_seed_medians(row: DetailRow, *, digits: int = 2) -> str:
+    """Each successful seed's medians in seed order: ``12.65, 8.68, 9.75m; 3.10, 2.90,
+    3.00°``; ``—`` without any."""
+    if not row.seed_medians:
+        return MISSING_CELL
+
+    def values(k: int, unit: str) -> str:
+        texts = [_number(m[k], math.nan, "", digits) for m in row.seed_medians]
+        return ", ".join(texts) + unit
+
+    return f"{values(1, 'm')}; {values(2, '°')}"
+
+
 def format_details(details: Details, *, digits: int = 2) -> pd.DataFrame:
     """The formatted wide table (:func:`locbench.run_statistics.details`): one row per
-    (scene, localizer)."""
+    (scene, localizer); the difference to the row's best when the job set has several
+    localizers, each seed's medians when it has several seeds."""
     multi_seed = bool(details.rows) and max(row.seeds for row in details.rows) > 1
+    compared = len(details.job_set.localizers) > 1
     out = []
     for row in details.rows:
         cells: dict[str, str] = {"Scene": row.scene, "Localizer": row.localizer}
@@ -480,6 +586,10 @@ def format_details(details: Details, *, digits: int = 2) -> pd.DataFrame:
             cells.update(dict.fromkeys(rest, MISSING_CELL))
             cells.update({f"Recall {recall_label(t)}": MISSING_CELL for t in details.thresholds})
             cells["Time (ms/frame)"] = MISSING_CELL
+            if compared:
+                cells[DIFFERENCE_HEADER] = MISSING_CELL
+            if multi_seed:
+                cells[SEED_MEDIANS_HEADER] = MISSING_CELL
             out.append(cells)
             continue
         localized = format_percent(float(row.localized_fraction), 1)
@@ -496,12 +606,17 @@ def format_details(details: Details, *, digits: int = 2) -> pd.DataFrame:
                 f"{100 * value:.1f}%" if math.isfinite(value) else MISSING_CELL
             )
         cells["Time (ms/frame)"] = _format_ms(float(row.median_time_ms))
+        if compared:
+            cells[DIFFERENCE_HEADER] = format_difference(row, digits=digits)
+        if multi_seed:
+            cells[SEED_MEDIANS_HEADER] = format_seed_medians(row, digits=digits)
         out.append(cells)
     return pd.DataFrame(out)
 
 
-def details_caption(job_set: JobSet) -> str:
-    """What the wide table's columns mean."""
+def details_caption(job_set: JobSet, summary: Summary | None = None) -> str:
+    """What the wide table's columns mean; ``summary``: the paper table's cells, to name
+    the compared cells that rest on one seed (:func:`one_seed_note`)."""
     text = (
         f"{job_set.dataset}, per scene and localizer: fraction of queries localized "
         "(rounded down); median error over all queries and its bootstrap 95% interval "
@@ -514,8 +629,19 @@ def details_caption(job_set: JobSet) -> str:
         text += (
             " Several seeds: every value is the mean over the successful seeds, except the "
             "95% interval, which runs from the lowest lower to the highest upper bound over "
-            "the seeds (the interval behind the paper table's ≈ marks)."
+            "the seeds. Seed medians: each successful seed's median translation and rotation "
+            "error over all queries, in seed order (Average: the mean over scenes, for the "
+            "seeds with a result in every scene)."
         )
+    if len(job_set.localizers) > 1:
+        text += (
+            " Difference to best: the cell's median translation and rotation error minus "
+            "those of the row's bold cell in the paper table, each with its paired bootstrap "
+            "95% interval (the intervals behind the ≈ marks: ≈ when both contain 0). "
+            f"{MARKS_PER_CELL}"
+        )
+        note = _seed_note(job_set, summary)
+        text += f" {note}" if note else ""
     return text
 
 

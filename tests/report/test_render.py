@@ -91,9 +91,13 @@ def test_markdown_table_matches_independent_medians(rendered_run):
         for localizer in LOCALIZERS:
             if (scene, localizer) == FAILED_JOB:
                 continue
-            t, _, localized = rendered_run.errors[scene, localizer, 0]
+            t, r, localized = rendered_run.errors[scene, localizer, 0]
             frames[scene, localizer] = run_statistics.QueryErrors(
-                names, labels, (0,), np.where(localized, t, np.inf)[None]
+                names,
+                labels,
+                (0,),
+                np.where(localized, t, np.inf)[None],
+                np.where(localized, r, 180.0)[None],
             )
     metrics = pd.read_csv(rendered_run.run_dir / "metrics.csv", dtype={"scene": str})
     done = metrics[metrics["status"] == "done"].set_index(["scene", "localizer"])
@@ -107,7 +111,9 @@ def test_markdown_table_matches_independent_medians(rendered_run):
                 assert cell.startswith("**") and cell.endswith("**")
                 continue
             d = run_statistics.paired_difference(frames[scene, best], frames[scene, localizer])
-            assert cell.startswith("≈ ") == (not d.separated), (scene, localizer)
+            # ≈ only when neither the translation nor the rotation interval excludes 0
+            within = not (d.translation_separated or d.rotation_separated)
+            assert cell.startswith("≈ ") == within, (scene, localizer)
         for localizer in set(rows.index) - set(finite.index):
             assert table[scene][localizer] == unmark(table[scene][localizer])  # inf: no mark
     # lstm_reg's Average lacks a scene: it is not compared, the complete ones are.

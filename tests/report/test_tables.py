@@ -198,7 +198,7 @@ def scored(cells: dict[tuple[str, str], np.ndarray]):
         done = [s for s, row in enumerate(values) if not np.isinf(row).all()]
         if done:
             errors[(scene, localizer)] = run_statistics.QueryErrors(
-                names, walks, tuple(done), values[done]
+                names, walks, tuple(done), values[done], np.where(values[done] < np.inf, 2.0, 180.0)
             )
     return metrics_frame(rows), errors
 
@@ -281,6 +281,48 @@ def test_caption_states_the_paired_rule_and_its_block():
     caption = tables.table_caption(job_set(), block=7)
     assert "paired bootstrap 95% interval that contains 0" in caption
     assert "blocks of 7 consecutive frames" in caption and "overlap" not in caption
+    # ≈ needs both intervals; marks describe, per cell, and claim nothing as a family
+    assert "of the median translation and of the median rotation error, both" in caption
+    assert "Each mark is per cell" in caption and "no correction" in caption
+    assert "One seed: the interval covers which test queries were drawn, not training" in caption
+    assert "One seed" not in tables.table_caption(job_set(seeds=(0, 1)), block=7)
+    assert "One seed" not in tables.table_caption(job_set(localizers=("x",)))  # no marks
+
+
+def test_caption_names_the_compared_cells_of_one_seed():
+    rng = np.random.default_rng(3)
+    x = spread(rng, 1.0, seeds=2)
+    metrics, errors = scored({("a", "x"): x, ("a", "y"): x[:1] + 0.5})  # y: one seed
+    js = job_set(scenes=("a",), seeds=(0, 1))
+    summary = run_statistics.summarize(metrics, js, errors)
+    caption = tables.table_caption(js, summary=summary)
+    assert "One seed in y (a), y (Average): there the interval covers which test" in caption
+    assert "One seed in y (a)" in tables.details_caption(js, summary)
+    alone = run_statistics.summarize(metrics[metrics["seed"] == 0], js, errors)
+    # x's errors cover a seed it no longer averages: the row is not marked, so no note
+    assert "One seed" not in tables.table_caption(js, summary=alone)
+
+
+def test_details_show_the_difference_to_the_best_and_the_seed_medians():
+    rng = np.random.default_rng(4)
+    x = spread(rng, 1.0, seeds=3)
+    metrics, errors = scored({("a", "x"): x, ("a", "y"): x + 0.5})
+    js = job_set(scenes=("a",), seeds=(0, 1, 2))
+    summary = run_statistics.summarize(metrics, js, errors)
+    formatted = tables.format_details(run_statistics.details(metrics, js, summary=summary))
+    rows = formatted.set_index(["Scene", "Localizer"])
+    assert rows.loc[("a", "x"), tables.DIFFERENCE_HEADER] == "best"
+    difference = rows.loc[("a", "y"), tables.DIFFERENCE_HEADER]
+    assert difference.startswith("+0.50m [") and difference.endswith(", +0.00° [0.00°, 0.00°]")
+    medians = ", ".join(f"{np.median(row + 0.5):.2f}" for row in x)
+    assert rows.loc[("a", "y"), tables.SEED_MEDIANS_HEADER] == f"{medians}m; 2.00, 2.00, 2.00°"
+    caption = tables.details_caption(js, summary)
+    assert "Seed medians: each successful seed's" in caption and "≈ when both contain 0" in caption
+    # without the cells (an older caller), no difference is claimed
+    plain = tables.format_details(run_statistics.details(metrics, js))
+    assert set(plain[tables.DIFFERENCE_HEADER]) == {"—"}
+    single = tables.format_details(run_statistics.details(metrics, job_set(scenes=("a",))))
+    assert tables.SEED_MEDIANS_HEADER not in single.columns  # one seed: nothing to list
 
 
 def noisy(scene, localizer, seed, t, low, high, **extra) -> dict:
