@@ -29,7 +29,7 @@ from locbench.studies.configuration import (
     StudyContext,
     sweep_values,
 )
-from locbench.studies.findings import PAIRED_RULE, compare_cells, verdict
+from locbench.studies.findings import PAIRED_RULE, compare_cells, decide, family_note, verdict
 
 name = "delta"
 description = "the temporal-regularization weight δ of LSTM-Reg swept on a log scale"
@@ -184,6 +184,21 @@ def make_tables(sweep: Sweep) -> pipeline.Tables:
     )
 
 
+def _baseline(deltas: Sequence[float]) -> float:
+    """The δ every other is compared with: 0 (the plain LSTM loss) when swept."""
+    return 0.0 if 0.0 in deltas else min(deltas)
+
+
+def family(conf: Mapping[str, Any]) -> str:
+    """The README's sentence naming the study's family of comparisons."""
+    deltas = [float(d) for d in conf["deltas"]]
+    baseline = _baseline(deltas)
+    return family_note(
+        f"each other δ against δ = {baseline:g}, {LOCALIZER}'s median translation error",
+        len(deltas) - 1,
+    )
+
+
 def make_findings(sweep: Sweep) -> list[str]:
     """The lowest error's δ, every δ against the baseline by the paired rule, the jitter."""
     deltas = [float(d) for d in sweep.conf["deltas"]]
@@ -193,18 +208,21 @@ def make_findings(sweep: Sweep) -> list[str]:
         f"lowest median translation error at δ = {best:g} "
         f"({means.loc[best, 'median_translation_m']:.2f} m)"
     ]
-    baseline = 0.0 if 0.0 in runs else min(deltas)
-    # Every δ against the baseline; "δ helps" or "δ hurts" only when the paired rule
-    # separates the two.
-    for delta in deltas:
-        if delta == baseline:
-            continue
-        compared = compare_cells(
+    baseline = _baseline(deltas)
+    # Every δ against the baseline, one family; "δ helps" or "δ hurts" only when the
+    # paired rule separates the two in it.
+    others = [d for d in deltas if d != baseline]
+    comparisons = [
+        compare_cells(
             runs[baseline].run_dir, (LOCALIZER, scene), (LOCALIZER, scene), runs[delta].run_dir
         )
+        for delta in others
+    ]
+    for delta, finding in zip(others, decide(comparisons), strict=True):
+        compared = finding.comparison
         gap = compared.median_b_m - compared.median_a_m
-        line = f"δ = {delta:g} against δ = {baseline:g}: {gap:+.2f} m, {verdict(compared)}"
-        if compared.separated:
+        line = f"δ = {delta:g} against δ = {baseline:g}: {gap:+.2f} m, {verdict(finding)}"
+        if finding.separated:
             line = f"δ = {delta:g} {'lowers' if gap < 0 else 'raises'} the error: " + line
         found.append(line)
     found.append(
@@ -227,9 +245,10 @@ def make_readme(sweep: Sweep, tables: pipeline.Tables, found: list[str]) -> str:
             ),
             "## Errors and jitter against δ\n",
             tables.files["table.md"],
-            formatting.CELL_NOTE + " Jitter: median over consecutive frames of the distance "
+            formatting.cell_note(sweep.context.seeds)
+            + " Jitter: median over consecutive frames of the distance "
             "between the estimated and the true frame-to-frame motion (m). "
-            f"{PAIRED_RULE}\n",
+            f"{PAIRED_RULE} {family(sweep.conf)}\n",
             *[f"- {line}" for line in found],
             *[f"- failed: {line}" for line in output.failed_notes(sweep.results)],
             "\n![errors and jitter against δ](plots/delta_sweep.png)\n",

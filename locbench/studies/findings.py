@@ -1,8 +1,11 @@
-"""A study's findings: cells compared by the paired rule, and the prose that states them.
+"""A study's findings: cells compared by the paired rule, decided as a family, in words.
 
-A finding is stated only where :func:`locbench.run_statistics.paired_difference`
-separates the two cells; :func:`verdict` and :func:`brief_verdict` say so, with the
-interval, in the README's words.
+A study states many comparisons at once (:func:`compare_cells`); each has a two-sided
+bootstrap p-value of its translation difference, and :func:`decide` corrects them as one
+family by Holm's step-down method (:func:`locbench.run_statistics.holm`), so "separated"
+means family-wise 5%: the chance that any stated finding of the study is noise is at
+most 5%. :func:`verdict` and :func:`brief_verdict` say so, with the comparison's own
+(unadjusted) 95% intervals.
 """
 
 from __future__ import annotations
@@ -68,15 +71,67 @@ class Comparison:
             error (a failed job counts as inf).
         difference: the paired bootstrap of b - a; None when the cells cannot be paired
             (no predictions, different queries): then nothing is separated.
+        seed_spread_a_m, seed_spread_b_m: each cell's standard deviation (ddof=1) of its
+            per-seed median translation errors, metres; nan with one seed or a failure.
     """
 
     median_a_m: float
     median_b_m: float
     difference: run_statistics.PairedDifference | None
+    seed_spread_a_m: float = math.nan
+    seed_spread_b_m: float = math.nan
 
     @property
-    def separated(self) -> bool:
-        return self.difference is not None and self.difference.separated
+    def p_translation(self) -> float:
+        """The two-sided bootstrap p-value of the translation difference; nan when the
+        cells were not compared (never a finding)."""
+        return math.nan if self.difference is None else float(self.difference.p_translation)
+
+
+FAMILY_ALPHA = 0.05  # the family-wise error rate of a study's findings
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One comparison a study states, decided with the rest of its family.
+
+    Attributes:
+        comparison: the two cells and their paired bootstrap.
+        separated: whether Holm's correction over the family rejects "no difference" in
+            translation at family-wise ``alpha`` (a finding).
+        family_size: how many comparisons the family has.
+
+    ``difference_m`` and ``seed_spread_m`` are what a power estimate needs: how many seeds
+    would find a difference this large, given the measured seed-to-seed spread.
+    """
+
+    comparison: Comparison
+    separated: bool
+    family_size: int
+    alpha: float = FAMILY_ALPHA
+
+    @property
+    def difference_m(self) -> float:
+        """b - a, the difference of the cells' median translation errors (metres)."""
+        d = self.comparison.difference
+        return math.nan if d is None else float(d.difference_m)
+
+    @property
+    def seed_spread_m(self) -> float:
+        """The two cells' pooled seed spread, sqrt((s_a^2 + s_b^2) / 2), metres; nan
+        when either cell has one seed (no spread measured)."""
+        a, b = self.comparison.seed_spread_a_m, self.comparison.seed_spread_b_m
+        return math.sqrt((a * a + b * b) / 2)
+
+
+def decide(comparisons: Sequence[Comparison], alpha: float = FAMILY_ALPHA) -> list[Finding]:
+    """The comparisons a study states, as one family: each :class:`Finding` separated by
+    Holm's step-down correction of their translation p-values at family-wise ``alpha``
+    (a comparison not made counts in the family and is never separated)."""
+    rejected = run_statistics.holm([c.p_translation for c in comparisons], alpha)
+    return [
+        Finding(c, r, len(comparisons), alpha) for c, r in zip(comparisons, rejected, strict=True)
+    ]
 
 
 def compare_cells(
@@ -88,16 +143,17 @@ def compare_cells(
     cell is worse than any result and two failed cells do not differ, as the rule gives."""
     first = load_run(run_a)
     other = first if run_b is None else load_run(run_b)
-    ma = float(np.mean(seed_medians(first.metrics, a[0], a[1])))
-    mb = float(np.mean(seed_medians(other.metrics, b[0], b[1])))
+    seeds_a, seeds_b = seed_medians(first.metrics, *a), seed_medians(other.metrics, *b)
+    ma, mb = float(np.mean(seeds_a)), float(np.mean(seeds_b))
+    spreads = run_statistics.std(seeds_a), run_statistics.std(seeds_b)
     errors_a = cell_errors(first, *a)
     errors_b = cell_errors(other, *b, queries=errors_a.queries if errors_a else ())
     if errors_a is None and errors_b is not None:
         errors_a = cell_errors(first, *a, queries=errors_b.queries)
     if errors_a is None or errors_b is None:
-        return Comparison(ma, mb, None)
+        return Comparison(ma, mb, None, *spreads)
     difference = run_statistics.paired_difference(errors_a, errors_b, block=run_block(first))
-    return Comparison(ma, mb, difference)
+    return Comparison(ma, mb, difference, *spreads)
 
 
 def metres(value: float, signed: bool = False) -> str:
@@ -109,55 +165,106 @@ def metres(value: float, signed: bool = False) -> str:
     return f"{value:{sign}.2g}"
 
 
-def verdict(comparison: Comparison) -> str:
-    """The paired rule's verdict on a comparison, with its interval, for a finding."""
-    d = comparison.difference
+def degrees(value: float, signed: bool = False) -> str:
+    """An angle in degrees for a finding, two decimals; ``signed``: with + or -."""
+    return f"{value:{'+' if signed else ''}.2f}"
+
+
+def _p(value: float) -> str:
+    # 2000 replicates resolve p down to 0.001; 0 means no replicate crossed 0.
+    return "p < 0.001" if value < 0.001 else f"p = {value:.3f}"
+
+
+def _decision(finding: Finding) -> str:
+    """``family-wise 5%, Holm over n comparisons, p = ...``: what decided the finding."""
+    return (
+        f"family-wise {finding.alpha:.0%}, Holm over {finding.family_size} comparisons, "
+        f"{_p(finding.comparison.p_translation)}"
+    )
+
+
+def _intervals(d: run_statistics.PairedDifference) -> str:
+    """The comparison's own 95% intervals, translation then rotation."""
+    return (
+        f"[{metres(d.low_m)}, {metres(d.high_m)}] m (rotation "
+        f"{degrees(d.rotation_difference_deg, signed=True)}°, "
+        f"[{degrees(d.rotation_low_deg)}, {degrees(d.rotation_high_deg)}]°)"
+    )
+
+
+def verdict(finding: Finding) -> str:
+    """The paired rule's verdict on one finding of a family, with its own intervals."""
+    d = finding.comparison.difference
     if d is None:
         return "not compared (the two cells share no queries): no finding"
-    bounds = f"[{metres(d.low_m)}, {metres(d.high_m)}] m"
-    interval = f"paired 95% interval of the difference {bounds}"
-    if d.separated:
-        return f"separated by the paired rule ({interval} excludes 0)"
-    return f"not separated by the paired rule ({interval} contains 0): no finding"
+    interval = f"paired 95% interval of the difference {_intervals(d)}"
+    if finding.separated:
+        return f"separated by the paired rule ({_decision(finding)}; {interval})"
+    return f"not separated by the paired rule ({_decision(finding)}; {interval}): no finding"
 
 
-def brief_verdict(comparison: Comparison) -> str:
+def brief_verdict(finding: Finding) -> str:
     """The paired rule's verdict in a few words: the difference b - a, its interval, and
-    whether it is separated (a finding) or not."""
-    d = comparison.difference
+    whether the family separates it (a finding) or not."""
+    d = finding.comparison.difference
     if d is None:
         return "not compared: no shared queries"
-    word = "separated" if d.separated else "not separated"
-    bounds = f"[{metres(d.low_m)}, {metres(d.high_m)}] m"
-    return f"{metres(d.difference_m, signed=True)} m, paired 95% interval {bounds}, {word}"
+    word = "separated" if finding.separated else "not separated"
+    return (
+        f"{metres(d.difference_m, signed=True)} m, paired 95% interval {_intervals(d)}, "
+        f"{word} ({_decision(finding)})"
+    )
 
 
-def windowing_findings(
+def windowing_comparisons(
     base_run: Path,
     other_runs: Mapping[str, Path],
     localizers: Sequence[str],
     scene: str,
+) -> list[tuple[str, str, Comparison]]:
+    """Each LSTM answering in another test windowing (name -> its variant folder) against
+    the base windowing (``base_run``), from the same fits, by the paired rule over all test
+    queries and the study's seeds: (windowing, localizer, comparison), in that order."""
+    return [
+        (windows, localizer, compare_cells(base_run, (localizer, scene), (localizer, scene), run))
+        for windows, run in other_runs.items()
+        for localizer in localizers
+    ]
+
+
+def windowing_lines(
+    compared: Sequence[tuple[str, str, Comparison]],
+    findings: Sequence[Finding],
     base: str = "sliding",
     prefix: str = "",
 ) -> list[str]:
-    """Each LSTM answering in another test windowing (name -> its variant folder) against
-    the ``base`` windowing (``base_run``), from the same fits, by the paired rule over all
-    test queries and the study's seeds; ``prefix`` starts each line."""
+    """The lines of :func:`windowing_comparisons`' findings (decided in their study's
+    family); ``prefix`` starts each line."""
     lines = []
-    for windows, other_run in other_runs.items():
-        for localizer in localizers:
-            c = compare_cells(base_run, (localizer, scene), (localizer, scene), other_run)
-            lines.append(
-                f"{prefix}{localizer}, {WINDOWINGS[windows]} against {WINDOWINGS[base]} "
-                f"(same fits): {c.median_b_m:.2f} m against {c.median_a_m:.2f} m, "
-                f"{verdict(c)}."
-            )
+    for (windows, localizer, c), finding in zip(compared, findings, strict=True):
+        lines.append(
+            f"{prefix}{localizer}, {WINDOWINGS[windows]} against {WINDOWINGS[base]} "
+            f"(same fits): {c.median_b_m:.2f} m against {c.median_a_m:.2f} m, "
+            f"{verdict(finding)}."
+        )
     return lines
 
 
 PAIRED_RULE = (
-    "A finding is stated only when the paired rule separates it: both cells resampled at "
-    "the same test queries, in blocks of consecutive frames within each test walk, and "
-    "the 95% bootstrap interval of the difference of their medians (each the mean of its "
-    "per-seed medians) excludes 0."
+    "A finding is stated only when the paired rule separates it as one of the study's "
+    "family of comparisons: both cells resampled at the same test queries, in blocks of "
+    "consecutive frames within each test walk, and each cell's seeds resampled; the "
+    "two-sided bootstrap p-values of the comparisons' translation differences (of the "
+    "cells' medians, each the mean of its per-seed medians) are corrected by Holm's "
+    "step-down method over the family, so separated means family-wise 5%: the chance "
+    "that any of the study's stated findings is noise is at most 5%. The intervals beside "
+    "each comparison are its own paired 95% intervals (translation, then rotation), not "
+    "adjusted for the family: one that excludes 0 can still be no finding."
 )
+
+
+def family_note(which: str, size: int | None = None) -> str:
+    """The README's sentence naming a study's family of comparisons (``size``: how many,
+    when the configuration fixes it; else each verdict gives it)."""
+    count = f"{size} comparisons: " if size is not None else ""
+    return f"The family of this study's findings ({count}{which}), decided together."

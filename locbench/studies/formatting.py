@@ -33,11 +33,24 @@ CELL_NOTE = (
     "not localized counts as inf m, 180°), the localized fraction in parentheses when below "
     "100%; with several seeds, mean ± standard deviation of the per-seed medians. Average: "
     "the mean over rows of the per-row medians (the paper's convention). Bold: the row's "
-    "lowest median translation error; ≈: a cell whose difference to the bold one has a "
-    "paired bootstrap 95% interval that contains 0 (both resampled at the same queries, in "
-    "blocks of consecutive frames within each test walk; Average: the mean of the per-row "
-    "differences), so the table cannot tell the two apart."
+    "lowest median translation error; ≈: a cell whose differences to the bold one, of the "
+    "median translation and of the median rotation error, both have a paired bootstrap 95% "
+    "interval that contains 0 (both resampled at the same queries, in blocks of consecutive "
+    "frames within each test walk, and each cell's seeds resampled; Average: the mean of the "
+    "per-row differences), so the table cannot tell the two apart. Each mark is per cell, "
+    "at 95%: the marks describe the table and claim no finding (the findings below are "
+    "corrected as a family)."
 )
+
+ONE_SEED_NOTE = (
+    "One seed: the intervals cover which test queries were drawn, not training noise: "
+    "another training run can move a learned cell by more than its interval."
+)
+
+
+def cell_note(seeds: Sequence[int]) -> str:
+    """:data:`CELL_NOTE`, and with one seed :data:`ONE_SEED_NOTE`."""
+    return f"{CELL_NOTE} {ONE_SEED_NOTE}" if len(seeds) == 1 else CELL_NOTE
 
 
 def cell_text(metrics: pd.DataFrame, scene: str, localizer: str, seeds: Sequence[int]) -> str:

@@ -31,7 +31,14 @@ from locbench.studies.configuration import (
     check_names,
     check_unique,
 )
-from locbench.studies.findings import PAIRED_RULE, compare_cells, seed_medians, verdict
+from locbench.studies.findings import (
+    PAIRED_RULE,
+    compare_cells,
+    decide,
+    family_note,
+    seed_medians,
+    verdict,
+)
 from locbench.studies.scenes import scene_names
 
 name = "fov"
@@ -111,11 +118,13 @@ def world_table(
 def findings(run_dir: Path, conf: Mapping[str, Any]) -> list[str]:
     """Per world and localizer: the camera with the lowest median and its margin over the
     runner-up and, when a fisheye lens has it, over the perspective lens (the paper's
-    question), each judged by the paired rule (:func:`compare_cells`); a camera is
-    called best, or a fisheye said to help, only when the rule separates it."""
+    question), each judged by the paired rule (:func:`compare_cells`), all of them one
+    family (:func:`locbench.studies.findings.decide`); a camera is called best, or a
+    fisheye said to help, only when the family separates it."""
     metrics = read_metrics(run_dir)
-    lines = []
     perspective = "perspective-90"
+    # per (world, localizer): a line without comparisons, or (ranked, medians, compared)
+    stated: list[tuple[str, str, Any]] = []
     for world in conf["worlds"]:
         for localizer in conf["localizers"]:
             medians = {
@@ -126,35 +135,49 @@ def findings(run_dir: Path, conf: Mapping[str, Any]) -> list[str]:
             if len(ranked) < 2:
                 continue
             if not np.isfinite(medians[ranked[0]]):
-                lines.append(f"{world}, {localizer}: no camera localized most queries")
+                stated.append((world, localizer, "no camera localized most queries"))
                 continue
             others = [ranked[1]]
             if ranked[0] != perspective and perspective in ranked[2:]:
                 others.append(perspective)
-            parts, apart = [], []
-            for other in others:
-                found = compare_cells(
-                    run_dir,
-                    (localizer, scene_name(world, ranked[0])),
-                    (localizer, scene_name(world, other)),
-                )
-                apart.append(found.separated)
-                parts.append(
-                    f"{found.median_b_m - found.median_a_m:.3g} m below {camera_label(other)} "
-                    f"({found.median_b_m:.3g} m), {verdict(found)}"
-                )
-            best = camera_label(ranked[0])
-            if apart[0]:
-                head = f"best {best}"
-            else:
-                head = f"no camera separated; lowest median with {best}"
-            if len(others) > 1:
-                helps = "helps" if apart[1] else "is not shown to help"
-                head += f"; the fisheye lens {helps} against Perspective 90°"
-            lines.append(
-                f"{world}, {localizer}: {head} ({medians[ranked[0]]:.3g} m), " + "; ".join(parts)
+            best_cell = (localizer, scene_name(world, ranked[0]))
+            compared = [
+                (other, compare_cells(run_dir, best_cell, (localizer, scene_name(world, other))))
+                for other in others
+            ]
+            stated.append((world, localizer, (ranked, medians, compared)))
+    family = [c for *_, item in stated if not isinstance(item, str) for _, c in item[2]]
+    decided = iter(decide(family))
+    lines = []
+    for world, localizer, item in stated:
+        if isinstance(item, str):
+            lines.append(f"{world}, {localizer}: {item}")
+            continue
+        ranked, medians, compared = item
+        parts, apart = [], []
+        for other, found in compared:
+            finding = next(decided)
+            apart.append(finding.separated)
+            parts.append(
+                f"{found.median_b_m - found.median_a_m:.3g} m below {camera_label(other)} "
+                f"({found.median_b_m:.3g} m), {verdict(finding)}"
             )
+        best = camera_label(ranked[0])
+        head = f"best {best}" if apart[0] else f"no camera separated; lowest median with {best}"
+        if len(compared) > 1:
+            helps = "helps" if apart[1] else "is not shown to help"
+            head += f"; the fisheye lens {helps} against Perspective 90°"
+        lines.append(
+            f"{world}, {localizer}: {head} ({medians[ranked[0]]:.3g} m), " + "; ".join(parts)
+        )
     return lines
+
+
+FAMILY = family_note(
+    "per world and localizer, the camera with the lowest median against the runner-up, "
+    "and against Perspective 90° too when a fisheye lens has the lowest median and "
+    "Perspective 90° is not the runner-up; how many is data-dependent, each verdict says"
+)
 
 
 def error_figure(metrics: pd.DataFrame, conf: Mapping[str, Any]) -> Figure:
@@ -227,7 +250,7 @@ def make_tables(m: Lenses) -> pipeline.Tables:
             metrics, world, conf, context.seeds, context.reference, errors, block
         )
         job_set, summary = cells.job_set, cells.to_frame()
-        caption = f"{world}: " + tables.table_caption(job_set, block=block)
+        caption = f"{world}: " + tables.table_caption(job_set, block=block, summary=cells)
         if context.reference:
             published = literature.published("synthetic", job_set.scenes, context.reference)
             note = tables.published_note("synthetic", job_set.scenes, published, context.reference)
@@ -268,12 +291,12 @@ def make_readme(m: Lenses, tables: pipeline.Tables, found: list[str]) -> str:
             ),
             "## Tables\n",
             tables.files["table.md"],
-            formatting.CELL_NOTE + "\n",
+            formatting.cell_note(m.context.seeds) + "\n",
             *(["## Published numbers\n", *tables.legend] if tables.legend else []),
             "## Findings\n",
             "Which camera gives each localizer its lowest median translation error, and "
             "whether its margin over the runner-up (and over the perspective lens when a "
-            f"fisheye has it) is separated. {PAIRED_RULE}\n",
+            f"fisheye has it) is separated. {PAIRED_RULE} {FAMILY}\n",
             *[f"- {line}" for line in found],
             "",
             *[f"- failed: {line}" for line in output.failed_notes(m.results)],

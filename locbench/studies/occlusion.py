@@ -42,7 +42,13 @@ from locbench.studies.configuration import (
     check_unique,
     test_windowings,
 )
-from locbench.studies.findings import windowing_findings
+from locbench.studies.findings import (
+    PAIRED_RULE,
+    decide,
+    family_note,
+    windowing_comparisons,
+    windowing_lines,
+)
 from locbench.studies.scenes import scene_folder
 
 name = "occlusion"
@@ -342,7 +348,7 @@ def make_tables(m: Occlusion) -> pipeline.Tables:
     )
     split = occlusion_table(m.predictions, m.occluded, m.rows)
     md = (
-        f"{formatting.markdown_table(overall)}\n{formatting.CELL_NOTE}\n\n"
+        f"{formatting.markdown_table(overall)}\n{formatting.cell_note(m.context.seeds)}\n\n"
         f"Seed {m.context.seeds[0]}, occluded against clear test frames:\n\n"
         f"{formatting.markdown_table(split)}"
     )
@@ -362,10 +368,24 @@ def make_findings(m: Occlusion) -> list[str]:
     against the first."""
     weights = _backbone_weights(m.run.manifest.get("notes") or [])
     found = gate_findings(m.by_seed, m.occluded, weights)
-    found += windowing_findings(
-        m.run.run_dir, m.others, m.temporal, m.scene, base=test_windowings(m.conf)[0]
+    compared = windowing_comparisons(m.run.run_dir, m.others, m.temporal, m.scene)
+    found += windowing_lines(
+        compared, decide([c for *_, c in compared]), base=test_windowings(m.conf)[0]
     )
     return found
+
+
+def family(m: Occlusion) -> str:
+    """The README's sentence naming the study's family of comparisons (the input-gate
+    lines count seeds, they are not paired comparisons)."""
+    windowings = test_windowings(m.conf)
+    size = len(m.others) * len(m.temporal)
+    which = (
+        f"per LSTM, {', '.join(m.others)} windows against {windowings[0]}"
+        if size
+        else "none: no other test windowing"
+    )
+    return family_note(which, size)
 
 
 def make_readme(m: Occlusion, tables: pipeline.Tables, found: list[str]) -> str:
@@ -386,6 +406,7 @@ def make_readme(m: Occlusion, tables: pipeline.Tables, found: list[str]) -> str:
             "\n## Errors and input gate over time\n",
             "The LSTM's input gate i_t decides how much of frame t enters its memory. "
             f"{PAPER_GATE}\n",
+            f"The test windowings are compared by the paired rule. {PAIRED_RULE} {family(m)}\n",
             "Measured here:\n",
             *[f"- {line}" for line in found],
             "",

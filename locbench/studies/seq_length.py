@@ -41,8 +41,11 @@ from locbench.studies.findings import (
     PAIRED_RULE,
     brief_verdict,
     compare_cells,
+    decide,
+    family_note,
     seed_medians,
-    windowing_findings,
+    windowing_comparisons,
+    windowing_lines,
 )
 
 name = "seq-length"
@@ -249,33 +252,71 @@ def make_tables(m: Windows) -> pipeline.Tables:
     )
 
 
+def _reference(windows: Sequence[int]) -> int:
+    """The T every other is compared with: the paper's T = 3 when swept."""
+    return 3 if 3 in windows else windows[0]
+
+
+def family(conf: Mapping[str, Any]) -> str:
+    """The README's sentence naming the study's family of comparisons."""
+    windows, localizers = [int(w) for w in conf["windows"]], list(conf["localizers"])
+    windowings = test_windowings(conf)
+    against_t = len(localizers) * (len(windows) - 1)
+    against_windows = len(windows) * (len(windowings) - 1) * len(localizers)
+    which = f"per LSTM, each T against T = {_reference(windows)} ({against_t})"
+    if against_windows:
+        which += (
+            f"; per T and LSTM, {', '.join(windowings[1:])} windows against "
+            f"{windowings[0]} ({against_windows})"
+        )
+    return family_note(which, against_t + against_windows)
+
+
 def make_findings(m: Windows) -> list[str]:
-    """Per LSTM: the T with the lowest median, every T against the paper's T = 3 by the
-    paired rule; then per T, the other test windowings against the findings' one."""
-    found = []
+    """Per LSTM: the T with the lowest median, every T against the paper's T = 3; then per
+    T, the other test windowings against the findings' one: all one family, decided by
+    the paired rule and Holm's correction."""
     run_dirs, per_window, windows = m.run_dirs(), m.metrics[m.windowings[0]], m.windows
-    reference = 3 if 3 in windows else windows[0]  # the paper's T
+    reference = _reference(windows)
+    others = [w for w in windows if w != reference]
+    against_t = {
+        (localizer, w): compare_cells(
+            run_dirs[reference], (localizer, m.scene), (localizer, m.scene), run_dirs[w]
+        )
+        for localizer in m.conf["localizers"]
+        for w in others
+    }
+    by_windowing = {
+        w: windowing_comparisons(
+            run_dirs[w],
+            {tw: m.runs[label(w, tw)] for tw in m.windowings[1:]},
+            m.conf["localizers"],
+            m.scene,
+        )
+        for w in windows
+    }
+    comparisons = [*against_t.values(), *(c for w in windows for *_, c in by_windowing[w])]
+    decided = iter(decide(comparisons))
+    findings = {key: next(decided) for key in against_t}
+    found = []
     for localizer in m.conf["localizers"]:
         medians = {w: np.mean(seed_medians(per_window[w], localizer)) for w in windows}
         best = min(windows, key=medians.__getitem__)
-        against = []
-        for w in windows:
-            if w != reference:
-                c = compare_cells(
-                    run_dirs[reference], (localizer, m.scene), (localizer, m.scene), run_dirs[w]
-                )
-                against.append(f"T = {w} {c.median_b_m:.2f} m ({brief_verdict(c)})")
+        against = [
+            f"T = {w} {findings[localizer, w].comparison.median_b_m:.2f} m "
+            f"({brief_verdict(findings[localizer, w])})"
+            for w in others
+        ]
         line = f"{localizer}: lowest median translation error at T = {best}"
         if against:  # a finding only where the paired rule separates it
             base = medians[reference]
             line += f"; against the paper's T = {reference} ({base:.2f} m): " + "; ".join(against)
         found.append(line + ".")
     for w in windows:  # the other windowings against the findings' one, per T
-        found += windowing_findings(
-            run_dirs[w],
-            {tw: m.runs[label(w, tw)] for tw in m.windowings[1:]},
-            m.conf["localizers"],
-            m.scene,
+        compared = by_windowing[w]
+        found += windowing_lines(
+            compared,
+            [next(decided) for _ in compared],
             base=m.windowings[0],
             prefix=f"T = {w}, ",
         )
@@ -300,7 +341,7 @@ def make_readme(m: Windows, tables: pipeline.Tables, found: list[str]) -> str:
             ),
             "## Errors against T\n",
             tables.files["table.md"],
-            f"{formatting.CELL_NOTE} {PAIRED_RULE}\n",
+            f"{formatting.cell_note(m.context.seeds)} {PAIRED_RULE} {family(m.conf)}\n",
             *[f"- {line}" for line in found],
             *[f"- failed: {line}" for line in output.failed_notes(m.results)],
             "\n![errors against T](plots/errors_by_window.png)\n",

@@ -4,12 +4,20 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from locbench.studies.findings import brief_verdict, compare_cells, metres, verdict
+from locbench.studies.findings import (
+    Comparison,
+    brief_verdict,
+    compare_cells,
+    decide,
+    metres,
+    verdict,
+)
 
 
 def write_variant(run_dir: Path, cells: dict[str, np.ndarray]) -> Path:
@@ -38,28 +46,67 @@ def write_variant(run_dir: Path, cells: dict[str, np.ndarray]) -> Path:
     return run_dir
 
 
+def alone(comparison: Comparison):
+    """A comparison decided as a family of one (Holm over one is the test itself)."""
+    return decide([comparison])[0]
+
+
 def test_the_paired_rule_decides_separation(tmp_path):
     rng = np.random.default_rng(0)
-    a = np.exp(0.3 * rng.normal(size=(3, 40)))
+    # one seed: the interval is the test queries' alone, and 8 cm on every query shows
+    a = np.exp(0.3 * rng.normal(size=(1, 40)))
     run = write_variant(tmp_path / "one", {"a": a, "b": a + 0.08, "c": rng.permutation(a, axis=1)})
-    worse = compare_cells(run, ("a", "s"), ("b", "s"))
-    assert worse.separated and worse.difference.low_m == pytest.approx(0.08)
-    assert "separated by the paired rule" in verdict(worse)
-    same = compare_cells(run, ("a", "s"), ("c", "s"))
+    worse = alone(compare_cells(run, ("a", "s"), ("b", "s")))
+    assert worse.separated and worse.comparison.difference.low_m == pytest.approx(0.08, abs=0.02)
+    assert "separated by the paired rule (family-wise 5%, Holm over 1 comparisons" in verdict(worse)
+    same = alone(compare_cells(run, ("a", "s"), ("c", "s")))
     assert not same.separated and "no finding" in verdict(same)
     # across variants: b of another folder, paired by query name
     other = write_variant(tmp_path / "two", {"a": a + 0.08})
-    assert compare_cells(run, ("a", "s"), ("a", "s"), other).separated
+    assert alone(compare_cells(run, ("a", "s"), ("a", "s"), other)).separated
     failed = write_variant(tmp_path / "failed", {"a": a[:1], "b": np.full((1, 40), np.inf)})
-    assert compare_cells(failed, ("a", "s"), ("b", "s")).separated  # a failure is not noise
-    assert not compare_cells(failed, ("b", "s"), ("b", "s")).separated
+    assert alone(compare_cells(failed, ("a", "s"), ("b", "s"))).separated  # a failure is not noise
+    assert not alone(compare_cells(failed, ("b", "s"), ("b", "s"))).separated
     assert json.loads((run / "run.json").read_text())["bootstrap_block"] == 10
-    assert brief_verdict(worse).startswith("+0.08 m, paired 95% interval [0.08, ")
-    assert brief_verdict(worse).endswith(" m, separated")
-    assert brief_verdict(same).endswith(" m, not separated")
+    assert brief_verdict(worse).startswith("+0.08 m, paired 95% interval [0.")
+    assert "m (rotation +0.00°, [0.00, 0.00]°), separated (family-wise 5%" in brief_verdict(worse)
+    assert brief_verdict(same).endswith(
+        " comparisons, p = " + f"{same.comparison.p_translation:.3f})"
+    )
+    assert ", not separated (family-wise 5%" in brief_verdict(same)
     # millimetre differences keep two significant digits instead of rounding to 0.00
     mm = write_variant(tmp_path / "mm", {"a": a / 100, "b": a / 100 + 0.0045})
-    assert "[0.0045, 0.0045] m excludes 0" in verdict(compare_cells(mm, ("a", "s"), ("b", "s")))
+    assert "[0.0045, 0.0045] m" in verdict(alone(compare_cells(mm, ("a", "s"), ("b", "s"))))
+
+
+def test_a_family_is_decided_by_holm_and_keeps_what_a_power_estimate_needs(tmp_path):
+    rng = np.random.default_rng(1)
+    a = np.exp(0.3 * rng.normal(size=(3, 40)))
+    cells = {"a": a, "b": a + 0.5, "c": rng.permutation(a, axis=1), "d": a + 0.002}
+    run = write_variant(tmp_path / "one", cells)
+    compared = [compare_cells(run, ("a", "s"), (name, "s")) for name in ("b", "c", "d")]
+    findings = decide(compared)
+    assert [f.family_size for f in findings] == [3, 3, 3]
+    assert findings[0].separated and not findings[1].separated
+    p = [c.p_translation for c in compared]
+    from locbench.run_statistics import holm
+
+    assert [f.separated for f in findings] == holm(p)  # the family's Holm, not each alone
+
+    # p = 0.02 is a finding alone, and not one of three (0.02 > 0.05 / 3)
+    def stated(p: float) -> Comparison:
+        return Comparison(1.0, 1.1, SimpleNamespace(p_translation=p, difference_m=0.1))
+
+    assert decide([stated(0.02)])[0].separated
+    assert [f.separated for f in decide([stated(0.02), stated(0.5), stated(0.5)])] == [False] * 3
+    assert [f.separated for f in decide([stated(0.02), stated(0.001)])] == [True, True]
+    # what seeds_for_power needs: the difference and the cells' pooled seed spread
+    spread_a = np.std([np.median(row) for row in a], ddof=1)
+    assert findings[0].difference_m == pytest.approx(0.5)
+    assert findings[0].seed_spread_m == pytest.approx(spread_a)  # b is a + 0.5: same spread
+    one_seed = write_variant(tmp_path / "single", {"a": a[:1], "b": a[:1] + 0.08})
+    assert np.isnan(decide([compare_cells(one_seed, ("a", "s"), ("b", "s"))])[0].seed_spread_m)
+    assert "no finding" in verdict(decide([Comparison(1.0, 2.0, None)])[0])
 
 
 def test_metres_keeps_two_decimals_or_two_significant_digits():
