@@ -10,7 +10,9 @@ The numbers come from :mod:`locbench.run_statistics` (cells across seeds and sce
 paired differences to the row's best, within-noise marks, recall thresholds as data);
 this module only formats them. The row's best cell is bold and a cell within its noise
 is marked ``≈`` (the rule: :func:`locbench.run_statistics.mark_within_noise`, a paired
-bootstrap of the difference).
+bootstrap of the translation and the rotation difference: ≈ when both intervals contain
+0). Marks are per cell and claim no finding; the captions say so, and say when a
+compared cell has one seed (its interval then leaves training noise out).
 
 Published numbers (``compare --reference paper|literature``,
 :mod:`locbench.report.literature`) are set next to their measured twin, headed

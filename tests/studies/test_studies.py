@@ -58,6 +58,8 @@ def test_delta_sweep(tmp_path, workdir):
     for delta in ("0.0002", "0.02"):
         line = next(x for x in text.splitlines() if f"δ = {delta} against δ = 0:" in x)
         assert "paired 95% interval of the difference" in line
+        assert "family-wise 5%, Holm over 2 comparisons, p " in line  # δ = 0.0002, 0.02
+    assert "The family of this study's findings (2 comparisons: each other δ against" in text
 
 
 def test_seq_length(tmp_path, workdir):
@@ -80,7 +82,9 @@ def test_seq_length(tmp_path, workdir):
             for line in text.splitlines()
             if line.startswith(f"- T = {window}, lstm, blocks of T frames against sliding")
         )
-        assert "paired rule" in line
+        assert "paired rule" in line and "Holm over 6 comparisons" in line
+    # per LSTM T = 4 against T = 2, and per T and LSTM blocks against sliding: 2 + 4
+    assert "(6 comparisons: per LSTM, each T against T = 2 (2); per T and LSTM" in text
 
 
 def test_occlusion_shades_the_occluded_frames_and_exports_gates(tmp_path, workdir):
@@ -95,6 +99,7 @@ def test_occlusion_shades_the_occluded_frames_and_exports_gates(tmp_path, workdi
     assert "occlusion_timeline.png" in text and "input gate" in text
     assert "lstm, blocks of T frames against sliding windows (same fits)" in text
     assert "paired rule" in text.split("blocks of T frames against sliding windows")[1]
+    assert "Holm over 1 comparisons" in text and "(1 comparisons: per LSTM, blocks" in text
     jobs = tmp_path / "occ" / "runs" / "occluded" / "jobs"
     lstm = pd.read_csv(next(jobs.glob("*__lstm__seed0")) / "predictions.csv")
     gates = [json.loads(info)["input_gate_median"] for info in lstm["info"]]
@@ -109,7 +114,10 @@ def test_fov_one_table_per_world_with_an_average_row_and_the_papers_tables(tmp_p
     assert "### urban-canyon" in text and "### indoor" in text
     assert text.count("| Average") == 2 and "Fisheye 180°" in text and "Perspective 90°" in text
     assert "## Findings" in text and "paired rule" in text
+    # two lenses: per world and localizer one comparison, the runner-up is the other lens
+    assert "Holm over 4 comparisons" in text and "how many is data-dependent" in text
     summary = pd.read_csv(tmp_path / "fov" / "table.csv")
+    assert "difference_rotation_low_deg" in summary.columns
     assert set(summary["scene"]) >= {"indoor-fisheye-180", "urban-canyon-perspective-90"}
     # Tables 3 and 4 beside the measured cells, matched by world and lens, next to the twin.
     urban, indoor = (
