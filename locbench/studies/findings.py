@@ -35,10 +35,11 @@ def seed_medians(metrics: pd.DataFrame, localizer: str, scene: str | None = None
 def cell_errors(
     run: RunFiles, localizer: str, scene: str, queries: Sequence[str] = ()
 ) -> run_statistics.QueryErrors | None:
-    """The per-query translation errors of one cell of a variant (its loaded run folder,
-    :func:`locbench.runfolder.load_run`), one row per seed: the finished jobs'
-    predictions, and for a failed job a row of failures (inf m) over the cell's queries
-    (else ``queries``). None when the cell has no job, or no query to count failures on."""
+    """The per-query translation and rotation errors of one cell of a variant (its loaded
+    run folder, :func:`locbench.runfolder.load_run`), one row per seed: the finished jobs'
+    predictions, and for a failed job a row of failures (inf m, 180°) over the cell's
+    queries (else ``queries``). None when the cell has no job, or no query to count
+    failures on."""
     rows = run.metrics[(run.metrics["localizer"] == localizer) & (run.metrics["scene"] == scene)]
     if not len(rows):
         return None
@@ -54,12 +55,15 @@ def cell_errors(
     if not names:
         return None
     sequences = found.sequences if found is not None else tuple(q.split("/")[0] for q in names)
-    errors = [
-        *(found.errors if found is not None else []),
-        *[np.full(len(names), np.inf)] * len(failed),
-    ]
+
+    def with_failures(known: np.ndarray | None, failure: float) -> np.ndarray:
+        failures = np.full((len(failed), len(names)), failure)
+        return failures if known is None else np.vstack([known, failures])
+
+    errors = with_failures(found.errors if found is not None else None, np.inf)
+    rotations = with_failures(found.rotation_errors if found is not None else None, 180.0)
     seeds = (*(found.seeds if found is not None else ()), *failed)
-    return run_statistics.QueryErrors(tuple(names), tuple(sequences), seeds, np.vstack(errors))
+    return run_statistics.QueryErrors(tuple(names), tuple(sequences), seeds, errors, rotations)
 
 
 @dataclass(frozen=True)
@@ -175,10 +179,15 @@ def _p(value: float) -> str:
     return "p < 0.001" if value < 0.001 else f"p = {value:.3f}"
 
 
+def comparisons(count: int) -> str:
+    """``1 comparison``, ``3 comparisons``."""
+    return f"{count} comparison{'' if count == 1 else 's'}"
+
+
 def _decision(finding: Finding) -> str:
     """``family-wise 5%, Holm over n comparisons, p = ...``: what decided the finding."""
     return (
-        f"family-wise {finding.alpha:.0%}, Holm over {finding.family_size} comparisons, "
+        f"family-wise {finding.alpha:.0%}, Holm over {comparisons(finding.family_size)}, "
         f"{_p(finding.comparison.p_translation)}"
     )
 
@@ -266,5 +275,5 @@ PAIRED_RULE = (
 def family_note(which: str, size: int | None = None) -> str:
     """The README's sentence naming a study's family of comparisons (``size``: how many,
     when the configuration fixes it; else each verdict gives it)."""
-    count = f"{size} comparisons: " if size is not None else ""
+    count = f"{comparisons(size)}: " if size is not None else ""
     return f"The family of this study's findings ({count}{which}), decided together."

@@ -58,7 +58,7 @@ def test_the_paired_rule_decides_separation(tmp_path):
     run = write_variant(tmp_path / "one", {"a": a, "b": a + 0.08, "c": rng.permutation(a, axis=1)})
     worse = alone(compare_cells(run, ("a", "s"), ("b", "s")))
     assert worse.separated and worse.comparison.difference.low_m == pytest.approx(0.08, abs=0.02)
-    assert "separated by the paired rule (family-wise 5%, Holm over 1 comparisons" in verdict(worse)
+    assert "separated by the paired rule (family-wise 5%, Holm over 1 comparison," in verdict(worse)
     same = alone(compare_cells(run, ("a", "s"), ("c", "s")))
     assert not same.separated and "no finding" in verdict(same)
     # across variants: b of another folder, paired by query name

@@ -99,7 +99,7 @@ def test_occlusion_shades_the_occluded_frames_and_exports_gates(tmp_path, workdi
     assert "occlusion_timeline.png" in text and "input gate" in text
     assert "lstm, blocks of T frames against sliding windows (same fits)" in text
     assert "paired rule" in text.split("blocks of T frames against sliding windows")[1]
-    assert "Holm over 1 comparisons" in text and "(1 comparisons: per LSTM, blocks" in text
+    assert "Holm over 1 comparison," in text and "(1 comparison: per LSTM, blocks" in text
     jobs = tmp_path / "occ" / "runs" / "occluded" / "jobs"
     lstm = pd.read_csv(next(jobs.glob("*__lstm__seed0")) / "predictions.csv")
     gates = [json.loads(info)["input_gate_median"] for info in lstm["info"]]
