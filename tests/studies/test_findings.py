@@ -70,9 +70,8 @@ def test_the_paired_rule_decides_separation(tmp_path):
     assert json.loads((run / "run.json").read_text())["bootstrap_block"] == 10
     assert brief_verdict(worse).startswith("+0.08 m, paired 95% interval [0.")
     assert "m (rotation +0.00°, [0.00, 0.00]°), separated (family-wise 5%" in brief_verdict(worse)
-    assert brief_verdict(same).endswith(
-        " comparisons, p = " + f"{same.comparison.p_translation:.3f})"
-    )
+    p = same.comparison.p_translation
+    assert brief_verdict(same).endswith(f"Holm over 1 comparison, p = {p:.3f})")
     assert ", not separated (family-wise 5%" in brief_verdict(same)
     # millimetre differences keep two significant digits instead of rounding to 0.00
     mm = write_variant(tmp_path / "mm", {"a": a / 100, "b": a / 100 + 0.0045})
