@@ -228,7 +228,7 @@ BOOTSTRAP_SEED = 0  # the replicates are reproducible from it
 
 @dataclass(frozen=True, eq=False)
 class QueryErrors:
-    """Per-query translation and rotation errors of one cell's seeds, in test order.
+    """Per-query translation errors of one cell's seeds, the queries in test order.
 
     Attributes:
         queries: (N,) query names (a predictions table's ``frame``); the key that pairs
@@ -237,21 +237,12 @@ class QueryErrors:
             consecutive frames, in frame order.
         seeds: the seeds, one row of ``errors`` each.
         errors: (S, N) translation errors in metres; a failed query is inf.
-        rotation_errors: (S, N) rotation errors in degrees; a failed query is 180.
-            None: not known (taken as 0 everywhere, so rotation never separates).
     """
 
     queries: tuple[str, ...]
     sequences: tuple[str, ...]
     seeds: tuple[int, ...]
     errors: np.ndarray
-    rotation_errors: np.ndarray | None = None
-
-    def rotation(self) -> np.ndarray:
-        """The (S, N) rotation errors, zeros when unknown."""
-        if self.rotation_errors is None:
-            return np.zeros_like(self.errors)
-        return self.rotation_errors
 
     def aligned_to(self, queries: Sequence[str]) -> QueryErrors | None:
         """These errors in the order of ``queries``; None when the query sets differ
@@ -263,8 +254,7 @@ class QueryErrors:
             return None
         order = np.array([position[q] for q in queries], dtype=np.int64)
         sequences = tuple(self.sequences[i] for i in order)
-        rotation = None if self.rotation_errors is None else self.rotation_errors[:, order]
-        return QueryErrors(tuple(queries), sequences, self.seeds, self.errors[:, order], rotation)
+        return QueryErrors(tuple(queries), sequences, self.seeds, self.errors[:, order])
 
 
 def query_errors(frames: Mapping[int, pd.DataFrame]) -> QueryErrors:
@@ -272,87 +262,54 @@ def query_errors(frames: Mapping[int, pd.DataFrame]) -> QueryErrors:
 
     Args:
         frames: seed -> predictions table (``sequence``, ``frame``, ``localized``,
-            ``translation_error_m``, ``rotation_error_deg``; one row per test frame, in
-            test order; without ``rotation_error_deg`` the rotations are unknown). The
-            first seed's table gives the query order; the others are aligned to it by
-            frame name, and a query a seed's table lacks counts as a failure.
+            ``translation_error_m``; one row per test frame, in test order). The first
+            seed's table gives the query order; the others are aligned to it by frame
+            name, and a query a seed's table lacks counts as a failure.
     """
     seeds = sorted(frames)
     if not seeds:
         raise ValueError("query_errors needs at least one seed's predictions")
     first = frames[seeds[0]]
     queries = tuple(str(q) for q in first["frame"])
-    rows, rotations = [], []
+    rows = []
     for seed in seeds:
         frame = frames[seed]
-        localized = frame["localized"].to_numpy(dtype=bool)
-        names = [str(q) for q in frame["frame"]]
-        # A query not localized is a failure (inf m, 180°) whatever its stored error says.
-        for column, failure, out in (
-            ("translation_error_m", np.inf, rows),
-            ("rotation_error_deg", 180.0, rotations),
-        ):
-            stored = frame[column] if column in frame.columns else np.zeros(len(frame))
-            values = np.where(localized, np.asarray(stored, dtype=np.float64), failure)
-            by_name = pd.Series(values, index=names)
-            by_name = by_name[~by_name.index.duplicated(keep="last")]
-            out.append(by_name.reindex(list(queries), fill_value=failure).to_numpy(np.float64))
+        # A query not localized is a failure (inf m) whatever its stored error says.
+        errors = np.where(
+            frame["localized"].to_numpy(dtype=bool),
+            frame["translation_error_m"].to_numpy(dtype=np.float64),
+            np.inf,
+        )
+        by_name = pd.Series(errors, index=[str(q) for q in frame["frame"]])
+        by_name = by_name[~by_name.index.duplicated(keep="last")]
+        rows.append(by_name.reindex(list(queries), fill_value=np.inf).to_numpy(np.float64))
     sequences = tuple(str(s) for s in first["sequence"])
-    seeds_ = tuple(int(s) for s in seeds)
-    known = all("rotation_error_deg" in frames[s].columns for s in seeds)
-    rotation = np.vstack(rotations) if known else None
-    return QueryErrors(queries, sequences, seeds_, np.vstack(rows), rotation)
+    return QueryErrors(queries, sequences, tuple(int(s) for s in seeds), np.vstack(rows))
 
 
 @dataclass(frozen=True)
 class PairedDifference:
     """The paired bootstrap of ``b - a``, the difference of two cells' median translation
-    errors (metres) and median rotation errors (degrees), each cell's median the mean over
-    its seeds of the per-seed medians.
+    errors (each the mean over its seeds of the per-seed medians), metres.
 
     Attributes:
         difference_m: the difference itself (inf when only b's median is inf, -inf when
             only a's is, 0 when both are).
         low_m, high_m: its percentile bootstrap interval (possibly infinite ends).
-        rotation_difference_deg, rotation_low_deg, rotation_high_deg: the same for rotation.
-        p_translation, p_rotation: two-sided bootstrap p-values of each difference.
-        seeds_a, seeds_b: how many seeds each cell had.
         level, block, resamples: how the interval was made.
     """
 
     difference_m: float
     low_m: float
     high_m: float
-    rotation_difference_deg: float = math.nan
-    rotation_low_deg: float = math.nan
-    rotation_high_deg: float = math.nan
-    p_translation: float = math.nan
-    p_rotation: float = math.nan
-    seeds_a: int = 1
-    seeds_b: int = 1
     level: float = LEVEL
     block: int = DEFAULT_BLOCK
     resamples: int = RESAMPLES
 
     @property
-    def translation_separated(self) -> bool:
-        """Whether the translation interval excludes 0."""
-        return not (self.low_m <= 0.0 <= self.high_m)
-
-    @property
-    def rotation_separated(self) -> bool:
-        """Whether the rotation interval excludes 0."""
-        return not (self.rotation_low_deg <= 0.0 <= self.rotation_high_deg)
-
-    @property
     def separated(self) -> bool:
-        """Whether either interval excludes 0: the data tell the two cells apart."""
-        return self.translation_separated or self.rotation_separated
-
-    @property
-    def covers_seeds(self) -> bool:
-        """Whether both cells had several seeds (else training noise is not covered)."""
-        return min(self.seeds_a, self.seeds_b) > 1
+        """Whether the interval excludes 0: the data tell the two cells apart."""
+        return not (self.low_m <= 0.0 <= self.high_m)
 
 
 def _mean_of_medians(errors: np.ndarray, idx: np.ndarray | None) -> np.ndarray | float:
@@ -375,42 +332,21 @@ def _difference(b: np.ndarray | float, a: np.ndarray | float) -> np.ndarray:
 
 def _replicates(
     a: QueryErrors, b: QueryErrors, block: int, resamples: int, seed: Sequence[int]
-) -> tuple[float, np.ndarray, float, np.ndarray, int, int] | None:
-    """(b - a, its (R,) bootstrap replicates, the same for rotation, a's and b's seed
-    counts), both cells resampled at the same queries; None when the two were not scored
-    on the same queries."""
+) -> tuple[float, np.ndarray] | None:
+    """(b - a, its (R,) bootstrap replicates), both cells resampled at the same queries;
+    None when the two were not scored on the same queries."""
     b = b.aligned_to(a.queries)
     if b is None or not len(a.queries):
         return None
     idx = block_indices(a.sequences, block, resamples, np.random.default_rng(list(seed)))
-    out: list[Any] = []
-    for ea, eb in ((a.errors, b.errors), (a.rotation(), b.rotation())):
-        out.append(float(_difference(_mean_of_medians(eb, None), _mean_of_medians(ea, None))))
-        out.append(_difference(_mean_of_medians(eb, idx), _mean_of_medians(ea, idx)))
-    return (*out, len(a.seeds), len(b.seeds))
+    point = float(_difference(_mean_of_medians(b.errors, None), _mean_of_medians(a.errors, None)))
+    replicates = _difference(_mean_of_medians(b.errors, idx), _mean_of_medians(a.errors, idx))
+    return point, replicates
 
 
-def _p_value(replicates: np.ndarray) -> float:
-    """The two-sided bootstrap p-value of 0: twice the smaller tail, at most 1."""
-    return float(min(1.0, 2 * min(np.mean(replicates <= 0), np.mean(replicates >= 0))))
-
-
-def _interval(
-    point: float,
-    replicates: np.ndarray,
-    rotation: float,
-    rotation_replicates: np.ndarray,
-    seeds_a: int,
-    seeds_b: int,
-    level: float,
-    block: int,
-) -> PairedDifference:
+def _interval(point: float, replicates: np.ndarray, level: float, block: int) -> PairedDifference:
     low, high = percentile_interval(replicates, level)
-    r_low, r_high = percentile_interval(rotation_replicates, level)
-    return PairedDifference(
-        point, low, high, rotation, r_low, r_high, _p_value(replicates),
-        _p_value(rotation_replicates), seeds_a, seeds_b, level, block, len(replicates),
-    )  # fmt: skip
+    return PairedDifference(point, low, high, level, block, len(replicates))
 
 
 def paired_difference(
@@ -457,17 +393,14 @@ def average_paired_difference(
     found = [_replicates(a, b, block, resamples, (seed, k)) for k, (a, b) in enumerate(pairs)]
     if not found or any(f is None for f in found):
         return None
-    averaged: list[Any] = []
-    for k in (0, 2):  # translation, then rotation
-        with np.errstate(invalid="ignore"):
-            # inf in one scene and -inf in another: no defined difference, counted as none.
-            point = np.nan_to_num(
-                np.mean([f[k] for f in found]), nan=0.0, posinf=np.inf, neginf=-np.inf
-            )
-            replicates = np.mean([f[k + 1] for f in found], axis=0)
-        averaged += [float(point), np.where(np.isnan(replicates), 0.0, replicates)]
-    seeds_a, seeds_b = min(f[4] for f in found), min(f[5] for f in found)
-    return _interval(*averaged, seeds_a, seeds_b, level, block)
+    with np.errstate(invalid="ignore"):
+        # inf in one scene and -inf in another: no defined difference, counted as none.
+        point = np.nan_to_num(
+            np.mean([f[0] for f in found]), nan=0.0, posinf=np.inf, neginf=-np.inf
+        )
+        replicates = np.mean([f[1] for f in found], axis=0)
+    replicates = np.where(np.isnan(replicates), 0.0, replicates)
+    return _interval(float(point), replicates, level, block)
 
 
 # --- the paper table's cells --------------------------------------------------------------
