@@ -316,7 +316,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_block_option(study)
 
     report = sub.add_parser(
-        "report", help="re-score a run directory from its predictions and re-render its report"
+        "report",
+        help="re-score a run directory from its predictions and re-render its report; on a study "
+        "folder, decide the study again from its variants' per-query errors (fitting nothing)",
     )
     report.add_argument("run_dir", type=Path)
     _add_threshold_option(report, "extra recall threshold to score with")
@@ -498,21 +500,16 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     study_file = args.run_dir / "study.json"
     if study_file.is_file() and not (args.run_dir / RUN_FILE).is_file():
-        # A study folder: its variants are run folders; the study's own tables come from
-        # its command, which reuses every finished job.
-        from locbench.runfolder import read_study_variants
+        # A study folder: decided again from its variants' per-query errors, as the study
+        # command decides it after its jobs (no fit, no localization, no scene).
+        from locbench.studies.pipeline import redecide
 
-        study, variants = read_study_variants(args.run_dir)
-        for variant in variants:  # each all or nothing
-            with Transaction(variant) as tx:
-                aggregate(
-                    variant, thresholds=tuple(args.thresholds) or None, block=args.block, tx=tx
-                )
-                render_report(variant, tx)
+        _check_writable(args.run_dir)
+        done = redecide(args.run_dir, block=args.block, thresholds=tuple(args.thresholds) or None)
+        print("\n".join(f"- {line}" for line in done.findings))
         print(
-            f"re-rendered {len(variants)} variant run folder(s) under "
-            f"{args.run_dir}; rerun `{study.command}` to rewrite the study's tables "
-            "(finished jobs are reused)"
+            f"\nre-decided the study from {done.variants} variant run folder(s) "
+            f"({done.jobs} jobs' per-query errors, nothing fitted): {done.readme}"
         )
         return 0
     if not (args.run_dir / RUN_FILE).is_file():

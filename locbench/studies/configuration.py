@@ -75,6 +75,10 @@ class StudyContext:
             a key of :data:`locbench.report.literature.REFERENCES`), or None.
         block: moving-block length (frames) of the paired rule behind the ≈ marks and
             the findings (``--block``; None: the variant folders', else the default).
+        recorded: when a study is decided again from its folder
+            (:func:`locbench.studies.pipeline.redecide`), its ``study.json``: what a step
+            read from the scenes when it ran (e.g. the occluded frames) is read from
+            there, since the scenes need not be on disk; None when the study runs.
     """
 
     out: Path
@@ -88,6 +92,7 @@ class StudyContext:
     executor: Executor | None = None
     reference: str | None = None
     block: int | None = None
+    recorded: Mapping[str, Any] | None = None
 
 
 def resolve_conf(

@@ -306,7 +306,7 @@ def measure(
     scene = scene_name(conf["world"], conf["camera"])
     windowings, temporal = test_windowings(conf), temporal_localizers(conf)
     result, *others = results
-    info = scene_info(scene_folder(context, conf["scene"], scene)) or {}
+    info = scene_facts(context, conf, scene)
     occluded = {f for frames in (info.get("occluded_frames") or {}).values() for f in frames}
     seed = context.seeds[0]
     by_seed: dict[str, dict[int, pd.DataFrame]] = {}
@@ -328,6 +328,15 @@ def measure(
     by_windows = {tw: o.run_dir for tw, o in zip(windowings[1:], others, strict=False)}
     return Occlusion(conf, context, tuple(results), scene, temporal, load_run(result.run_dir),
                      by_windows, info, occluded, by_seed, rows, predictions)  # fmt: skip
+
+
+def scene_facts(context: StudyContext, conf: Mapping[str, Any], scene: str) -> Mapping[str, Any]:
+    """The scene's occluded frames and occluder coverage: its ``locbench_scene.json``, or
+    when the study is decided again from its folder, as its ``study.json`` recorded them
+    (:func:`facts`), so the scene need not be on disk."""
+    if context.recorded is not None:
+        return {k: context.recorded.get(k) or {} for k in ("occluded_frames", "occluder_coverage")}
+    return scene_info(scene_folder(context, conf["scene"], scene)) or {}
 
 
 def make_tables(m: Occlusion) -> pipeline.Tables:

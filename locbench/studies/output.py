@@ -7,6 +7,13 @@
     <out>/table.md|.tex|.csv  the study's table(s)
     <out>/plots/*.png
     <out>/runs/<variant>/     a full run folder (``locbench report`` works on it)
+
+What a study's verdicts rest on is kept with it: each variant's ``run.json``,
+``metrics.csv`` and every job's ``job.json`` and ``predictions.csv`` (the per-query
+errors, poses and the localizers' per-frame notes). The repository commits those and
+ignores the rest of ``runs/`` (each variant's README, tables, plots and exports, derived
+from them), so ``locbench report <out>`` re-decides a committed study
+(:func:`locbench.studies.pipeline.redecide`).
 """
 
 from __future__ import annotations
@@ -43,7 +50,7 @@ def write_study(
     results: Sequence[RunResult],
     extra: Mapping[str, Any] | None = None,
 ) -> Path:
-    """Write the study folder's files (atomically each) and return its README path.
+    """Write the study folder's files (all or nothing) and return its README path.
 
     Args:
         tables: ``{"table.md": text, ...}``.
@@ -53,17 +60,37 @@ def write_study(
         extra: more facts for ``study.json`` (e.g. the occluded frames).
     """
     out = Path(context.out)
+    manifest = _study_manifest(context, name, conf, started, variants, results, extra)
     with store.Transaction(out) as tx:  # all or nothing, never outside the study folder
-        for relative, text in tables.items():
-            tx.write_text(out / relative, text)
-        for relative, figure in plots.items():
-            tx.write_bytes(out / PLOTS_DIR / relative, figure_png(figure))
-        tx.write_text(out / "README.md", readme)
-        tx.write_json(
-            out / STUDY_FILE,
-            _study_manifest(context, name, conf, started, variants, results, extra),
-        )
+        write_study_files(tx, out, readme=readme, tables=tables, plots=plots, manifest=manifest)
     return out / "README.md"
+
+
+def write_study_files(
+    tx: store.Transaction,
+    out: Path,
+    *,
+    readme: str,
+    tables: Mapping[str, str],
+    plots: Mapping[str, Any],
+    manifest: Mapping[str, Any],
+) -> None:
+    """Stage the study folder's own files in ``tx``: tables, ``plots/*.png``, README.md and
+    ``study.json`` (``manifest``, checked as a :class:`StudyManifest` first)."""
+    checked = StudyManifest.from_json(store.json_safe(dict(manifest)), Path(out) / STUDY_FILE)
+    for relative, text in tables.items():
+        tx.write_text(out / relative, text)
+    for relative, figure in plots.items():
+        tx.write_bytes(out / PLOTS_DIR / relative, figure_png(figure))
+    tx.write_text(out / "README.md", readme)
+    tx.write_json(out / STUDY_FILE, checked.to_json())
+
+
+def redecided_manifest(recorded: StudyManifest, extra: Mapping[str, Any]) -> dict[str, Any]:
+    """``study.json`` of a re-decided study: the recorded one (the configuration, times,
+    machine and versions of the run that fitted) with ``extra`` (its findings and facts,
+    decided again) in place of the recorded values."""
+    return {**recorded.to_json(), **extra}
 
 
 def _study_manifest(
@@ -94,9 +121,7 @@ def _study_manifest(
         "failed_jobs": failed_notes(results),
         **(extra or {}),
     }
-    return StudyManifest.from_json(
-        store.json_safe(manifest), Path(context.out) / STUDY_FILE
-    ).to_json()
+    return manifest
 
 
 def failed_notes(results: Sequence[RunResult]) -> list[str]:
@@ -126,6 +151,8 @@ def readme_header(
         f"them). Preset `{context.preset}`, seeds {', '.join(map(str, context.seeds))}, "
         f"device {device}; the jobs took {job_seconds(results) / 60:.1f} min to fit "
         "and localize (scene rendering not included; a model already in the cache counts "
-        "0). Each variant is a complete run folder under `runs/`, with its own README, "
-        "tables and plots; `study.json` records the configuration and versions.\n"
+        "0). Each variant is a run folder under `runs/`; its per-query errors are kept "
+        "(each job's `predictions.csv`), so `locbench report` on this folder re-decides the "
+        "study from them in seconds, fitting nothing, and renders each variant's own "
+        "README, tables and plots; `study.json` records the configuration and versions.\n"
     )

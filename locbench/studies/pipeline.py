@@ -17,19 +17,29 @@ A study module declares ``name``, ``description``, ``default_conf`` and ``preset
 
 Each variant is a complete run folder ``<out>/runs/<label>`` (finished jobs are reused,
 so an interrupted study resumes); the tables are written from those folders' files.
+The steps from ``measure`` on are :func:`decide`, shared by the study command
+(:func:`run`, after its jobs) and by :func:`redecide` (``locbench report STUDY``), which
+re-aggregates the variants' recorded per-query errors and decides the study again
+without fitting, localizing or rendering a scene.
 """
 
 from __future__ import annotations
 
 import logging
+import shutil
+import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Generic, TypeVar
 
 from matplotlib.figure import Figure
 
+from locbench import store
+from locbench.config import freeze
+from locbench.errors import LocbenchError
+from locbench.records import StudyManifest
 from locbench.runner import RunResult
 from locbench.studies import output, running
 from locbench.studies.configuration import StudyContext
@@ -125,6 +135,45 @@ def run_variants(
     return running.run_variants(context, runners)
 
 
+@dataclass(frozen=True)
+class Decision:
+    """What a study decides from its variants' files: everything but ``study.json``'s
+    record of the run.
+
+    Attributes:
+        readme: the README's text.
+        tables: the tables and plots.
+        findings: the findings, in the README's words.
+        facts: more for ``study.json`` (the ``facts`` step's).
+    """
+
+    readme: str
+    tables: Tables
+    findings: list[str]
+    facts: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def extra(self) -> dict[str, Any]:
+        """The fields of ``study.json`` that the decision writes."""
+        return {"findings": list(self.findings), **self.facts}
+
+
+def decide(
+    pipeline: Pipeline[Any],
+    conf: Mapping[str, Any],
+    context: StudyContext,
+    results: Sequence[RunResult],
+) -> Decision:
+    """The steps after the jobs: measure, tables, findings, readme, facts, from the variant
+    folders of ``results`` (aggregated); the one path of :func:`run` and :func:`redecide`."""
+    measured = pipeline.measure(conf, context, results)
+    tables = pipeline.tables(measured)
+    found = pipeline.findings(measured)
+    readme = pipeline.readme(measured, tables, found)
+    facts = pipeline.facts(measured) if pipeline.facts is not None else {}
+    return Decision(readme, tables, found, dict(facts))
+
+
 def run(name: str, pipeline: Pipeline[Any], conf: Mapping[str, Any], context: StudyContext) -> Path:
     """Run study ``name``'s steps in order and write its folder; returns its README path.
 
@@ -136,20 +185,221 @@ def run(name: str, pipeline: Pipeline[Any], conf: Mapping[str, Any], context: St
     pipeline.check(conf)
     plan = pipeline.variants(conf)
     results = run_variants(context, plan, conf["scene"])
-    measured = pipeline.measure(conf, context, results)
-    tables = pipeline.tables(measured)
-    found = pipeline.findings(measured)
-    readme = pipeline.readme(measured, tables, found)
-    facts = pipeline.facts(measured) if pipeline.facts is not None else {}
+    decided = decide(pipeline, conf, context, results)
     return output.write_study(
         context,
         name,
         conf,
         started=started,
-        readme=readme,
-        tables=tables.files,
-        plots=tables.plots,
+        readme=decided.readme,
+        tables=decided.tables.files,
+        plots=decided.tables.plots,
         results=results,
         variants=plan.folders,
-        extra={"findings": found, **facts},
+        extra=decided.extra,
     )
+
+
+@dataclass(frozen=True)
+class Redecided:
+    """A re-decided study folder.
+
+    Attributes:
+        readme: its README path.
+        findings: the findings, decided again.
+        variants: how many variant run folders were re-aggregated.
+        jobs: how many jobs' per-query errors they hold.
+    """
+
+    readme: Path
+    findings: list[str]
+    variants: int
+    jobs: int
+
+
+def redecide(
+    study_dir: Path,
+    *,
+    block: int | None = None,
+    thresholds: Sequence[tuple[float, float]] | None = None,
+) -> Redecided:
+    """Decide a finished study again from the files it keeps, fitting nothing.
+
+    Each variant is re-scored from its jobs' ``predictions.csv``
+    (:func:`locbench.aggregate.aggregate`) and its report rendered, then the study's
+    :func:`decide` runs on them and its README, tables, plots and ``study.json``'s
+    findings and facts are rewritten; ``study.json`` keeps the configuration, times,
+    machine and versions of the run that fitted. Neither the scenes nor the models are
+    read: a fresh clone of the committed files is enough. The variants are re-decided
+    in a scratch copy and everything is written into the study folder in one
+    transaction, so a failure leaves the folder as it was.
+
+    Args:
+        study_dir: the study folder (its ``study.json``).
+        block: moving-block length (frames) of the paired rule (``--block``; None:
+            each variant's recorded one).
+        thresholds: extra recall thresholds for the variants' reports (None: theirs).
+
+    Raises:
+        LocbenchError: the folder's data are incomplete (a variant or a job's record or
+            predictions missing or not matching): one line naming what is missing.
+        DamagedRecord: ``study.json`` or a record does not parse.
+    """
+    from locbench.aggregate import aggregate
+    from locbench.report import render_report
+    from locbench.studies import load_study
+
+    study_dir = Path(study_dir)
+    with store.Transaction(study_dir) as tx:  # the study's lock from here to the commit
+        source = tx.source(study_dir / output.STUDY_FILE)
+        if source is None or not source.is_file():
+            raise LocbenchError(f"{study_dir}: not a study folder (no {output.STUDY_FILE})")
+        recorded = StudyManifest.read(source)
+        study = load_study(str(recorded.study))
+        conf = freeze(recorded.extra.get("conf") or {})
+        study.steps.check(conf)
+        plan = study.steps.variants(conf)
+        context = recorded_context(study_dir, recorded)
+        check_complete(study_dir, recorded, plan, context.seeds)
+        with tempfile.TemporaryDirectory(prefix="locbench-redecide-") as scratch:
+            results = []
+            for variant in plan.variants:
+                copy = Path(scratch) / "runs" / variant.label
+                _copy_variant(study_dir / "runs" / variant.label, copy)
+                found = aggregate(copy, thresholds=thresholds, block=block)
+                if found.unusable:  # check_complete read them: changed since
+                    raise LocbenchError(f"{study_dir}: {found.unusable[0][1]}")
+                render_report(copy)
+                scored = {r["job_id"]: r for r in found.records}
+                planned = planned_jobs(variant, context.seeds)
+                results.append(RunResult(copy, [scored[j] for j in planned if j in scored]))
+            decided = decide(study.steps, conf, context, results)
+            for variant, result in zip(plan.variants, results, strict=True):
+                _stage_variant(tx, result.run_dir, study_dir / "runs" / variant.label)
+            output.write_study_files(
+                tx,
+                study_dir,
+                readme=decided.readme,
+                tables=decided.tables.files,
+                plots=decided.tables.plots,
+                manifest=output.redecided_manifest(recorded, decided.extra),
+            )
+    return Redecided(
+        study_dir / "README.md",
+        decided.findings,
+        len(plan.variants),
+        sum(len(r.records) for r in results),
+    )
+
+
+def recorded_context(study_dir: Path, recorded: StudyManifest) -> StudyContext:
+    """The :class:`StudyContext` that a study's ``study.json`` records (its seeds, preset,
+    device, options, command), for deciding it again from the folder ``study_dir``."""
+    extra = recorded.extra
+    return StudyContext(
+        out=Path(study_dir),
+        workdir=store.default_cache_dir(),  # read by no step when re-deciding
+        device=str(extra.get("device") or "cpu"),
+        seeds=tuple(int(s) for s in recorded.seeds or ()),
+        preset=str(extra.get("preset") or "full"),
+        localizer_options=freeze(extra.get("localizer_options") or {}),
+        command=str(recorded.command or ""),
+        reference=extra.get("reference"),
+        recorded=recorded.to_json(),
+    )
+
+
+def planned_jobs(variant: Variant, seeds: Sequence[int]) -> list[str]:
+    """The job ids of a variant, in matrix order (:meth:`locbench.runner.Runner.job_ids`:
+    scene, localizer, seed; a study's scenes are synthetic)."""
+    from locbench.jobs import job_id
+
+    return [
+        job_id("synthetic", scene, localizer, seed)
+        for scene in variant.scenes
+        for localizer in variant.localizers
+        for seed in seeds
+    ]
+
+
+def check_complete(
+    study_dir: Path, recorded: StudyManifest, plan: Variants, seeds: Sequence[int]
+) -> None:
+    """Every file a re-decision reads is there: each variant of the study's configuration
+    is in ``study.json`` and has its ``run.json``, each planned job its ``job.json``, each
+    finished one its ``predictions.csv``, matching the record.
+
+    Raises:
+        LocbenchError: one line naming the missing files (the first few and how many).
+    """
+    path = Path(study_dir) / output.STUDY_FILE
+    if dict(recorded.variants or {}) != plan.folders:
+        raise LocbenchError(
+            f"{path}: variants {sorted(recorded.variants or {})} are not the ones its "
+            f"configuration gives ({sorted(plan.folders)})"
+        )
+    missing: list[str] = []
+    for variant in plan.variants:
+        run_dir = Path(study_dir) / "runs" / variant.label
+        if not (run_dir / store.RUN_FILE).is_file():
+            missing.append(f"runs/{variant.label}/{store.RUN_FILE}")
+            continue
+        for job in planned_jobs(variant, seeds):
+            directory = store.job_dir(run_dir, job)
+            relative = f"runs/{variant.label}/{directory.relative_to(run_dir)}"
+            record = store.read_job(directory)
+            if record is None:
+                missing.append(f"{relative}/{store.JOB_FILE}")
+            elif record.get("status", "done") == "done":
+                try:
+                    store.load_predictions(directory, record)
+                except store.UnusableJob as exc:
+                    missing.append(f"{relative}/{store.PREDICTIONS_FILE} ({_reason(exc)})")
+    if missing:
+        more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+        raise LocbenchError(
+            f"{study_dir}: the study's per-query data are incomplete, so it cannot be decided "
+            f"again without fitting: {'; '.join(missing[:3])}{more} (rerun `{recorded.command}`"
+            " to redo them)"
+        )
+
+
+def _reason(exc: Exception) -> str:
+    """An :class:`~locbench.store.UnusableJob`'s reason without the path it starts with."""
+    text = str(exc)
+    return text.split(": ", 1)[1] if ": " in text else text
+
+
+_NOT_COPIED = (store.LOCK_FILE, store.JOB_LOCKS_DIR)
+
+
+def _copied(name: str) -> bool:
+    return name not in _NOT_COPIED and not name.startswith(f".{store.STAGE_PREFIX}.")
+
+
+def _copy_variant(source: Path, target: Path) -> None:
+    """A variant's run folder copied for re-deciding (its locks and any staging left out)."""
+    shutil.copytree(
+        source,
+        target,
+        ignore=lambda _, names: [n for n in names if not _copied(n)],
+    )
+
+
+def _files(folder: Path) -> set[Path]:
+    """The files below ``folder`` that a re-decision may replace (locks left out)."""
+    return {
+        p.relative_to(folder)
+        for p in Path(folder).rglob("*")
+        if p.is_file() and all(_copied(part) for part in p.relative_to(folder).parts)
+    }
+
+
+def _stage_variant(tx: store.Transaction, copy: Path, run_dir: Path) -> None:
+    """Stage in ``tx`` the re-decided copy of a variant over its folder ``run_dir``: each
+    file written (the same bytes are skipped), each file the copy no longer has deleted."""
+    written = _files(copy)
+    for relative in sorted(written):
+        tx.write_bytes(run_dir / relative, (copy / relative).read_bytes())
+    for relative in sorted(_files(run_dir) - written):
+        tx.delete(run_dir / relative)
