@@ -247,14 +247,14 @@ def redecide(
     """
     from locbench.aggregate import aggregate
     from locbench.report import render_report
+    from locbench.runfolder import read_study_variants
     from locbench.studies import load_study
 
     study_dir = Path(study_dir)
     with store.Transaction(study_dir) as tx:  # the study's lock from here to the commit
-        source = tx.source(study_dir / output.STUDY_FILE)
-        if source is None or not source.is_file():
+        if not tx.is_file(study_dir / output.STUDY_FILE):  # (takes the study's lock)
             raise LocbenchError(f"{study_dir}: not a study folder (no {output.STUDY_FILE})")
-        recorded = StudyManifest.read(source)
+        recorded, _ = read_study_variants(study_dir)  # each inside the study, a run folder
         study = load_study(str(recorded.study))
         conf = freeze(recorded.extra.get("conf") or {})
         study.steps.check(conf)
@@ -325,9 +325,10 @@ def planned_jobs(variant: Variant, seeds: Sequence[int]) -> list[str]:
 def check_complete(
     study_dir: Path, recorded: StudyManifest, plan: Variants, seeds: Sequence[int]
 ) -> None:
-    """Every file a re-decision reads is there: each variant of the study's configuration
-    is in ``study.json`` and has its ``run.json``, each planned job its ``job.json``, each
-    finished one its ``predictions.csv``, matching the record.
+    """Every file a re-decision reads is there: the variants of ``study.json`` are the ones
+    of the study's configuration (each a run folder:
+    :func:`locbench.runfolder.read_study_variants`), each planned job has its
+    ``job.json``, each finished one its ``predictions.csv``, matching the record.
 
     Raises:
         LocbenchError: one line naming the missing files (the first few and how many).
@@ -341,9 +342,6 @@ def check_complete(
     missing: list[str] = []
     for variant in plan.variants:
         run_dir = Path(study_dir) / "runs" / variant.label
-        if not (run_dir / store.RUN_FILE).is_file():
-            missing.append(f"runs/{variant.label}/{store.RUN_FILE}")
-            continue
         for job in planned_jobs(variant, seeds):
             directory = store.job_dir(run_dir, job)
             relative = f"runs/{variant.label}/{directory.relative_to(run_dir)}"
@@ -357,10 +355,11 @@ def check_complete(
                     missing.append(f"{relative}/{store.PREDICTIONS_FILE} ({_reason(exc)})")
     if missing:
         more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+        command = recorded.command or f"locbench study {recorded.study} --out {study_dir}"
         raise LocbenchError(
             f"{study_dir}: the study's per-query data are incomplete, so it cannot be decided "
-            f"again without fitting: {'; '.join(missing[:3])}{more} (rerun `{recorded.command}`"
-            " to redo them)"
+            f"again without fitting: {'; '.join(missing[:3])}{more} (rerun `{command}` to "
+            "redo them)"
         )
 
 

@@ -1,7 +1,8 @@
 """Each study end to end on its miniature preset (tiny world, a few frames, one epoch).
 
-The studies share one model cache (module scope), so a model fitted for one study
-with the same scene and options is reused by the next, as it is for users.
+Each study runs once per session (the ``miniature_study`` fixture, tests/studies/conftest.py),
+in one model cache, so a model fitted for one study with the same scene and options is
+reused by the next, as it is for users.
 """
 
 from __future__ import annotations
@@ -9,7 +10,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -22,34 +22,10 @@ from locbench.studies.configuration import options_for, resolve_conf
 from locbench.studies.delta import jitter_m
 
 
-@pytest.fixture(scope="module")
-def workdir(tmp_path_factory) -> Path:
-    return tmp_path_factory.mktemp("cache")
-
-
-def _run(name: str, out: Path, workdir: Path, reference: str | None = None, **assignments) -> str:
-    readme = run_study(
-        name,
-        assignments,
-        {"out": out, "workdir": workdir, "device": "cpu", "preset": "miniature",
-         "reference": reference},
-    )  # fmt: skip
-    assert readme == out / "README.md"
-    manifest = json.loads((out / "study.json").read_text())
-    assert manifest["study"] == name and manifest["preset"] == "miniature"
-    for relative in manifest["variants"].values():  # every variant is a full run folder
-        assert (out / relative / "run.json").is_file() and (out / relative / "README.md").is_file()
-    for table in ("table.md", "table.tex", "table.csv"):
-        assert (out / table).stat().st_size > 0
-    text = readme.read_text()
-    for link in [line for line in text.splitlines() if line.startswith("![")]:
-        assert (out / link.split("(")[1].rstrip(")")).is_file(), link
-    return text
-
-
-def test_delta_sweep(tmp_path, workdir):
-    text = _run("delta", tmp_path / "delta", workdir)
-    numbers = pd.read_csv(tmp_path / "delta" / "table.csv")
+def test_delta_sweep(miniature_study):
+    study = miniature_study("delta")
+    text = (study / "README.md").read_text()
+    numbers = pd.read_csv(study / "table.csv")
     assert sorted(numbers["delta"]) == [0.0, 2e-4, 2e-2]
     assert np.isfinite(numbers["median_translation_m"]).all() and (numbers["jitter_m"] >= 0).all()
     assert "0.0002" in text
@@ -60,13 +36,14 @@ def test_delta_sweep(tmp_path, workdir):
         assert "paired 95% interval of the difference" in line
 
 
-def test_seq_length(tmp_path, workdir):
-    text = _run("seq-length", tmp_path / "seq", workdir)
-    numbers = pd.read_csv(tmp_path / "seq" / "table.csv")
+def test_seq_length(miniature_study):
+    study = miniature_study("seq-length")
+    text = (study / "README.md").read_text()
+    numbers = pd.read_csv(study / "table.csv")
     assert set(numbers["window"]) == {2, 4} and set(numbers["localizer"]) == {"lstm", "lstm-reg"}
     assert set(numbers["test_windows"]) == {"sliding", "blocks"}
     for variant, windows in (("T4", "sliding"), ("T4-blocks", "blocks")):
-        conf = json.loads((tmp_path / "seq" / "runs" / variant / "run.json").read_text())
+        conf = json.loads((study / "runs" / variant / "run.json").read_text())
         lstm = conf["localizers"]["lstm"]["conf"]
         assert lstm["window"] == 4 and lstm["test_windows"] == windows
         assert lstm["train"]["windows_per_epoch"] == 4  # the same for every T
@@ -83,33 +60,34 @@ def test_seq_length(tmp_path, workdir):
         assert "paired rule" in line
 
 
-def test_occlusion_shades_the_occluded_frames_and_exports_gates(tmp_path, workdir):
-    text = _run("occlusion", tmp_path / "occ", workdir)
-    manifest = json.loads((tmp_path / "occ" / "study.json").read_text())
+def test_occlusion_shades_the_occluded_frames_and_exports_gates(miniature_study):
+    study = miniature_study("occlusion")
+    text = (study / "README.md").read_text()
+    manifest = json.loads((study / "study.json").read_text())
     occluded = [f for frames in manifest["occluded_frames"].values() for f in frames]
     assert len(occluded) == 2  # occluder_frames of the miniature preset, one test walk
-    split = pd.read_csv(tmp_path / "occ" / "table.csv")
+    split = pd.read_csv(study / "table.csv")
     assert list(split["Localizer"]) == ["posenet", "lstm", "retrieval", "lstm (blocks)"]
-    blocks = tmp_path / "occ" / "runs" / "occluded-blocks" / "run.json"
+    blocks = study / "runs" / "occluded-blocks" / "run.json"
     assert json.loads(blocks.read_text())["localizers"]["lstm"]["conf"]["test_windows"] == "blocks"
     assert "occlusion_timeline.png" in text and "input gate" in text
     assert "lstm, blocks of T frames against sliding windows (same fits)" in text
     assert "paired rule" in text.split("blocks of T frames against sliding windows")[1]
-    jobs = tmp_path / "occ" / "runs" / "occluded" / "jobs"
+    jobs = study / "runs" / "occluded" / "jobs"
     lstm = pd.read_csv(next(jobs.glob("*__lstm__seed0")) / "predictions.csv")
     gates = [json.loads(info)["input_gate_median"] for info in lstm["info"]]
     assert all(0.0 <= g <= 1.0 for g in gates)
 
 
-def test_fov_one_table_per_world_with_an_average_row_and_the_papers_tables(tmp_path, workdir):
+def test_fov_one_table_per_world_with_an_average_row_and_the_papers_tables(miniature_study):
     # posenet and lstm-reg: the two columns with published twins (Tables 3 and 4); the
     # miniature's retrieval column has none and adds nothing that this test checks
-    text = _run("fov", tmp_path / "fov", workdir, reference="paper",
-                localizers=["posenet", "lstm-reg"])  # fmt: skip
+    study = miniature_study("fov")  # --reference paper --set localizers=[posenet,lstm-reg]
+    text = (study / "README.md").read_text()
     assert "### urban-canyon" in text and "### indoor" in text
     assert text.count("| Average") == 2 and "Fisheye 180°" in text and "Perspective 90°" in text
     assert "## Findings" in text and "paired rule" in text
-    summary = pd.read_csv(tmp_path / "fov" / "table.csv")
+    summary = pd.read_csv(study / "table.csv")
     assert set(summary["scene"]) >= {"indoor-fisheye-180", "urban-canyon-perspective-90"}
     # Tables 3 and 4 beside the measured cells, matched by world and lens, next to the twin.
     urban, indoor = (
@@ -125,9 +103,9 @@ def test_fov_one_table_per_world_with_an_average_row_and_the_papers_tables(tmp_p
     assert "## Published numbers" in text and "Table 3 (synthetic Urban Canyon)" in text
     published = summary[summary["status"] == "published"]
     assert "PoseNet (published: FishNet)" in set(published["localizer"])
-    manifest = json.loads((tmp_path / "fov" / "study.json").read_text())
+    manifest = json.loads((study / "study.json").read_text())
     assert manifest["reference"] == "paper"
-    variant = (tmp_path / "fov" / "runs" / "all" / "table.md").read_text()
+    variant = (study / "runs" / "all" / "table.md").read_text()
     assert "PoseNet (published: FishNet)" in variant  # the variant's own report too
 
 
