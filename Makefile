@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-cluster cluster-packages reports format clean
+.PHONY: demo test test-cluster cluster-packages reports redecide format clean
 
 # The demo needs the package alone; the tests also the dev tools, both executors'
 # engines and the kapture extra (about 25 s more to install on a fresh clone).
@@ -39,6 +39,13 @@ reports: $(BIN)/.installed
 	$(BIN)/locbench study seq-length --out reports/seq-length
 	$(BIN)/locbench bench render --save-frames reports/synthetic
 	$(BIN)/python tools/reference_table.py
+
+# Every committed study decided again from the per-query errors it commits (seconds each,
+# nothing fitted, no scene rendered): its README, tables, plots and findings rewritten.
+STUDIES := fov occlusion delta seq-length
+
+redecide: $(BIN)/.installed
+	for study in $(STUDIES); do $(BIN)/locbench report reports/$$study || exit 1; done
 
 test: $(BIN)/.installed-dev
 	$(BIN)/ruff check .
