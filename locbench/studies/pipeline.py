@@ -261,6 +261,8 @@ def redecide(
         plan = study.steps.variants(conf)
         context = recorded_context(study_dir, recorded)
         check_complete(study_dir, recorded, plan, context.seeds)
+        # The steps read the variant folders from disk, not through a transaction: they
+        # read re-scored copies, which this transaction then moves in with the study files.
         with tempfile.TemporaryDirectory(prefix="locbench-redecide-") as scratch:
             results = []
             for variant in plan.variants:
