@@ -39,7 +39,7 @@ from matplotlib.figure import Figure
 from locbench import store
 from locbench.config import freeze
 from locbench.errors import LocbenchError
-from locbench.records import StudyManifest
+from locbench.records import DamagedRecord, StudyManifest
 from locbench.runner import RunResult
 from locbench.studies import output, running
 from locbench.studies.configuration import StudyContext
@@ -255,8 +255,18 @@ def redecide(
         if not tx.is_file(study_dir / output.STUDY_FILE):  # (takes the study's lock)
             raise LocbenchError(f"{study_dir}: not a study folder (no {output.STUDY_FILE})")
         recorded, _ = read_study_variants(study_dir)  # each inside the study, a run folder
-        study = load_study(str(recorded.study))
-        conf = freeze(recorded.extra.get("conf") or {})
+        path = study_dir / output.STUDY_FILE
+        try:
+            study = load_study(str(recorded.study))
+        except LocbenchError as exc:
+            raise LocbenchError(f"{path}: {exc}") from None
+        conf = recorded.extra.get("conf")
+        if not isinstance(conf, Mapping) or set(conf) != set(study.default_conf):
+            raise DamagedRecord(
+                f"{path}: conf: not the {study.name} study's options "
+                f"({', '.join(sorted(study.default_conf))})"
+            )
+        conf = freeze(conf)
         study.steps.check(conf)
         plan = study.steps.variants(conf)
         context = recorded_context(study_dir, recorded)

@@ -195,3 +195,20 @@ def test_cli_redecides_a_committed_study_in_a_fresh_process(miniature_study, tmp
     assert "re-decided the study from 3 variant run folder(s) (3 jobs'" in done.stdout
     assert (clone / "README.md").read_bytes() == (study / "README.md").read_bytes()
     assert not (tmp_path / "empty-cache").exists()  # no scene, no model
+
+
+def test_a_study_json_of_no_known_study_or_configuration_is_one_line(
+    miniature_study, tmp_path, capsys
+):
+    clone = committed_copy(miniature_study("delta"), tmp_path / "delta")
+    manifest = json.loads((clone / "study.json").read_text())
+    before = snapshot(clone)
+    for edit, code, needle in (
+        ({"study": "nosuch"}, 2, "unknown study 'nosuch'"),
+        ({"conf": {"deltas": [0.0]}}, 1, "conf: not the delta study's options"),
+    ):
+        (clone / "study.json").write_text(json.dumps({**manifest, **edit}))
+        found, _, err = call(capsys, "report", clone)
+        assert_one_error(found, err, "study.json", needle, codes=(code,))
+    (clone / "study.json").write_bytes(before["study.json"])
+    assert snapshot(clone) == before
