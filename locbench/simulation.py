@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from locbench.bootstrap import block_indices, percentile_interval, seed_indices
-from locbench.run_statistics import DEFAULT_BLOCK, LEVEL, decide, difference_replicates
+from locbench.run_statistics import DEFAULT_BLOCK, LEVEL, decide, difference_replicates, holm
 
 POWER_TABLE = Path(__file__).with_name("power.csv")
 POWER_COLUMNS = ("ratio", "seeds", "power", "stderr", "tables")
@@ -200,18 +200,6 @@ def power(conditions: Conditions, seeds: int, ratio: float, tables: int, seed: i
     return Power(ratio, seeds, Rate.of([v.new for v in verdicts]))
 
 
-def _holm(p_values: Sequence[float], alpha: float = 0.05) -> list[bool]:
-    """Holm's step-down rejections (Holm 1979, Scand. J. Statist. 6:65): the k-th smallest
-    p-value (k from 0) is rejected while it is below alpha / (m - k)."""
-    order = np.argsort(p_values, kind="stable")
-    rejected = [False] * len(p_values)
-    for k, i in enumerate(order):
-        if p_values[i] >= alpha / (len(p_values) - k):
-            break
-        rejected[i] = True
-    return rejected
-
-
 @dataclass(frozen=True)
 class FamilyRate:
     """A study's family-wise false-finding rate under the null: the share of simulated
@@ -234,7 +222,7 @@ def family_rate(
         verdicts = [compare(conditions, (seeds, seeds), 0.0, rng) for _ in range(comparisons)]
         without.append(any(v.new for v in verdicts))
         alpha = 1 - conditions.level
-        with_holm.append(any(_holm([v.p_value for v in verdicts], alpha)))
+        with_holm.append(any(holm([v.p_value for v in verdicts], alpha)))
     return FamilyRate(comparisons, seeds, Rate.of(without), Rate.of(with_holm))
 
 

@@ -46,10 +46,7 @@ def test_the_new_rule_still_finds_a_large_difference():
     assert simulation.power(LARGE, 3, 0.0, 20, seed=0).power.rate <= 0.15
 
 
-def test_holm_steps_down_and_controls_a_null_family():
-    assert simulation._holm([0.01, 0.04, 0.03, 0.005], 0.05) == [True, False, False, True]
-    assert simulation._holm([0.01, 0.011, 0.012], 0.05) == [True, True, True]
-    assert simulation._holm([], 0.05) == []
+def test_holm_controls_a_null_family():
     fam = simulation.family_rate(LARGE, 3, 8, 4, seed=0)
     assert fam.with_holm.rate <= fam.without_holm.rate and fam.comparisons == 8
 

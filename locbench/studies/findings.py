@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from locbench import run_statistics
+from locbench import run_statistics, simulation
 from locbench.runfolder import RunFiles, load_run, run_block, run_query_errors
 from locbench.studies.configuration import WINDOWINGS
 
@@ -185,11 +185,31 @@ def comparisons(count: int) -> str:
 
 
 def _decision(finding: Finding) -> str:
-    """``family-wise 5%, Holm over n comparisons, p = ...``: what decided the finding."""
+    """``family-wise 5%, Holm over n comparisons, p = ...``: what decided the finding, and
+    how many seeds its measured spread suggests (:func:`power_note`)."""
     return (
         f"family-wise {finding.alpha:.0%}, Holm over {comparisons(finding.family_size)}, "
-        f"{_p(finding.comparison.p_translation)}"
+        f"{_p(finding.comparison.p_translation)}; {power_note(finding)}"
     )
+
+
+POWER = 0.8  # the power a study's seed advice aims at
+
+
+def power_note(finding: Finding) -> str:
+    """How many seeds a cell would separate a difference this large 80% of the time, given
+    the two cells' measured seed spread, from the simulator's power table
+    (:func:`locbench.simulation.seeds_for_power`)."""
+    spread = finding.seed_spread_m
+    if not math.isfinite(spread) or not math.isfinite(finding.difference_m):
+        return "seed spread not measured (one seed), so no seed count for 80% power"
+    needed = simulation.seeds_for_power(spread, finding.difference_m, POWER)
+    if needed is None:
+        most = max(row.seeds for row in simulation.read_power_table())
+        count = f"more than {most} seeds a cell"
+    else:
+        count = f"{needed} seeds a cell"
+    return f"{POWER:.0%} power at the measured seed spread ({metres(spread)} m): {count}"
 
 
 def _intervals(d: run_statistics.PairedDifference) -> str:

@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from locbench.simulation import seeds_for_power
 from locbench.studies.findings import (
     Comparison,
     brief_verdict,
@@ -71,7 +72,10 @@ def test_the_paired_rule_decides_separation(tmp_path):
     assert brief_verdict(worse).startswith("+0.08 m, paired 95% interval [0.")
     assert "m (rotation +0.00°, [0.00, 0.00]°), separated (family-wise 5%" in brief_verdict(worse)
     p = same.comparison.p_translation
-    assert brief_verdict(same).endswith(f"Holm over 1 comparison, p = {p:.3f})")
+    assert brief_verdict(same).endswith(
+        f"Holm over 1 comparison, p = {p:.3f}; seed spread not measured (one seed), "
+        "so no seed count for 80% power)"
+    )
     assert ", not separated (family-wise 5%" in brief_verdict(same)
     # millimetre differences keep two significant digits instead of rounding to 0.00
     mm = write_variant(tmp_path / "mm", {"a": a / 100, "b": a / 100 + 0.0045})
@@ -103,6 +107,12 @@ def test_a_family_is_decided_by_holm_and_keeps_what_a_power_estimate_needs(tmp_p
     spread_a = np.std([np.median(row) for row in a], ddof=1)
     assert findings[0].difference_m == pytest.approx(0.5)
     assert findings[0].seed_spread_m == pytest.approx(spread_a)  # b is a + 0.5: same spread
+    # the seed advice is the simulator's power table read at this difference and spread
+    needed = seeds_for_power(findings[0].seed_spread_m, 0.5)
+    count = f"{needed} seeds a cell" if needed else "more than 8 seeds a cell"
+    assert f"80% power at the measured seed spread ({metres(spread_a)} m): {count}" in verdict(
+        findings[0]
+    )
     one_seed = write_variant(tmp_path / "single", {"a": a[:1], "b": a[:1] + 0.08})
     assert np.isnan(decide([compare_cells(one_seed, ("a", "s"), ("b", "s"))])[0].seed_spread_m)
     assert "no finding" in verdict(decide([Comparison(1.0, 2.0, None)])[0])
