@@ -105,13 +105,19 @@ def test_compare_writes_tables_and_report_reproduces_them(cambridge_scene, tmp_p
         (["compare", "--localizers", "mean-pose", "--threshold", "0,5"], "--threshold"),
     ],
 )
-def test_user_errors_are_one_line_with_exit_code_2(cambridge_scene, tmp_path, args, message):
-    out = locbench(
-        *args, "--dataset", "cambridge", "--root", cambridge_scene.root, "--out", tmp_path / "r"
-    )
-    assert out.returncode == 2, out.stderr
-    assert message in out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
+def test_user_errors_are_one_line_with_exit_code_2(
+    cambridge_scene, tmp_path, capsys, args, message
+):
+    # in this process: the console script's exit code and stderr for a bad compare are
+    # test_bad_dataset_input_is_one_line_with_exit_code_2's (an interpreter start a case)
+    code, _, err = call(
+        capsys, *args, "--dataset", "cambridge", "--root", cambridge_scene.root,
+        "--out", tmp_path / "r",
+    )  # fmt: skip
+    assert code == 2, err
+    assert message in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "r").exists()
 
 
 def test_bad_dataset_input_is_one_line_with_exit_code_2(cambridge_scene, tmp_path):
