@@ -11,6 +11,7 @@ import sys
 import tempfile
 
 import pytest
+from runfolders import call
 from test_cli import TESTS, assert_one_line_error, locbench, run_args
 from testdata import QUICK_RETRIEVAL
 
@@ -306,10 +307,14 @@ def test_slurm_without_accounting_ends_a_job_without_result(
     ],
 )
 def test_executor_options_that_do_not_apply_are_one_line_errors(
-    cambridge_scene, tmp_path, args, fragments
+    cambridge_scene, tmp_path, capsys, args, fragments
 ):
-    out = locbench(*run_args(cambridge_scene, tmp_path, "--out", tmp_path / "r", *args))
-    assert_one_line_error(out, *fragments)
+    # in this process (an interpreter start a case fewer): the console script's one-line
+    # errors are test_cli's and test_an_unreachable_ray_address_is_one_error_naming_it's
+    code, _, err = call(
+        capsys, *run_args(cambridge_scene, tmp_path, "--out", tmp_path / "r", *args)
+    )
+    assert_one_line_error(subprocess.CompletedProcess((), code, "", err), *fragments)
     assert not (tmp_path / "r").exists()
 
 
