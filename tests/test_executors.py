@@ -303,7 +303,6 @@ def test_slurm_without_accounting_ends_a_job_without_result(
             ["--executor", "ray", "--address", "127.0.0.1:1", "--workers", "2"],
             ["option --workers: the CPUs of a local Ray instance, not with --address"],
         ),
-        (["--executor", "ray", "--address", "localhost:notaport"], ["expected HOST:PORT"]),
     ],
 )
 def test_executor_options_that_do_not_apply_are_one_line_errors(
@@ -315,6 +314,15 @@ def test_executor_options_that_do_not_apply_are_one_line_errors(
         capsys, *run_args(cambridge_scene, tmp_path, "--out", tmp_path / "r", *args)
     )
     assert_one_line_error(subprocess.CompletedProcess((), code, "", err), *fragments)
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_malformed_ray_address_is_one_error(cambridge_scene, tmp_path):
+    # a subprocess: in a process whose Ray is already initialized (an earlier test's), the
+    # executor joins that instance and reads no address
+    args = ("--executor", "ray", "--address", "localhost:notaport")
+    out = locbench(*run_args(cambridge_scene, tmp_path, "--out", tmp_path / "r", *args))
+    assert_one_line_error(out, "expected HOST:PORT")
     assert not (tmp_path / "r").exists()
 
 
