@@ -26,7 +26,6 @@ module, written by ``locbench bench statistics --write-power-table``).
 from __future__ import annotations
 
 import csv
-import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -226,17 +225,6 @@ def family_rate(
     return FamilyRate(comparisons, seeds, Rate.of(without), Rate.of(with_holm))
 
 
-def power_table(
-    conditions: Conditions,
-    ratios: Sequence[float],
-    seeds: Sequence[int],
-    tables: int,
-    seed: int = 0,
-) -> list[Power]:
-    """The rule's power for every (ratio, seeds)."""
-    return [power(conditions, n, r, tables, seed) for r in ratios for n in seeds]
-
-
 def write_power_table(rows: Sequence[Power], path: Path = POWER_TABLE) -> None:
     """The power table as CSV (:data:`POWER_COLUMNS`), read by :func:`seeds_for_power`."""
     with open(path, "w", newline="") as f:
@@ -285,17 +273,3 @@ def seeds_for_power(
     at = max(below)
     enough = [r.seeds for r in rows if r.ratio == at and r.power.rate >= power]
     return min(enough) if enough else None
-
-
-def as_rows(values: Sequence[object]) -> list[dict[str, object]]:
-    """Dataclass records as flat dicts (a Rate as rate/stderr/n columns), for a CSV."""
-    out = []
-    for value in values:
-        row: dict[str, object] = {}
-        for key, field in dataclasses.asdict(value).items():
-            if isinstance(field, dict):
-                row.update({f"{key}_{k}": v for k, v in field.items()})
-            else:
-                row[key] = field
-        out.append(row)
-    return out
