@@ -45,7 +45,10 @@ reports: $(BIN)/.installed
 STUDIES := fov occlusion delta seq-length
 
 redecide: $(BIN)/.installed
-	for study in $(STUDIES); do $(BIN)/locbench report reports/$$study || exit 1; done
+	for study in $(STUDIES); do \
+	  if [ -d reports/$$study/runs ]; then $(BIN)/locbench report reports/$$study || exit 1; \
+	  else echo "reports/$$study: no per-query errors committed (an older run): rerun its study command"; fi; \
+	done
 
 test: $(BIN)/.installed-dev
 	$(BIN)/ruff check .
