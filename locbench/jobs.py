@@ -25,7 +25,7 @@ import shutil
 import sys
 import time
 import traceback
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -127,6 +127,18 @@ def job_id(dataset: str, scene: str, localizer: str, seed: int) -> str:
     if safe != localizer or safe in ("", ".", ".."):
         safe = f"{safe}-{digest('localizer', localizer, length=8)}"
     return f"{dataset}__{scene}__{safe}__seed{seed}"
+
+
+def matrix_job_ids(
+    dataset: str, scenes: Sequence[str], localizers: Sequence[str], seeds: Sequence[int]
+) -> tuple[str, ...]:
+    """The job ids of a run's matrix in its order: scene, then localizer, then seed."""
+    return tuple(
+        job_id(dataset, scene, localizer, seed)
+        for scene in scenes
+        for localizer in localizers
+        for seed in seeds
+    )
 
 
 def class_identity(cls: type) -> str:

@@ -38,7 +38,14 @@ from locbench.aggregate import (
 from locbench.datasets import Dataset
 from locbench.errors import ConfigError, LocbenchError
 from locbench.executors import Executor, SerialExecutor
-from locbench.jobs import JobSpec, class_identity, job_id, load_scene, open_dataset
+from locbench.jobs import (
+    JobSpec,
+    class_identity,
+    job_id,
+    load_scene,
+    matrix_job_ids,
+    open_dataset,
+)
 from locbench.localizer import Localizer, list_localizers, load_localizer_class
 from locbench.machine import machine_info, package_versions, resolve_device
 
@@ -218,12 +225,8 @@ class Runner:
 
     def job_ids(self) -> tuple[str, ...]:
         """The ids of the jobs this run plans, in matrix order (scene, localizer, seed)."""
-        return tuple(
-            job_id(self.dataset.name, scene, setup.name, seed)
-            for scene in self.scenes
-            for setup in self.setups
-            for seed in self.config.seeds
-        )
+        localizers = [setup.name for setup in self.setups]
+        return matrix_job_ids(self.dataset.name, self.scenes, localizers, self.config.seeds)
 
     def plan(self, executor: Executor | None = None) -> list[JobSpec]:
         """One :class:`JobSpec` per (scene, localizer, seed), in matrix order.

@@ -322,16 +322,11 @@ def recorded_context(study_dir: Path, recorded: StudyManifest) -> StudyContext:
 
 
 def planned_jobs(variant: Variant, seeds: Sequence[int]) -> list[str]:
-    """The job ids of a variant, in matrix order (:meth:`locbench.runner.Runner.job_ids`:
-    scene, localizer, seed; a study's scenes are synthetic)."""
-    from locbench.jobs import job_id
+    """The job ids of a variant, in matrix order (as :meth:`locbench.runner.Runner.job_ids`;
+    a study's scenes are synthetic)."""
+    from locbench.jobs import matrix_job_ids
 
-    return [
-        job_id("synthetic", scene, localizer, seed)
-        for scene in variant.scenes
-        for localizer in variant.localizers
-        for seed in seeds
-    ]
+    return list(matrix_job_ids("synthetic", variant.scenes, variant.localizers, seeds))
 
 
 def check_complete(
