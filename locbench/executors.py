@@ -220,7 +220,10 @@ class RayExecutor:
 
     Without ``address`` the instance is this run's own (in a temporary folder of its
     own, removed afterwards): a cluster running on the machine, ``RAY_ADDRESS`` or
-    ``/tmp/ray`` are never joined. On a cluster, a plug-in given as ``module:Class``
+    ``/tmp/ray`` are never joined. A process already connected to Ray (the caller's
+    ``ray.init()``) keeps that connection when it is the one asked for (its address,
+    or no address and an instance the process started) and is refused otherwise, a
+    one-line error naming the option. On a cluster, a plug-in given as ``module:Class``
     that is not installed where locbench is travels with its tasks (its module file
     or package folder, through Ray's ``runtime_env`` ``py_modules``).
 
@@ -253,11 +256,48 @@ class RayExecutor:
                 "option --executor ray: Ray is not installed (pip install 'locbench[ray]')"
             ) from None
         if ray.is_initialized():  # the caller's own instance (tests, notebooks)
+            self._check_joined()
             return self
         self._init()
         where = self.address or f"a local instance in {self._temp_dir}"
         log.info("ray: %s, %g CPU(s)", where, self._cluster().get("CPU", 0))
         return self
+
+    def _check_joined(self) -> None:
+        """Refuse the Ray this process is already connected to when it is not the one
+        asked for: ``address`` names another instance, or no ``address`` (this run's own
+        local instance) while connected to a cluster, or ``workers`` CPUs that the
+        local instance does not have. Ray keeps one connection per process, so the
+        only remedy is the caller's (``ray.shutdown()``, or a process of its own)."""
+        import ray
+
+        connected, started_here = _connected_ray()
+        where = (
+            f"its own local instance at {connected}"
+            if started_here
+            else f"the cluster at {connected or 'an address Ray does not tell (Ray Client)'}"
+        )
+        remedy = "call ray.shutdown() first, or run in a process of its own"
+        if self.address is not None:
+            wanted = ray_address(self.address)
+            if connected is None or _canonical(wanted) != _canonical(connected):
+                raise ConfigError(
+                    f"option --address {self.address}: Ray in this process is already "
+                    f"connected to {where}; {remedy}"
+                )
+        elif not started_here:
+            raise ConfigError(
+                f"option --address: not given (a local instance of this run's own), but Ray "
+                f"in this process is already connected to {where}; give --address "
+                f"{connected or 'ray://HOST:PORT'}, or {remedy}"
+            )
+        elif self.workers is not None:
+            cpus = ray.cluster_resources().get("CPU", 0)
+            if cpus != self.workers:
+                raise ConfigError(
+                    f"option --workers {self.workers}: Ray in this process already runs "
+                    f"{where} with {cpus:g} CPU(s); {remedy}"
+                )
 
     def _init(self, runtime_env: Mapping[str, Any] | None = None) -> None:
         import ray
@@ -398,6 +438,36 @@ def ray_address(address: str) -> str:
             f"option --address {address}: no Ray cluster answers at {host}:{port} ({why})"
         ) from None
     return address if address != "auto" else target
+
+
+def _connected_ray() -> tuple[str | None, bool]:
+    """(the GCS address ``HOST:PORT`` of the Ray this process is connected to, None
+    where Ray does not tell it (a Ray Client connection); whether this process started
+    that instance itself (``ray.init()`` without an address) rather than joined it)."""
+    import ray
+
+    try:
+        address = ray.get_runtime_context().gcs_address
+    except Exception:  # noqa: BLE001 (Ray Client: no GCS address on this side)
+        address = None
+    try:  # private: the node object of a started instance is its head, a joined one not
+        from ray._private import worker
+
+        started_here = bool(worker._global_node is not None and worker._global_node.head)
+    except Exception:  # noqa: BLE001 (another Ray's internals: then it is not known)
+        started_here = False
+    return address, started_here
+
+
+def _canonical(address: str) -> str:
+    """``HOST:PORT`` as Ray compares addresses (this machine's loopback names become its
+    IP address), or ``address`` itself where Ray cannot parse it (``ray://``)."""
+    try:
+        from ray._private.services import canonicalize_bootstrap_address
+
+        return canonicalize_bootstrap_address(address) or address
+    except Exception:  # noqa: BLE001 (a private helper: any failure leaves it as given)
+        return address
 
 
 def plugin_modules(localizer_specs: Iterable[str]) -> list[str]:

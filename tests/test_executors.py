@@ -5,6 +5,7 @@ jobs on distinct devices and survive faults."""
 import json
 import os
 import shutil
+import socket
 import stat
 import subprocess
 import sys
@@ -16,6 +17,7 @@ from test_cli import TESTS, assert_one_line_error, locbench, run_args
 from testdata import QUICK_RETRIEVAL
 
 from locbench import store
+from locbench.errors import ConfigError
 from locbench.executors import RayExecutor, SlurmExecutor, plugin_modules
 from locbench.runner import RunConfig, run
 
@@ -146,6 +148,45 @@ def test_ray_records_a_worker_that_always_dies(cambridge_scene, tmp_path, ray_in
     failed = {r["seed"]: r for r in result.records if r["status"] == "failed"}
     assert set(failed) == {1} and "worker failed" in failed[1]["message"]
     assert len(result.records) == 2
+
+
+def test_ray_already_initialized_is_used_only_when_it_is_the_one_asked_for(ray_instance):
+    own = ray.get_runtime_context().gcs_address
+    with RayExecutor(address=own) as executor:  # the caller's instance, by its address
+        assert executor.gpus() == 4
+    assert ray.is_initialized()  # the caller's to shut down, not the executor's
+    with socket.socket() as other:  # something answers there, but not this process's Ray
+        other.bind(("127.0.0.1", 0))
+        other.listen()
+        address = f"127.0.0.1:{other.getsockname()[1]}"
+        with pytest.raises(ConfigError, match=f"option --address {address}: Ray in this proc"):
+            RayExecutor(address=address).__enter__()  # before: ran on the local instance
+    with pytest.raises(ConfigError, match="option --workers 2: .* with 4 CPU"):
+        RayExecutor(workers=2).__enter__()
+    # a driver that joined a cluster (this process's instance, seen from another process)
+    code = (
+        "import sys, ray\n"
+        "from locbench.errors import ConfigError\n"
+        "from locbench.executors import RayExecutor\n"
+        "ray.init(address=sys.argv[1], include_dashboard=False, logging_level='ERROR')\n"
+        "with RayExecutor(address=sys.argv[1]) as executor:\n"
+        "    print('joined', executor.gpus())\n"
+        "try:\n"
+        "    RayExecutor().__enter__()\n"
+        "except ConfigError as exc:\n"
+        "    print(exc)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    out = subprocess.run(
+        [sys.executable, "-c", code, own], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    joined, refused = out.stdout.strip().splitlines()
+    assert joined == "joined 4"
+    assert refused.startswith(
+        f"option --address: not given (a local instance of this run's own), but Ray in this "
+        f"process is already connected to the cluster at {own}; give --address {own}"
+    )
 
 
 def test_slurm_local_executor_runs_the_matrix(cambridge_scene, tmp_path, monkeypatch):
@@ -317,18 +358,18 @@ def test_executor_options_that_do_not_apply_are_one_line_errors(
     assert not (tmp_path / "r").exists()
 
 
-def test_a_malformed_ray_address_is_one_error(cambridge_scene, tmp_path):
-    # a subprocess: in a process whose Ray is already initialized (an earlier test's), the
-    # executor joins that instance and reads no address
+def test_a_malformed_ray_address_is_one_error(cambridge_scene, tmp_path, capsys):
+    # in this process, whether or not its Ray is initialized (an earlier test's): the
+    # address is read either way
     args = ("--executor", "ray", "--address", "localhost:notaport")
-    out = locbench(*run_args(cambridge_scene, tmp_path, "--out", tmp_path / "r", *args))
-    assert_one_line_error(out, "expected HOST:PORT")
+    code, _, err = call(
+        capsys, *run_args(cambridge_scene, tmp_path, "--out", tmp_path / "r", *args)
+    )
+    assert_one_line_error(subprocess.CompletedProcess((), code, "", err), "expected HOST:PORT")
     assert not (tmp_path / "r").exists()
 
 
 def test_an_unreachable_ray_address_is_one_error_naming_it(cambridge_scene, tmp_path):
-    import socket
-
     with socket.socket() as sock:  # a port nothing listens on
         sock.bind(("127.0.0.1", 0))
         address = f"127.0.0.1:{sock.getsockname()[1]}"
