@@ -1,5 +1,6 @@
 """Test localizers for the executors (loaded as ``executor_plugins:Name``): they record
-where they ran, raise, or kill their own worker process."""
+where they ran, raise, or kill their own worker process; and the base of the tests'
+own executors (:class:`CpuSerialExecutor`)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,18 @@ import time
 from pathlib import Path
 
 from locbench import Localizer, Prediction
+from locbench.executors import SerialExecutor
+
+
+class CpuSerialExecutor(SerialExecutor):
+    """The serial executor offering no GPU whatever this machine has, so that a test's
+    jobs are the same everywhere; a test's executor overrides ``run`` (to record its
+    calls, or to fail where a real engine can)."""
+
+    name = "cpu-serial"
+
+    def gpus(self) -> int:
+        return 0
 
 
 class _Constant(Localizer):

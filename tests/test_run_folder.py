@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from executor_plugins import CpuSerialExecutor
 from runfolders import (
     assert_one_error,
     call,
@@ -257,22 +258,10 @@ def test_an_overflow_in_a_later_file_writes_nothing(folder, tmp_path, capsys):
     assert not (tmp_path / "new").exists()
 
 
-class _FailingStart:
+class _FailingStart(CpuSerialExecutor):
     """An executor whose start fails as a missing ``srun`` does, before any job."""
 
     name = "failing"
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return None
-
-    def gpus(self):
-        return 0
-
-    def resources(self, declared):
-        return declared
 
     def run(self, specs):
         raise ConfigError("option --executor slurm: Could not detect slurm (no srun)")

@@ -4,6 +4,7 @@ from pathlib import Path
 import numpy as np
 import plugins
 import pytest
+from executor_plugins import CpuSerialExecutor
 from scipy.spatial.transform import Rotation
 from testdata import write_cambridge_scene
 
@@ -332,34 +333,23 @@ def test_a_cached_model_that_is_a_file_is_refitted(cambridge_scene, tmp_path, ca
     store.verify_entry(model_dir, "locbench_model.json")
 
 
-class _Recording:
+class _Recording(CpuSerialExecutor):
     """A serial executor that notes every call of ``run`` (or fails there)."""
 
     name = "recording"
 
     def __init__(self, fail: bool = False):
-        from locbench.executors import SerialExecutor
-
-        self.serial, self.fail, self.calls, self.entered = SerialExecutor(), fail, [], 0
+        self.fail, self.calls, self.entered = fail, [], 0
 
     def __enter__(self):
         self.entered += 1
         return self
 
-    def __exit__(self, *exc):
-        return None
-
-    def gpus(self):
-        return 0
-
-    def resources(self, declared):
-        return self.serial.resources(declared)
-
     def run(self, specs):
         self.calls.append([(s.run_dir, s.job_id) for s in specs])
         if self.fail:
             raise KeyboardInterrupt
-        return self.serial.run(specs)
+        return super().run(specs)
 
 
 def _runners(cambridge_scene, tmp_path, names=("a", "b")):

@@ -3,6 +3,7 @@
 import time
 
 import pytest
+from executor_plugins import CpuSerialExecutor
 
 from locbench import store
 from locbench.machine import resolve_device
@@ -25,31 +26,14 @@ def test_the_readme_header_names_the_device_study_json_records(tmp_path):
     assert f"device {resolve_device('auto')};" in header and "device auto" not in header
 
 
-class _FailsAfterFirstFolder:
+class _FailsAfterFirstFolder(CpuSerialExecutor):
     """A serial executor that runs the first folder's jobs, then is interrupted."""
 
     name = "fails-after-first-folder"
 
-    def __init__(self):
-        from locbench.executors import SerialExecutor
-
-        self.serial = SerialExecutor()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return None
-
-    def gpus(self):
-        return 0
-
-    def resources(self, declared):
-        return self.serial.resources(declared)
-
     def run(self, specs):
         first = [s for s in specs if s.run_dir == specs[0].run_dir]
-        self.serial.run(first)
+        super().run(first)
         raise KeyboardInterrupt
 
 
