@@ -165,9 +165,9 @@ def make_tables(sweep: Sweep) -> pipeline.Tables:
         {
             "δ": [f"{d:g}" for d in deltas],
             LOCALIZER: [
-                formatting.cell_text(
-                    read_metrics(r.run_dir), sweep.scene, LOCALIZER, sweep.context.seeds
-                )
+                formatting.cell_texts(
+                    read_metrics(r.run_dir), sweep.scene, [LOCALIZER], sweep.context.seeds
+                )[0]
                 for r in sweep.results
             ],
             "jitter (m)": [f"{sweep.means.loc[d, 'jitter_m']:.2f}" for d in deltas],
@@ -245,7 +245,9 @@ def make_readme(sweep: Sweep, tables: pipeline.Tables, found: list[str]) -> str:
             ),
             "## Errors and jitter against δ\n",
             tables.files["table.md"],
-            formatting.cell_note(sweep.context.seeds)
+            # one localizer a row: nothing for bold and ≈ to mark (the δ are compared
+            # with each other in the findings), and no Average row
+            formatting.cell_note(sweep.context.seeds, average=False, marks=False)
             + " Jitter: median over consecutive frames of the distance "
             "between the estimated and the true frame-to-frame motion (m). "
             f"{PAIRED_RULE} {family(sweep.conf)}\n",

@@ -21,11 +21,18 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+from locbench import run_statistics
 from locbench.datasets.synthetic import scene_name
 from locbench.errors import ConfigError
 from locbench.jobs import job_id
 from locbench.report.plots import localizer_color, plot_trajectory, top_view
-from locbench.runfolder import prediction_centres, read_job_predictions, read_metrics
+from locbench.runfolder import (
+    load_run,
+    prediction_centres,
+    read_job_predictions,
+    run_block,
+    run_query_errors,
+)
 from locbench.runner import RunResult
 from locbench.studies import formatting, output, pipeline
 from locbench.studies.configuration import (
@@ -181,6 +188,9 @@ class Windows:
         windowings: the test windowings; the first one's variants carry the findings.
         runs: variant label -> its run folder.
         metrics: test windowing -> T -> the variant's ``metrics.csv``.
+        errors: test windowing -> T -> the per-query errors of the variant's cells (the
+            table's ≈ marks).
+        blocks: test windowing -> T -> the variant's moving-block length, frames.
     """
 
     conf: Mapping[str, Any]
@@ -191,6 +201,8 @@ class Windows:
     windowings: list[str]
     runs: dict[str, Path]
     metrics: dict[str, dict[int, pd.DataFrame]]
+    errors: dict[str, dict[int, run_statistics.CellErrors]]
+    blocks: dict[str, dict[int, int]]
 
     def run_dirs(self, windowing: str | None = None) -> dict[int, Path]:
         """T -> the run folder of ``windowing`` (default: the findings' one)."""
@@ -206,25 +218,38 @@ def measure(
     windowings = test_windowings(conf)
     labels = [label(w, tw) for w in windows for tw in windowings]
     runs = dict(zip(dict.fromkeys(labels), (r.run_dir for r in results), strict=True))
-    metrics = {tw: {w: read_metrics(runs[label(w, tw)]) for w in windows} for tw in windowings}
     scene = scene_name(conf["world"], conf["camera"])
-    return Windows(conf, context, tuple(results), scene, windows, windowings, runs, metrics)
+    job_set = run_statistics.JobSet(
+        "synthetic", (scene,), tuple(conf["localizers"]), tuple(context.seeds)
+    )
+    files = {k: load_run(run_dir) for k, run_dir in runs.items()}
+    metrics, errors, blocks = {}, {}, {}
+    for tw in windowings:
+        variants = {w: files[label(w, tw)] for w in windows}
+        metrics[tw] = {w: run.metrics for w, run in variants.items()}
+        errors[tw] = {w: run_query_errors(run, job_set) for w, run in variants.items()}
+        blocks[tw] = {w: run_block(run) for w, run in variants.items()}
+    return Windows(
+        conf, context, tuple(results), scene, windows, windowings, runs, metrics, errors, blocks
+    )
 
 
 def make_tables(m: Windows) -> pipeline.Tables:
     """The cells per T and test windowing, the errors against T, the trajectories."""
     rows = [(w, tw) for tw in m.windowings for w in m.windows]
+    localizers = list(m.conf["localizers"])
+    cells = [
+        formatting.cell_texts(
+            m.metrics[tw][w], m.scene, localizers, m.context.seeds, m.errors[tw][w],
+            m.blocks[tw][w],
+        )
+        for w, tw in rows
+    ]  # fmt: skip
     table = pd.DataFrame(
         {
             "T": [str(w) for w, _ in rows],
             "test windows": [tw for _, tw in rows],
-            **{
-                localizer: [
-                    formatting.cell_text(m.metrics[tw][w], m.scene, localizer, m.context.seeds)
-                    for w, tw in rows
-                ]
-                for localizer in m.conf["localizers"]
-            },
+            **{localizer: [row[i] for row in cells] for i, localizer in enumerate(localizers)},
         }
     )
     numbers = pd.concat(
@@ -325,6 +350,7 @@ def make_findings(m: Windows) -> list[str]:
 
 def make_readme(m: Windows, tables: pipeline.Tables, found: list[str]) -> str:
     """The study's README: the table, the findings, the plots."""
+    localizers = m.conf["localizers"]
     return "\n".join(
         [
             output.readme_header(
@@ -341,7 +367,8 @@ def make_readme(m: Windows, tables: pipeline.Tables, found: list[str]) -> str:
             ),
             "## Errors against T\n",
             tables.files["table.md"],
-            f"{formatting.cell_note(m.context.seeds)} {PAIRED_RULE} {family(m.conf)}\n",
+            f"{formatting.cell_note(m.context.seeds, average=False, marks=len(localizers) > 1)} "
+            f"{PAIRED_RULE} {family(m.conf)}\n",
             *[f"- {line}" for line in found],
             *[f"- failed: {line}" for line in output.failed_notes(m.results)],
             "\n![errors against T](plots/errors_by_window.png)\n",

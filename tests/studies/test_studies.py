@@ -36,6 +36,10 @@ def test_delta_sweep(miniature_study):
         assert "paired 95% interval of the difference" in line
         assert "family-wise 5%, Holm over 2 comparisons, p " in line  # δ = 0.0002, 0.02
     assert "The family of this study's findings (2 comparisons: each other δ against" in text
+    # one localizer a row: neither bold nor ≈ can mark it, and the note says neither
+    table = (study / "table.md").read_text()
+    assert "**" not in table and "≈" not in table
+    assert "Bold:" not in text and "Average:" not in text
 
 
 def test_seq_length(miniature_study):
@@ -62,6 +66,25 @@ def test_seq_length(miniature_study):
         assert "paired rule" in line and "Holm over 6 comparisons" in line
     # per LSTM T = 4 against T = 2, and per T and LSTM blocks against sliding: 2 + 4
     assert "(6 comparisons: per LSTM, each T against T = 2 (2); per T and LSTM" in text
+
+
+def test_seq_length_cells_are_marked_as_each_variants_own_table(miniature_study):
+    study = miniature_study("seq-length")
+    lines = (study / "table.md").read_text().splitlines()
+    header, *rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
+    marks = set()
+    for cells in [dict(zip(header, row, strict=True)) for row in rows[1:]]:  # past the rule
+        variant = f"T{cells['T']}" + ("-blocks" if cells["test windows"] == "blocks" else "")
+        own = pd.read_csv(study / "runs" / variant / "table.csv").fillna({"mark": ""})
+        own = own[own["scene"] != "Average"].set_index("localizer")["mark"]
+        for localizer in ("lstm", "lstm-reg"):
+            cell = cells[localizer]
+            shown = "best" if cell.startswith("**") else "within_noise" if "≈" in cell else ""
+            assert shown == own[localizer], (variant, localizer, cell)
+            marks.add(shown)
+    assert "best" in marks  # before: the study's cells were never marked
+    assert "Bold: the row's lowest" in (study / "README.md").read_text()
+    assert "Average:" not in (study / "README.md").read_text()  # the table has no Average row
 
 
 def test_occlusion_shades_the_occluded_frames_and_exports_gates(miniature_study):
