@@ -707,12 +707,10 @@ class Cell(RowIdentity):
             over all queries (Average: mean over scenes).
         median_translation_std_m, median_rotation_std_deg: their spread across seeds.
         localized_fraction: mean over seeds (and scenes).
-        difference_to_best_m, difference_low_m, difference_high_m: this cell's median
-            translation error minus the row's best one's and the paired bootstrap 95%
-            interval of that difference (:func:`paired_difference`); nan for the best
-            cell and for cells not compared.
-        difference_rotation_to_best_deg, difference_rotation_low_deg,
-            difference_rotation_high_deg: the same for the median rotation error, degrees.
+        difference: the paired bootstrap of this cell's median errors minus the row's
+            best one's (:func:`paired_difference`: translation m, rotation °, both 95%
+            intervals; the flat files' ``difference_*`` columns, :data:`DIFFERENCE_COLUMNS`);
+            None for the best cell and for cells not compared.
         mark: ``best``, ``within_noise`` (both intervals contain 0) or empty
             (:func:`mark_within_noise`).
     """
@@ -722,16 +720,47 @@ class Cell(RowIdentity):
     median_rotation_deg: float
     median_rotation_std_deg: float
     localized_fraction: float
-    difference_to_best_m: float = math.nan
-    difference_low_m: float = math.nan
-    difference_high_m: float = math.nan
-    difference_rotation_to_best_deg: float = math.nan
-    difference_rotation_low_deg: float = math.nan
-    difference_rotation_high_deg: float = math.nan
+    difference: PairedDifference | None = None
     mark: str = ""
 
 
-CELL_COLUMNS = [f.name for f in dataclasses.fields(Cell)]
+# The flat files' columns (table.csv, details.csv) of a row's ``difference`` to its
+# row's best, in order, and the PairedDifference field each holds (nan without one).
+DIFFERENCE_COLUMNS = {
+    "difference_to_best_m": "difference_m",
+    "difference_low_m": "low_m",
+    "difference_high_m": "high_m",
+    "difference_rotation_to_best_deg": "rotation_difference_deg",
+    "difference_rotation_low_deg": "rotation_low_deg",
+    "difference_rotation_high_deg": "rotation_high_deg",
+}
+
+
+def flat_columns(row_type: type) -> list[str]:
+    """The flat files' column names of a :class:`Cell` or :class:`DetailRow` type: its
+    fields in order, ``difference`` spread over :data:`DIFFERENCE_COLUMNS`."""
+    names: list[str] = []
+    for f in dataclasses.fields(row_type):
+        names += list(DIFFERENCE_COLUMNS) if f.name == "difference" else [f.name]
+    return names
+
+
+def flat_fields(row: Any) -> dict[str, Any]:
+    """A :class:`Cell`'s or :class:`DetailRow`'s values by :func:`flat_columns` name."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(row):
+        value = getattr(row, f.name)
+        if f.name == "difference":
+            out.update(
+                {c: math.nan if value is None else getattr(value, name)
+                 for c, name in DIFFERENCE_COLUMNS.items()}
+            )  # fmt: skip
+        else:
+            out[f.name] = value
+    return out
+
+
+CELL_COLUMNS = flat_columns(Cell)
 
 
 @dataclass(frozen=True)
@@ -749,7 +778,7 @@ class Summary:
 
     def to_frame(self) -> pd.DataFrame:
         """One row per cell, a column per field (the rows of ``table.csv``)."""
-        return pd.DataFrame([dataclasses.asdict(c) for c in self.cells], columns=CELL_COLUMNS)
+        return pd.DataFrame([flat_fields(c) for c in self.cells], columns=CELL_COLUMNS)
 
 
 def _identity(
@@ -903,12 +932,7 @@ def mark_within_noise(
                     out[i],
                     # separated: the translation or the rotation interval excludes 0
                     mark="" if found.separated else WITHIN_NOISE,
-                    difference_to_best_m=found.difference_m,
-                    difference_low_m=found.low_m,
-                    difference_high_m=found.high_m,
-                    difference_rotation_to_best_deg=found.rotation_difference_deg,
-                    difference_rotation_low_deg=found.rotation_low_deg,
-                    difference_rotation_high_deg=found.rotation_high_deg,
+                    difference=found,
                 )
     return out
 
@@ -934,12 +958,11 @@ class DetailRow(RowIdentity):
     are the mean over the scenes that have a result (``scenes_done`` says how many).
     ``recall``: (threshold, fraction of all queries) pairs; ``median_time_ms`` per frame.
 
-    ``difference_*`` and ``mark``: the paper table's cell (:class:`Cell`): the difference
-    to the row's best and its paired bootstrap 95% intervals, translation (m) and
-    rotation (°); nan (and no mark) for the best cell, cells not compared, or without a
-    :class:`Summary`. ``seed_medians``: (seed, median translation m, median rotation °)
-    of each successful seed in seed order (Average: the mean over scenes, for the seeds
-    with a result in every scene).
+    ``difference`` and ``mark``: the paper table's cell's (:class:`Cell`): the paired
+    bootstrap of the difference to the row's best; None (and no mark) for the best cell,
+    cells not compared, or without a :class:`Summary`. ``seed_medians``: (seed, median
+    translation m, median rotation °) of each successful seed in seed order (Average:
+    the mean over scenes, for the seeds with a result in every scene).
     """
 
     localized_fraction: float
@@ -954,25 +977,9 @@ class DetailRow(RowIdentity):
     recall: tuple[tuple[Threshold, float], ...]
     median_time_ms: float
     fit_s: float
-    difference_to_best_m: float = math.nan
-    difference_low_m: float = math.nan
-    difference_high_m: float = math.nan
-    difference_rotation_to_best_deg: float = math.nan
-    difference_rotation_low_deg: float = math.nan
-    difference_rotation_high_deg: float = math.nan
+    difference: PairedDifference | None = None
     mark: str = ""
     seed_medians: tuple[tuple[int, float, float], ...] = ()
-
-
-_DIFFERENCE_FIELDS = (
-    "difference_to_best_m",
-    "difference_low_m",
-    "difference_high_m",
-    "difference_rotation_to_best_deg",
-    "difference_rotation_low_deg",
-    "difference_rotation_high_deg",
-    "mark",
-)
 
 
 def seed_median_columns(seed: int) -> tuple[str, str]:
@@ -994,13 +1001,14 @@ class Details:
         planned seed's medians as :func:`seed_median_columns` (nan where it has none; the
         rows of ``details.csv``)."""
         nested = ("recall", "seed_medians")
-        columns = [f.name for f in dataclasses.fields(DetailRow) if f.name not in nested]
+        columns = [c for c in flat_columns(DetailRow) if c not in nested]
         at = columns.index("median_time_ms")
         columns[at:at] = [t.key for t in self.thresholds]
         columns += [c for seed in self.job_set.seeds for c in seed_median_columns(seed)]
         records = []
         for row in self.rows:
-            record = {k: getattr(row, k) for k in columns if hasattr(row, k)}
+            flat = flat_fields(row)
+            record = {k: flat[k] for k in columns if k in flat}
             record.update({t.key: value for t, value in row.recall})
             for seed, t, r in row.seed_medians:
                 record.update(zip(seed_median_columns(seed), (t, r), strict=True))
@@ -1034,7 +1042,7 @@ def details(
         recall = tuple((t, values[t.key]) for t in thresholds)
         plain = {c: values[c] for c in (*_VALUE_COLUMNS, *_TIME_COLUMNS)}
         cell = summary.cell(identity.scene, identity.localizer) if summary else None
-        compared = {k: getattr(cell, k) for k in _DIFFERENCE_FIELDS} if cell else {}
+        compared = {"difference": cell.difference, "mark": cell.mark} if cell else {}
         per_seed = tuple((seed, *seed_medians[seed]) for seed in sorted(seed_medians))
         return DetailRow(
             **identity.fields(), **plain, recall=recall, **compared, seed_medians=per_seed

@@ -214,8 +214,8 @@ def test_summarize_gives_typed_cells_and_marks_by_the_paired_rule():
     marked = run_statistics.summarize(metrics, job_set, errors)
     x, y = marked.cell("a", "x"), marked.cell("a", "y")
     assert x.mark == run_statistics.BEST and y.mark == ""
-    assert y.difference_to_best_m == pytest.approx(4.0)
-    assert math.isnan(x.difference_to_best_m)
+    assert y.difference.difference_m == pytest.approx(4.0)
+    assert x.difference is None
     # errors that do not cover the seeds the cell averages leave the row unmarked
     partial = {**errors, ("a", "y"): query_errors(np.array([[1.3] * 9]))}
     assert {c.mark for c in run_statistics.summarize(metrics, job_set, partial).cells} == {""}

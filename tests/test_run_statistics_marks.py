@@ -46,16 +46,41 @@ def test_a_cell_is_within_noise_only_when_both_intervals_contain_0():
     twin, turned = summary.cell("a", "twin"), summary.cell("a", "turned")
     assert summary.cell("a", "x").mark == run_statistics.BEST
     assert twin.mark == run_statistics.WITHIN_NOISE
-    assert twin.difference_low_m <= 0 <= twin.difference_high_m
-    assert twin.difference_rotation_low_deg <= 0 <= twin.difference_rotation_high_deg
+    assert twin.difference.low_m <= 0 <= twin.difference.high_m
+    assert twin.difference.rotation_low_deg <= 0 <= twin.difference.rotation_high_deg
     # the translation interval alone would call it noise; the rotation one tells them apart
-    assert turned.difference_low_m <= 0 <= turned.difference_high_m and turned.mark == ""
-    assert turned.difference_rotation_to_best_deg == pytest.approx(5.0)
-    assert turned.difference_rotation_low_deg == pytest.approx(5.0)
+    assert turned.difference.low_m <= 0 <= turned.difference.high_m and turned.mark == ""
+    assert turned.difference.rotation_difference_deg == pytest.approx(5.0)
+    assert turned.difference.rotation_low_deg == pytest.approx(5.0)
     frame = summary.to_frame()
     assert list(frame.columns) == run_statistics.CELL_COLUMNS
     row = (frame["localizer"] == "turned") & (frame["scene"] == "a")
     assert frame.loc[row, "difference_rotation_high_deg"].item() == pytest.approx(5.0)
+
+
+def test_a_cells_difference_is_the_paired_bootstrap_written_flat_in_both_tables():
+    rng = np.random.default_rng(2)
+    t = np.exp(0.3 * rng.normal(size=(2, 60)))
+    r = np.exp(0.3 * rng.normal(size=(2, 60)))
+    metrics, job_set, errors = scored({"x": (t, r), "y": (t + 0.5, r + 1.0)})
+    summary = run_statistics.summarize(metrics, job_set, errors)
+    expected = run_statistics.paired_difference(errors["a", "x"], errors["a", "y"])
+    # one record, p-values and seeds included, as the findings' comparisons hold it
+    assert summary.cell("a", "y").difference == expected and expected.p_translation < 0.05
+    assert summary.cell("a", "x").difference is None  # the best
+    cells = summary.to_frame().set_index(["scene", "localizer"])
+    rows = run_statistics.details(metrics, job_set, summary=summary).to_frame()
+    rows = rows.set_index(["scene", "localizer"])
+    assert list(run_statistics.DIFFERENCE_COLUMNS) == [
+        c for c in run_statistics.CELL_COLUMNS if c.startswith("difference_")
+    ]
+    for frame in (cells, rows):
+        for column, name in run_statistics.DIFFERENCE_COLUMNS.items():
+            assert frame.loc[("a", "y"), column] == getattr(expected, name)
+            assert math.isnan(frame.loc[("a", "x"), column])
+        assert list(frame.columns).index("mark") - 1 == list(frame.columns).index(
+            "difference_rotation_high_deg"
+        )
 
 
 def test_details_give_both_intervals_and_each_seeds_medians_and_keep_the_scores():
@@ -67,16 +92,16 @@ def test_details_give_both_intervals_and_each_seeds_medians_and_keep_the_scores(
     plain = run_statistics.details(metrics, job_set)
     full = run_statistics.details(metrics, job_set, summary=summary)
     y = next(row for row in full.rows if (row.scene, row.localizer) == ("a", "y"))
-    assert y.mark == "" and y.difference_to_best_m == pytest.approx(0.5)
-    assert 0 < y.difference_low_m <= 0.5 <= y.difference_high_m
-    assert y.difference_rotation_to_best_deg == pytest.approx(1.0)
+    assert y.mark == "" and y.difference.difference_m == pytest.approx(0.5)
+    assert 0 < y.difference.low_m <= 0.5 <= y.difference.high_m
+    assert y.difference.rotation_difference_deg == pytest.approx(1.0)
     medians = [(s, np.median(t[s] + 0.5), np.median(r[s] + 1.0)) for s in range(3)]
     assert [s for s, *_ in y.seed_medians] == [0, 1, 2]
     np.testing.assert_allclose([v for _, *v in y.seed_medians], [v for _, *v in medians])
     average = next(row for row in full.rows if (row.scene, row.localizer) == ("Average", "y"))
     assert average.seed_medians == y.seed_medians  # one scene: its Average is itself
     x = next(row for row in full.rows if (row.scene, row.localizer) == ("a", "x"))
-    assert x.mark == run_statistics.BEST and math.isnan(x.difference_to_best_m)
+    assert x.mark == run_statistics.BEST and x.difference is None
     # scores unchanged: every column the table had before is the same with the summary
     before, after = plain.to_frame(), full.to_frame()
     scores = [c for c in before.columns if not c.startswith(("difference", "mark"))]

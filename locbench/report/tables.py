@@ -409,7 +409,7 @@ MARKS_PER_CELL = (
 
 def _compared(summary: Summary) -> int:
     """How many cells the ≈ rule judged (the best ones and those compared with them)."""
-    return sum(1 for c in summary.cells if c.mark == BEST or not math.isnan(c.difference_low_m))
+    return sum(1 for c in summary.cells if c.mark == BEST or _against_best(c))
 
 
 def one_seed_cells(summary: Summary) -> list[Cell]:
@@ -533,26 +533,28 @@ def _signed(value: float, unit: str, digits: int) -> str:
     return text if text.startswith("-") else f"+{text}"
 
 
+def _against_best(row: Cell | DetailRow) -> bool:
+    """Whether a cell was compared with its row's best (an interval to show)."""
+    return row.difference is not None and not math.isnan(row.difference.low_m)
+
+
 def format_difference(row: Cell | DetailRow, *, digits: int = 2) -> str:
     """A cell's difference to its row's best and both paired 95% intervals:
     ``+0.42m [0.10m, 0.80m], +1.20° [-0.30°, 2.50°]``; ``best`` for the best cell, ``—``
     for a cell not compared."""
     if row.mark == BEST:
         return "best"
-    if math.isnan(row.difference_low_m):
+    if not _against_best(row):
         return MISSING_CELL
+    d = row.difference
 
     def bound(value: float, unit: str) -> str:
         return "-inf" if value == -math.inf else _number(value, math.nan, unit, digits)
 
-    t = (
-        f"{_signed(row.difference_to_best_m, 'm', digits)} "
-        f"[{bound(row.difference_low_m, 'm')}, {bound(row.difference_high_m, 'm')}]"
-    )
+    t = f"{_signed(d.difference_m, 'm', digits)} [{bound(d.low_m, 'm')}, {bound(d.high_m, 'm')}]"
     r = (
-        f"{_signed(row.difference_rotation_to_best_deg, '°', digits)} "
-        f"[{bound(row.difference_rotation_low_deg, '°')}, "
-        f"{bound(row.difference_rotation_high_deg, '°')}]"
+        f"{_signed(d.rotation_difference_deg, '°', digits)} "
+        f"[{bound(d.rotation_low_deg, '°')}, {bound(d.rotation_high_deg, '°')}]"
     )
     return f"{t}, {r}"
 

@@ -230,7 +230,7 @@ def test_one_seed_marks_best_and_the_indistinguishable_not_the_clearly_worse():
     assert got["a", "x"] == "best" and got["a", "y"] == "" and got["a", "v"] == "within_noise"
     assert got["a", "z"] == "" and got["a", "w"] == ""
     y, v = summary.cell("a", "y"), summary.cell("a", "v")
-    assert y.difference_low_m > 0 and v.difference_low_m <= 0 <= v.difference_high_m
+    assert y.difference.low_m > 0 and v.difference.low_m <= 0 <= v.difference.high_m
     text = tables.paper_table(summary).set_index("Scene")
     assert text.loc["a", "x"].startswith("**") and text.loc["a", "v"].startswith("≈ ")
     assert not text.loc["a", "z"].startswith(("≈", "**"))
@@ -250,7 +250,7 @@ def test_average_averages_the_scene_differences_and_needs_every_scene():
     assert got["a", "x"] == "best" and got["a", "y"] == ""
     assert got["b", "y"] == "best" and got["b", "x"] == ""
     assert got["Average", "y"] == "within_noise"
-    assert summary.cell("Average", "y").difference_to_best_m == pytest.approx(0.0, abs=1e-12)
+    assert summary.cell("Average", "y").difference.difference_m == pytest.approx(0.0, abs=1e-12)
     # y without scene b: its Average covers another set of scenes and is not compared.
     partial = metrics[~((metrics["scene"] == "b") & (metrics["localizer"] == "y"))]
     got = marks(run_statistics.summarize(partial, job_set(), errors).to_frame())
