@@ -58,12 +58,18 @@ def test_a_cell_is_within_noise_only_when_both_intervals_contain_0():
     assert frame.loc[row, "difference_rotation_high_deg"].item() == pytest.approx(5.0)
 
 
-def test_a_cells_difference_is_the_paired_bootstrap_written_flat_in_both_tables():
-    rng = np.random.default_rng(2)
-    t = np.exp(0.3 * rng.normal(size=(2, 60)))
-    r = np.exp(0.3 * rng.normal(size=(2, 60)))
+def shifted_pair(rng_seed: int, seeds: int):
+    """Cells x and y (x's errors plus 0.5 m and 1°) of one scene, ``seeds`` x 60 log-normal
+    errors: (t, r, metrics.csv rows, job set, errors, their summary)."""
+    rng = np.random.default_rng(rng_seed)
+    t = np.exp(0.3 * rng.normal(size=(seeds, 60)))
+    r = np.exp(0.3 * rng.normal(size=(seeds, 60)))
     metrics, job_set, errors = scored({"x": (t, r), "y": (t + 0.5, r + 1.0)})
-    summary = run_statistics.summarize(metrics, job_set, errors)
+    return t, r, metrics, job_set, errors, run_statistics.summarize(metrics, job_set, errors)
+
+
+def test_a_cells_difference_is_the_paired_bootstrap_written_flat_in_both_tables():
+    _, _, metrics, job_set, errors, summary = shifted_pair(2, seeds=2)
     expected = run_statistics.paired_difference(errors["a", "x"], errors["a", "y"])
     # one record, p-values and seeds included, as the findings' comparisons hold it
     assert summary.cell("a", "y").difference == expected and expected.p_translation < 0.05
@@ -84,11 +90,7 @@ def test_a_cells_difference_is_the_paired_bootstrap_written_flat_in_both_tables(
 
 
 def test_details_give_both_intervals_and_each_seeds_medians_and_keep_the_scores():
-    rng = np.random.default_rng(1)
-    t = np.exp(0.3 * rng.normal(size=(3, 60)))
-    r = np.exp(0.3 * rng.normal(size=(3, 60)))
-    metrics, job_set, errors = scored({"x": (t, r), "y": (t + 0.5, r + 1.0)})
-    summary = run_statistics.summarize(metrics, job_set, errors)
+    t, r, metrics, job_set, _, summary = shifted_pair(1, seeds=3)
     plain = run_statistics.details(metrics, job_set)
     full = run_statistics.details(metrics, job_set, summary=summary)
     y = next(row for row in full.rows if (row.scene, row.localizer) == ("a", "y"))
