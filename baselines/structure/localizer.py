@@ -101,22 +101,29 @@ class SfmSiftLocalizer(Localizer):
         # its descriptors fall into, their mean (ACG-Localizer's per-word mean)
         "point_descriptors": "all",
         "ratio_test": 0.7,
-        "max_correspondences": 100,  # early stop of the prioritized search
+        # early stop of the prioritized search (the paper's N_t is 100: its preset)
+        "max_correspondences": 300,
         "pose_solver": "p3p",  # "p3p": pycolmap LO-RANSAC + refinement | "dlt": 6-point DLT
         "ransac_max_error_px": 4.0,  # reprojection error of an inlier
         "ransac_max_trials": 10000,
+        # p3p: the Cauchy loss scale of the final refinement on the inliers (pycolmap's
+        # default is 1 px; 0.25 px: see the README's structure part)
+        "refine_loss_scale_px": 0.25,
         "dlt_refine": True,  # non-linear refinement after the DLT RANSAC
         "min_inliers": 12,  # the acceptance gate
     }
     # ``paper``: close to the released code the paper ran (Sattler's ACG-Localizer):
-    # the paper's vocabulary sizes uncapped, a per-word mean descriptor per point, RANSAC
-    # over the 6-point DLT with ACG's inlier rule (squared reprojection error below
-    # 10 px^2) and no refinement, the same 12-inlier gate.
+    # the paper's vocabulary sizes uncapped, a per-word mean descriptor per point, its
+    # ratio test and N_t = 100 correspondences, RANSAC over the 6-point DLT with ACG's
+    # inlier rule (squared reprojection error below 10 px^2) and no refinement, the same
+    # 12-inlier gate. Its values are pinned here, not inherited from the defaults above.
     presets = {
         "paper": {
             "vocabulary_words": 0,
             "min_descriptors_per_word": 1,
             "point_descriptors": "word_mean",
+            "ratio_test": 0.7,
+            "max_correspondences": 100,
             "pose_solver": "dlt",
             "ransac_max_error_px": math.sqrt(10.0),
             "dlt_refine": False,
@@ -131,6 +138,7 @@ class SfmSiftLocalizer(Localizer):
         "pose_solver",
         "ransac_max_error_px",
         "ransac_max_trials",
+        "refine_loss_scale_px",
         "dlt_refine",
         "min_inliers",
     )
@@ -154,10 +162,9 @@ class SfmSiftLocalizer(Localizer):
         ):
             if conf[key] not in choices:
                 raise cls.conf_error(key, f"{' or '.join(map(repr, choices))}, got {conf[key]!r}")
-        if not conf["ransac_max_error_px"] > 0:
-            raise cls.conf_error(
-                "ransac_max_error_px", f"must be > 0, got {conf['ransac_max_error_px']}"
-            )
+        for key in ("ransac_max_error_px", "refine_loss_scale_px"):
+            if not conf[key] > 0:
+                raise cls.conf_error(key, f"must be > 0, got {conf[key]}")
         for key in ("ratio_test", "match_max_ratio"):
             if not 0 < conf[key] <= 1:
                 raise cls.conf_error(key, f"must be in (0, 1], got {conf[key]}")
@@ -328,6 +335,7 @@ class SfmSiftLocalizer(Localizer):
                 seed=self.context.seed,
                 max_trials=c["ransac_max_trials"],
                 pycolmap_camera=self._pycolmap_camera(frame.camera),
+                refine_loss_scale_px=c["refine_loss_scale_px"],
             )
         t3 = time.perf_counter()
         return gate_prediction(

@@ -127,6 +127,7 @@ def estimate_pose_p3p(
     seed: int = 0,
     max_trials: int = 10000,
     pycolmap_camera=None,
+    refine_loss_scale_px: float = 0.25,
 ) -> PoseEstimate:
     """pycolmap LO-RANSAC (P3P) + non-linear refinement.
 
@@ -136,6 +137,10 @@ def estimate_pose_p3p(
     Args:
         points2d: (M, 2) pixels (COLMAP convention); points3d: (M, 3) metres.
         camera: the query's intrinsics; ``pycolmap_camera`` may pass it pre-built.
+        refine_loss_scale_px: scale (pixels) of the refinement's Cauchy loss on the
+            inliers' reprojection errors (pycolmap's ``loss_function_scale``, whose
+            default is 1): below the RANSAC threshold, so the inliers that are off by
+            a pixel or more (wrong matches that fit by chance) barely pull the pose.
     """
     import pycolmap
 
@@ -146,11 +151,14 @@ def estimate_pose_p3p(
     options.ransac.max_error = float(max_error_px)
     options.ransac.random_seed = int(seed)
     options.ransac.max_num_trials = int(max_trials)
+    refinement = pycolmap.AbsolutePoseRefinementOptions()
+    refinement.loss_function_scale = float(refine_loss_scale_px)
     result = pycolmap.estimate_and_refine_absolute_pose(
         np.asarray(points2d, np.float64),
         np.asarray(points3d, np.float64),
         pycolmap_camera if pycolmap_camera is not None else camera.to_pycolmap(),
         options,
+        refinement,
     )
     if result is None:
         return PoseEstimate(None, np.zeros(m, bool))

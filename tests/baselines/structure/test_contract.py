@@ -17,6 +17,7 @@ class TestSfmSiftContract(LocalizerContract):
         {"mapping": "colmap"},
         {"max_num_features": 0},
         {"min_inliers": -1},
+        {"refine_loss_scale_px": 0.0},
     )
 
     @pytest.fixture(scope="class")

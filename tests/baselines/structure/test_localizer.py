@@ -66,6 +66,8 @@ def test_paper_preset_localizes_with_per_word_means_and_the_paper_vocabulary(
     conf = SfmSiftLocalizer.resolve_conf(preset="paper")
     assert conf["pose_solver"] == "dlt" and conf["ransac_max_error_px"] ** 2 == pytest.approx(10)
     assert conf["min_inliers"] == 12
+    # N_t = 100 and the 0.7 ratio, whatever the defaults are.
+    assert conf["max_correspondences"] == 100 and conf["ratio_test"] == 0.7
     indoor = RunContext(seed=0, environment="indoor", scene="test/street")
     localizer = SfmSiftLocalizer(conf, context=indoor)
     localizer.fit(pinhole_street.train, tmp_path)

@@ -59,6 +59,22 @@ def test_gate_counts_true_inliers(solver, true_inliers, localized):
         assert prediction.cam_from_world is None
 
 
+def test_refinement_loss_scale_discounts_near_inliers():
+    """Matches 2-3.5 px off, all the same way, pass the 4 px RANSAC threshold; the
+    refinement's Cauchy loss at 0.25 px (the default) lets the exact ones set the pose,
+    at 4 px the biased ones drag it along."""
+    rng = np.random.default_rng(3)
+    points3d, uv = visible_points(POSE, CAMERA, 120, rng)
+    uv = uv + rng.normal(0.0, 0.1, uv.shape)
+    uv[:40] += rng.uniform(2.0, 3.5, size=(40, 1)) * [0.8, 0.6]
+    errors = {}
+    for scale in (0.25, 4.0):
+        estimate = estimate_pose_p3p(uv, points3d, CAMERA, 4.0, seed=0, refine_loss_scale_px=scale)
+        assert estimate.inliers >= 110  # the biased matches are RANSAC inliers either way
+        errors[scale] = translation_error_m(estimate.cam_from_world, POSE)
+    assert errors[0.25] < 0.5 * errors[4.0]
+
+
 def test_gate_function_directly():
     from baselines.structure.query import PoseEstimate
 
