@@ -5,8 +5,10 @@ matching": each query descriptor is assigned to a visual word; features are
 searched in ascending order of their word's cost (the number of map descriptors in
 it), linearly within the word; a match passes a ratio test (0.7) against the
 nearest descriptor of a *different* 3D point; a 3D point keeps only its closest
-query feature; the search stops at 100 correspondences. The pose comes from
-RANSAC: pycolmap's LO-RANSAC with P3P and non-linear refinement (default), or the
+query feature; the search stops at N_t = 100 correspondences (the ``paper``
+preset; the default is 300, which is more accurate at nearly the same cost). The pose
+comes from RANSAC: pycolmap's LO-RANSAC with P3P and non-linear refinement (default,
+with a Cauchy loss of 0.25 px rather than pycolmap's 1 px), or the
 paper's 6-point DLT (numpy, on bearing vectors, so it also works for rays beyond
 90° off axis, scored by reprojection error in pixels as ACG-Localizer scores it). A
 query is localized only with at least ``min_inliers`` inliers.
