@@ -5,8 +5,10 @@ matching": each query descriptor is assigned to a visual word; features are
 searched in ascending order of their word's cost (the number of map descriptors in
 it), linearly within the word; a match passes a ratio test (0.7) against the
 nearest descriptor of a *different* 3D point; a 3D point keeps only its closest
-query feature; the search stops at 100 correspondences. The pose comes from
-RANSAC: pycolmap's LO-RANSAC with P3P and non-linear refinement (default), or the
+query feature; the search stops at N_t = 100 correspondences (the ``paper``
+preset; the default is 300, which is more accurate at nearly the same cost). The pose
+comes from RANSAC: pycolmap's LO-RANSAC with P3P and non-linear refinement (default,
+with a Cauchy loss of 0.25 px rather than pycolmap's 1 px), or the
 paper's 6-point DLT (numpy, on bearing vectors, so it also works for rays beyond
 90° off axis, scored by reprojection error in pixels as ACG-Localizer scores it). A
 query is localized only with at least ``min_inliers`` inliers.
@@ -127,6 +129,7 @@ def estimate_pose_p3p(
     seed: int = 0,
     max_trials: int = 10000,
     pycolmap_camera=None,
+    refine_loss_scale_px: float = 0.25,
 ) -> PoseEstimate:
     """pycolmap LO-RANSAC (P3P) + non-linear refinement.
 
@@ -136,6 +139,10 @@ def estimate_pose_p3p(
     Args:
         points2d: (M, 2) pixels (COLMAP convention); points3d: (M, 3) metres.
         camera: the query's intrinsics; ``pycolmap_camera`` may pass it pre-built.
+        refine_loss_scale_px: scale (pixels) of the refinement's Cauchy loss on the
+            inliers' reprojection errors (pycolmap's ``loss_function_scale``, whose
+            default is 1): below the RANSAC threshold, so the inliers that are off by
+            a pixel or more (wrong matches that fit by chance) barely pull the pose.
     """
     import pycolmap
 
@@ -146,11 +153,14 @@ def estimate_pose_p3p(
     options.ransac.max_error = float(max_error_px)
     options.ransac.random_seed = int(seed)
     options.ransac.max_num_trials = int(max_trials)
+    refinement = pycolmap.AbsolutePoseRefinementOptions()
+    refinement.loss_function_scale = float(refine_loss_scale_px)
     result = pycolmap.estimate_and_refine_absolute_pose(
         np.asarray(points2d, np.float64),
         np.asarray(points3d, np.float64),
         pycolmap_camera if pycolmap_camera is not None else camera.to_pycolmap(),
         options,
+        refinement,
     )
     if result is None:
         return PoseEstimate(None, np.zeros(m, bool))
