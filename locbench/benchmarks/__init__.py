@@ -5,6 +5,8 @@ module has a ``main(argv) -> int`` that parses its own options and prints its fi
 
 - ``executors``: one CPU-bound job matrix, serial against Ray;
 - ``learning``: the learners' training and inference time per frame (``--fit``: whole fits);
+- ``peers``: sfm-sift beside hloc's SIFT pipeline on the same scenes (hloc installed
+  from its repository: README, "Benchmarks"; without it, one line and exit code 2);
 - ``render``: the synthetic renderer's throughput, SIFT counts, one scene's generation;
 - ``statistics``: the paired rule on simulated tables (false separation, power, Holm);
 - ``structure``: sfm-sift's accuracy, mapping and query time on synthetic scenes;
@@ -41,6 +43,7 @@ class Benchmark:
 BENCHMARKS = {
     "executors": Benchmark("locbench.benchmarks.executors"),
     "learning": Benchmark("locbench.benchmarks.learning", all_args=("--fit",)),  # whole fits
+    "peers": Benchmark("locbench.benchmarks.peers"),
     "render": Benchmark("locbench.benchmarks.render"),
     "statistics": Benchmark("locbench.benchmarks.statistics"),
     "structure": Benchmark("locbench.benchmarks.structure"),

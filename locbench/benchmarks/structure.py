@@ -55,9 +55,17 @@ def scene_dir(data: Path, world: str, camera: str, config: SyntheticConfig) -> P
 
 
 def run_scene(
-    folder: Path, conf: dict[str, Any], seed: int = 0, preset: str | None = None
+    folder: Path,
+    conf: dict[str, Any],
+    seed: int = 0,
+    preset: str | None = None,
+    results: Path | None = None,
 ) -> dict[str, Any]:
-    """Fit and evaluate sfm-sift on one scene folder; returns the row of figures."""
+    """Fit and evaluate sfm-sift on one scene folder; returns the row of figures.
+
+    ``results``: also write the localized queries' poses there, hloc's ``name qw qx qy qz
+    tx ty tz`` per line (``locbench bench peers`` scores them as hloc's are).
+    """
     import cv2
 
     from baselines.structure import SfmSiftLocalizer
@@ -66,6 +74,7 @@ def run_scene(
     from locbench.geometry import rotation_error_deg, translation_error_m
     from locbench.jobs import cap_threads
     from locbench.localizer import RunContext
+    from locbench.results import format_pose_lines
 
     scene = CambridgeDataset().load_scene(folder.parent, folder.name)
     resolved = SfmSiftLocalizer.resolve_conf(conf, preset)
@@ -107,7 +116,7 @@ def run_scene(
         if key in info:
             row[key] = info[key]
     anchor = cv2.SIFT_create()  # the issue's reference: OpenCV's defaults
-    translation, rotation, times = [], [], []
+    translation, rotation, times, poses = [], [], [], []
     for sequence in scene.test:
         for frame, prediction in zip(sequence, localizer.localize(sequence), strict=True):
             grey = cv2.cvtColor(frame.load_image(), cv2.COLOR_RGB2GRAY)
@@ -122,6 +131,7 @@ def run_scene(
                 + [opencv_s]
             )
             if prediction.localized:
+                poses.append((frame.name, prediction.cam_from_world))
                 translation.append(
                     translation_error_m(prediction.cam_from_world, frame.cam_from_world)
                 )
@@ -129,6 +139,10 @@ def run_scene(
             else:
                 translation.append(np.inf)
                 rotation.append(180.0)
+    if results is not None:
+        results.write_text(
+            format_pose_lines((name, pose.quat, pose.t) for name, pose in poses), encoding="utf-8"
+        )
     times = np.array(times)
     total = times[:, :3].sum(1)
     translation, rotation = np.array(translation), np.array(rotation)

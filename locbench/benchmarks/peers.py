@@ -1,0 +1,588 @@
+"""Benchmark of ``sfm-sift`` beside hloc's SIFT pipeline on the same synthetic scenes.
+
+``locbench bench peers`` (or ``python -m locbench.benchmarks.peers``) renders the
+requested scenes as ``locbench bench structure`` does (by default the default scene,
+its two fisheye variants and the indoor perspective scene), then runs on each, every
+pipeline in its own child process (its peak memory and CPU time are its own):
+
+- ``sfm-sift`` with its defaults (``locbench.benchmarks.structure.run_scene``; the
+  suite's 12-inlier gate: a query with fewer inliers is not localized);
+- hloc's SIFT pipeline, with hloc's own functions, as its Cambridge pipeline runs:
+  ``extract_features`` (``sift``: pycolmap's RootSIFT), mapping pairs from the known
+  training poses (``pairs_from_poses``, 20 per image), ``match_features``
+  (``NN-ratio``), ``triangulation.main`` from a reference model of the ground-truth
+  training poses, query pairs from an image-only retrieval (normalized grayscale
+  thumbnails as global descriptors, ``pairs_from_retrieval``, top 20), ``localize_sfm``.
+
+Both pipelines' poses are scored by hloc's own ``evaluate``
+(``hloc/pipelines/Cambridge/utils.py``) and, as the cross-check, by ``locbench
+evaluate`` on the same results file; a disagreement is reported. One Markdown table per
+scene: median errors, recalls, localized fraction, map points, mapping and per-query
+time, peak memory, threads (CPU time / wall). ``--json`` also writes the rows.
+
+hloc is not on the package index: README, "Benchmarks", says how to install it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib.util
+import json
+import logging
+import os
+import pickle
+import re
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from locbench.benchmarks.structure import CAMERAS, SCENE, WORLDS, scene_dir
+from locbench.datasets.synthetic.cli import config_from_args
+from locbench.errors import LocbenchError
+
+# The default scene, its two fisheye variants and the indoor perspective scene.
+DEFAULT_SCENES = (
+    ("urban-canyon", "perspective-90"),
+    ("urban-canyon", "fisheye-130"),
+    ("urban-canyon", "fisheye-180"),
+    ("indoor", "perspective-90"),
+)
+PIPELINES = ("sfm-sift", "hloc")
+HLOC_COMMIT = "c13273b"  # the commit these figures were measured with (issue 28)
+INSTALL_HINT = (
+    "pip install 'locbench[peers]' && pip install --no-deps "
+    f"'hloc @ git+https://github.com/cvg/Hierarchical-Localization@{HLOC_COMMIT}'"
+)
+MAPPING_PAIRS = 20  # pairs_from_poses: the nearest training images per training image
+RETRIEVED = 20  # query pairs: the top retrieved training images per query
+THUMBNAIL_WIDTH = 32  # pixels; the height keeps the aspect ratio
+RECALLS = ((0.02, 2.0), (0.01, 1.0))  # (metres, degrees), the table's two recalls
+# hloc's evaluate prints median errors with 3 decimals (metres, degrees) and recalls
+# with 2 (percent): the cross-check compares to that precision.
+HLOC_PRINT_TOLERANCE = {"median_translation_m": 5e-4, "median_rotation_deg": 5e-4, "recall": 5e-5}
+
+
+def hloc_missing() -> str | None:
+    """None when hloc's SIFT path imports; else one line saying what is missing and how
+    to install it."""
+    if importlib.util.find_spec("hloc") is None:
+        return f"hloc is not importable: install it with {INSTALL_HINT}"
+    try:
+        from hloc import extract_features, localize_sfm, match_features, triangulation  # noqa: F401
+        from hloc.extractors import dog  # noqa: F401  (the sift conf's model: kornia)
+    except ImportError as exc:
+        return f"hloc does not import ({exc}): install its SIFT dependencies, {INSTALL_HINT}"
+    return None
+
+
+# -- the pure parts -------------------------------------------------------------------
+
+
+def thumbnail_descriptor(gray: np.ndarray, width: int = THUMBNAIL_WIDTH) -> np.ndarray:
+    """An image-only global descriptor: the (H, W) uint8 image shrunk to ``width`` pixels
+    wide (area averaging, aspect kept), zero mean, unit L2 norm; (h * width,) float32.
+
+    Its dot product with another's is their thumbnails' correlation, hloc's
+    ``pairs_from_retrieval`` score (which drops pairs scoring below 0).
+    """
+    import cv2
+
+    height = max(1, round(width * gray.shape[0] / gray.shape[1]))
+    small = cv2.resize(gray, (width, height), interpolation=cv2.INTER_AREA).astype(np.float64)
+    small -= small.mean()
+    norm = np.linalg.norm(small)
+    return (small.ravel() / norm if norm > 0 else small.ravel()).astype(np.float32)
+
+
+def write_global_descriptors(path: Path, descriptors: dict[str, np.ndarray]) -> None:
+    """Write name -> (D,) descriptor in hloc's layout: one group per image name holding
+    a ``global_descriptor`` dataset (what ``pairs_from_retrieval`` reads)."""
+    import h5py
+
+    with h5py.File(str(path), "w") as fd:
+        for name, descriptor in descriptors.items():
+            fd.create_group(name).create_dataset("global_descriptor", data=descriptor)
+
+
+def reference_model(frames: Sequence[Any]) -> Any:
+    """A ``pycolmap.Reconstruction`` of ``frames`` (locbench Frames: name, camera,
+    ground-truth cam_from_world) with their known poses and no points: hloc's
+    triangulation input, as Cambridge's ``empty_all`` model is.
+
+    Frames with equal intrinsics share one camera (ids from 1, in order of first use);
+    image ids follow the frames' order from 1.
+    """
+    import pycolmap
+
+    model = pycolmap.Reconstruction()
+    cameras: dict[str, int] = {}
+    for image_id, frame in enumerate(frames, start=1):
+        line = frame.camera.to_colmap_line(0)
+        if line not in cameras:
+            camera = frame.camera.to_pycolmap()
+            camera.camera_id = len(cameras) + 1
+            model.add_camera_with_trivial_rig(camera)
+            cameras[line] = camera.camera_id
+        pose = frame.cam_from_world
+        image = pycolmap.Image(name=frame.name, camera_id=cameras[line], image_id=image_id)
+        rigid = pycolmap.Rigid3d(pycolmap.Rotation3d(pose.R), pose.t)
+        model.add_image_with_trivial_frame(image, rigid)
+    return model
+
+
+def calibrated_two_view_geometry(pycolmap_module: Any, **kwargs: Any) -> Any:
+    """``pycolmap.TwoViewGeometry(**kwargs)``, its configuration CALIBRATED when it has
+    inlier matches.
+
+    hloc's triangulation verifies matches against the known relative pose of two
+    calibrated cameras but leaves the configuration UNDEFINED, which COLMAP 4's
+    triangulator skips (the map comes out empty); CALIBRATED is what those matches are.
+    """
+    geometry = pycolmap_module.TwoViewGeometry(**kwargs)
+    if len(kwargs.get("inlier_matches", ())) > 0:
+        geometry.config = pycolmap_module.TwoViewGeometryConfiguration.CALIBRATED
+    return geometry
+
+
+class _PycolmapWithCalibratedGeometry:
+    """pycolmap as hloc's triangulation module sees it during :func:`two_view_fix`: the
+    same module but for ``TwoViewGeometry`` (:func:`calibrated_two_view_geometry`)."""
+
+    def __init__(self, module: Any) -> None:
+        self._module = module
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._module, name)
+
+    def TwoViewGeometry(self, **kwargs: Any) -> Any:  # noqa: N802 (pycolmap's name)
+        return calibrated_two_view_geometry(self._module, **kwargs)
+
+
+@contextlib.contextmanager
+def two_view_fix() -> Iterator[None]:
+    """While open, hloc's ``triangulation`` writes CALIBRATED two-view geometries
+    (:func:`calibrated_two_view_geometry`); hloc's files are left as they are."""
+    from hloc import triangulation
+
+    original = triangulation.pycolmap
+    triangulation.pycolmap = _PycolmapWithCalibratedGeometry(original)
+    try:
+        yield
+    finally:
+        triangulation.pycolmap = original
+
+
+def pnp_outcomes(logs: dict[str, Any]) -> dict[str, int | None]:
+    """Query name -> PnP inliers from ``localize_sfm``'s logs (its ``results_logs.pkl``),
+    None where PnP failed: there hloc wrote the first retrieved image's pose."""
+    outcomes: dict[str, int | None] = {}
+    for name, log in logs["loc"].items():
+        ret = log.get("PnP_ret")
+        outcomes[name] = None if ret is None else int(ret["num_inliers"])
+    return outcomes
+
+
+_HLOC_MEDIAN = re.compile(r"Median errors: ([0-9.eE+-]+|inf)m, ([0-9.eE+-]+|inf)deg")
+_HLOC_RECALL = re.compile(r"(\d+)cm, (\d+)deg : ([0-9.]+)%")
+
+
+def parse_hloc_evaluation(text: str) -> dict[str, float]:
+    """hloc's ``evaluate`` message -> median errors (m, deg) and every recall it prints,
+    ``recall_<cm>cm_<deg>deg`` as a fraction."""
+    median = _HLOC_MEDIAN.search(text)
+    if median is None:
+        raise ValueError(f"no median errors in hloc's evaluation: {text!r}")
+    out = {
+        "median_translation_m": float(median.group(1)),
+        "median_rotation_deg": float(median.group(2)),
+    }
+    for cm, deg, percent in _HLOC_RECALL.findall(text):
+        out[f"recall_{cm}cm_{deg}deg"] = float(percent) / 100
+    return out
+
+
+def recall_key(metres: float, degrees: float) -> str:
+    """``recall_2cm_2deg`` for (0.02, 2.0)."""
+    return f"recall_{round(100 * metres)}cm_{round(degrees)}deg"
+
+
+def disagreements(hloc: dict[str, float], ours: dict[str, float]) -> list[str]:
+    """Where ``locbench evaluate``'s figures differ from hloc's beyond hloc's printed
+    precision (medians, the table's recalls); empty when they agree."""
+    out = []
+    for key in ("median_translation_m", "median_rotation_deg"):
+        if not abs(hloc[key] - ours[key]) <= HLOC_PRINT_TOLERANCE[key] or (
+            np.isinf(hloc[key]) != np.isinf(ours[key])
+        ):
+            out.append(f"{key}: hloc {hloc[key]:.4g}, locbench {ours[key]:.4g}")
+    for metres, degrees in RECALLS:
+        key = recall_key(metres, degrees)
+        if abs(hloc[key] - ours[key]) > HLOC_PRINT_TOLERANCE["recall"]:
+            out.append(f"{key}: hloc {hloc[key]:.4f}, locbench {ours[key]:.4f}")
+    return out
+
+
+# -- the two evaluations --------------------------------------------------------------
+
+
+def hloc_evaluation(frames: Sequence[Any], results: Path, work: Path) -> dict[str, float]:
+    """hloc's own ``evaluate`` of ``results`` against the test ``frames``' ground truth
+    (written as a COLMAP text model and a query list), parsed from its log message."""
+    from hloc.pipelines.Cambridge import utils as cambridge
+
+    model = work / "ground_truth"
+    model.mkdir(parents=True, exist_ok=True)
+    reference_model(frames).write_text(str(model))
+    names = work / "list_query.txt"
+    names.write_text("\n".join(f.name for f in frames) + "\n", encoding="utf-8")
+    messages: list[str] = []
+    handler = logging.Handler()
+    handler.emit = lambda record: messages.append(record.getMessage())  # type: ignore[method-assign]
+    cambridge.logger.addHandler(handler)
+    try:
+        cambridge.evaluate(model, results, names, ext=".txt")
+    finally:
+        cambridge.logger.removeHandler(handler)
+    return parse_hloc_evaluation("\n".join(messages))
+
+
+def locbench_evaluation(folder: Path, results: Path, work: Path) -> dict[str, float]:
+    """``locbench evaluate`` of ``results`` on the scene ``folder`` (a child process, as a
+    user runs it), its medians and the table's recalls read from the run's job."""
+    run = work / "locbench-run"
+    thresholds = [a for m, d in RECALLS for a in ("--threshold", f"{m},{d}")]
+    command = [
+        sys.executable, "-m", "locbench", "--quiet", "evaluate", "--dataset", "cambridge",
+        "--root", str(folder.parent), "--scenes", folder.name, "--predictions", str(results),
+        "--name", "peer", "--out", str(run), *thresholds,
+    ]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise LocbenchError(f"locbench evaluate failed: {done.stderr.strip()}")
+    return read_run_errors(run)
+
+
+def read_run_errors(run: Path) -> dict[str, float]:
+    """Median errors and the table's recalls of the one job in run folder ``run``, from
+    its per-query errors."""
+    from locbench.metrics import median
+
+    tables = sorted(run.glob("jobs/*/predictions.csv"))
+    if len(tables) != 1:
+        raise LocbenchError(f"{run}: expected one job's predictions.csv, found {len(tables)}")
+    import pandas as pd
+
+    table = pd.read_csv(tables[0])
+    translation = table["translation_error_m"].to_numpy(dtype=float)
+    rotation = table["rotation_error_deg"].to_numpy(dtype=float)
+    translation = np.where(np.isnan(translation), np.inf, translation)
+    rotation = np.where(np.isnan(rotation), 180.0, rotation)
+    out = {
+        "median_translation_m": median(translation),
+        "median_rotation_deg": median(rotation),
+    }
+    for metres, degrees in RECALLS:
+        out[recall_key(metres, degrees)] = float(
+            np.mean((translation < metres) & (rotation < degrees))
+        )
+    return out
+
+
+# -- the pipelines, each in its own process -------------------------------------------
+
+
+def _cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def run_hloc(folder: Path, work: Path) -> dict[str, Any]:
+    """hloc's SIFT pipeline on one scene folder (see the module's docstring); returns its
+    row of figures and writes ``work/results.txt``."""
+    import cv2
+    from hloc import (
+        extract_features,
+        localize_sfm,
+        match_features,
+        pairs_from_poses,
+        pairs_from_retrieval,
+        triangulation,
+    )
+
+    from locbench.datasets.cambridge import CambridgeDataset
+
+    scene = CambridgeDataset().load_scene(folder.parent, folder.name)
+    train, test = scene.train_frames, scene.test_frames
+    sift, nn_ratio = extract_features.confs["sift"], match_features.confs["NN-ratio"]
+    features = work / "feats-sift.h5"
+    results = work / "results.txt"
+
+    wall, cpu = time.perf_counter(), _cpu_s()
+    reference = work / "sfm_reference"
+    reference.mkdir(parents=True, exist_ok=True)
+    reference_model(train).write_binary(str(reference))
+    db_pairs = work / f"pairs-db-poses{MAPPING_PAIRS}.txt"
+    pairs_from_poses.main(reference, db_pairs, MAPPING_PAIRS)
+    extract_features.main(sift, folder, image_list=[f.name for f in train], feature_path=features)
+    db_matches = match_features.main(nn_ratio, db_pairs, features, matches=work / "m-db.h5")
+    with two_view_fix():
+        model = triangulation.main(work / "sfm", reference, folder, db_pairs, features, db_matches)
+    mapping_s, mapping_cpu_s = time.perf_counter() - wall, _cpu_s() - cpu
+
+    wall, cpu = time.perf_counter(), _cpu_s()
+    descriptors = {}
+    for frame in [*train, *test]:
+        gray = cv2.imread(str(frame.image_path), cv2.IMREAD_GRAYSCALE)
+        descriptors[frame.name] = thumbnail_descriptor(gray)
+    write_global_descriptors(work / "thumbnails.h5", descriptors)
+    loc_pairs = work / f"pairs-query-thumbnails{RETRIEVED}.txt"
+    pairs_from_retrieval.main(
+        work / "thumbnails.h5",
+        loc_pairs,
+        RETRIEVED,
+        query_list=[f.name for f in test],
+        db_list=[f.name for f in train],
+    )
+    retrieval_s = time.perf_counter() - wall
+
+    wall = time.perf_counter()
+    extract_features.main(sift, folder, image_list=[f.name for f in test], feature_path=features)
+    loc_matches = match_features.main(nn_ratio, loc_pairs, features, matches=work / "m-loc.h5")
+    queries = work / "queries_with_intrinsics.txt"
+    queries.write_text(
+        "".join(f"{f.name} {f.camera.to_colmap_line(0).split(' ', 1)[1]}\n" for f in test),
+        encoding="utf-8",
+    )
+    localize_sfm.main(
+        model, queries, loc_pairs, features, loc_matches, results, prepend_camera_name=True
+    )
+    query_s, query_cpu_s = time.perf_counter() - wall, _cpu_s() - cpu
+
+    with open(f"{results}_logs.pkl", "rb") as f:
+        outcomes = pnp_outcomes(pickle.load(f))
+    inliers = [n for n in outcomes.values() if n is not None]
+    return {
+        "pipeline": "hloc",
+        "scene": folder.name,
+        "train": len(train),
+        "test": len(test),
+        "two_view_fix": True,
+        "points3D": model.num_points3D(),
+        "registered_images": model.num_reg_images(),
+        "mapping_s": mapping_s,
+        "mapping_threads": mapping_cpu_s / mapping_s,
+        "per_query_ms": 1000 * query_s / len(test),
+        "retrieval_ms": 1000 * retrieval_s / len(test),
+        "query_threads": query_cpu_s / (query_s + retrieval_s),
+        "localized_fraction": len(inliers) / len(test),
+        "fallback_poses": len(test) - len(inliers),
+        "median_inliers": float(np.median(inliers)) if inliers else 0.0,
+    }
+
+
+def run_sfm_sift(folder: Path, work: Path, conf: dict[str, Any]) -> dict[str, Any]:
+    """``sfm-sift`` on one scene folder (``structure.run_scene``); writes its localized
+    queries' poses to ``work/results.txt``."""
+    from locbench.benchmarks.structure import run_scene
+
+    wall, cpu = time.perf_counter(), _cpu_s()
+    row = run_scene(folder, conf, results=work / "results.txt")
+    row.update(
+        pipeline="sfm-sift",
+        threads=(_cpu_s() - cpu) / (time.perf_counter() - wall),
+        per_query_ms=row.get("median_total_ms"),
+    )
+    return row
+
+
+def child_main(argv: list[str]) -> int:
+    """One pipeline on one scene in this process: ``PIPELINE FOLDER WORK CONF_JSON``;
+    writes its row, scored by both evaluations, to ``WORK/row.json``."""
+    pipeline, folder, work, conf = argv[0], Path(argv[1]), Path(argv[2]), json.loads(argv[3])
+    logging.getLogger("hloc").setLevel(logging.WARNING)  # its INFO lines fill the log
+    if pipeline == "hloc":
+        print("# hloc: its triangulation's TwoViewGeometry made CALIBRATED (COLMAP 4 skips "
+              "UNDEFINED ones: the map would be empty); hloc's files unchanged",
+              file=sys.stderr, flush=True)  # fmt: skip
+        row = run_hloc(folder, work)
+    else:
+        row = run_sfm_sift(folder, work, conf)
+    if "failed" not in row:
+        from locbench.datasets.cambridge import CambridgeDataset
+
+        test = CambridgeDataset().load_scene(folder.parent, folder.name).test_frames
+        row["hloc_evaluate"] = hloc_evaluation(test, work / "results.txt", work)
+        row["locbench_evaluate"] = locbench_evaluation(folder, work / "results.txt", work)
+        row["evaluations_disagree"] = disagreements(row["hloc_evaluate"], row["locbench_evaluate"])
+    (work / "row.json").write_text(json.dumps(row, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+def measure(pipeline: str, folder: Path, conf: dict[str, Any]) -> dict[str, Any]:
+    """Run ``pipeline`` on ``folder`` in a child process; its row with the child's own
+    peak memory (ru_maxrss), CPU time and wall time."""
+    with tempfile.TemporaryDirectory(prefix=f"locbench-peers-{pipeline}-") as work:
+        command = [
+            sys.executable, "-m", "locbench.benchmarks.peers", "--child",
+            pipeline, str(folder), work, json.dumps(conf),
+        ]  # fmt: skip
+        start = time.perf_counter()
+        child = subprocess.Popen(command)
+        _, status, usage = os.wait4(child.pid, 0)
+        wall = time.perf_counter() - start
+        child.returncode = os.waitstatus_to_exitcode(status)
+        row_file = Path(work) / "row.json"
+        if child.returncode != 0 or not row_file.is_file():
+            return {
+                "pipeline": pipeline,
+                "scene": folder.name,
+                "failed": f"exit status {child.returncode}",
+            }
+        row = json.loads(row_file.read_text(encoding="utf-8"))
+    cpu = usage.ru_utime + usage.ru_stime
+    row.update(
+        peak_memory_mb=usage.ru_maxrss / 1024,  # kilobytes on Linux
+        cpu_s=cpu,
+        wall_s=wall,
+        process_threads=cpu / wall,
+    )
+    return row
+
+
+# -- the table ------------------------------------------------------------------------
+
+
+def _percent(value: float) -> str:
+    return f"{100 * value:.0f} %"
+
+
+def _cells(row: dict[str, Any]) -> list[str]:
+    """One pipeline's column of the scene table."""
+    if "failed" in row:
+        return [f"failed: {row['failed']}"] + [""] * 8
+    e = row["hloc_evaluate"]
+    recalls = " / ".join(_percent(e[recall_key(m, d)]) for m, d in RECALLS)
+    if row["pipeline"] == "hloc":
+        localized = (
+            f"{_percent(row['localized_fraction'])} (median {row['median_inliers']:.0f} "
+            f"inliers; {row['fallback_poses']} PnP failures given hloc's fallback pose, "
+            "the first retrieved image's, counted not localized)"
+        )
+        per_query = f"{row['per_query_ms']:.0f} ms (+ {row['retrieval_ms']:.1f} ms retrieval)"
+        threads = (
+            f"{row['mapping_threads']:.1f} mapping, {row['query_threads']:.1f} queries; "
+            f"{row['process_threads']:.1f} overall"
+        )
+    else:
+        localized = f"{_percent(row['localized_fraction'])} (12-inlier gate)"
+        per_query = f"{row['per_query_ms']:.0f} ms (median)"
+        threads = f"{row['process_threads']:.1f} overall ({row['cpus']} declared CPU)"
+    agree = (
+        "agrees"
+        if not row["evaluations_disagree"]
+        else "differs: " + "; ".join(row["evaluations_disagree"])
+    )
+    return [
+        f"{100 * e['median_translation_m']:.1f} cm, {e['median_rotation_deg']:.3f}°",
+        recalls,
+        localized,
+        str(row["points3D"]),
+        f"{row['mapping_s']:.0f} s",
+        per_query,
+        f"{row['peak_memory_mb']:.0f} MB",
+        threads,
+        agree,
+    ]
+
+
+ROWS = (
+    "median error (hloc's evaluate)",
+    "recall (2 cm, 2°) / (1 cm, 1°)",
+    "localized",
+    "map points",
+    "map building",
+    "per query",
+    "peak memory (its process)",
+    "threads (CPU time / wall)",
+    "`locbench evaluate` on its results.txt",
+)
+
+
+def markdown(scene: str, rows: Sequence[dict[str, Any]]) -> str:
+    """One scene's table: a row per figure, a column per pipeline (``rows``' order)."""
+    names = [f"`{r['pipeline']}` (default)" if r["pipeline"] == "sfm-sift" else "hloc, SIFT"
+             for r in rows]  # fmt: skip
+    columns = [_cells(r) for r in rows]
+    lines = [f"**{scene}**", "", "| | " + " | ".join(names) + " |", "|:--|" + ":--|" * len(rows)]
+    for i, label in enumerate(ROWS):
+        lines.append(f"| {label} | " + " | ".join(c[i] for c in columns) + " |")
+    return "\n".join(lines)
+
+
+def scenes_from_args(worlds: list[str] | None, cameras: list[str] | None) -> list[tuple[str, str]]:
+    """The (world, camera) pairs to run: the default four when neither option is given,
+    else every world with every camera (a missing option: the default scene's)."""
+    if worlds is None and cameras is None:
+        return list(DEFAULT_SCENES)
+    return [(w, c) for w in worlds or ["urban-canyon"] for c in cameras or ["perspective-90"]]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point; returns the exit status."""
+    parser = argparse.ArgumentParser(prog="locbench bench peers", description=__doc__)
+    parser.add_argument("--worlds", nargs="+", choices=WORLDS)
+    parser.add_argument("--cameras", nargs="+", choices=CAMERAS)
+    parser.add_argument("--pipelines", nargs="+", default=list(PIPELINES), choices=PIPELINES)
+    parser.add_argument("--data", type=Path, default=Path("bench_data/structure"))
+    parser.add_argument("--width", type=int, default=SCENE.width)
+    parser.add_argument("--height", type=int, default=SCENE.height)
+    parser.add_argument("--train-sequences", type=int, default=SCENE.train_sequences)
+    parser.add_argument("--train-frames", type=int, default=SCENE.train_frames)
+    parser.add_argument("--test-sequences", type=int, default=SCENE.test_sequences)
+    parser.add_argument("--test-frames", type=int, default=SCENE.test_frames)
+    parser.add_argument("--seed", type=int, default=SCENE.seed)
+    parser.set_defaults(
+        supersample=SCENE.supersample,
+        frame_spacing=SCENE.frame_spacing_m,
+        occluder=SCENE.occluder,
+        occluder_frames=SCENE.occluder_frames,
+        illumination_change=SCENE.illumination_change,
+    )
+    parser.add_argument("--json", type=Path, help="also write the rows to this file")
+    args = parser.parse_args(argv)
+    if "hloc" in args.pipelines and (missing := hloc_missing()) is not None:
+        raise LocbenchError(missing)
+    config = config_from_args(args)
+    rows: list[dict[str, Any]] = []
+    tables = []
+    for world, camera in scenes_from_args(args.worlds, args.cameras):
+        start = time.perf_counter()
+        folder = scene_dir(args.data, world, camera, config)
+        print(f"# {world} / {camera}: scene ready in {time.perf_counter() - start:.0f} s",
+              file=sys.stderr, flush=True)  # fmt: skip
+        scene_rows = [measure(p, folder, {}) for p in args.pipelines]
+        rows += scene_rows
+        tables.append(markdown(folder.name, scene_rows))
+        print(tables[-1], file=sys.stderr, flush=True)
+    print("\n\n".join(tables))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+    return 0 if all("failed" not in r for r in rows) else 1
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["--child"]:
+        sys.exit(child_main(sys.argv[2:]))
+    try:
+        sys.exit(main())
+    except LocbenchError as exc:  # a mistake in the options, or hloc missing: one line
+        sys.exit(f"locbench: error: {exc}")
