@@ -586,8 +586,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for name in names:
         module = benchmarks.load(name)
         print(f"== locbench bench {name} ==", flush=True)
-        own = args.args if args.which != "all" else list(benchmarks.BENCHMARKS[name].all_args)
-        status = max(status, module.main(own))
+        if args.which != "all":
+            return module.main(args.args)
+        try:
+            status = max(status, module.main(list(benchmarks.BENCHMARKS[name].all_args)))
+        except LocbenchError as exc:  # e.g. peers without hloc: the others still run
+            print(f"locbench: error: {exc}", file=sys.stderr, flush=True)
+            status = max(status, 2)
     return status
 
 

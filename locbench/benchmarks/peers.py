@@ -329,8 +329,9 @@ def run_hloc(folder: Path, work: Path) -> dict[str, Any]:
     reference = work / "sfm_reference"
     reference.mkdir(parents=True, exist_ok=True)
     reference_model(train).write_binary(str(reference))
-    db_pairs = work / f"pairs-db-poses{MAPPING_PAIRS}.txt"
-    pairs_from_poses.main(reference, db_pairs, MAPPING_PAIRS)
+    db_pairs = work / "pairs-db-poses.txt"
+    # hloc asks for exactly this many per image: a small scene has fewer
+    pairs_from_poses.main(reference, db_pairs, min(MAPPING_PAIRS, len(train) - 1))
     extract_features.main(sift, folder, image_list=[f.name for f in train], feature_path=features)
     db_matches = match_features.main(nn_ratio, db_pairs, features, matches=work / "m-db.h5")
     with two_view_fix():
@@ -343,11 +344,11 @@ def run_hloc(folder: Path, work: Path) -> dict[str, Any]:
         gray = cv2.imread(str(frame.image_path), cv2.IMREAD_GRAYSCALE)
         descriptors[frame.name] = thumbnail_descriptor(gray)
     write_global_descriptors(work / "thumbnails.h5", descriptors)
-    loc_pairs = work / f"pairs-query-thumbnails{RETRIEVED}.txt"
+    loc_pairs = work / "pairs-query-thumbnails.txt"
     pairs_from_retrieval.main(
         work / "thumbnails.h5",
         loc_pairs,
-        RETRIEVED,
+        min(RETRIEVED, len(train)),
         query_list=[f.name for f in test],
         db_list=[f.name for f in train],
     )

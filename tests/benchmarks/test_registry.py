@@ -36,10 +36,8 @@ def test_bench_help_offers_the_registry_and_all(capsys):
         main(["bench", "--help"])
     assert stop.value.code == 0
     usage = " ".join(capsys.readouterr().out.split("\n\n")[0].split())  # argparse wraps it
-    assert (
-        usage
-        == "usage: locbench bench [-h] [{all,executors,learning,render,statistics,structure}] ..."
-    )
+    choices = "all,executors,learning,peers,render,statistics,structure"
+    assert usage == f"usage: locbench bench [-h] [{{{choices}}}] ..."
 
 
 @pytest.fixture
@@ -71,6 +69,20 @@ def test_bench_all_runs_every_benchmark_in_name_order_with_its_all_args(fake_ben
         "== locbench bench b ==",
         "b ran",
     ]
+
+
+def test_in_bench_all_a_benchmark_that_cannot_run_is_one_line_and_the_others_run(
+    fake_benchmarks, monkeypatch, capsys
+):
+    def cannot(argv):
+        raise LocbenchError("hloc is not importable: install it with pip")
+
+    monkeypatch.setattr(sys.modules["fake_bench_a"], "main", cannot)
+    assert main(["bench"]) == 2
+    assert fake_benchmarks == [("b", ["--whole"])]
+    out, err = capsys.readouterr()
+    assert out.splitlines() == ["== locbench bench a ==", "== locbench bench b ==", "b ran"]
+    assert err == "locbench: error: hloc is not importable: install it with pip\n"
 
 
 def test_bench_name_passes_its_own_arguments(fake_benchmarks, capsys):
