@@ -300,8 +300,12 @@ def read_run_errors(run: Path) -> dict[str, float]:
 
 
 def _cpu_s() -> float:
-    usage = resource.getrusage(resource.RUSAGE_SELF)
-    return usage.ru_utime + usage.ru_stime
+    """CPU seconds of this process and its finished children (hloc's data-loader
+    workers are processes)."""
+    return sum(
+        u.ru_utime + u.ru_stime
+        for u in map(resource.getrusage, (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+    )
 
 
 def run_hloc(folder: Path, work: Path) -> dict[str, Any]:
@@ -389,13 +393,13 @@ def run_hloc(folder: Path, work: Path) -> dict[str, Any]:
     }
 
 
-def run_sfm_sift(folder: Path, work: Path, conf: dict[str, Any]) -> dict[str, Any]:
+def run_sfm_sift(folder: Path, work: Path, conf: dict[str, Any], seed: int = 0) -> dict[str, Any]:
     """``sfm-sift`` on one scene folder (``structure.run_scene``); writes its localized
     queries' poses to ``work/results.txt``."""
     from locbench.benchmarks.structure import run_scene
 
     wall, cpu = time.perf_counter(), _cpu_s()
-    row = run_scene(folder, conf, results=work / "results.txt")
+    row = run_scene(folder, conf, seed, results=work / "results.txt")
     row.update(
         pipeline="sfm-sift",
         threads=(_cpu_s() - cpu) / (time.perf_counter() - wall),
@@ -405,9 +409,10 @@ def run_sfm_sift(folder: Path, work: Path, conf: dict[str, Any]) -> dict[str, An
 
 
 def child_main(argv: list[str]) -> int:
-    """One pipeline on one scene in this process: ``PIPELINE FOLDER WORK CONF_JSON``;
-    writes its row, scored by both evaluations, to ``WORK/row.json``."""
+    """One pipeline on one scene in this process: ``PIPELINE FOLDER WORK CONF_JSON
+    [SEED]``; writes its row, scored by both evaluations, to ``WORK/row.json``."""
     pipeline, folder, work, conf = argv[0], Path(argv[1]), Path(argv[2]), json.loads(argv[3])
+    seed = int(argv[4]) if len(argv) > 4 else 0
     logging.getLogger("hloc").setLevel(logging.WARNING)  # its INFO lines fill the log
     if pipeline == "hloc":
         print("# hloc: its triangulation's TwoViewGeometry made CALIBRATED (COLMAP 4 skips "
@@ -415,7 +420,7 @@ def child_main(argv: list[str]) -> int:
               file=sys.stderr, flush=True)  # fmt: skip
         row = run_hloc(folder, work)
     else:
-        row = run_sfm_sift(folder, work, conf)
+        row = run_sfm_sift(folder, work, conf, seed)
     if "failed" not in row:
         from locbench.datasets.cambridge import CambridgeDataset
 
@@ -427,13 +432,14 @@ def child_main(argv: list[str]) -> int:
     return 0
 
 
-def measure(pipeline: str, folder: Path, conf: dict[str, Any]) -> dict[str, Any]:
+def measure(pipeline: str, folder: Path, conf: dict[str, Any], seed: int = 0) -> dict[str, Any]:
     """Run ``pipeline`` on ``folder`` in a child process; its row with the child's own
-    peak memory (ru_maxrss), CPU time and wall time."""
+    peak memory (ru_maxrss: its largest process's, hloc's data-loader workers not summed),
+    CPU time and wall time (both including the two evaluations)."""
     with tempfile.TemporaryDirectory(prefix=f"locbench-peers-{pipeline}-") as work:
         command = [
             sys.executable, "-m", "locbench.benchmarks.peers", "--child",
-            pipeline, str(folder), work, json.dumps(conf),
+            pipeline, str(folder), work, json.dumps(conf), str(seed),
         ]  # fmt: skip
         start = time.perf_counter()
         child = subprocess.Popen(command)
@@ -478,14 +484,11 @@ def _cells(row: dict[str, Any]) -> list[str]:
             "the first retrieved image's, counted not localized)"
         )
         per_query = f"{row['per_query_ms']:.0f} ms (+ {row['retrieval_ms']:.1f} ms retrieval)"
-        threads = (
-            f"{row['mapping_threads']:.1f} mapping, {row['query_threads']:.1f} queries; "
-            f"{row['process_threads']:.1f} overall"
-        )
+        threads = f"{row['mapping_threads']:.1f} mapping, {row['query_threads']:.1f} queries"
     else:
         localized = f"{_percent(row['localized_fraction'])} (12-inlier gate)"
         per_query = f"{row['per_query_ms']:.0f} ms (median)"
-        threads = f"{row['process_threads']:.1f} overall ({row['cpus']} declared CPU)"
+        threads = f"{row['threads']:.1f} ({row['cpus']} declared CPU)"
     agree = (
         "agrees"
         if not row["evaluations_disagree"]
@@ -569,7 +572,7 @@ def main(argv: list[str] | None = None) -> int:
         folder = scene_dir(args.data, world, camera, config)
         print(f"# {world} / {camera}: scene ready in {time.perf_counter() - start:.0f} s",
               file=sys.stderr, flush=True)  # fmt: skip
-        scene_rows = [measure(p, folder, {}) for p in args.pipelines]
+        scene_rows = [measure(p, folder, {}, args.seed) for p in args.pipelines]
         rows += scene_rows
         tables.append(markdown(folder.name, scene_rows))
         print(tables[-1], file=sys.stderr, flush=True)
