@@ -576,10 +576,10 @@ def main(argv: list[str] | None = None) -> int:
         rows += scene_rows
         tables.append(markdown(folder.name, scene_rows))
         print(tables[-1], file=sys.stderr, flush=True)
+        if args.json:  # after every scene: an interrupted run keeps the scenes it ran
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
     print("\n\n".join(tables))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
     return 0 if all("failed" not in r for r in rows) else 1
 
 
