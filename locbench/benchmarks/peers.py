@@ -413,6 +413,10 @@ def child_main(argv: list[str]) -> int:
     [SEED]``; writes its row, scored by both evaluations, to ``WORK/row.json``."""
     pipeline, folder, work, conf = argv[0], Path(argv[1]), Path(argv[2]), json.loads(argv[3])
     seed = int(argv[4]) if len(argv) > 4 else 0
+    # hloc's match_features writes from several threads, each opening the h5 file: with
+    # HDF5's file locking one open can fail ("unable to lock file") and the pair is lost.
+    # The files are this process's own, in its work folder.
+    os.environ["HDF5_USE_FILE_LOCKING"] = "FALSE"
     logging.getLogger("hloc").setLevel(logging.WARNING)  # its INFO lines fill the log
     if pipeline == "hloc":
         print("# hloc: its triangulation's TwoViewGeometry made CALIBRATED (COLMAP 4 skips "
