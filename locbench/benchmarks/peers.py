@@ -425,6 +425,15 @@ def child_main(argv: list[str]) -> int:
         row = run_hloc(folder, work)
     else:
         row = run_sfm_sift(folder, work, conf, seed)
+    # Before the evaluations: locbench evaluate's own process would count as the peak.
+    # ru_maxrss is one process's peak: hloc's data-loader workers' are not summed.
+    row["peak_memory_mb"] = (
+        max(
+            resource.getrusage(w).ru_maxrss
+            for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+        )
+        / 1024  # kilobytes on Linux
+    )
     if "failed" not in row:
         from locbench.datasets.cambridge import CambridgeDataset
 
@@ -437,9 +446,9 @@ def child_main(argv: list[str]) -> int:
 
 
 def measure(pipeline: str, folder: Path, conf: dict[str, Any], seed: int = 0) -> dict[str, Any]:
-    """Run ``pipeline`` on ``folder`` in a child process; its row with the child's own
-    peak memory (ru_maxrss: its largest process's, hloc's data-loader workers not summed),
-    CPU time and wall time (both including the two evaluations)."""
+    """Run ``pipeline`` on ``folder`` in a child process; its row (with the pipeline's peak
+    memory, measured in the child) and the child's CPU and wall time (the two
+    evaluations included)."""
     with tempfile.TemporaryDirectory(prefix=f"locbench-peers-{pipeline}-") as work:
         command = [
             sys.executable, "-m", "locbench.benchmarks.peers", "--child",
@@ -460,7 +469,6 @@ def measure(pipeline: str, folder: Path, conf: dict[str, Any], seed: int = 0) ->
         row = json.loads(row_file.read_text(encoding="utf-8"))
     cpu = usage.ru_utime + usage.ru_stime
     row.update(
-        peak_memory_mb=usage.ru_maxrss / 1024,  # kilobytes on Linux
         cpu_s=cpu,
         wall_s=wall,
         process_threads=cpu / wall,
