@@ -1,4 +1,5 @@
-"""Shared fixtures (tests/ is on the pytest pythonpath: see pyproject.toml)."""
+"""Shared fixtures (tests/ is on the pytest pythonpath: see pyproject.toml), and how the
+suite is spread over pytest-xdist's workers."""
 
 import os
 from pathlib import Path
@@ -17,8 +18,54 @@ def cambridge_scene(tmp_path: Path) -> CambridgeFixture:
     return write_cambridge_scene(tmp_path / "Cambridge")
 
 
+# Tests sharing one expensive module- or session-scoped fixture run on one xdist worker
+# (--dist loadgroup), which builds it once, as a serial run does; tests/test_cluster.py
+# marks itself (its clusters are module fixtures, one of them reached by name).
+SHARED_FIXTURE_GROUPS = {
+    "ray_instance": "ray-instance",  # tests/test_executors.py: one local Ray instance
+    "miniature_study": "miniature-studies",  # tests/studies/conftest.py: each study run once
+    "workdir": "miniature-studies",  # ... and the model cache those runs filled
+}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_cmdline_main(config: pytest.Config) -> None:
+    """The whole suite (no paths given: ``make test``) runs on one xdist worker per CPU,
+    grouped tests together (``-n logical --dist loadgroup``); a run given paths, or ``-n``,
+    or ``-p no:xdist``, runs as asked (one file: in this process, without workers' start-up)."""
+    if not config.pluginmanager.hasplugin("xdist") or hasattr(config, "workerinput"):
+        return  # xdist absent or disabled, or this is one of its workers
+    if config.option.numprocesses is not None or config.getoption("usepdb"):
+        return
+    if config.args_source == pytest.Config.ArgsSource.ARGS:
+        return
+    config.option.numprocesses = "logical"
+    if config.option.dist == "no":
+        config.option.dist = "loadgroup"
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        groups = {SHARED_FIXTURE_GROUPS.get(name) for name in item.fixturenames} - {None}
+        for group in sorted(groups):  # (xdist joins a test's several groups into one)
+            item.add_marker(pytest.mark.xdist_group(group))
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    """An xdist worker hands its fuzz counts to the controller (pytest_testnodedown)."""
+    if hasattr(session.config, "workeroutput"):
+        session.config.workeroutput["fuzz_cases"] = dict(FUZZ_CASES)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error) -> None:
+    """The controller adds up its workers' fuzz counts and seconds."""
+    FUZZ_CASES.update(getattr(node, "workeroutput", {}).get("fuzz_cases", {}))
+
+
 def pytest_terminal_summary(terminalreporter):
-    """How many cases the fuzz suite tried (tests/test_fuzz.py), and how long it took."""
+    """How many cases the fuzz suite tried (tests/test_fuzz.py), and how long it took (summed
+    over xdist's workers)."""
     if not FUZZ_CASES:
         return
     cases = {k: v for k, v in sorted(FUZZ_CASES.items()) if not k.startswith("seconds: ")}
