@@ -31,13 +31,20 @@ import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 from urllib.parse import urlparse
 
 import torch
 from torch import nn
-from torchvision.models.googlenet import BasicConv2d, GoogLeNet
 
 from locbench.errors import LocbenchError
+
+if TYPE_CHECKING:
+    from torchvision.models.googlenet import GoogLeNet
+
+# torchvision is imported where a network is built, not here: importing it imports
+# torch._dynamo (seconds), which a process that only loads a localizer class (a listing,
+# a rerun that reuses every job, an error in the options) does not need.
 
 logger = logging.getLogger(__name__)
 
@@ -214,6 +221,8 @@ def load_backbone(weights: str | None = None) -> tuple[GoogLeNetTrunk, BackboneI
     Raises:
         LocbenchError: ``imagenet`` and the weights cannot be had, or a bad file.
     """
+    from torchvision.models.googlenet import GoogLeNet
+
     # Built first, so that random initialization draws the same numbers whatever happens.
     net = GoogLeNet(num_classes=1000, aux_logits=False, transform_input=False, init_weights=True)
     if weights == RANDOM:
@@ -367,6 +376,7 @@ def fuse_for_inference(module: nn.Module) -> nn.Module:
     fast as plain torchvision GoogLeNet.
     """
     from torch.nn.utils.fusion import fuse_conv_bn_eval
+    from torchvision.models.googlenet import BasicConv2d
 
     for m in module.modules():
         if isinstance(m, BasicConv2d) and isinstance(m.bn, nn.BatchNorm2d):

@@ -38,7 +38,6 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 from torch import nn
-from torchvision.models.googlenet import GoogLeNet
 
 from locbench import store
 from locbench.config import digest, drop, thaw
@@ -786,6 +785,8 @@ class _LearningLocalizer(Localizer):
             )
         if not math.isfinite(float(state["beta"])):
             raise LocbenchError(f"{self.name}: saved model {path}: beta is not finite")
+        from torchvision.models.googlenet import GoogLeNet  # (backbone.py: why here)
+
         net = GoogLeNet(
             num_classes=1000, aux_logits=False, transform_input=False, init_weights=False
         )
