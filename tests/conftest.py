@@ -30,21 +30,33 @@ SHARED_FIXTURE_GROUPS = {
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_cmdline_main(config: pytest.Config) -> None:
-    """The whole suite (no paths given: ``make test``) runs on one xdist worker per CPU,
-    grouped tests together (``-n logical --dist loadgroup``); a run given paths, or ``-n``,
-    or ``-p no:xdist``, runs as asked (one file: in this process, without workers' start-up)."""
-    if not config.pluginmanager.hasplugin("xdist") or hasattr(config, "workerinput"):
-        return  # xdist absent or disabled, or this is one of its workers
-    if config.option.numprocesses is not None or config.getoption("usepdb"):
+    """The whole suite (no paths given: ``make test``) runs on one xdist worker per CPU
+    (``-n logical``); a run given paths runs in this process (one file: without the workers'
+    start-up) unless ``-n`` says otherwise. ``-n 0`` or ``-p no:xdist``: in this process.
+    On workers, grouped tests stay together (``--dist loadgroup``) unless ``--dist`` is given."""
+    if not config.pluginmanager.hasplugin("xdist"):
+        return  # not installed, or -p no:xdist
+    if hasattr(config, "workerinput"):
+        # A worker parses the command line again, without what was set here: the
+        # controller passes the one option a worker needs (pytest_configure_node).
+        config.option.loadgroup = config.option.loadgroup or config.workerinput.get("loadgroup")
         return
-    if config.args_source == pytest.Config.ArgsSource.ARGS:
-        return
-    config.option.numprocesses = "logical"
-    if config.option.dist == "no":
-        config.option.dist = "loadgroup"
+    whole_suite = config.args_source != pytest.Config.ArgsSource.ARGS
+    if config.option.numprocesses is None and whole_suite and not config.getoption("usepdb"):
+        config.option.numprocesses = "logical"
+    if config.option.numprocesses and config.option.dist == "no":
+        config.option.dist = "loadgroup"  # for -n alone too (xdist's load splits the groups)
 
 
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node) -> None:
+    """(The controller, for each xdist worker it starts): whether tests go by group."""
+    node.workerinput["loadgroup"] = node.config.getvalue("dist") == "loadgroup"
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if not config.pluginmanager.hasplugin("xdist"):
+        return  # (its marker unknown)
     for item in items:
         groups = {SHARED_FIXTURE_GROUPS.get(name) for name in item.fixturenames} - {None}
         for group in sorted(groups):  # (xdist joins a test's several groups into one)
