@@ -11,6 +11,8 @@ from testdata import FUZZ_CASES, CambridgeFixture, write_cambridge_scene
 # path itself is tested against a local file URL (tests/baselines/learning/test_backbone.py).
 os.environ["LOCBENCH_OFFLINE"] = "1"
 
+TESTS = Path(__file__).parent
+
 
 @pytest.fixture
 def cambridge_scene(tmp_path: Path) -> CambridgeFixture:
@@ -19,13 +21,16 @@ def cambridge_scene(tmp_path: Path) -> CambridgeFixture:
 
 
 # Tests sharing one expensive module- or session-scoped fixture run on one xdist worker
-# (--dist loadgroup), which builds it once, as a serial run does; tests/test_cluster.py
-# marks itself (its clusters are module fixtures, one of them reached by name).
+# (--dist loadgroup), which builds it once, as a serial run does.
 SHARED_FIXTURE_GROUPS = {
-    "ray_instance": "ray-instance",  # tests/test_executors.py: one local Ray instance
     "miniature_study": "miniature-studies",  # tests/studies/conftest.py: each study run once
     "workdir": "miniature-studies",  # ... and the model cache those runs filled
 }
+# So do the tests that start engines: tests/test_cluster.py's Slurm and two-node Ray clusters
+# (module fixtures, started once), tests/test_executors.py's local Ray instances. One after
+# the other, as in a serial run: two Ray instances started at the same moment on a loaded
+# two-core machine timed out in Ray's own start-up.
+ENGINE_MODULES = ("test_cluster.py", "test_executors.py")
 
 
 @pytest.hookimpl(tryfirst=True)
@@ -59,6 +64,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         return  # (its marker unknown)
     for item in items:
         groups = {SHARED_FIXTURE_GROUPS.get(name) for name in item.fixturenames} - {None}
+        if item.path.parent == TESTS and item.path.name in ENGINE_MODULES:
+            groups.add("engines")
         for group in sorted(groups):  # (xdist joins a test's several groups into one)
             item.add_marker(pytest.mark.xdist_group(group))
 

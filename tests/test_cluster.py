@@ -19,10 +19,6 @@ from test_cli import TESTS
 
 from locbench import store
 
-# One xdist worker runs them all (conftest.py: --dist loadgroup): each cluster is started
-# once, and the two clusters never run at once (each test takes cores of its own).
-pytestmark = pytest.mark.xdist_group("clusters")
-
 MEDIANS = ["median_translation_m", "median_rotation_deg", "localized_fraction"]
 INTERRUPTED = "locbench: interrupted; finished jobs are saved and reused next time"
 
