@@ -27,8 +27,10 @@ class CpuSerialExecutor(SerialExecutor):
 class _Constant(Localizer):
     # trace_dir: where the plug-ins leave their traces (an option, so that it reaches
     # workers whose environment was fixed before the test started); seed k sleeps
-    # sleep_s + k * stagger_s, so that the seeds finish at distinct moments
-    default_conf = {"sleep_s": 0.0, "stagger_s": 0.0, "trace_dir": ""}
+    # sleep_s + k * stagger_s, so that the seeds finish at distinct moments; with
+    # hold_file, localize waits until that file exists (a job held until a test lets
+    # it go, however slow the machine)
+    default_conf = {"sleep_s": 0.0, "stagger_s": 0.0, "trace_dir": "", "hold_file": ""}
 
     def _trace_dir(self) -> Path:
         return Path(self.conf["trace_dir"])
@@ -38,6 +40,12 @@ class _Constant(Localizer):
 
     def localize(self, sequence):
         time.sleep(float(self.conf["sleep_s"]) + self.context.seed * float(self.conf["stagger_s"]))
+        if self.conf["hold_file"]:
+            deadline = time.time() + 300
+            while not Path(self.conf["hold_file"]).exists():
+                if time.time() > deadline:
+                    raise RuntimeError(f"{self.conf['hold_file']} never appeared")
+                time.sleep(0.2)
         return [Prediction(self.pose) for _ in sequence]
 
 

@@ -216,11 +216,11 @@ def test_sigterm_cancels_a_slurm_run_and_a_rerun_submits_only_the_missing(
 
 def test_detached_slurm_run_then_report(slurm, cambridge_scene, tmp_path):
     env = slurm.env(_env())
-    run_dir = tmp_path / "run"
+    run_dir, release = tmp_path / "run", tmp_path / "release"
     detached = _compare(
         cambridge_scene, tmp_path, ("mean-pose", "executor_plugins:GpuRecorderLocalizer"),
-        "--executor", "slurm", "--detach", "--array-parallelism", "1", sets=("sleep_s=2",),
-        env=env,
+        "--executor", "slurm", "--detach", "--array-parallelism", "1",
+        sets=(f"hold_file={release}",), env=env,
     )  # fmt: skip
     assert detached.returncode == 0, detached.stderr
     assert "submitted 2 job(s)" in detached.stdout
@@ -228,6 +228,7 @@ def test_detached_slurm_run_then_report(slurm, cambridge_scene, tmp_path):
     early = subprocess.run(report, capture_output=True, text=True, env=env, timeout=120)
     assert early.returncode == 0, early.stderr
     assert "submitted Slurm job(s) have no result yet (" in early.stdout
+    release.touch()  # the held job may finish now
     deadline = time.time() + 120
     while len(_records(run_dir)) < 2 and time.time() < deadline:
         time.sleep(0.5)
