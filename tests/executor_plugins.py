@@ -1,5 +1,6 @@
 """Test localizers for the executors (loaded as ``executor_plugins:Name``): they record
-where they ran, raise, or kill their own worker process."""
+where they ran, raise, or kill their own worker process; and the base of the tests'
+own executors (:class:`CpuSerialExecutor`)."""
 
 from __future__ import annotations
 
@@ -9,13 +10,27 @@ import time
 from pathlib import Path
 
 from locbench import Localizer, Prediction
+from locbench.executors import SerialExecutor
+
+
+class CpuSerialExecutor(SerialExecutor):
+    """The serial executor offering no GPU whatever this machine has, so that a test's
+    jobs are the same everywhere; a test's executor overrides ``run`` (to record its
+    calls, or to fail where a real engine can)."""
+
+    name = "cpu-serial"
+
+    def gpus(self) -> int:
+        return 0
 
 
 class _Constant(Localizer):
     # trace_dir: where the plug-ins leave their traces (an option, so that it reaches
     # workers whose environment was fixed before the test started); seed k sleeps
-    # sleep_s + k * stagger_s, so that the seeds finish at distinct moments
-    default_conf = {"sleep_s": 0.0, "stagger_s": 0.0, "trace_dir": ""}
+    # sleep_s + k * stagger_s, so that the seeds finish at distinct moments; with
+    # hold_file, localize waits until that file exists (a job held until a test lets
+    # it go, however slow the machine)
+    default_conf = {"sleep_s": 0.0, "stagger_s": 0.0, "trace_dir": "", "hold_file": ""}
 
     def _trace_dir(self) -> Path:
         return Path(self.conf["trace_dir"])
@@ -25,6 +40,12 @@ class _Constant(Localizer):
 
     def localize(self, sequence):
         time.sleep(float(self.conf["sleep_s"]) + self.context.seed * float(self.conf["stagger_s"]))
+        if self.conf["hold_file"]:
+            deadline = time.time() + 300
+            while not Path(self.conf["hold_file"]).exists():
+                if time.time() > deadline:
+                    raise RuntimeError(f"{self.conf['hold_file']} never appeared")
+                time.sleep(0.2)
         return [Prediction(self.pose) for _ in sequence]
 
 
