@@ -39,6 +39,22 @@ CAMERAS = ("perspective-90", "fisheye-130", "fisheye-180")
 DEFAULT_WORLDS = ("urban-canyon",)  # the default scene; the others on request
 DEFAULT_CAMERAS = ("perspective-90",)
 SCENE = SyntheticConfig()  # the default scene's options
+# the map's figures a row copies from the fitted localizer's runtime_info
+MAP_FIGURES = (
+    "points3D",
+    "vocabulary_words",
+    "vocabulary_words_target",
+    "index_descriptors",
+    "verified_pairs",
+    "alignment_residual_median_m",
+    "registered_images",
+    "pairs",
+    "mean_features_per_image",
+    "fit_features_s",
+    "fit_matching_s",
+    "fit_reconstruction_s",
+    "fit_vocabulary_s",
+)
 
 
 def scene_dir(data: Path, world: str, camera: str, config: SyntheticConfig) -> Path:
@@ -98,23 +114,7 @@ def run_scene(
             return {**row, "failed": str(exc)}
         row["mapping_s"] = time.perf_counter() - start
     info = localizer.runtime_info()
-    for key in (
-        "points3D",
-        "vocabulary_words",
-        "vocabulary_words_target",
-        "index_descriptors",
-        "verified_pairs",
-        "alignment_residual_median_m",
-        "registered_images",
-        "pairs",
-        "mean_features_per_image",
-        "fit_features_s",
-        "fit_matching_s",
-        "fit_reconstruction_s",
-        "fit_vocabulary_s",
-    ):
-        if key in info:
-            row[key] = info[key]
+    row.update({key: info[key] for key in MAP_FIGURES if key in info})
     anchor = cv2.SIFT_create()  # the issue's reference: OpenCV's defaults
     translation, rotation, times, poses = [], [], [], []
     for sequence in scene.test:
@@ -143,11 +143,22 @@ def run_scene(
         results.write_text(
             format_pose_lines((name, pose.quat, pose.t) for name, pose in poses), encoding="utf-8"
         )
-    times = np.array(times)
+    row.update(query_figures(np.array(translation), np.array(rotation), np.array(times)))
+    return row
+
+
+def query_figures(
+    translation: np.ndarray, rotation: np.ndarray, times: np.ndarray
+) -> dict[str, float]:
+    """The row's accuracy and per-query time figures.
+
+    Args:
+        translation: (N,) metres, inf where not localized; rotation: (N,) degrees.
+        times: (N, 4) seconds per query: SIFT, matching, RANSAC, OpenCV's SIFT.
+    """
     total = times[:, :3].sum(1)
-    translation, rotation = np.array(translation), np.array(rotation)
     localized = np.isfinite(translation)
-    row.update(
+    return dict(
         localized_fraction=float(localized.mean()),
         median_translation_m=float(np.median(translation)),
         median_rotation_deg=float(np.median(rotation)),
@@ -162,7 +173,6 @@ def run_scene(
         median_opencv_sift_ms=1000 * float(np.median(times[:, 3])),
         median_ratio_to_opencv=float(np.median(total / times[:, 3])),
     )
-    return row
 
 
 def markdown(rows: list[dict[str, Any]]) -> str:
