@@ -216,11 +216,10 @@ def markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(accuracy) + "\n\n" + "\n".join(speed)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command line entry point; returns the exit status."""
-    parser = argparse.ArgumentParser(prog="locbench bench structure", description=__doc__)
-    parser.add_argument("--worlds", nargs="+", default=list(DEFAULT_WORLDS), choices=WORLDS)
-    parser.add_argument("--cameras", nargs="+", default=list(DEFAULT_CAMERAS), choices=CAMERAS)
+def add_scene_options(parser: argparse.ArgumentParser) -> None:
+    """The options of the rendered scenes (``--data``, sizes, ``--seed``), with the
+    default scene's values, shared by ``bench structure`` and ``bench peers``; read them
+    with ``config_from_args``."""
     parser.add_argument("--data", type=Path, default=Path("bench_data/structure"))
     parser.add_argument("--width", type=int, default=SCENE.width)
     parser.add_argument("--height", type=int, default=SCENE.height)
@@ -229,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--test-sequences", type=int, default=SCENE.test_sequences)
     parser.add_argument("--test-frames", type=int, default=SCENE.test_frames)
     parser.add_argument("--seed", type=int, default=SCENE.seed)
-    # The scene options this benchmark does not offer, as config_from_args reads them.
+    # The scene options not offered, as config_from_args reads them.
     parser.set_defaults(
         supersample=SCENE.supersample,
         frame_spacing=SCENE.frame_spacing_m,
@@ -237,6 +236,14 @@ def main(argv: list[str] | None = None) -> int:
         occluder_frames=SCENE.occluder_frames,
         illumination_change=SCENE.illumination_change,
     )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line entry point; returns the exit status."""
+    parser = argparse.ArgumentParser(prog="locbench bench structure", description=__doc__)
+    parser.add_argument("--worlds", nargs="+", default=list(DEFAULT_WORLDS), choices=WORLDS)
+    parser.add_argument("--cameras", nargs="+", default=list(DEFAULT_CAMERAS), choices=CAMERAS)
+    add_scene_options(parser)
     parser.add_argument(
         "--set",
         action="append",
