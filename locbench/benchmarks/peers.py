@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from locbench.benchmarks.structure import CAMERAS, SCENE, WORLDS, scene_dir
+from locbench.benchmarks.structure import CAMERAS, WORLDS, add_scene_options, scene_dir
 from locbench.datasets.synthetic.cli import config_from_args
 from locbench.errors import LocbenchError
 
@@ -271,28 +271,18 @@ def locbench_evaluation(folder: Path, results: Path, work: Path) -> dict[str, fl
 
 
 def read_run_errors(run: Path) -> dict[str, float]:
-    """Median errors and the table's recalls of the one job in run folder ``run``, from
-    its per-query errors."""
-    from locbench.metrics import median
+    """Median errors and the table's recalls of the one job in run folder ``run``, as
+    its ``metrics.csv`` gives them (locbench's own statistics, not computed again)."""
+    from locbench import metrics
+    from locbench.runfolder import read_metrics
 
-    tables = sorted(run.glob("jobs/*/predictions.csv"))
-    if len(tables) != 1:
-        raise LocbenchError(f"{run}: expected one job's predictions.csv, found {len(tables)}")
-    import pandas as pd
-
-    table = pd.read_csv(tables[0])
-    translation = table["translation_error_m"].to_numpy(dtype=float)
-    rotation = table["rotation_error_deg"].to_numpy(dtype=float)
-    translation = np.where(np.isnan(translation), np.inf, translation)
-    rotation = np.where(np.isnan(rotation), 180.0, rotation)
-    out = {
-        "median_translation_m": median(translation),
-        "median_rotation_deg": median(rotation),
-    }
+    frame = read_metrics(run)
+    if len(frame) != 1:
+        raise LocbenchError(f"{run}: expected one job in metrics.csv, found {len(frame)}")
+    row = frame.iloc[0]
+    out = {key: float(row[key]) for key in ("median_translation_m", "median_rotation_deg")}
     for metres, degrees in RECALLS:
-        out[recall_key(metres, degrees)] = float(
-            np.mean((translation < metres) & (rotation < degrees))
-        )
+        out[recall_key(metres, degrees)] = float(row[metrics.recall_key(metres, degrees)])
     return out
 
 
@@ -557,21 +547,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--worlds", nargs="+", choices=WORLDS)
     parser.add_argument("--cameras", nargs="+", choices=CAMERAS)
     parser.add_argument("--pipelines", nargs="+", default=list(PIPELINES), choices=PIPELINES)
-    parser.add_argument("--data", type=Path, default=Path("bench_data/structure"))
-    parser.add_argument("--width", type=int, default=SCENE.width)
-    parser.add_argument("--height", type=int, default=SCENE.height)
-    parser.add_argument("--train-sequences", type=int, default=SCENE.train_sequences)
-    parser.add_argument("--train-frames", type=int, default=SCENE.train_frames)
-    parser.add_argument("--test-sequences", type=int, default=SCENE.test_sequences)
-    parser.add_argument("--test-frames", type=int, default=SCENE.test_frames)
-    parser.add_argument("--seed", type=int, default=SCENE.seed)
-    parser.set_defaults(
-        supersample=SCENE.supersample,
-        frame_spacing=SCENE.frame_spacing_m,
-        occluder=SCENE.occluder,
-        occluder_frames=SCENE.occluder_frames,
-        illumination_change=SCENE.illumination_change,
-    )
+    add_scene_options(parser)
     parser.add_argument("--json", type=Path, help="also write the rows to this file")
     args = parser.parse_args(argv)
     if "hloc" in args.pipelines and (missing := hloc_missing()) is not None:
