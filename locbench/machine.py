@@ -11,6 +11,7 @@ from __future__ import annotations
 import glob
 import os
 import platform
+import resource
 import sys
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
@@ -78,3 +79,22 @@ def package_versions() -> dict[str, str]:
         except PackageNotFoundError:
             out[name] = "not installed"
     return out
+
+
+def peak_memory_mb() -> float:
+    """This process's peak resident memory since it started its program, MB (2**20 bytes).
+
+    Linux's ``VmHWM`` (the high-water mark of this program's address space). Not
+    ``getrusage``'s ``ru_maxrss``: a child keeps the peak of the process it was forked
+    from across ``exec``, so a small child of a large parent would report the parent's
+    peak. Elsewhere ``ru_maxrss`` (kilobytes on Linux and the BSDs, bytes on macOS).
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024  # kB
+    except OSError:
+        pass
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024

@@ -1,5 +1,9 @@
 """The machine facts a run records: the resolved device, the platform, package versions."""
 
+import subprocess
+import sys
+import textwrap
+
 import pytest
 
 from locbench import __version__, machine
@@ -30,3 +34,27 @@ def test_package_versions_say_which_are_not_installed(monkeypatch):
     assert versions["locbench"] == __version__
     assert versions["numpy"][0].isdigit()
     assert versions["no-such-package-xyz"] == "not installed"
+
+
+def test_peak_memory_is_the_programs_own_not_its_parents():
+    """A small child of a large parent reports its own peak (``ru_maxrss`` would carry
+    the parent's across exec), and a process counts what it touched."""
+    script = textwrap.dedent(
+        """
+        import subprocess, sys
+        from locbench.machine import peak_memory_mb
+        ballast = bytearray(300 * 2**20)  # zero-filled: every page touched
+        child = subprocess.run(
+            [sys.executable, "-c",
+             "from locbench.machine import peak_memory_mb; print(peak_memory_mb())"],
+            capture_output=True, text=True, check=True,
+        )
+        print(peak_memory_mb(), child.stdout.strip())
+        """
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True
+    ).stdout
+    parent_mb, child_mb = map(float, out.split())
+    assert parent_mb >= 300
+    assert child_mb < 200

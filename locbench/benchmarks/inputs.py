@@ -21,7 +21,6 @@ each in a fresh process on a quiet machine.
 from __future__ import annotations
 
 import argparse
-import resource
 import sys
 import time
 from pathlib import Path
@@ -29,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from locbench.geometry import Pose
+from locbench.machine import peak_memory_mb
 
 TEST_FRAMES = 60
 
@@ -111,17 +111,13 @@ def large_scene(queries: int):
     return Scene("cambridge", "Toy", root, train, (Sequence("seq1", frames),))
 
 
-def peak_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
-
-
 def cmd_valid(args: argparse.Namespace) -> None:
     from locbench.evaluation import match_results
     from locbench.results import iter_pose_file
 
     start = time.perf_counter()
     scene = large_scene(args.queries)
-    built, scene_peak = time.perf_counter() - start, peak_mb()
+    built, scene_peak = time.perf_counter() - start, peak_memory_mb()
     start = time.perf_counter()
     path = Path(args.folder) / "valid.txt"
     matched = match_results(iter_pose_file(path), [scene], str(path))
@@ -130,7 +126,7 @@ def cmd_valid(args: argparse.Namespace) -> None:
     print(
         f"scene of {args.queries} test frames: {built:.1f} s, peak {scene_peak:.0f} MB; "
         f"read and matched {path.stat().st_size / 1e6:.0f} MB: {read:.1f} s, "
-        f"peak {peak_mb():.0f} MB"
+        f"peak {peak_memory_mb():.0f} MB"
     )
 
 

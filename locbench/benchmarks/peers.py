@@ -47,6 +47,7 @@ import numpy as np
 from locbench.benchmarks.structure import CAMERAS, WORLDS, add_scene_options, scene_dir
 from locbench.datasets.synthetic.cli import config_from_args
 from locbench.errors import LocbenchError
+from locbench.machine import peak_memory_mb
 
 # The default scene, its two fisheye variants and the indoor perspective scene.
 DEFAULT_SCENES = (
@@ -416,14 +417,8 @@ def child_main(argv: list[str]) -> int:
     else:
         row = run_sfm_sift(folder, work, conf, seed)
     # Before the evaluations: locbench evaluate's own process would count as the peak.
-    # ru_maxrss is one process's peak: hloc's data-loader workers' are not summed.
-    row["peak_memory_mb"] = (
-        max(
-            resource.getrusage(w).ru_maxrss
-            for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
-        )
-        / 1024  # kilobytes on Linux
-    )
+    # This process's own peak: hloc's data-loader worker (it reads images) is not added.
+    row["peak_memory_mb"] = peak_memory_mb()
     if "failed" not in row:
         from locbench.datasets.cambridge import CambridgeDataset
 
