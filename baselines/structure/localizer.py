@@ -168,7 +168,12 @@ class SfmSiftLocalizer(Localizer):
         for key in ("ratio_test", "match_max_ratio"):
             if not 0 < conf[key] <= 1:
                 raise cls.conf_error(key, f"must be in (0, 1], got {conf[key]}")
-        for key in ("max_num_features", "max_image_size", "min_descriptors_per_word"):
+        for key in (
+            "max_num_features",
+            "max_image_size",
+            "min_descriptors_per_word",
+            "triangulation_refinements",
+        ):
             if conf[key] < 1:
                 raise cls.conf_error(key, f"must be at least 1, got {conf[key]}")
         for key in ("min_inliers", "max_correspondences", "vocabulary_words", "spatial_pairs"):

@@ -63,6 +63,9 @@ MAPPING_DEFAULTS: Mapping[str, Any] = {
     "min_pair_inliers": 15,  # verified matches for a pair to count
     "ignore_two_view_tracks": False,  # with known poses, two-view points are trustworthy
     "min_points": 50,  # fewer triangulated points: the scene does not reconstruct
+    # triangulate: pycolmap's rounds of bundle adjustment (points only: the poses are
+    # known), filtering and retriangulation after the first triangulation
+    "triangulation_refinements": 5,
     "sim3_max_error_m": 0.5,  # incremental: camera-centre inlier threshold of the Sim3
 }
 
@@ -149,10 +152,28 @@ def match_descriptors(
     Returns:
         (M, 2) uint32 indices (into 1, into 2).
     """
+    return match_unit_descriptors(
+        normalized_descriptors(descriptors1),
+        normalized_descriptors(descriptors2),
+        max_ratio,
+        max_distance,
+        cross_check,
+    )
+
+
+def match_unit_descriptors(
+    unit1: np.ndarray,
+    unit2: np.ndarray,
+    max_ratio: float = 0.8,
+    max_distance: float = 0.7,
+    cross_check: bool = True,
+) -> np.ndarray:
+    """:func:`match_descriptors` on (N1, 128), (N2, 128) float32 unit rows (as
+    :func:`normalized_descriptors` gives them: mapping normalizes each image once)."""
     empty = np.zeros((0, 2), np.uint32)
-    if len(descriptors1) < 2 or len(descriptors2) < 2:
+    if len(unit1) < 2 or len(unit2) < 2:
         return empty
-    similarity = normalized_descriptors(descriptors1) @ normalized_descriptors(descriptors2).T
+    similarity = unit1 @ unit2.T
     rows = np.arange(len(similarity))
     best12 = np.argmax(similarity, axis=1)
     first = similarity[rows, best12]
@@ -165,8 +186,10 @@ def match_descriptors(
     d2 = np.arccos(np.clip(second, -1.0, 1.0))
     keep = (d1 < max_distance) & (d1 < max_ratio * d2)
     if cross_check:
-        best21 = np.argmax(similarity, axis=0)
-        keep &= best21[best12] == rows
+        # Only the kept rows' best columns are searched back: an argmax down every
+        # column would copy the whole matrix (numpy reduces the last axis in place).
+        candidates = np.flatnonzero(keep)
+        keep[candidates] = np.argmax(similarity.T[best12[candidates]], axis=1) == candidates
     idx1 = np.flatnonzero(keep)
     return np.stack([idx1, best12[idx1]], axis=1).astype(np.uint32)
 
@@ -242,7 +265,7 @@ def verify_pairs(
     rays = [lens.unproject(f.xy) for lens, f in zip(lenses, features, strict=True)] if known else []
     verified = {}
     for i, j in pairs.tolist():
-        matches = match_descriptors(
+        matches = match_unit_descriptors(
             unit[i],
             unit[j],
             conf["match_max_ratio"],
@@ -329,6 +352,8 @@ def _pipeline_options(conf: Mapping[str, Any], seed: int, threads: int):
     options.random_seed = int(seed)
     options.min_num_matches = int(conf["min_pair_inliers"])
     options.triangulation.ignore_two_view_tracks = bool(conf["ignore_two_view_tracks"])
+    if conf["mapping"] == "triangulate":
+        options.ba_global_max_refinements = int(conf["triangulation_refinements"])
     # The intrinsics are known (dataset calibration): never refine them.
     options.ba_refine_focal_length = False
     options.ba_refine_principal_point = False

@@ -472,7 +472,8 @@ def _cells(row: dict[str, Any]) -> list[str]:
     """One pipeline's column of the scene table."""
     if "failed" in row:
         return [f"failed: {row['failed']}"] + [""] * 8
-    e = row["hloc_evaluate"]
+    # locbench's figures, unrounded; hloc's evaluate prints 1 mm and 0.001° (the last row)
+    e = row["locbench_evaluate"]
     recalls = " / ".join(_percent(e[recall_key(m, d)]) for m, d in RECALLS)
     if row["pipeline"] == "hloc":
         localized = (
@@ -492,7 +493,7 @@ def _cells(row: dict[str, Any]) -> list[str]:
         else "differs: " + "; ".join(row["evaluations_disagree"])
     )
     return [
-        f"{100 * e['median_translation_m']:.1f} cm, {e['median_rotation_deg']:.3f}°",
+        f"{100 * e['median_translation_m']:.2f} cm, {e['median_rotation_deg']:.3f}°",
         recalls,
         localized,
         str(row["points3D"]),
@@ -505,7 +506,7 @@ def _cells(row: dict[str, Any]) -> list[str]:
 
 
 ROWS = (
-    "median error (hloc's evaluate)",
+    "median error",
     "recall (2 cm, 2°) / (1 cm, 1°)",
     "localized",
     "map points",
@@ -513,7 +514,7 @@ ROWS = (
     "per query",
     "peak memory (its process)",
     "threads (CPU time / wall)",
-    "`locbench evaluate` on its results.txt",
+    "hloc's `evaluate` on the same results.txt",
 )
 
 

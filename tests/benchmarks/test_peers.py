@@ -174,7 +174,9 @@ def test_the_default_scenes_and_the_options():
 def _row(pipeline: str, **extra) -> dict:
     row = {
         "pipeline": pipeline,
-        "hloc_evaluate": {"median_translation_m": 0.0088, "median_rotation_deg": 0.032}
+        "hloc_evaluate": {"median_translation_m": 0.009, "median_rotation_deg": 0.032}
+        | {"recall_2cm_2deg": 0.96, "recall_1cm_1deg": 0.58},
+        "locbench_evaluate": {"median_translation_m": 0.00884, "median_rotation_deg": 0.0321}
         | {"recall_2cm_2deg": 0.96, "recall_1cm_1deg": 0.58},
         "evaluations_disagree": [],
         "localized_fraction": 0.99,
@@ -195,7 +197,8 @@ def test_the_table_has_a_column_per_pipeline_and_says_what_localized_means():
     )  # fmt: skip
     lines = peers.markdown("s", [sfm, hloc]).splitlines()
     assert lines[2] == "| | `sfm-sift` (default) | hloc, SIFT |"
-    assert lines[4] == "| median error (hloc's evaluate) | 0.9 cm, 0.032° | 0.9 cm, 0.032° |"
+    # locbench's unrounded figures (hloc's evaluate prints whole millimetres)
+    assert lines[4] == "| median error | 0.88 cm, 0.032° | 0.88 cm, 0.032° |"
     assert lines[5] == "| recall (2 cm, 2°) / (1 cm, 1°) | 96 % / 58 % | 96 % / 58 % |"
     assert "99 % (12-inlier gate)" in lines[6]
     assert "99 % (median 325 inliers; 1 PnP failures given hloc's fallback pose" in lines[6]
@@ -204,9 +207,9 @@ def test_the_table_has_a_column_per_pipeline_and_says_what_localized_means():
     assert lines[11] == (
         "| threads (CPU time / wall) | 1.0 (1 declared CPU) | 1.4 mapping, 1.1 queries |"
     )
-    assert lines[-1] == "| `locbench evaluate` on its results.txt | agrees | agrees |"
+    assert lines[-1] == "| hloc's `evaluate` on the same results.txt | agrees | agrees |"
     failed = peers.markdown("s", [{"pipeline": "hloc", "failed": "exit status 1"}])
-    assert "| median error (hloc's evaluate) | failed: exit status 1 |" in failed
+    assert "| median error | failed: exit status 1 |" in failed
 
 
 TINY = SyntheticConfig(

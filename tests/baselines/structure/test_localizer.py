@@ -146,6 +146,8 @@ def test_registered_entry_point_and_bad_options():
         SfmSiftLocalizer({"feature_backend": "orb"})
     with pytest.raises(ConfigError, match="point_descriptors"):
         SfmSiftLocalizer({"point_descriptors": "median"})
+    with pytest.raises(ConfigError, match="triangulation_refinements"):
+        SfmSiftLocalizer({"triangulation_refinements": 0})
 
 
 @pytest.mark.slow

@@ -3,7 +3,14 @@
 import numpy as np
 import pycolmap
 
-from baselines.structure.mapping import match_descriptors, select_pairs
+from baselines.structure.features import normalized_descriptors
+from baselines.structure.mapping import (
+    MAPPING_DEFAULTS,
+    _pipeline_options,
+    match_descriptors,
+    match_unit_descriptors,
+    select_pairs,
+)
 from locbench.geometry import Pose, look_at
 
 
@@ -54,3 +61,46 @@ def test_match_descriptors_recovers_a_permutation():
     # A descriptor with two equal candidates fails the ratio test.
     ambiguous = match_descriptors(d1[:1], np.vstack([d1[:1], d1[:1]]))
     assert len(ambiguous) == 0
+
+
+def _reference_matches(d1, d2, max_ratio, max_distance, cross_check):
+    """The rule written plainly: argmax both ways over the whole similarity matrix."""
+    s = normalized_descriptors(d1) @ normalized_descriptors(d2).T
+    rows = np.arange(len(s))
+    best12 = np.argmax(s, axis=1)
+    first = s[rows, best12]
+    second = np.where(np.arange(s.shape[1]) == best12[:, None], -np.inf, s).max(axis=1)
+    d_first, d_second = (np.arccos(np.clip(x, -1.0, 1.0)) for x in (first, second))
+    keep = (d_first < max_distance) & (d_first < max_ratio * d_second)
+    if cross_check:
+        keep &= np.argmax(s, axis=0)[best12] == rows
+    idx = np.flatnonzero(keep)
+    return np.stack([idx, best12[idx]], axis=1).astype(np.uint32)
+
+
+def test_matching_equals_the_plain_rule_with_ties_and_both_checks():
+    rng = np.random.default_rng(3)
+    for trial in range(20):
+        n1, n2 = rng.integers(2, 120, size=2)
+        d1 = rng.integers(0, 256, size=(n1, 128)).astype(np.uint8)
+        d2 = np.vstack(
+            [d1[rng.integers(0, n1, size=n2 // 2)], rng.integers(0, 256, (n2 - n2 // 2, 128))]
+        )
+        d2 = d2.astype(np.uint8)
+        d2[rng.random(d2.shape) < 0.05] //= 2  # near duplicates, and exact duplicates (ties)
+        d1[: n1 // 4] = d1[0]  # equal rows in image 1: column ties for the back check
+        for cross_check in (True, False):
+            for ratio, distance in ((0.8, 0.7), (1.0, 4.0)):
+                ours = match_descriptors(d1, d2, ratio, distance, cross_check)
+                plain = _reference_matches(d1, d2, ratio, distance, cross_check)
+                np.testing.assert_array_equal(ours, plain, err_msg=f"trial {trial}")
+    unit = normalized_descriptors(d1), normalized_descriptors(d2)
+    np.testing.assert_array_equal(match_unit_descriptors(*unit), match_descriptors(d1, d2))
+
+
+def test_triangulation_refinements_reach_pycolmap_only_when_triangulating():
+    conf = {**MAPPING_DEFAULTS, "triangulation_refinements": 2}
+    assert _pipeline_options(conf, seed=0, threads=1).ba_global_max_refinements == 2
+    incremental = _pipeline_options({**conf, "mapping": "incremental"}, seed=0, threads=1)
+    default = pycolmap.IncrementalPipelineOptions().ba_global_max_refinements
+    assert incremental.ba_global_max_refinements == default
