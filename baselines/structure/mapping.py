@@ -64,8 +64,10 @@ MAPPING_DEFAULTS: Mapping[str, Any] = {
     "ignore_two_view_tracks": False,  # with known poses, two-view points are trustworthy
     "min_points": 50,  # fewer triangulated points: the scene does not reconstruct
     # triangulate: pycolmap's rounds of bundle adjustment (points only: the poses are
-    # known), filtering and retriangulation after the first triangulation
-    "triangulation_refinements": 5,
+    # known), filtering and retriangulation after the first triangulation. pycolmap's
+    # default is 5; one round halves the reconstruction time and the queries' errors
+    # did not change on the four benchmark scenes (README, structure part).
+    "triangulation_refinements": 1,
     "sim3_max_error_m": 0.5,  # incremental: camera-centre inlier threshold of the Sim3
 }
 
