@@ -8,6 +8,8 @@ module has a ``main(argv) -> int`` that parses its own options and prints its fi
 - ``peers``: sfm-sift beside hloc's SIFT pipeline on the same scenes (hloc installed
   from its repository: README, "Benchmarks"; without it, one line and exit code 2);
 - ``render``: the synthetic renderer's throughput, SIFT counts, one scene's generation;
+- ``scale``: the suite at real dataset sizes, time and peak memory per part (``--parts``;
+  ``report``: ``locbench report`` on 7 scenes x 2,000 queries x 7 localizers x 3 seeds);
 - ``statistics``: the paired rule on simulated tables (false separation, power, Holm);
 - ``structure``: sfm-sift's accuracy, mapping and query time on synthetic scenes;
 - ``inputs`` (not a ``locbench bench`` choice; one case per fresh process, ``python -m
@@ -45,6 +47,7 @@ BENCHMARKS = {
     "learning": Benchmark("locbench.benchmarks.learning", all_args=("--fit",)),  # whole fits
     "peers": Benchmark("locbench.benchmarks.peers"),
     "render": Benchmark("locbench.benchmarks.render"),
+    "scale": Benchmark("locbench.benchmarks.scale"),
     "statistics": Benchmark("locbench.benchmarks.statistics"),
     "structure": Benchmark("locbench.benchmarks.structure"),
 }

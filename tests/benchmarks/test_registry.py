@@ -36,7 +36,7 @@ def test_bench_help_offers_the_registry_and_all(capsys):
         main(["bench", "--help"])
     assert stop.value.code == 0
     usage = " ".join(capsys.readouterr().out.split("\n\n")[0].split())  # argparse wraps it
-    choices = "all,executors,learning,peers,render,statistics,structure"
+    choices = "all,executors,learning,peers,render,scale,statistics,structure"
     assert usage == f"usage: locbench bench [-h] [{{{choices}}}] ..."
 
 

@@ -1,0 +1,348 @@
+"""Benchmark (not a test): the suite at real dataset sizes, time and peak memory per part.
+
+``locbench bench scale --parts report`` measures ``locbench report RUN`` on a run of
+``--scenes`` scenes x ``--queries`` test queries x ``--localizers`` localizers x
+``--seeds`` seeds (default 7 x 2,000 x 7 x 3: 7-Scenes' size, every table, plot and
+paired bootstrap of the report). Its input is built honestly, once, and cached under
+``--workdir``:
+
+- the scenes: Cambridge-layout folders (``dataset_train.txt`` / ``dataset_test.txt``,
+  a COLMAP ``cameras.txt``) whose ground truth is a walk through a courtyard. The
+  loader reads every listed image's header, so each frame is a hard link to one 64x48
+  placeholder PNG (nothing is rendered: the report reads poses, never pixels);
+- the results: one hloc file (``name qw qx qy qz tx ty tz``, camera-from-world) per
+  localizer and seed, with a localizer's own error scale, a seed's own offset, errors
+  correlated along each sequence (a heavy right tail) and a few queries missing
+  (failures);
+- the run: ``locbench compare`` with :class:`Replay` plug-ins, each answering a scene's
+  queries from its localizer's file for the job's seed. ``locbench evaluate`` would be
+  the natural front end, but it writes seed 0 only (one column per results file): the
+  runner's seeds are the suite's one way to give a localizer several seeds, and the
+  replayed poses are scored exactly as ``evaluate`` scores them.
+
+Each part runs in a child process, so its peak memory (``resource.getrusage`` of the
+child, ``ru_maxrss``) is its own. Further parts (sfm-sift fits at size, learners) are
+entries of :data:`PARTS`: a function of the options returning :class:`Row` s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from locbench.localizer import Localizer, Prediction
+from locbench.results import iter_hloc_results
+from locbench.store import default_cache_dir
+
+IMAGE_SIZE = (64, 48)  # the placeholder images' (width, height), pixels
+SEQUENCES = 2  # test sequences per scene (the block bootstrap resamples within each)
+TRAIN_FRAMES = 20  # per scene: the replay's fit reads none of them
+DONE_FILE = "scale-input.json"  # written last: a half-built input is rebuilt
+
+
+@dataclass(frozen=True)
+class Row:
+    """One measurement of the table.
+
+    Attributes:
+        part: the ``--parts`` entry.
+        size: what it ran on, in words (``7 scenes x 2000 queries x ...``).
+        wall_s: the child process's wall time, seconds.
+        peak_mb: the child process's peak resident memory, MiB (``ru_maxrss``).
+        notes: anything a reader needs (exit status, what was cached).
+    """
+
+    part: str
+    size: str
+    wall_s: float
+    peak_mb: float
+    notes: str = ""
+
+
+# -- the replayed localizers --------------------------------------------------------
+
+
+class Replay(Localizer):
+    """Answers each query with the pose its localizer's hloc file gives for the job's seed.
+
+    The file is ``<results>/<name>__seed<seed>.txt``; names are ``SCENE/seqN/frame.png``.
+    A query the file does not list is a failure.
+    """
+
+    description = "Poses read back from generated hloc results files (benchmarks only)"
+    default_conf = {"results": ""}
+
+    def fit(self, train: tuple, workdir: Path) -> None:
+        prefix = self.context.scene.split("/", 1)[-1] + "/"
+        path = Path(self.conf["results"]) / f"{self.name}__seed{self.context.seed}.txt"
+        self.poses = {
+            line.name[len(prefix) :]: (line.quat, line.t)
+            for line in iter_hloc_results(path)
+            if line.name.startswith(prefix)
+        }
+
+    def localize(self, sequence) -> list[Prediction]:
+        from locbench.geometry import Pose
+
+        found = [self.poses.get(frame.name) for frame in sequence]
+        return [
+            Prediction.failure() if f is None else Prediction(Pose.from_quat_t(*f)) for f in found
+        ]
+
+
+def replay_name(index: int) -> str:
+    """The table name of replayed localizer ``index`` (its spec: :func:`replay_spec`)."""
+    return f"replay-{index}"
+
+
+def replay_spec(index: int) -> str:
+    """The ``--localizers`` path of replayed localizer ``index``."""
+    return f"locbench.benchmarks.scale:Replay{index}"  # (not __name__: __main__ when run)
+
+
+_REPLAYS: dict[str, type[Replay]] = {}
+
+
+def __getattr__(attr: str) -> type[Replay]:
+    """``Replay<N>``: a :class:`Replay` named ``replay-<N>`` (the runner names a column by
+    its class's ``name``, so each localizer of the run is a class of its own)."""
+    index = attr.removeprefix("Replay")
+    if not (attr.startswith("Replay") and index.isdigit()):
+        raise AttributeError(f"module 'locbench.benchmarks.scale' has no attribute {attr!r}")
+    if attr not in _REPLAYS:
+        _REPLAYS[attr] = type(attr, (Replay,), {"name": replay_name(int(index))})
+    return _REPLAYS[attr]
+
+
+# -- the generated input ------------------------------------------------------------
+
+
+def _walk(rng: np.random.Generator, frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """A camera walk: (centres (frames, 3) m, cam_from_world rotations (frames, 3, 3))."""
+    from locbench.geometry import look_at
+
+    angle = np.linspace(0.0, 2 * np.pi, frames, endpoint=False) + rng.uniform(0, 2 * np.pi)
+    radius = 20.0 + 2.0 * np.sin(3 * angle)
+    centres = np.c_[radius * np.cos(angle), radius * np.sin(angle), np.full(frames, 1.6)]
+    ahead = np.roll(centres, -1, axis=0) - centres
+    rotations = np.stack([look_at(c, c + d).R for c, d in zip(centres, ahead, strict=True)])
+    return centres, rotations
+
+
+def _frame_names(frames: int, sequences: int) -> list[str]:
+    per = -(-frames // sequences)
+    return [f"seq{1 + i // per}/frame{i % per:05d}.png" for i in range(frames)]
+
+
+def write_scene(folder: Path, queries: int, rng: np.random.Generator) -> dict[str, Any]:
+    """A Cambridge-layout scene of ``queries`` test frames; returns its test truth
+    (``names``, ``centres`` (N, 3), ``rotations`` (N, 3, 3)) for the results files."""
+    from PIL import Image
+
+    from locbench.datasets.cambridge import write_split_file
+    from locbench.geometry import Pose
+
+    folder.mkdir(parents=True, exist_ok=True)
+    placeholder = folder / "placeholder.png"
+    Image.new("L", IMAGE_SIZE).save(placeholder)
+    width, height = IMAGE_SIZE
+    (folder / "cameras.txt").write_text(
+        f"1 PINHOLE {width} {height} 50 50 {width / 2} {height / 2}\n", encoding="utf-8"
+    )
+    truth = {}
+    for split, frames, sequences in (("train", TRAIN_FRAMES, 1), ("test", queries, SEQUENCES)):
+        centres, rotations = _walk(rng, frames)
+        prefix = "train-" if split == "train" else ""
+        names = [prefix + name for name in _frame_names(frames, sequences)]
+        for name in names:
+            (folder / name).parent.mkdir(parents=True, exist_ok=True)
+            os.link(placeholder, folder / name)
+        entries = [
+            (name, Pose(rotation, -rotation @ centre))
+            for name, centre, rotation in zip(names, centres, rotations, strict=True)
+        ]
+        write_split_file(folder / f"dataset_{split}.txt", entries)
+        truth = {"names": names, "centres": centres, "rotations": rotations}
+    return truth
+
+
+def _ar1(rng: np.random.Generator, frames: int, rho: float = 0.9) -> np.ndarray:
+    """Unit-variance AR(1) noise along a sequence: a localizer off at t is off at t + 1."""
+    z = rng.standard_normal(frames)
+    out = np.empty(frames)
+    out[0] = z[0]
+    for i in range(1, frames):
+        out[i] = rho * out[i - 1] + np.sqrt(1 - rho**2) * z[i]
+    return out
+
+
+def _rotate(axes: np.ndarray, angles_rad: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotations (N, 3, 3) about unit ``axes`` (N, 3) by ``angles_rad`` (N,)."""
+    k = np.zeros((len(axes), 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -axes[:, 2], axes[:, 1], -axes[:, 0]
+    k -= k.transpose(0, 2, 1)
+    s, c = np.sin(angles_rad)[:, None, None], np.cos(angles_rad)[:, None, None]
+    return np.eye(3) + s * k + (1 - c) * (k @ k)
+
+
+def _unit(rng: np.random.Generator, n: int) -> np.ndarray:
+    v = rng.standard_normal((n, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def result_lines(
+    scene: str, truth: dict[str, Any], scale_m: float, failures: float, rng: np.random.Generator
+) -> Iterator[str]:
+    """hloc lines of one localizer and seed on one scene: translation errors
+    ``scale_m exp(0.8 z)`` (z AR(1)), rotation errors 4°/m of it, a ``failures``
+    fraction of the queries left out."""
+    from locbench.geometry import rotmat_to_quat
+
+    names, centres, rotations = truth["names"], truth["centres"], truth["rotations"]
+    z = _ar1(rng, len(names))
+    error_m = scale_m * np.exp(0.8 * z)
+    error_rad = np.deg2rad(4.0 * error_m * np.exp(0.3 * rng.standard_normal(len(names))))
+    est_centres = centres + error_m[:, None] * _unit(rng, len(names))
+    est_rotations = _rotate(_unit(rng, len(names)), error_rad) @ rotations
+    kept = rng.random(len(names)) >= failures
+    for i in np.flatnonzero(kept):
+        t = -est_rotations[i] @ est_centres[i]
+        values = (*rotmat_to_quat(est_rotations[i]), *t)
+        yield f"{scene}/{names[i]} " + " ".join(f"{v:.17g}" for v in values) + "\n"
+
+
+def build_run(workdir: Path, scenes: int, queries: int, localizers: int, seeds: int) -> Path:
+    """The run folder of that size under ``workdir`` (built and cached; see the module
+    docstring); a ``locbench compare`` that fails is a RuntimeError."""
+    size = {"scenes": scenes, "queries": queries, "localizers": localizers, "seeds": seeds}
+    base = Path(workdir) / "s{scenes}-q{queries}-l{localizers}-r{seeds}".format(**size)
+    run_dir = base / "run"
+    done = base / DONE_FILE
+    if done.is_file() and json.loads(done.read_text(encoding="utf-8")) == size:
+        return run_dir
+    shutil.rmtree(base, ignore_errors=True)
+    rng = np.random.default_rng([scenes, queries, localizers, seeds])
+    names = [f"Scene{i:02d}" for i in range(scenes)]
+    truths = {name: write_scene(base / "data" / name, queries, rng) for name in names}
+    results = base / "results"
+    results.mkdir()
+    for index in range(localizers):
+        scale_m = 0.05 * 1.6**index  # 5 cm to a few metres: contenders and laggards
+        failures = 0.005 + 0.01 * index
+        for seed in range(seeds):
+            seed_scale = scale_m * np.exp(0.1 * rng.standard_normal())  # a training run's own
+            with open(results / f"{replay_name(index)}__seed{seed}.txt", "w") as handle:
+                for name in names:
+                    handle.writelines(result_lines(name, truths[name], seed_scale, failures, rng))
+    command = [
+        sys.executable, "-m", "locbench", "compare", "--dataset", "cambridge",
+        "--root", str(base / "data"), "--scenes", ",".join(names),
+        "--localizers", ",".join(replay_spec(i) for i in range(localizers)),
+        "--seeds", str(seeds), "--set", f"results={results}", "--out", str(run_dir),
+        "--workdir", str(base / "cache"),
+    ]  # fmt: skip
+    finished = subprocess.run(command, stdout=subprocess.DEVNULL, check=False)
+    if finished.returncode not in (0, 1) or not (run_dir / "run.json").is_file():
+        raise RuntimeError(f"building the run failed: exit status {finished.returncode}")
+    done.write_text(json.dumps(size) + "\n", encoding="utf-8")
+    return run_dir
+
+
+# -- the measurements -----------------------------------------------------------------
+
+
+def measure_child(command: list[str]) -> tuple[float, float, int]:
+    """Run ``command``; (wall s, its peak resident memory MiB, exit status)."""
+    start = time.perf_counter()
+    child = subprocess.Popen(command, stdout=subprocess.DEVNULL)
+    _, status, usage = os.wait4(child.pid, 0)
+    wall = time.perf_counter() - start
+    return wall, usage.ru_maxrss / 1024, os.waitstatus_to_exitcode(status)  # Linux: KiB
+
+
+def part_report(args: argparse.Namespace) -> list[Row]:
+    """``locbench report RUN`` on the generated run, in a fresh process."""
+    run_dir = build_run(args.workdir, args.scenes, args.queries, args.localizers, args.seeds)
+    wall, peak, status = measure_child([sys.executable, "-m", "locbench", "report", str(run_dir)])
+    size = (
+        f"{args.scenes} scenes x {args.queries} queries x {args.localizers} localizers "
+        f"x {args.seeds} seeds"
+    )
+    notes = "tables, plots, bootstrap" + ("" if status == 0 else f"; exit status {status}")
+    return [Row("report", size, wall, peak, notes)]
+
+
+PARTS: dict[str, Callable[[argparse.Namespace], list[Row]]] = {"report": part_report}
+
+
+def markdown(rows: list[Row]) -> str:
+    """The rows as a Markdown table."""
+    lines = [
+        "| part | size | wall s | peak memory MiB | notes |",
+        "|:--|:--|--:|--:|:--|",
+    ]
+    lines += [
+        f"| {r.part} | {r.size} | {r.wall_s:.1f} | {r.peak_mb:.0f} | {r.notes} |" for r in rows
+    ]
+    return "\n".join(lines)
+
+
+def _positive(text: str) -> int:
+    value = int(text) if text.isdigit() else 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _parts(text: str) -> list[str]:
+    parts = [p for p in text.split(",") if p]
+    unknown = [p for p in parts if p not in PARTS]
+    if unknown or not parts:
+        raise argparse.ArgumentTypeError(
+            f"unknown part(s) {', '.join(unknown) or repr(text)} (known: {', '.join(PARTS)})"
+        )
+    return parts
+
+
+def parser() -> argparse.ArgumentParser:
+    from locbench.cli import _Parser
+
+    p = _Parser(prog="locbench bench scale", description=__doc__.splitlines()[0])
+    p.add_argument("--parts", type=_parts, default=list(PARTS), help=f"of {', '.join(PARTS)}")
+    p.add_argument("--scenes", type=_positive, default=7)
+    p.add_argument("--queries", type=_positive, default=2000, help="test queries per scene")
+    p.add_argument("--localizers", type=_positive, default=7)
+    p.add_argument("--seeds", type=_positive, default=3)
+    p.add_argument(
+        "--workdir",
+        type=Path,
+        default=default_cache_dir() / "bench-scale",
+        help="generated inputs, cached (default: $LOCBENCH_CACHE/bench-scale)",
+    )
+    p.add_argument("--json", type=Path, help="also write the rows to this JSON file")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``locbench bench scale``: measure each ``--parts`` entry, print the table."""
+    args = parser().parse_args(argv)
+    rows = [row for part in args.parts for row in PARTS[part](args)]
+    print(markdown(rows), flush=True)
+    if args.json:
+        args.json.write_text(json.dumps([asdict(r) for r in rows], indent=2) + "\n")
+    return 0 if all("exit status" not in r.notes for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
