@@ -50,6 +50,75 @@ def block_indices(
     return np.hstack(parts)
 
 
+def resample_counts(idx: np.ndarray, n: int) -> np.ndarray:
+    """(R, n) int32: how often replicate r of ``idx`` (R, M) draws each of ``n`` queries.
+
+    Computed once per set of draws, it serves every row that :func:`resampled_medians`
+    takes the medians of (both cells, both metrics, every seed)."""
+    resamples = idx.shape[0]
+    flat = np.asarray(idx, dtype=np.int64) + np.arange(resamples, dtype=np.int64)[:, None] * n
+    return np.bincount(flat.ravel(), minlength=resamples * n).reshape(resamples, n).astype(np.int32)
+
+
+def resampled_medians(
+    values: np.ndarray, idx: np.ndarray, counts: np.ndarray | None = None
+) -> np.ndarray:
+    """(R,) the median of each replicate ``values[idx[r]]``: ``np.median(values[idx],
+    axis=1)``, value for value, without sorting the (R, M) resample.
+
+    Args:
+        values: (N,) per-query values; inf allowed (a NaN gives numpy's NaN medians).
+        idx: (R, M) query indices of the replicates.
+        counts: ``resample_counts(idx, N)`` when already computed.
+
+    A replicate's median is read off its counts: with the values sorted once, the running
+    count of drawn queries along them finds the order statistics M // 2 (and M // 2 - 1
+    for even M, averaged as np.median averages them), the same numbers np.median's
+    partition picks.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    m = idx.shape[1]
+    if m == 0 or np.isnan(values).any():
+        return np.median(values[idx], axis=1)
+    if counts is None:
+        counts = resample_counts(idx, len(values))
+    order = np.argsort(values, kind="stable")
+    ranked = values[order]
+    wanted = (m // 2,) if m % 2 else (m // 2 - 1, m // 2)
+    found = _order_statistics(counts, order, wanted)
+    high = ranked[found[-1]]
+    if m % 2:
+        return high
+    return np.mean(np.stack([ranked[found[0]], high]), axis=0)
+
+
+def _order_statistics(
+    counts: np.ndarray, order: np.ndarray, ranks: tuple[int, ...]
+) -> list[np.ndarray]:
+    """Per rank k of ``ranks`` (0-based, in a replicate's sorted draws), the (R,) position
+    in ``order`` (the values' sorted order) of each replicate's k-th smallest draw.
+
+    The running counts are summed over a window of sorted positions around the middle
+    (where a replicate's median falls: the values' own median, give or take the
+    resampling's spread), the counts below it in one sum; a replicate whose rank falls
+    outside the window is counted over every position instead, so the answer is exact.
+    """
+    n = len(order)
+    half = max(64, n // 8)
+    lo, hi = max(0, n // 2 - half), min(n, n // 2 + half)
+    below = counts[:, order[:lo]].sum(axis=1) if lo else np.zeros(len(counts), np.int64)
+    running = np.cumsum(counts[:, order[lo:hi]], axis=1) + below[:, None]
+    out = []
+    for k in ranks:
+        position = lo + np.count_nonzero(running <= k, axis=1)
+        outside = np.flatnonzero((below > k) | (running[:, -1] <= k))
+        if len(outside):  # the whole sorted range for those replicates
+            full = np.cumsum(counts[np.ix_(outside, order)], axis=1)
+            position[outside] = np.count_nonzero(full <= k, axis=1)
+        out.append(position)
+    return out
+
+
 def percentile_interval(replicates: np.ndarray, level: float) -> tuple[float, float]:
     """The percentile bootstrap interval (low, high) of coverage ``level`` of (R,) replicates.
 

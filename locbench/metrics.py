@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from locbench.bootstrap import block_indices, percentile_interval
+from locbench.bootstrap import block_indices, percentile_interval, resampled_medians
 from locbench.geometry import Pose, rotation_error_deg, translation_error_m
 
 FAILED_TRANSLATION_M = float("inf")
@@ -80,7 +80,7 @@ def bootstrap_median_ci(
         return float("nan"), float("nan")
     # i.i.d. over all the job's queries: blocks of one frame, one sequence.
     idx = block_indices(("",) * len(values), 1, resamples, np.random.default_rng(seed))
-    return percentile_interval(np.median(values[idx], axis=1), level)
+    return percentile_interval(resampled_medians(values, idx), level)
 
 
 def summarize(

@@ -73,6 +73,8 @@ from scipy.special import ndtri, stdtr, stdtrit
 from locbench.bootstrap import (
     block_indices,
     percentile_interval,
+    resample_counts,
+    resampled_medians,
     resampled_seed_means,
     seed_indices,
     two_sided_p_value,
@@ -426,13 +428,48 @@ class Decision:
     widening: float
 
 
-def _medians(errors: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """(S, R) each seed's median over each replicate's queries (``idx`` (R, N))."""
-    # Seed by seed: (R, N) at a time, not (S, R, N).
-    n = idx.shape[1]
-    if n % 2 and n > 1:  # odd: the middle order statistic, one partition (np.median's value)
-        return np.stack([np.partition(row[idx], n // 2, axis=1)[:, n // 2] for row in errors])
-    return np.stack([np.median(row[idx], axis=1) for row in errors])
+def _medians(errors: np.ndarray, idx: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """(S, R) each seed's median over each replicate's queries (``idx`` (R, N), ``counts``
+    its :func:`~locbench.bootstrap.resample_counts`)."""
+    return np.stack([resampled_medians(row, idx, counts) for row in errors])
+
+
+class _Resamples:
+    """The draws and medians that the comparisons of one table share, made once.
+
+    Every comparison of a row draws from the same stream (:func:`_replicates`), so its
+    query draws are the same for every pair, and the row's best cell meets each
+    contender under them: its medians are taken once, not once per contender. Only the
+    latest draws are kept (an (R, N) array each); the medians are small. Keys hold the
+    arrays they name (an ``id`` stays theirs while this lives)."""
+
+    def __init__(self) -> None:
+        self._latest: tuple[tuple, tuple[np.ndarray, ...]] | None = None
+        self._medians: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+    def draws(self, key: tuple, seeds: tuple[int, int]) -> tuple[np.ndarray, ...]:
+        """(idx, counts, draws_a, draws_b) of ``key`` = (sequences, block, resamples,
+        stream), drawn in :func:`_replicates`' order."""
+        if self._latest is None or self._latest[0] != (key, seeds):
+            sequences, block, resamples, seed = key
+            rng = np.random.default_rng(list(seed))
+            # Query indices first: with one seed per cell the replicates are the query
+            # bootstrap's.
+            idx = block_indices(sequences, block, resamples, rng)
+            draws_a = seed_indices(seeds[0], resamples, rng)
+            draws_b = seed_indices(seeds[1], resamples, rng)
+            counts = resample_counts(idx, len(sequences))
+            self._latest = ((key, seeds), (idx, counts, draws_a, draws_b))
+        return self._latest[1]
+
+    def medians(
+        self, errors: np.ndarray, key: tuple, idx: np.ndarray, counts: np.ndarray
+    ) -> np.ndarray:
+        """:func:`_medians` of ``errors`` under the query draws ``key`` (``idx``), once."""
+        memo = (id(errors), key)
+        if memo not in self._medians:
+            self._medians[memo] = (errors, _medians(errors, idx, counts))
+        return self._medians[memo][1]
 
 
 def _difference(b: np.ndarray | float, a: np.ndarray | float) -> np.ndarray:
@@ -491,8 +528,20 @@ def difference_replicates(
     a cell nothing of its query noise is removed; with infinite medians the replicate
     is the plain two-level one, the mean over drawn seeds of their medians over draw r.
     """
+    counts = resample_counts(idx, a.shape[1])
+    return _from_medians(a, b, _medians(a, idx, counts), _medians(b, idx, counts), draws_a, draws_b)
+
+
+def _from_medians(
+    a: np.ndarray,
+    b: np.ndarray,
+    med_a: np.ndarray,
+    med_b: np.ndarray,
+    draws_a: np.ndarray,
+    draws_b: np.ndarray,
+) -> Replicates:
+    """:func:`difference_replicates` from the cells' (S, R) medians under the query draws."""
     point_a, point_b = np.median(a, axis=1), np.median(b, axis=1)
-    med_a, med_b = _medians(a, idx), _medians(b, idx)
     point = float(_difference(point_b.mean(), point_a.mean()))
     queries = _difference(med_b.mean(axis=0), med_a.mean(axis=0))
     shared = _shared_variance(med_a, med_b)
@@ -500,8 +549,9 @@ def difference_replicates(
     finite = np.all(np.isfinite(point_a)) and np.all(np.isfinite(point_b))
     if math.isfinite(shared) and math.isfinite(point) and finite:
         shrink = math.sqrt(shared / total) if total > 0 else 0.0
-        seeds_b = resampled_seed_means(np.repeat(point_b[:, None], len(idx), 1), draws_b)
-        seeds_a = resampled_seed_means(np.repeat(point_a[:, None], len(idx), 1), draws_a)
+        resamples = med_a.shape[1]
+        seeds_b = resampled_seed_means(np.repeat(point_b[:, None], resamples, 1), draws_b)
+        seeds_a = resampled_seed_means(np.repeat(point_a[:, None], resamples, 1), draws_a)
         seed_part = (seeds_b - point_b.mean()) - (seeds_a - point_a.mean())
         replicates = point + shrink * (queries - point) + seed_part
     else:
@@ -563,21 +613,32 @@ def decide(found: Replicates, level: float = LEVEL) -> Decision:
 
 
 def _replicates(
-    a: QueryErrors, b: QueryErrors, block: int, resamples: int, seed: Sequence[int]
+    a: QueryErrors,
+    b: QueryErrors,
+    block: int,
+    resamples: int,
+    seed: Sequence[int],
+    shared: _Resamples | None = None,
 ) -> tuple[Replicates, Replicates] | None:
     """The (translation, rotation) replicates of b - a, one set of query and seed draws
-    for both metrics; None when the two were not scored on the same queries."""
+    for both metrics (stream ``seed``; through ``shared`` when the comparisons of a table
+    share them); None when the two were not scored on the same queries."""
     b = b.aligned_to(a.queries)
     if b is None or not len(a.queries):
         return None
-    rng = np.random.default_rng(list(seed))
-    # Query indices first: with one seed per cell the replicates are the query bootstrap's.
-    idx = block_indices(a.sequences, block, resamples, rng)
-    draws_a = seed_indices(len(a.seeds), resamples, rng)
-    draws_b = seed_indices(len(b.seeds), resamples, rng)
-    return (
-        difference_replicates(a.errors, b.errors, idx, draws_a, draws_b),
-        difference_replicates(a.rotation_errors, b.rotation_errors, idx, draws_a, draws_b),
+    shared = shared or _Resamples()
+    key = (a.sequences, block, resamples, tuple(seed))
+    idx, counts, draws_a, draws_b = shared.draws(key, (len(a.seeds), len(b.seeds)))
+    return tuple(
+        _from_medians(
+            x,
+            y,
+            shared.medians(x, key, idx, counts),
+            shared.medians(y, key, idx, counts),
+            draws_a,
+            draws_b,
+        )
+        for x, y in ((a.errors, b.errors), (a.rotation_errors, b.rotation_errors))
     )
 
 
@@ -611,9 +672,11 @@ def paired_difference(
     resamples: int = RESAMPLES,
     level: float = LEVEL,
     seed: int = BOOTSTRAP_SEED,
+    shared: _Resamples | None = None,
 ) -> PairedDifference | None:
     """The paired hierarchical bootstrap of ``median(b) - median(a)`` on shared queries,
-    translation and rotation (the rule: the module docstring).
+    translation and rotation (the rule: the module docstring); ``shared``: the draws and
+    medians of the other comparisons of a table (:func:`mark_within_noise`), reused.
 
     Each replicate draws one set of query indices (:func:`locbench.bootstrap.block_indices`)
     and applies it to both cells, both metrics and every seed, so what the two cells share
@@ -622,7 +685,7 @@ def paired_difference(
     cell, so the spread of the training runs enters too. Returns None when the two cells
     were not scored on the same queries.
     """
-    found = _replicates(a, b, block, resamples, (seed, 0))
+    found = _replicates(a, b, block, resamples, (seed, 0), shared)
     if found is None:
         return None
     return _paired(found, level, block, (len(a.seeds), len(b.seeds)))
@@ -655,13 +718,17 @@ def average_paired_difference(
     resamples: int = RESAMPLES,
     level: float = LEVEL,
     seed: int = BOOTSTRAP_SEED,
+    shared: _Resamples | None = None,
 ) -> PairedDifference | None:
     """The paired bootstrap of the Average row's differences: per replicate, the mean over
     scenes of each scene's ``median(b) - median(a)`` (scenes resampled independently, as
     their queries and seeds are). ``pairs``: one (a, b) per scene; None when a pair cannot
-    be paired or there is none. ``seeds_a``, ``seeds_b``: the fewest over the scenes."""
+    be paired or there is none. ``seeds_a``, ``seeds_b``: the fewest over the scenes.
+    ``shared``: as :func:`paired_difference`'s."""
     # Scene k draws from stream (seed, k): the scenes' resamples are independent.
-    found = [_replicates(a, b, block, resamples, (seed, k)) for k, (a, b) in enumerate(pairs)]
+    found = [
+        _replicates(a, b, block, resamples, (seed, k), shared) for k, (a, b) in enumerate(pairs)
+    ]
     if not found or any(f is None for f in found):
         return None
     translation = _mean_over_scenes([f[0] for f in found])
@@ -901,6 +968,7 @@ def mark_within_noise(
     """
     out = [dataclasses.replace(c, mark="") for c in cells]
     scenes = [s for s in ordered_unique(c.scene for c in out) if s != AVERAGE]
+    shared = _Resamples()
     for row in ordered_unique(c.scene for c in out):
         contenders = [i for i, c in enumerate(out) if c.scene == row and _contender(c)]
         if len(contenders) < 2:
@@ -917,9 +985,15 @@ def mark_within_noise(
             if row == AVERAGE:
                 pairs = [(errors.get((s, a)), errors.get((s, b))) for s in scenes]
                 missing = any(x is None or y is None for x, y in pairs)
-                found = None if missing else average_paired_difference(pairs, block=block)
+                found = (
+                    None
+                    if missing
+                    else average_paired_difference(pairs, block=block, shared=shared)
+                )
             elif (row, a) in errors and (row, b) in errors:
-                found = paired_difference(errors[(row, a)], errors[(row, b)], block=block)
+                found = paired_difference(
+                    errors[(row, a)], errors[(row, b)], block=block, shared=shared
+                )
             else:
                 found = None
             if found is None:
