@@ -409,10 +409,10 @@ def _command_line() -> str:
 def _finish(result, tx) -> int:
     """Render the run folder's report through ``tx``, print its table; exit 1 when a job
     failed."""
-    from locbench.report import format_markdown_table, render_report
+    from locbench.report import render_and_format
 
-    written = render_report(result.run_dir, tx)
-    table = format_markdown_table(result.run_dir, tx)
+    rendered = render_and_format(result.run_dir, tx)
+    written, table = rendered.written, rendered.table
     tx.commit()
     print(table)
     readme = next((p for p in written if p.name == "README.md"), result.run_dir)
@@ -495,7 +495,7 @@ def _check_writable(run_dir: Path) -> None:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from locbench.aggregate import aggregate
-    from locbench.report import format_markdown_table, render_report
+    from locbench.report import render_and_format
     from locbench.store import RUN_FILE, Transaction
 
     study_file = args.run_dir / "study.json"
@@ -522,8 +522,8 @@ def cmd_report(args: argparse.Namespace) -> int:
         result = aggregate(
             args.run_dir, thresholds=tuple(args.thresholds) or None, block=args.block, tx=tx
         )
-        written = render_report(args.run_dir, tx)
-        table = format_markdown_table(args.run_dir, tx)
+        rendered = render_and_format(args.run_dir, tx)
+    written, table = rendered.written, rendered.table
     print(table)
     print(f"\nwrote {len(written)} files under {args.run_dir}")
     from locbench.executors import detached_status

@@ -14,6 +14,7 @@ from locbench.report.render import (
     RunFiles,
     format_markdown_table,
     load_run,
+    render_and_format,
     render_report,
     run_paper_table,
 )
@@ -40,6 +41,7 @@ __all__ = [
     "paper_table",
     "published",
     "published_columns",
+    "render_and_format",
     "render_report",
     "run_paper_table",
     "table_caption",

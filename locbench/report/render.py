@@ -150,12 +150,16 @@ def run_paper_table(
 def format_markdown_table(run_dir: Path, tx: store.Transaction | None = None) -> str:
     """The paper table(s) of a run as Markdown with their footnotes, e.g. to print at the end."""
     run = load_run(run_dir, tx)
-    parts = []
-    for job_set in run_job_sets(run):
-        paper = run_paper_table(run, job_set)
-        markdown = tables.to_markdown(paper.table)
-        parts.append(f"{job_set.dataset}\n\n{markdown}\n{paper.footnote}\n")
-    return "\n".join(parts)
+    return "\n".join(
+        _printed(job_set, tables.to_markdown(paper.table), paper.footnote)
+        for job_set in run_job_sets(run)
+        for paper in (run_paper_table(run, job_set),)
+    )
+
+
+def _printed(job_set: run_statistics.JobSet, markdown: str, footnote: str) -> str:
+    """One job set's part of :func:`format_markdown_table`."""
+    return f"{job_set.dataset}\n\n{markdown}\n{footnote}\n"
 
 
 def _slug(text: str) -> str:
@@ -251,6 +255,15 @@ def _failed_jobs(metrics: pd.DataFrame) -> list[dict[str, Any]]:
     return [{c: row.get(c, "") for c in columns} for row in failed.to_dict("records")]
 
 
+@dataclass(frozen=True)
+class Rendered:
+    """What :func:`render_and_format` did: the ``written`` paths, in writing order, and
+    the ``table`` text :func:`format_markdown_table` gives."""
+
+    written: list[Path]
+    table: str
+
+
 def render_report(run_dir: Path, tx: store.Transaction | None = None) -> list[Path]:
     """Write every table, plot and the README.md of a run into its folder.
 
@@ -264,9 +277,15 @@ def render_report(run_dir: Path, tx: store.Transaction | None = None) -> list[Pa
         LocbenchError: the folder is not a run folder, or a path to write resolves
             outside it (a ``plots`` link to another folder).
     """
+    return render_and_format(run_dir, tx).written
+
+
+def render_and_format(run_dir: Path, tx: store.Transaction | None = None) -> Rendered:
+    """:func:`render_report`, with the text of :func:`format_markdown_table` from the same
+    tables (the paired bootstraps behind their marks are made once, not twice)."""
     if tx is None:
         with store.Transaction(run_dir) as own:
-            return render_report(run_dir, own)
+            return render_and_format(run_dir, own)
     run = load_run(run_dir, tx)
     run_dir = run.run_dir
     written: list[Path] = []
@@ -287,8 +306,10 @@ def render_report(run_dir: Path, tx: store.Transaction | None = None) -> list[Pa
         [],
     )
     predictions = Predictions(run)
+    printed = []
     for job_set in sets:
         paper = run_paper_table(run, job_set, predictions)
+        printed.append(_printed(job_set, tables.to_markdown(paper.table), paper.footnote))
         details = run_statistics.details(run.metrics, job_set, run_thresholds(run), paper.cells)
         summaries.append(paper.summary)
         details_frames.append(details.to_frame())
@@ -336,7 +357,7 @@ def render_report(run_dir: Path, tx: store.Transaction | None = None) -> list[Pa
         localizer_order=ordered_unique(*(js.localizers for js in sets)),
     )
     write("README.md", readme)
-    return written
+    return Rendered(written, "\n".join(printed))
 
 
 def _csv(frame: pd.DataFrame) -> str:

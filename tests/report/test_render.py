@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 
 from locbench.errors import LocbenchError
-from locbench.report import format_markdown_table, render_report
+from locbench.report import format_markdown_table, render_and_format, render_report
 
 
 def parse_markdown(text: str) -> dict[str, dict[str, str]]:
@@ -123,6 +123,8 @@ def test_markdown_table_matches_independent_medians(rendered_run):
     printed = format_markdown_table(rendered_run.run_dir)
     assert (rendered_run.run_dir / "table.md").read_text().split("\n\n")[0] in printed
     assert "paper's convention" in printed
+    # what `locbench report` prints: the same text, from the tables it has just written
+    assert render_and_format(rendered_run.run_dir).table == printed
 
 
 def test_two_seeds_show_mean_and_std_of_medians(fake_run_two_seeds):
