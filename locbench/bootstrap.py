@@ -45,9 +45,10 @@ def block_indices(
         length = min(block, n)
         count = -(-n // length)
         starts = rng.integers(0, n - length + 1, size=(resamples, count))
-        idx = (starts[:, :, None] + np.arange(length)).reshape(resamples, -1)[:, :n]
-        parts.append(idx + start)
-    return np.hstack(parts)
+        if length > 1:
+            starts = (starts[:, :, None] + np.arange(length)).reshape(resamples, -1)[:, :n]
+        parts.append(starts + start if start else starts)
+    return parts[0] if len(parts) == 1 else np.hstack(parts)
 
 
 def resample_counts(idx: np.ndarray, n: int) -> np.ndarray:
