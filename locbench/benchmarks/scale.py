@@ -21,8 +21,11 @@ paired bootstrap of the report). Its input is built honestly, once, and cached u
   replayed poses are scored exactly as ``evaluate`` scores them.
 
 Each part runs in a child process, so its peak memory (``resource.getrusage`` of the
-child, ``ru_maxrss``) is its own. Further parts (sfm-sift fits at size, learners) are
-entries of :data:`PARTS`: a function of the options returning :class:`Row` s.
+child, ``ru_maxrss``) is its own: ``ru_maxrss`` also carries the resident memory this
+process had when it forked the child, so this driver stays small (it builds its inputs
+in child processes too) and the figure is the child's. Further parts (sfm-sift fits
+at size, learners) are entries of :data:`PARTS`: a function of the options returning
+:class:`Row` s.
 """
 
 from __future__ import annotations
