@@ -15,15 +15,18 @@ and queries use the same rule, which is what the search needs.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import sparse
 
 from baselines.structure.features import SIFT_DIM, normalized_descriptors
 
+NEAREST_BLOCK = 32768  # rows per product in _nearest
+ASSIGN_BLOCK = 8 * NEAREST_BLOCK  # uint8 rows normalized at a time (a multiple of the above)
 
-def _nearest(points: np.ndarray, centres: np.ndarray, chunk: int = 32768) -> np.ndarray:
+
+def _nearest(points: np.ndarray, centres: np.ndarray, chunk: int = NEAREST_BLOCK) -> np.ndarray:
     """Index (N,) of the nearest centre (Euclidean) of each row; ties go to the lower index."""
     out = np.empty(len(points), dtype=np.int64)
     half_sq = 0.5 * (centres * centres).sum(1)
@@ -89,9 +92,13 @@ class VocabularyTree:
         iterations: int = 10,
         max_samples: int = 200_000,
     ) -> VocabularyTree:
-        """Fit on (N, 128) float32 unit descriptors; ``words`` is the target leaf count."""
+        """Fit on (N, 128) descriptors: float32 unit rows, or uint8 (normalized after the
+        sampling: only the ``max_samples`` rows fitted on are copied as float32);
+        ``words`` is the target leaf count."""
         if len(descriptors) > max_samples:
             descriptors = descriptors[np.sort(rng.choice(len(descriptors), max_samples, False))]
+        if descriptors.dtype == np.uint8:
+            descriptors = normalized_descriptors(descriptors)
         words = max(1, min(words, len(descriptors)))
         branches = max(1, math.ceil(math.sqrt(words)))
         top = kmeans(descriptors, branches, rng, iterations)
@@ -111,9 +118,15 @@ class VocabularyTree:
         return cls(top, np.concatenate(leaves).astype(np.float32), np.array(starts, np.int64))
 
     def assign(self, descriptors: np.ndarray) -> np.ndarray:
-        """Word (N,) int64 of each (N, 128) float32 unit descriptor."""
+        """Word (N,) int64 of each (N, 128) descriptor: float32 unit rows, or uint8
+        (normalized ``ASSIGN_BLOCK`` rows at a time, not copied whole as float32)."""
         out = np.empty(len(descriptors), dtype=np.int64)
         if len(descriptors) == 0:
+            return out
+        if descriptors.dtype == np.uint8:
+            for lo in range(0, len(descriptors), ASSIGN_BLOCK):
+                block = normalized_descriptors(descriptors[lo : lo + ASSIGN_BLOCK])
+                out[lo : lo + ASSIGN_BLOCK] = self.assign(block)
             return out
         branch = _nearest(descriptors, self.top)
         for b in np.unique(branch):
@@ -121,6 +134,9 @@ class VocabularyTree:
             lo, hi = self.leaf_start[b], self.leaf_start[b + 1]
             out[rows] = lo + _nearest(descriptors[rows], self.leaves[lo:hi])
         return out
+
+
+WORD_MEAN_COLUMNS = 16
 
 
 def word_means(
@@ -133,7 +149,7 @@ def word_means(
             and visual word; words: the vocabulary's size.
 
     Returns:
-        (K, 128) uint8 means, (K,) int64 their points and (K,) int64 their words, for
+        (K, 128) uint8 means, (K,) int32 their points and (K,) int64 their words, for
         the K distinct pairs, ordered by (point, word).
     """
     key = np.asarray(descriptor_point, np.int64) * words + np.asarray(word, np.int64)
@@ -142,10 +158,14 @@ def word_means(
         (np.ones(len(key), np.float64), (group.reshape(-1), np.arange(len(key)))),
         shape=(len(pairs), len(key)),
     )
-    sums = np.asarray(one_hot @ np.asarray(descriptors, np.float64))
+    # Column blocks: the float64 copy of every descriptor at once would be 8x their size.
+    sums = np.empty((len(pairs), SIFT_DIM), np.float64)
+    for lo in range(0, SIFT_DIM, WORD_MEAN_COLUMNS):
+        block = np.asarray(descriptors[:, lo : lo + WORD_MEAN_COLUMNS], np.float64)
+        sums[:, lo : lo + WORD_MEAN_COLUMNS] = one_hot @ block
     counts = np.bincount(group.reshape(-1), minlength=len(pairs))
     means = np.rint(sums / counts[:, None]).astype(np.uint8)
-    return means, pairs // words, pairs % words
+    return means, (pairs // words).astype(np.int32), pairs % words
 
 
 @dataclass
@@ -155,7 +175,10 @@ class MapIndex:
     Attributes:
         points_world: (P, 3) float64 point positions, metres.
         descriptors: (D, 128) uint8 track descriptors, sorted by word.
-        descriptor_point: (D,) int64 point of each descriptor.
+        descriptor_point: (D,) int32 point of each descriptor.
+        descriptor_norm: (D,) float32 each descriptor's L2 norm (floored as
+            :func:`normalized_descriptors` floors it): a word's unit rows are computed
+            from the uint8 descriptors when searched (:meth:`unit_slice`), not kept.
         word_start: (W + 1,) int64: word w's descriptors are ``word_start[w]:word_start[w+1]``.
         vocabulary: the tree that assigns descriptors to words.
     """
@@ -165,10 +188,20 @@ class MapIndex:
     descriptor_point: np.ndarray
     word_start: np.ndarray
     vocabulary: VocabularyTree
+    descriptor_norm: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        # Unit-norm float32 copy: the search computes dot products on word slices.
-        self.unit_descriptors = normalized_descriptors(self.descriptors)
+        self.descriptor_norm = np.empty(len(self.descriptors), np.float32)
+        for lo in range(0, len(self.descriptors), ASSIGN_BLOCK):
+            block = np.asarray(self.descriptors[lo : lo + ASSIGN_BLOCK], dtype=np.float32)
+            norm = np.linalg.norm(block, axis=1)
+            self.descriptor_norm[lo : lo + ASSIGN_BLOCK] = np.maximum(norm, 1e-6)
+
+    def unit_slice(self, lo: int, hi: int) -> np.ndarray:
+        """(hi - lo, 128) float32 unit rows of descriptors lo..hi, the very values
+        :func:`normalized_descriptors` gives them."""
+        block = np.asarray(self.descriptors[lo:hi], dtype=np.float32)
+        return block / self.descriptor_norm[lo:hi, None]
 
     @classmethod
     def build(
@@ -189,9 +222,9 @@ class MapIndex:
         """
         if len(descriptors) == 0:
             raise ValueError("MapIndex.build: the map has no descriptors")
-        unit = normalized_descriptors(descriptors)
-        vocabulary = VocabularyTree.fit(unit, words, rng, iterations)
-        word = vocabulary.assign(unit)
+        descriptors = np.asarray(descriptors, dtype=np.uint8)
+        vocabulary = VocabularyTree.fit(descriptors, words, rng, iterations)
+        word = vocabulary.assign(descriptors)
         if word_mean:
             descriptors, descriptor_point, word = word_means(
                 descriptors, descriptor_point, word, vocabulary.words
@@ -210,14 +243,14 @@ class MapIndex:
         """The inverted file of (D, 128) uint8 descriptors; ``word`` (D,) their words
         (None: assigned by ``vocabulary``)."""
         if word is None:
-            word = vocabulary.assign(normalized_descriptors(descriptors))
+            word = vocabulary.assign(np.asarray(descriptors, dtype=np.uint8))
         order = np.argsort(word, kind="stable")
         counts = np.bincount(word, minlength=vocabulary.words)
         word_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         return cls(
             np.asarray(points_world, dtype=np.float64),
             np.ascontiguousarray(descriptors[order], dtype=np.uint8),
-            np.asarray(descriptor_point, dtype=np.int64)[order],
+            np.asarray(descriptor_point, dtype=np.int32)[order],
             word_start,
             vocabulary,
         )
@@ -250,7 +283,7 @@ class MapIndex:
         index = cls(
             np.asarray(arrays["points_world"], np.float64),
             np.asarray(arrays["descriptors"], np.uint8),
-            np.asarray(arrays["descriptor_point"], np.int64),
+            np.asarray(arrays["descriptor_point"], np.int32),
             np.asarray(arrays["word_start"], np.int64),
             vocabulary,
         )

@@ -7,19 +7,27 @@ import logging
 import math
 import time
 from collections.abc import Mapping
+from collections.abc import Sequence as Sequence_
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from baselines.structure.database import FeatureStore, features_key
 from baselines.structure.features import (
     FEATURE_DEFAULTS,
+    SIFT_DIM,
     ImageFeatures,
     SiftExtractor,
     normalized_descriptors,
 )
 from baselines.structure.index import MapIndex
-from baselines.structure.mapping import MAPPING_DEFAULTS, build_model, given_model
+from baselines.structure.mapping import (
+    MAPPING_DEFAULTS,
+    build_model,
+    given_model,
+    pycolmap_cameras_of,
+)
 from baselines.structure.query import (
     PoseEstimate,
     estimate_pose_dlt,
@@ -37,6 +45,7 @@ log = logging.getLogger(__name__)
 
 MODEL_STEM = "sfm_sift"  # sfm_sift.npz + sfm_sift.json
 MODEL_FORMAT = 1
+FEATURES_STEM = "features"  # the training features' database in the work folder
 PAPER_WORDS = {"outdoor": 10_000, "indoor": 1_000}  # Sattler et al.'s vocabulary sizes
 
 
@@ -225,7 +234,7 @@ class SfmSiftLocalizer(Localizer):
             raise JobFailed("sfm-sift: training frame names are not unique")
         given = _given_model_dir(frames) if self.conf["mapping"] == "given" else None
         start = time.perf_counter()
-        features = [self._features(frame) for frame in frames]
+        features = self._feature_store(frames, Path(workdir))
         features_s = time.perf_counter() - start
         model_start = time.perf_counter()
         if given is not None:
@@ -245,12 +254,8 @@ class SfmSiftLocalizer(Localizer):
                 image_dir=_image_dir(frames),
             )
         model_s = time.perf_counter() - model_start
-        descriptors = np.stack(
-            [
-                features[i].descriptors[k]
-                for i, k in zip(model.obs_image, model.obs_keypoint, strict=True)
-            ]
-        )
+        descriptors = observed_descriptors(features, model.obs_image, model.obs_keypoint)
+        features.close()
         words = vocabulary_size(
             self.conf["vocabulary_words"],
             self.context.environment,
@@ -271,7 +276,7 @@ class SfmSiftLocalizer(Localizer):
         self.fit_info = {
             **model.info,
             "train_images": len(frames),
-            "mean_features_per_image": float(np.mean([len(f) for f in features])),
+            "mean_features_per_image": float(np.mean(features.counts)),
             "vocabulary_words": int(self.index.vocabulary.words),
             "vocabulary_words_target": int(words),
             "map_descriptors": int(len(descriptors)),
@@ -283,6 +288,22 @@ class SfmSiftLocalizer(Localizer):
         }
         self.fit_info["vocabulary"] = self._vocabulary_note(words, len(descriptors))
         log.info("sfm-sift map: %s", self.fit_info)
+
+    def _feature_store(self, frames: list[Frame], workdir: Path) -> FeatureStore:
+        """The frames' features in the COLMAP database in ``workdir``: extracted and
+        written image by image, or reused when a complete one for the same images and
+        feature options is there (an interrupted fit's partial one is rebuilt)."""
+        workdir.mkdir(parents=True, exist_ok=True)
+        names = [frame.name for frame in frames]
+        key = features_key(names, [frame.image_path for frame in frames], self.conf)
+        camera_ids, cameras = pycolmap_cameras_of([frame.camera for frame in frames])
+        return FeatureStore.build(
+            workdir / f"{FEATURES_STEM}-{key}.db",
+            names,
+            camera_ids,
+            cameras,
+            lambda i: self._features(frames[i]),
+        )
 
     def _vocabulary_note(self, target: int, descriptors: int) -> str:
         """The realized vocabulary in words (a string: reports print it as a note)."""
@@ -396,6 +417,21 @@ class SfmSiftLocalizer(Localizer):
 
     def runtime_info(self) -> dict[str, Any]:
         return dict(self.fit_info)
+
+
+def observed_descriptors(
+    features: Sequence_[ImageFeatures], obs_image: np.ndarray, obs_keypoint: np.ndarray
+) -> np.ndarray:
+    """(O, 128) uint8 descriptor of each observation (image ``obs_image``, keypoint
+    ``obs_keypoint``; (O,) ints each), reading each observed image's features once."""
+    out = np.empty((len(obs_image), SIFT_DIM), np.uint8)
+    order = np.argsort(obs_image, kind="stable")
+    images, starts = np.unique(np.asarray(obs_image)[order], return_index=True)
+    ends = np.append(starts[1:], len(order))
+    for image, lo, hi in zip(images.tolist(), starts.tolist(), ends.tolist(), strict=True):
+        rows = order[lo:hi]
+        out[rows] = features[image].descriptors[np.asarray(obs_keypoint)[rows]]
+    return out
 
 
 def _image_dir(frames: list[Frame]) -> Path | None:

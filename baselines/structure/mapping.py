@@ -29,15 +29,18 @@ two-view geometry estimation (``two_view``, always for ``incremental``).
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
-from collections.abc import Mapping
+from array import array
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from baselines.structure.database import FeatureStore
 from baselines.structure.features import ImageFeatures, normalized_descriptors
 from locbench.cameras import Camera
 from locbench.errors import JobFailed
@@ -76,9 +79,9 @@ class SparseModel:
 
     Attributes:
         points_world: (P, 3) float64, metres, in the frame of the training poses.
-        obs_point: (O,) int64 index into ``points_world`` of each observation.
-        obs_image: (O,) int64 index of the training image (order of ``fit``'s frames).
-        obs_keypoint: (O,) int64 index of the keypoint in that image's features.
+        obs_point: (O,) int32 index into ``points_world`` of each observation.
+        obs_image: (O,) int32 index of the training image (order of ``fit``'s frames).
+        obs_keypoint: (O,) int32 index of the keypoint in that image's features.
         info: facts for ``runtime_info`` (pairs, verified pairs, alignment residual...).
     """
 
@@ -87,6 +90,12 @@ class SparseModel:
     obs_image: np.ndarray
     obs_keypoint: np.ndarray
     info: dict[str, Any] = field(default_factory=dict)
+
+
+PAIR_BLOCK_ELEMENTS = 1 << 20  # camera distances per block of select_pairs (~25 MB)
+# Images whose unit descriptors (and rays) matching keeps: pairs join sequential and
+# spatial neighbours, so an image's pairs come close together in the sorted pair list.
+MATCH_CACHE_IMAGES = 64
 
 
 def select_pairs(
@@ -118,16 +127,20 @@ def select_pairs(
     if spatial > 0 and n > 1:
         centres = np.stack([p.centre for p in cam_from_world])
         axes = np.stack([p.R[2] for p in cam_from_world])  # optical axis in world coordinates
-        distance = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
-        compatible = axes @ axes.T >= np.cos(np.radians(max_angle_deg))
-        distance = np.where(compatible, distance, np.inf)
-        np.fill_diagonal(distance, np.inf)
         k = min(spatial, n - 1)
-        nearest = np.argsort(distance, axis=1, kind="stable")[:, :k]
-        for i in range(n):
-            for j in nearest[i]:
-                if np.isfinite(distance[i, j]):
-                    pairs.add((min(i, int(j)), max(i, int(j))))
+        # Row blocks: the (N, N) distances of a large map at once would cost O(N^2) memory.
+        block = max(1, PAIR_BLOCK_ELEMENTS // n)
+        for lo in range(0, n, block):
+            rows = np.arange(lo, min(n, lo + block))
+            distance = np.linalg.norm(centres[rows, None] - centres[None], axis=-1)
+            compatible = axes[rows] @ axes.T >= np.cos(np.radians(max_angle_deg))
+            distance = np.where(compatible, distance, np.inf)
+            distance[np.arange(len(rows)), rows] = np.inf
+            nearest = np.argsort(distance, axis=1, kind="stable")[:, :k]
+            for r, i in enumerate(rows.tolist()):
+                for j in nearest[r]:
+                    if np.isfinite(distance[r, j]):
+                        pairs.add((min(i, int(j)), max(i, int(j))))
     if not pairs:
         return np.zeros((0, 2), np.int64)
     return np.array(sorted(pairs), dtype=np.int64)
@@ -194,7 +207,7 @@ def match_unit_descriptors(
     return np.stack([idx1, best12[idx1]], axis=1).astype(np.uint32)
 
 
-def _pycolmap_cameras(cameras: list[Camera]) -> tuple[list[int], dict[int, Any]]:
+def pycolmap_cameras_of(cameras: list[Camera]) -> tuple[list[int], dict[int, Any]]:
     """A pycolmap camera (id from 1) per distinct Camera; returns per-image ids and cameras."""
     ids: dict[Camera, int] = {}
     per_image = []
@@ -233,7 +246,7 @@ def epipolar_errors(
 
 
 def verify_pairs(
-    features: list[ImageFeatures],
+    features: Sequence[ImageFeatures],
     camera_ids: list[int],
     cameras: dict[int, Any],
     pairs: np.ndarray,
@@ -241,13 +254,17 @@ def verify_pairs(
     seed: int,
     cam_from_world: list[Pose] | None = None,
     lenses: list[Camera] | None = None,
-) -> dict[tuple[int, int], Any]:
-    """Match and verify every pair; returns ``(i, j) -> pycolmap.TwoViewGeometry``.
+    cache_images: int = MATCH_CACHE_IMAGES,
+) -> Iterator[tuple[int, int, Any]]:
+    """Match and verify every pair; yields ``(i, j, pycolmap.TwoViewGeometry)`` for each
+    verified pair, in the order of ``pairs``.
 
     With ``cam_from_world`` and ``lenses`` (N known poses and intrinsics) a match is
     kept when its epipolar error is below ``verify_max_error_px`` (as an angle: over
     the mean focal length), as hloc verifies matches for triangulation from known
     poses; otherwise pycolmap estimates each pair's two-view geometry by RANSAC.
+    ``features[i]`` is read when image i is needed; the last ``cache_images`` images'
+    unit descriptors and rays are kept (each image normalized once while it is kept).
     """
     import pycolmap
 
@@ -261,13 +278,19 @@ def verify_pairs(
         pycolmap.TwoViewGeometryConfiguration.WATERMARK,
     }
     known = cam_from_world is not None and lenses is not None
-    unit = [normalized_descriptors(f.descriptors) for f in features]  # once per image
-    rays = [lens.unproject(f.xy) for lens, f in zip(lenses, features, strict=True)] if known else []
-    verified = {}
+
+    @functools.lru_cache(maxsize=max(2, cache_images))
+    def image(i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Image i's unit descriptors and its rays (known poses) or pixels (two-view)."""
+        feats = features[i]
+        points = lenses[i].unproject(feats.xy) if known else feats.xy
+        return normalized_descriptors(feats.descriptors), points
+
     for i, j in pairs.tolist():
+        (unit_i, points_i), (unit_j, points_j) = image(i), image(j)
         matches = match_unit_descriptors(
-            unit[i],
-            unit[j],
+            unit_i,
+            unit_j,
             conf["match_max_ratio"],
             conf["match_max_distance"],
             conf["match_cross_check"],
@@ -277,7 +300,10 @@ def verify_pairs(
         if known:
             focal = 0.5 * (_focal(lenses[i]) + _focal(lenses[j]))
             error = epipolar_errors(
-                rays[i][matches[:, 0]], rays[j][matches[:, 1]], cam_from_world[i], cam_from_world[j]
+                points_i[matches[:, 0]],
+                points_j[matches[:, 1]],
+                cam_from_world[i],
+                cam_from_world[j],
             )
             inliers = matches[error < conf["verify_max_error_px"] / focal]
             if len(inliers) < options.min_num_inliers:
@@ -285,62 +311,20 @@ def verify_pairs(
             geometry = pycolmap.TwoViewGeometry()
             geometry.config = pycolmap.TwoViewGeometryConfiguration.CALIBRATED
             geometry.inlier_matches = np.ascontiguousarray(inliers, dtype=np.uint32)
-            verified[(i, j)] = geometry
+            yield i, j, geometry
             continue
         geometry = pycolmap.estimate_two_view_geometry(
-            cameras[camera_ids[i]],
-            features[i].xy,
-            cameras[camera_ids[j]],
-            features[j].xy,
-            matches,
-            options,
+            cameras[camera_ids[i]], points_i, cameras[camera_ids[j]], points_j, matches, options
         )
         if geometry.config in bad or len(geometry.inlier_matches) < options.min_num_inliers:
             continue
-        verified[(i, j)] = geometry
-    return verified
+        yield i, j, geometry
+    log.debug("matching's image cache: %s", image.cache_info())
 
 
 def _focal(camera: Camera) -> float:
     """Mean focal length of a lens model, pixels."""
     return float(np.mean([getattr(camera, n) for n in ("fx", "fy", "f") if hasattr(camera, n)]))
-
-
-def _write_database(
-    path: Path,
-    names: list[str],
-    features: list[ImageFeatures],
-    camera_ids: list[int],
-    cameras: dict[int, Any],
-    verified: dict[tuple[int, int], Any],
-) -> None:
-    """A COLMAP database: cameras, one trivial rig per camera, frames, images, features."""
-    import pycolmap
-
-    with pycolmap.Database.open(path) as db:
-        for camera_id, camera in cameras.items():
-            db.write_camera(camera, use_camera_id=True)
-            rig = pycolmap.Rig()
-            rig.rig_id = camera_id
-            rig.add_ref_sensor(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, camera_id))
-            db.write_rig(rig, use_rig_id=True)
-        for index, (name, feats) in enumerate(zip(names, features, strict=True)):
-            image_id = index + 1
-            image = pycolmap.Image(name=name, camera_id=camera_ids[index], image_id=image_id)
-            db.write_image(image, use_image_id=True)
-            frame = pycolmap.Frame()
-            frame.frame_id = image_id
-            frame.rig_id = camera_ids[index]
-            frame.add_data_id(image.data_id)
-            db.write_frame(frame, use_frame_id=True)
-            db.write_keypoints(image_id, feats.keypoints)
-            db.write_descriptors(
-                image_id,
-                pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT, feats.descriptors),
-            )
-        for (i, j), geometry in verified.items():
-            db.write_matches(i + 1, j + 1, geometry.inlier_matches)
-            db.write_two_view_geometry(i + 1, j + 1, geometry)
 
 
 def _pipeline_options(conf: Mapping[str, Any], seed: int, threads: int):
@@ -364,31 +348,32 @@ def _pipeline_options(conf: Mapping[str, Any], seed: int, threads: int):
 
 
 def _model_from_reconstruction(reconstruction, image_index: dict[int, int]) -> SparseModel:
-    tracks = []
-    for point in reconstruction.points3D.values():
-        elements = [(e.image_id, e.point2D_idx) for e in point.track.elements]
-        elements = [(image_index[i], k) for i, k in elements if i in image_index]
-        if len(elements) >= 2:
-            tracks.append((point.xyz, elements))
-    return _sparse_model(tracks)
+    def tracks():
+        for point in reconstruction.points3D.values():
+            elements = [(e.image_id, e.point2D_idx) for e in point.track.elements]
+            elements = [(image_index[i], k) for i, k in elements if i in image_index]
+            if len(elements) >= 2:
+                yield point.xyz, elements
+
+    return _sparse_model(tracks())
 
 
-def _sparse_model(tracks: list[tuple[np.ndarray, list[tuple[int, int]]]]) -> SparseModel:
+def _sparse_model(tracks: Iterable[tuple[np.ndarray, list[tuple[int, int]]]]) -> SparseModel:
     """The map of points with their tracks: per point its position (3,) in world metres
     and its observations ``(image index, keypoint index)``, in that order."""
-    points, obs_point, obs_image, obs_keypoint = [], [], [], []
-    for xyz, elements in tracks:
-        p = len(points)
-        points.append(np.asarray(xyz, dtype=np.float64))
+    # Flat typed arrays: a Python int per observation would cost ~10x the memory.
+    points, obs_point, obs_image, obs_keypoint = array("d"), array("i"), array("i"), array("i")
+    for p, (xyz, elements) in enumerate(tracks):
+        points.extend(np.asarray(xyz, dtype=np.float64).reshape(3).tolist())
         for image, keypoint in elements:
             obs_point.append(p)
             obs_image.append(image)
             obs_keypoint.append(keypoint)
     return SparseModel(
-        np.array(points, dtype=np.float64).reshape(-1, 3),
-        np.array(obs_point, dtype=np.int64),
-        np.array(obs_image, dtype=np.int64),
-        np.array(obs_keypoint, dtype=np.int64),
+        np.frombuffer(points, dtype=np.float64).reshape(-1, 3).copy(),
+        np.frombuffer(obs_point, dtype=np.int32).copy(),
+        np.frombuffer(obs_image, dtype=np.int32).copy(),
+        np.frombuffer(obs_keypoint, dtype=np.int32).copy(),
     )
 
 
@@ -397,7 +382,7 @@ def build_model(
     sequence_ids: np.ndarray,
     cam_from_world: list[Pose],
     cameras: list[Camera],
-    features: list[ImageFeatures],
+    features: FeatureStore,
     conf: Mapping[str, Any],
     workdir: Path,
     seed: int = 0,
@@ -411,9 +396,11 @@ def build_model(
         sequence_ids: (N,) int sequence of each image, images of a sequence consecutive.
         cam_from_world: N known training poses.
         cameras: N intrinsics (equal cameras share one pycolmap camera).
-        features: N images' SIFT features.
+        features: the N images' SIFT features in their database (image i has id i + 1,
+            its camera the id :func:`pycolmap_cameras_of` gives ``cameras``); the verified
+            pairs are written there (any earlier ones removed first).
         conf: the keys of :data:`MAPPING_DEFAULTS`.
-        workdir: scratch folder for the database and reconstructions.
+        workdir: scratch folder for the reconstructions.
         image_dir: the folder ``names`` are relative to (COLMAP reads point colours
             from the images there); None: colours are left out.
 
@@ -431,14 +418,13 @@ def build_model(
         conf["spatial_pairs"],
         conf["spatial_max_angle_deg"],
     )
-    camera_ids, pycolmap_cameras = _pycolmap_cameras(cameras)
-    verified, info = _verified_pairs(
+    camera_ids, pycolmap_cameras = pycolmap_cameras_of(cameras)
+    info = _verified_pairs(
         features, camera_ids, pycolmap_cameras, pairs, conf, seed, cam_from_world, cameras
     )
+    features.close()  # pycolmap reads the database itself
     start = time.perf_counter()
-    database = workdir / "database.db"
-    database.unlink(missing_ok=True)
-    _write_database(database, names, features, camera_ids, pycolmap_cameras, verified)
+    database = features.path
     image_index = {i + 1: i for i in range(len(names))}
     options = _pipeline_options(conf, seed, threads)
     output = workdir / conf["mapping"]
@@ -460,7 +446,7 @@ def build_model(
     if len(model.points_world) < conf["min_points"]:
         raise JobFailed(
             f"sfm-sift: only {len(model.points_world)} 3D points triangulated from "
-            f"{len(verified)} verified pairs (need {conf['min_points']}): the training "
+            f"{info['verified_pairs']} verified pairs (need {conf['min_points']}): the training "
             "images do not reconstruct"
         )
     return model
@@ -469,7 +455,9 @@ def build_model(
 GIVEN_MATCH_PX = 1.0  # a model's 2D point takes the nearest own keypoint this close
 
 
-def given_model(names: list[str], features: list[ImageFeatures], model_dir: Path) -> SparseModel:
+def given_model(
+    names: list[str], features: Sequence[ImageFeatures], model_dir: Path
+) -> SparseModel:
     """The 3D points of a given COLMAP model, observed in the N training images.
 
     The model's points keep their positions (its frame must be the training poses' frame,
@@ -481,7 +469,7 @@ def given_model(names: list[str], features: list[ImageFeatures], model_dir: Path
 
     Args:
         names: N training image names, as the model names them.
-        features: N images' SIFT features.
+        features: N images' SIFT features (read per image: a :class:`FeatureStore`).
         model_dir: the model folder (``.bin`` or ``.txt``).
 
     Raises:
@@ -551,7 +539,7 @@ def given_model(names: list[str], features: list[ImageFeatures], model_dir: Path
 
 
 def _verified_pairs(
-    features: list[ImageFeatures],
+    features: FeatureStore,
     camera_ids: list[int],
     pycolmap_cameras: dict[int, Any],
     pairs: np.ndarray,
@@ -559,19 +547,21 @@ def _verified_pairs(
     seed: int,
     cam_from_world: list[Pose],
     cameras: list[Camera],
-) -> tuple[dict[tuple[int, int], Any], dict[str, Any]]:
+) -> dict[str, Any]:
     """Match and verify the image ``pairs`` (with the known poses when ``conf`` triangulates
-    with ``verification = known_poses``).
+    with ``verification = known_poses``), each verified pair written to the database as
+    it is found (the database's earlier pairs removed first).
 
-    Returns the verified two-view geometries by pair and the first fit facts (matching
-    time, pair counts, mean verified matches).
+    Returns the first fit facts (matching time, pair counts, mean verified matches).
 
     Raises:
         JobFailed: no pair verified.
     """
     start = time.perf_counter()
     known = conf["mapping"] == "triangulate" and conf["verification"] == "known_poses"
-    verified = verify_pairs(
+    features.clear_pairs()
+    counts = []
+    for i, j, geometry in verify_pairs(
         features,
         camera_ids,
         pycolmap_cameras,
@@ -580,26 +570,26 @@ def _verified_pairs(
         seed,
         cam_from_world if known else None,
         cameras if known else None,
-    )
+    ):
+        features.write_pair(i, j, geometry)
+        counts.append(len(geometry.inlier_matches))
     info: dict[str, Any] = {
         "fit_matching_s": time.perf_counter() - start,
         "pairs": int(len(pairs)),
-        "verified_pairs": len(verified),
-        "mean_verified_matches": float(
-            np.mean([len(g.inlier_matches) for g in verified.values()]) if verified else 0.0
-        ),
+        "verified_pairs": len(counts),
+        "mean_verified_matches": float(np.mean(counts) if counts else 0.0),
     }
-    if not verified:
+    if not counts:
         raise JobFailed(
             f"sfm-sift: none of {len(pairs)} training image pairs has {conf['min_pair_inliers']} "
-            f"verified SIFT matches ({sum(len(f) for f in features)} features in "
+            f"verified SIFT matches ({int(features.counts.sum())} features in "
             f"{len(features)} images): the training images do not reconstruct"
         )
-    return verified, info
+    return info
 
 
 def _triangulate_known_poses(
-    images: tuple[list[str], list[ImageFeatures], list[int], list[Pose]],
+    images: tuple[list[str], Sequence[ImageFeatures], list[int], list[Pose]],
     pycolmap_cameras: dict[int, Any],
     database: Path,
     image_dir: Path,
@@ -623,9 +613,9 @@ def _triangulate_known_poses(
     reconstruction = pycolmap.Reconstruction()
     for camera in pycolmap_cameras.values():
         reconstruction.add_camera_with_trivial_rig(camera)
-    for index, (name, feats) in enumerate(zip(names, features, strict=True)):
+    for index, name in enumerate(names):
         image = pycolmap.Image(
-            name=name, keypoints=feats.xy, camera_id=camera_ids[index], image_id=index + 1
+            name=name, keypoints=features[index].xy, camera_id=camera_ids[index], image_id=index + 1
         )
         reconstruction.add_image_with_trivial_frame(image, cam_from_world[index].to_pycolmap())
     return pycolmap.triangulate_points(reconstruction, database, image_dir, output, options=options)

@@ -35,8 +35,20 @@ def test_map_index_inverted_file_and_state_round_trip():
     point = np.arange(len(descriptors)) // 3
     index = MapIndex.build(rng.random((point.max() + 1, 3)), descriptors, point, 20, rng)
     assert index.word_cost.sum() == len(descriptors)
-    words = index.vocabulary.assign(index.unit_descriptors)
+    words = index.vocabulary.assign(index.descriptors)
     assert np.all(np.diff(words) >= 0)  # sorted by word: each word is one slice
+    # Compact types: uint8 descriptors, int32 points, a float32 norm per descriptor (the
+    # unit rows a search needs are computed per word slice, equal to a whole copy's).
+    assert index.descriptors.dtype == np.uint8 and index.descriptor_point.dtype == np.int32
+    assert index.descriptor_norm.dtype == np.float32
+    assert not any(
+        v.dtype == np.float64 and v.ndim == 2 and v.shape[1] == 128
+        for v in vars(index).values()
+        if isinstance(v, np.ndarray)
+    )
+    np.testing.assert_array_equal(
+        index.unit_slice(3, 40), normalized_descriptors(index.descriptors)[3:40]
+    )
     restored = MapIndex.from_state(index.state())
     np.testing.assert_array_equal(restored.descriptors, index.descriptors)
     broken = index.state()

@@ -150,7 +150,8 @@ def test_prioritized_search_ratio_test_uniqueness_and_early_stop():
         np.zeros((1, 128), np.float32), np.zeros((1, 128), np.float32), np.array([0, 1])
     )
     index = MapIndex.from_vocabulary(np.zeros((6, 3)), uint8, np.arange(6), vocabulary)
-    queries = index.unit_descriptors[np.argsort(index.descriptor_point)]  # exact copies
+    unit_rows = index.unit_slice(0, len(index.descriptors))
+    queries = unit_rows[np.argsort(index.descriptor_point)]  # exact copies
     near = queries[0] + 0.02 * rng.normal(size=128).astype(np.float32)
     near /= np.linalg.norm(near)
     unit = np.vstack([near, queries[:5]]).astype(np.float32)  # features 0 and 1 both match point 0
