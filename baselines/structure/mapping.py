@@ -254,7 +254,7 @@ def verify_pairs(
     seed: int,
     cam_from_world: list[Pose] | None = None,
     lenses: list[Camera] | None = None,
-    cache_images: int = MATCH_CACHE_IMAGES,
+    cache_images: int | None = None,
 ) -> Iterator[tuple[int, int, Any]]:
     """Match and verify every pair; yields ``(i, j, pycolmap.TwoViewGeometry)`` for each
     verified pair, in the order of ``pairs``.
@@ -264,7 +264,8 @@ def verify_pairs(
     the mean focal length), as hloc verifies matches for triangulation from known
     poses; otherwise pycolmap estimates each pair's two-view geometry by RANSAC.
     ``features[i]`` is read when image i is needed; the last ``cache_images`` images'
-    unit descriptors and rays are kept (each image normalized once while it is kept).
+    unit descriptors and rays are kept (None: ``MATCH_CACHE_IMAGES``; each image is
+    normalized once while it is kept).
     """
     import pycolmap
 
@@ -279,7 +280,7 @@ def verify_pairs(
     }
     known = cam_from_world is not None and lenses is not None
 
-    @functools.lru_cache(maxsize=max(2, cache_images))
+    @functools.lru_cache(maxsize=max(2, cache_images or MATCH_CACHE_IMAGES))
     def image(i: int) -> tuple[np.ndarray, np.ndarray]:
         """Image i's unit descriptors and its rays (known poses) or pixels (two-view)."""
         feats = features[i]

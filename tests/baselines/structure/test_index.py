@@ -41,16 +41,19 @@ def test_map_index_inverted_file_and_state_round_trip():
     # unit rows a search needs are computed per word slice, equal to a whole copy's).
     assert index.descriptors.dtype == np.uint8 and index.descriptor_point.dtype == np.int32
     assert index.descriptor_norm.dtype == np.float32
-    assert not any(
-        v.dtype == np.float64 and v.ndim == 2 and v.shape[1] == 128
+    assert not any(  # no float copy of the descriptors is kept
+        v.dtype.kind == "f" and v.shape == index.descriptors.shape
         for v in vars(index).values()
         if isinstance(v, np.ndarray)
     )
     np.testing.assert_array_equal(
         index.unit_slice(3, 40), normalized_descriptors(index.descriptors)[3:40]
     )
-    restored = MapIndex.from_state(index.state())
+    state = index.state()
+    state["descriptor_point"] = state["descriptor_point"].astype(np.int64)  # an older save
+    restored = MapIndex.from_state(state)
     np.testing.assert_array_equal(restored.descriptors, index.descriptors)
+    assert restored.descriptor_point.dtype == np.int32
     broken = index.state()
     broken["word_start"] = broken["word_start"][:-1]
     with pytest.raises(ValueError):
@@ -90,3 +93,20 @@ def test_map_index_with_word_means_keeps_one_descriptor_per_point_and_word():
     keys = index.descriptor_point * index.vocabulary.words
     keys += np.repeat(np.arange(index.vocabulary.words), index.word_cost)
     assert len(np.unique(keys)) == len(keys)  # a point appears once per word
+
+
+def test_uint8_assignment_in_blocks_equals_the_whole_float_copy(monkeypatch):
+    import baselines.structure.index as index_module
+
+    rng = np.random.default_rng(4)
+    uint8 = np.clip(clustered(rng) * 200, 0, 255).astype(np.uint8)
+    vocabulary = VocabularyTree.fit(normalized_descriptors(uint8), 30, rng, 5)
+    whole = vocabulary.assign(normalized_descriptors(uint8))
+    monkeypatch.setattr(index_module, "ASSIGN_BLOCK", 64)
+    np.testing.assert_array_equal(vocabulary.assign(uint8), whole)
+    # Fitting on uint8 normalizes only the sampled rows: the same tree.
+    fitted = VocabularyTree.fit(uint8, 30, np.random.default_rng(2), 5, max_samples=300)
+    again = VocabularyTree.fit(
+        normalized_descriptors(uint8), 30, np.random.default_rng(2), 5, max_samples=300
+    )
+    np.testing.assert_array_equal(fitted.leaves, again.leaves)
