@@ -236,26 +236,12 @@ class SfmSiftLocalizer(Localizer):
         start = time.perf_counter()
         features = self._feature_store(frames, Path(workdir))
         features_s = time.perf_counter() - start
-        model_start = time.perf_counter()
-        if given is not None:
-            model = given_model(names, features, given)
-        else:
-            sequence_ids = np.concatenate([np.full(len(s), i) for i, s in enumerate(train)])
-            model = build_model(
-                names,
-                sequence_ids,
-                [frame.cam_from_world for frame in frames],
-                [frame.camera for frame in frames],
-                features,
-                self.conf,
-                Path(workdir),
-                seed=self.context.seed,
-                threads=self._thread_count(),
-                image_dir=_image_dir(frames),
-            )
-        model_s = time.perf_counter() - model_start
-        descriptors = observed_descriptors(features, model.obs_image, model.obs_keypoint)
-        features.close()
+        try:
+            model = self._model(train, frames, features, given, Path(workdir))
+            model_s = time.perf_counter() - start - features_s
+            descriptors = observed_descriptors(features, model.obs_image, model.obs_keypoint)
+        finally:
+            features.close()
         words = vocabulary_size(
             self.conf["vocabulary_words"],
             self.context.environment,
@@ -288,6 +274,32 @@ class SfmSiftLocalizer(Localizer):
         }
         self.fit_info["vocabulary"] = self._vocabulary_note(words, len(descriptors))
         log.info("sfm-sift map: %s", self.fit_info)
+
+    def _model(
+        self,
+        train: tuple[Sequence, ...],
+        frames: list[Frame],
+        features: FeatureStore,
+        given: Path | None,
+        workdir: Path,
+    ):
+        """The SparseModel: the given COLMAP model's points, or pycolmap's map."""
+        names = [frame.name for frame in frames]
+        if given is not None:
+            return given_model(names, features, given)
+        sequence_ids = np.concatenate([np.full(len(s), i) for i, s in enumerate(train)])
+        return build_model(
+            names,
+            sequence_ids,
+            [frame.cam_from_world for frame in frames],
+            [frame.camera for frame in frames],
+            features,
+            self.conf,
+            workdir,
+            seed=self.context.seed,
+            threads=self._thread_count(),
+            image_dir=_image_dir(frames),
+        )
 
     def _feature_store(self, frames: list[Frame], workdir: Path) -> FeatureStore:
         """The frames' features in the COLMAP database in ``workdir``: extracted and
