@@ -25,6 +25,11 @@ angle between RootSIFT vectors, ratio test, cross-check; pycolmap's CPU matcher 
 the known training poses (``verification = known_poses``, the epipolar error of each
 match, as hloc's triangulation does; ~30x faster than a RANSAC per pair) or pycolmap's
 two-view geometry estimation (``two_view``, always for ``incremental``).
+
+Features and verified matches live in the fit's COLMAP database on disk
+(:mod:`baselines.structure.database`), not in memory: matching reads each image back
+when a pair needs it (the last ``MATCH_CACHE_IMAGES`` images' unit descriptors kept)
+and writes each verified pair as it is found; pycolmap reads the same file.
 """
 
 from __future__ import annotations
