@@ -15,6 +15,7 @@ and queries use the same rule, which is what the search needs.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,6 +25,7 @@ from baselines.structure.features import SIFT_DIM, normalized_descriptors
 
 NEAREST_BLOCK = 32768  # rows per product in _nearest
 ASSIGN_BLOCK = 8 * NEAREST_BLOCK  # uint8 rows normalized at a time (a multiple of the above)
+UNIT_CACHE_ROWS = 1 << 17  # unit rows MapIndex.unit_word keeps (64 MB)
 
 
 def _nearest(points: np.ndarray, centres: np.ndarray, chunk: int = NEAREST_BLOCK) -> np.ndarray:
@@ -191,6 +193,8 @@ class MapIndex:
     descriptor_norm: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        self._unit_cache: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._unit_rows = 0
         self.descriptor_norm = np.empty(len(self.descriptors), np.float32)
         for lo in range(0, len(self.descriptors), ASSIGN_BLOCK):
             block = np.asarray(self.descriptors[lo : lo + ASSIGN_BLOCK], dtype=np.float32)
@@ -200,8 +204,23 @@ class MapIndex:
     def unit_slice(self, lo: int, hi: int) -> np.ndarray:
         """(hi - lo, 128) float32 unit rows of descriptors lo..hi, the very values
         :func:`normalized_descriptors` gives them."""
-        block = np.asarray(self.descriptors[lo:hi], dtype=np.float32)
-        return block / self.descriptor_norm[lo:hi, None]
+        block = self.descriptors[lo:hi].astype(np.float32)
+        return np.divide(block, self.descriptor_norm[lo:hi, None], out=block)
+
+    def unit_word(self, word: int) -> np.ndarray:
+        """Word ``word``'s unit rows (:meth:`unit_slice`), the most recently searched
+        words' kept up to ``UNIT_CACHE_ROWS`` rows in all (queries revisit words)."""
+        cache = self._unit_cache
+        block = cache.get(word)
+        if block is not None:
+            cache.move_to_end(word)
+            return block
+        block = self.unit_slice(int(self.word_start[word]), int(self.word_start[word + 1]))
+        cache[word] = block
+        self._unit_rows += len(block)
+        while self._unit_rows > UNIT_CACHE_ROWS and len(cache) > 1:
+            self._unit_rows -= len(cache.popitem(last=False)[1])
+        return block
 
     @classmethod
     def build(

@@ -78,7 +78,7 @@ def prioritized_search(
         w = words[feature]
         lo, hi = index.word_start[w], index.word_start[w + 1]
         # Squared Euclidean distance between unit vectors: 2 - 2 cos.
-        dist_sq = 2.0 - 2.0 * (index.unit_slice(lo, hi) @ unit_descriptors[feature])
+        dist_sq = 2.0 - 2.0 * (index.unit_word(w) @ unit_descriptors[feature])
         points = index.descriptor_point[lo:hi]
         first = int(np.argmin(dist_sq))
         point = int(points[first])

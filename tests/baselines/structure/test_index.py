@@ -29,7 +29,9 @@ def test_vocabulary_assigns_clusters_consistently():
     np.testing.assert_array_equal(tree.assign(unit[::7]), words[::7])
 
 
-def test_map_index_inverted_file_and_state_round_trip():
+def test_map_index_inverted_file_and_state_round_trip(monkeypatch):
+    import baselines.structure.index as index_module
+
     rng = np.random.default_rng(1)
     descriptors = clustered(rng)
     point = np.arange(len(descriptors)) // 3
@@ -49,6 +51,12 @@ def test_map_index_inverted_file_and_state_round_trip():
     np.testing.assert_array_equal(
         index.unit_slice(3, 40), normalized_descriptors(index.descriptors)[3:40]
     )
+    # A word's cached unit rows are its slice's; the cache keeps its bound in rows.
+    monkeypatch.setattr(index_module, "UNIT_CACHE_ROWS", 40)
+    for w in list(range(index.vocabulary.words)) * 2:
+        lo, hi = index.word_start[w], index.word_start[w + 1]
+        np.testing.assert_array_equal(index.unit_word(w), index.unit_slice(lo, hi))
+        assert index._unit_rows <= max(40, hi - lo)
     state = index.state()
     state["descriptor_point"] = state["descriptor_point"].astype(np.int64)  # an older save
     restored = MapIndex.from_state(state)
