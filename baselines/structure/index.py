@@ -24,7 +24,7 @@ from scipy import sparse
 from baselines.structure.features import SIFT_DIM, normalized_descriptors
 
 NEAREST_BLOCK = 32768  # rows per product in _nearest
-ASSIGN_BLOCK = 8 * NEAREST_BLOCK  # uint8 rows normalized at a time (a multiple of the above)
+ASSIGN_BLOCK = NEAREST_BLOCK  # uint8 rows normalized at a time (16 MB as float32)
 UNIT_CACHE_ROWS = 1 << 17  # unit rows MapIndex.unit_word keeps (64 MB)
 
 

@@ -34,6 +34,8 @@ and writes each verified pair as it is found; pycolmap reads the same file.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import functools
 import logging
 import time
@@ -333,6 +335,19 @@ def _focal(camera: Camera) -> float:
     return float(np.mean([getattr(camera, n) for n in ("fx", "fy", "f") if hasattr(camera, n)]))
 
 
+def release_freed_heap() -> None:
+    """Give the C heap's free pages back to the system (glibc's ``malloc_trim``; a
+    no-op elsewhere).
+
+    pycolmap's triangulation frees its working memory (correspondence graph, bundle
+    adjustment, the reconstruction) into the heap, which keeps it; the map index's
+    large arrays that follow are mapped outside it, so the two would add up in the
+    fit's peak memory.
+    """
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+
+
 def _pipeline_options(conf: Mapping[str, Any], seed: int, threads: int):
     import pycolmap
 
@@ -446,6 +461,8 @@ def build_model(
         info.update(align_to_poses(reconstruction, cam_from_world, conf["sim3_max_error_m"]))
     info["fit_reconstruction_s"] = time.perf_counter() - start
     model = _model_from_reconstruction(reconstruction, image_index)
+    del reconstruction
+    release_freed_heap()
     info["points3D"] = int(len(model.points_world))
     info["observations"] = int(len(model.obs_point))
     model.info = info
