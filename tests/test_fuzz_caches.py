@@ -26,6 +26,7 @@ import time
 from contextlib import contextmanager, suppress
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -238,20 +239,28 @@ def test_a_damaged_feature_cache_is_rebuilt_with_one_warning(tmp_path, monkeypat
 
     @st.composite
     def forged(draw) -> str:
-        """A well-formed features.pt of the wrong structure, its manifest matching."""
-        state = torch.load(entry / "features.pt", weights_only=True)
+        """A well-formed features.npy or state.pt of the wrong structure, its manifest
+        matching."""
         kind = draw(st.sampled_from(["drop", "replace", "slice", "dtype"]))
         key = draw(st.sampled_from(["features", "normalizer", "frozen"]))
-        if kind == "drop":
-            del state[key]
-        elif kind == "replace":
-            state[key] = draw(st.sampled_from([[1, 2], 3, None, {"x": torch.zeros(2)}]))
-        elif kind == "slice":
-            dim = draw(st.integers(0, state["features"].ndim - 1))
-            state["features"] = state["features"].narrow(dim, 0, state["features"].shape[dim] - 1)
+        if key == "features":
+            features = np.load(entry / "features.npy")
+            if kind == "drop":
+                (entry / "features.npy").unlink()
+            elif kind == "replace":
+                np.save(entry / "features.npy", np.array([[1, 2], None], dtype=object))
+            elif kind == "slice":
+                dim = draw(st.integers(0, features.ndim - 1))
+                np.save(entry / "features.npy", features.take(range(features.shape[dim] - 1), dim))
+            else:
+                np.save(entry / "features.npy", features.astype(np.float64))
         else:
-            state["features"] = state["features"].to(torch.float64)
-        torch.save(state, entry / "features.pt")
+            state = torch.load(entry / "state.pt", weights_only=True)
+            if kind in ("drop", "slice", "dtype"):
+                del state[key]
+            else:
+                state[key] = draw(st.sampled_from([[1, 2], 3, None, {"x": torch.zeros(2)}]))
+            torch.save(state, entry / "state.pt")
         manifest = store.read_json(entry / store.CACHE_MANIFEST)
         store.write_entry_manifest(entry, manifest)
         return f"forged {kind} {key}"
@@ -266,7 +275,7 @@ def test_a_damaged_feature_cache_is_rebuilt_with_one_warning(tmp_path, monkeypat
         changed = snapshot(entry) != clean
         with warnings_of("baselines.learning.localizers") as warnings:
             features, norm = inputs()
-        assert torch.equal(features, clean_features), what
+        assert np.array_equal(features, clean_features), what
         assert norm["std"] == clean_norm["std"] and norm["mode"] == clean_norm["mode"], what
         check_rebuilt(entry, clean, changed, warnings, what, store.CACHE_MANIFEST)
         record("feature cache", "rebuilt" if changed else "reused")

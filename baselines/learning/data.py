@@ -8,6 +8,7 @@ Windows of T consecutive frames never cross a sequence boundary.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Iterator
 from collections.abc import Sequence as SequenceType
 from dataclasses import dataclass
 
@@ -118,6 +119,16 @@ def load_frames(
     return images, masks
 
 
+def frame_batches(
+    frames: SequenceType[Frame], shape_hw: tuple[int, int], size: int
+) -> Iterator[tuple[slice, np.ndarray, np.ndarray | None]]:
+    """``load_frames`` of ``size`` frames at a time: (slice of ``frames``, images, masks),
+    so that a pass over a training set holds one batch of images, not all of them."""
+    for start in range(0, len(frames), size):
+        part = slice(start, min(start + size, len(frames)))
+        yield (part, *load_frames(frames[part], shape_hw))
+
+
 def centre_offset(shape_hw: tuple[int, int], crop: int) -> tuple[int, int]:
     h, w = shape_hw
     return (h - crop) // 2, (w - crop) // 2
@@ -162,15 +173,32 @@ class Normalizer:
     @classmethod
     def fit(cls, images: np.ndarray, masks: np.ndarray | None) -> Normalizer:
         """Pixel-mean normalization from training images (N, H, W, 3) uint8."""
-        mean = np.zeros(images.shape[1:], dtype=np.float64)
-        for image in images:  # avoids a float copy of the whole stack
-            mean += image
-        mean /= max(len(images), 1)
-        sq = 0.0
-        for image in images:
-            sq += float(((image - mean) ** 2).mean())
-        std = max(np.sqrt(sq / max(len(images), 1)), 1.0)
         del masks  # the mean is over all pixels; masked pixels are zeroed after subtraction
+        return cls.fit_stream(lambda: [images])
+
+    @classmethod
+    def fit_stream(cls, batches: Callable[[], Iterable[np.ndarray]]) -> Normalizer:
+        """Pixel-mean normalization from training images streamed in batches.
+
+        Args:
+            batches: called twice (once for the mean, once for the deviation); each call
+                yields the same images as arrays (n, H, W, 3) uint8, n >= 0 per batch.
+        """
+        mean: np.ndarray | None = None
+        count = 0
+        for part in batches():
+            for image in part:  # one image at a time: no float copy of a batch
+                mean = np.zeros(image.shape, dtype=np.float64) if mean is None else mean
+                mean += image
+                count += 1
+        if mean is None:
+            raise ValueError("pixel_mean normalization needs at least one training image")
+        mean /= count
+        sq = 0.0
+        for part in batches():
+            for image in part:
+                sq += float(((image - mean) ** 2).mean())
+        std = max(np.sqrt(sq / count), 1.0)
         return cls("pixel_mean", mean.astype(np.float32), std)
 
     def state(self) -> dict:

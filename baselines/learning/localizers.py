@@ -59,6 +59,7 @@ from .backbone import (
 from .data import (
     Normalizer,
     centre_offset,
+    frame_batches,
     load_frames,
     pose_targets,
     random_offsets,
@@ -188,34 +189,47 @@ class _FeatureCache:
     lock: Any
 
 
-FEATURES_FILE, FEATURES_FORMAT = "features.pt", 1
+# The frozen layers' state and the normalizer (small) in STATE_FILE; the features in an
+# .npy that training reads memory-mapped, so the fit's memory does not grow with them.
+FEATURES_FILE, STATE_FILE, FEATURES_FORMAT = "features.npy", "state.pt", 2
+FEATURE_DTYPES = ("float16", "float32")
+_TORCH_DTYPES = {np.dtype(np.float16): torch.float16, np.dtype(np.float32): torch.float32}
+
+
+def _all_finite(array: np.ndarray, rows: int = 256) -> bool:
+    """Whether every value of ``array`` is finite, checked ``rows`` rows at a time (a
+    memory-mapped array is never read into memory whole)."""
+    return all(bool(np.isfinite(array[i : i + rows]).all()) for i in range(0, len(array), rows))
 
 
 def _check_features(
     saved: Any,
+    features: np.ndarray,
     record: dict,
     frames: int,
     crops: int,
     frozen: nn.Module,
     image_shape: tuple[int, int],
-) -> tuple[Normalizer, torch.Tensor]:
-    """(normalizer, features) of a loaded feature cache, checked against what the fit
-    needs: (frames, 1 + crops, ...) finite floating features of the manifest's shape and
-    dtype, a frozen-layer state with exactly ``frozen``'s keys and shapes, and a finite
-    normalizer whose mean image (if any) is ``image_shape`` (height, width) x 3.
+) -> Normalizer:
+    """The normalizer of a loaded feature cache, checked against what the fit needs:
+    ``features`` (frames, 1 + crops, ...) finite float16 or float32 of the manifest's
+    shape and dtype, a frozen-layer state (``saved``) with exactly ``frozen``'s keys and
+    shapes, and a finite normalizer whose mean image (if any) is ``image_shape``
+    (height, width) x 3.
 
     Raises:
         LocbenchError (or the KeyError / TypeError of a malformed entry): it does not fit.
     """
     if not isinstance(saved, dict):
         raise LocbenchError(f"holds a {type(saved).__name__}, not a feature cache")
-    if missing := sorted({"features", "frozen", "normalizer"} - set(saved)):
+    if missing := sorted({"frozen", "normalizer"} - set(saved)):
         raise LocbenchError(f"has no {', '.join(missing)}")
     if record.get("format") != FEATURES_FORMAT:
         raise LocbenchError(f"format {record.get('format')!r}, expected {FEATURES_FORMAT}")
-    features = saved["features"]
-    if not isinstance(features, torch.Tensor) or not features.is_floating_point():
-        raise LocbenchError("features are not a floating-point tensor")
+    if str(features.dtype) not in FEATURE_DTYPES:
+        raise LocbenchError(
+            f"features of dtype {features.dtype}, not {' or '.join(FEATURE_DTYPES)}"
+        )
     shape = tuple(features.shape)
     if shape[:2] != (frames, 1 + crops) or list(shape) != record.get("shape"):
         raise LocbenchError(
@@ -223,7 +237,7 @@ def _check_features(
         )
     if str(features.dtype) != record.get("dtype"):
         raise LocbenchError(f"features of dtype {features.dtype}, manifest says {record['dtype']}")
-    if not bool(torch.isfinite(features).all()):
+    if not _all_finite(features):
         raise LocbenchError("features hold NaN or inf")
     expected = frozen.state_dict()
     state = saved["frozen"]
@@ -241,13 +255,14 @@ def _check_features(
         mean is not None and (mean.shape != (*image_shape, 3) or not np.all(np.isfinite(mean)))
     ):
         raise LocbenchError("the normalizer does not fit the frames or holds NaN or inf")
-    return normalizer, features
+    return normalizer
 
 
 class _CachedFeatures:
-    """Outputs of the frozen trunk, computed once: (N, 1 + K, ...) with index 0 the centre crop."""
+    """Outputs of the frozen trunk, computed once: (N, 1 + K, ...) with index 0 the centre
+    crop; a numpy array, memory-mapped from the feature cache (a batch reads its rows)."""
 
-    def __init__(self, features: torch.Tensor):
+    def __init__(self, features: np.ndarray):
         self.features = features
 
     def batch(self, indices: np.ndarray, train: bool, rng: np.random.Generator) -> torch.Tensor:
@@ -256,7 +271,8 @@ class _CachedFeatures:
             choice = rng.integers(1, crops + 1, size=len(indices))
         else:
             choice = np.zeros(len(indices), dtype=np.int64)
-        return self.features[torch.as_tensor(indices), torch.as_tensor(choice)].float()
+        rows = np.asarray(self.features[np.asarray(indices), choice])
+        return torch.from_numpy(rows).float()
 
 
 class _ImageCrops:
@@ -401,35 +417,43 @@ class _LearningLocalizer(Localizer):
     def _frozen_outputs(
         self,
         frozen: nn.Module,
-        images: np.ndarray,
-        masks: np.ndarray | None,
+        frames: list[Frame],
         crops: int,
         device: str,
-    ) -> torch.Tensor:
-        """(N, 1 + crops, ...) frozen-trunk outputs: centre crop, then ``crops`` random ones."""
+        path: Path | None,
+    ) -> np.ndarray:
+        """(N, 1 + crops, ...) frozen-trunk outputs: centre crop, then ``crops`` random ones.
+
+        The frames are read ``inference_batch`` at a time and their outputs written to
+        ``path`` (an .npy, memory-mapped; in memory when None) as they come, so the pass
+        holds one batch of images and no copy of the outputs.
+        """
         crop = int(self.conf["input"]["crop"])
-        shape = images.shape[1:3]
+        shape = self._shape
         rng = np.random.default_rng([self.context.seed, 1])  # independent of training's RNG
-        offsets = [np.tile(centre_offset(shape, crop), (len(images), 1))]
-        offsets += [random_offsets(len(images), shape, crop, rng) for _ in range(crops)]
+        offsets = [np.tile(centre_offset(shape, crop), (len(frames), 1))]
+        offsets += [random_offsets(len(frames), shape, crop, rng) for _ in range(crops)]
         chunk = int(self.conf["inference_batch"])
         # Same function as ``frozen`` in eval mode, one layer less per convolution.
         fused = fuse_for_inference(copy.deepcopy(frozen).eval())
-        out: torch.Tensor | None = None
+        out: np.ndarray | None = None
         with torch.inference_mode():
-            for k, offs in enumerate(offsets):
-                for start in range(0, len(images), chunk):
-                    sl = slice(start, start + chunk)
-                    part_masks = None if masks is None else masks[sl]
-                    x = self._normalizer(images[sl], part_masks, offs[sl], crop)
+            for sl, images, masks in frame_batches(frames, shape, chunk):
+                for k, offs in enumerate(offsets):
+                    x = self._normalizer(images, masks, offs[sl], crop)
                     with autocast(device, self._precision):
                         y = fused(_to_device(x, device, self._precision)).float().cpu()
                     if out is None:
-                        # float16 keeps large spatial caches in memory; pool5 vectors stay float32
-                        dtype = torch.float16 if y[0].numel() > 4096 else torch.float32
-                        out = torch.empty((len(images), len(offsets), *y.shape[1:]), dtype=dtype)
-                    out[sl, k] = y.to(out.dtype)
-        return out.clone()  # a normal tensor (inference tensors cannot be saved for backward)
+                        # float16 keeps large spatial caches small; pool5 vectors stay float32
+                        dtype = np.float16 if y[0].numel() > 4096 else np.float32
+                        size = (len(frames), len(offsets), *y.shape[1:])
+                        out = (
+                            np.empty(size, dtype)
+                            if path is None
+                            else np.lib.format.open_memmap(path, "w+", dtype, size)
+                        )
+                    out[sl, k] = y.to(_TORCH_DTYPES[out.dtype]).numpy()
+        return out
 
     # --- fit -----------------------------------------------------------------------
 
@@ -539,61 +563,70 @@ class _LearningLocalizer(Localizer):
             cached = self._read_features(cache, len(frames), crops, frozen)
             if cached is not None:
                 return cached
-        images, masks = load_frames(frames, self._shape)
+        chunk = max(int(conf["inference_batch"]), 1)
         if self._backbone.pretrained:
             self._normalizer = Normalizer("imagenet")
         else:
-            self._normalizer = Normalizer.fit(images, masks)
-        if len(frozen) == 0:
+            self._normalizer = Normalizer.fit_stream(
+                lambda: (images for _, images, _ in frame_batches(frames, self._shape, chunk))
+            )
+        if len(frozen) == 0:  # every layer trains: crops of the images in memory
+            images, masks = load_frames(frames, self._shape)
             return _ImageCrops(images, masks, self._normalizer, int(conf["input"]["crop"]))
         if not self._backbone.pretrained:
-            calibrate_batchnorm(frozen, self._calibration_batches(images, masks, device))
+            calibrate_batchnorm(frozen, self._calibration_batches(frames, device))
         frozen.eval()
-        features = self._frozen_outputs(frozen, images, masks, crops, device)
-        del images, masks
-        if cache is not None:
-            self._write_features(cache, features, frozen)
-        return _CachedFeatures(features)
+        if cache is None:
+            return _CachedFeatures(self._frozen_outputs(frozen, frames, crops, device, None))
+        return _CachedFeatures(self._write_features(cache, frames, crops, frozen, device))
 
-    def _write_features(self, cache: _FeatureCache, features: torch.Tensor, frozen) -> None:
-        """The cache entry: a folder with ``features.pt`` (normalizer, frozen layers'
-        state, features) and its manifest (shape, sha256), moved into place at the end."""
-        state = {
-            "normalizer": self._normalizer.state(),
-            "frozen": frozen.state_dict(),
-            "features": features,
-        }
+    def _write_features(
+        self, cache: _FeatureCache, frames: list[Frame], crops: int, frozen, device: str
+    ) -> np.ndarray:
+        """The cache entry: a folder with ``features.npy`` (the frozen trunk's outputs,
+        written as they are computed), ``state.pt`` (normalizer, frozen layers' state)
+        and its manifest (shape, dtype, sha256), moved into place at the end. Returns
+        the features memory-mapped from the entry."""
         tmp = store.make_temp_dir(cache.path.parent, cache.path.name)
         try:
-            save_file(tmp / FEATURES_FILE, state)
+            features = self._frozen_outputs(frozen, frames, crops, device, tmp / FEATURES_FILE)
+            features.flush()
             meta = {"format": FEATURES_FORMAT, "shape": list(features.shape)}
-            store.write_entry_manifest(tmp, {**meta, "dtype": str(features.dtype)})
+            meta["dtype"] = str(features.dtype)
+            del features  # unmapped: the file is complete
+            state = {"normalizer": self._normalizer.state(), "frozen": frozen.state_dict()}
+            save_file(tmp / STATE_FILE, state)
+            store.write_entry_manifest(tmp, meta)
             store.move_into_place(tmp, cache.path)
         except BaseException:
             store.remove_entry(tmp)
             raise
+        return np.load(cache.path / FEATURES_FILE, mmap_mode="r")
 
     def _read_features(
         self, cache: _FeatureCache, frames: int, crops: int, frozen: nn.Module
     ) -> _CachedFeatures | None:
-        """The cached trunk outputs of ``frames`` frames with ``crops`` random crops each,
-        if ``cache`` holds an entry whose files match its manifest and whose contents
-        have the expected structure; else None, after one warning and removing a
-        damaged entry (the caller recomputes it). Sets the normalizer and ``frozen``'s
-        state only from an entry that passed every check."""
+        """The cached trunk outputs of ``frames`` frames with ``crops`` random crops each
+        (memory-mapped), if ``cache`` holds an entry whose files match its manifest and
+        whose contents have the expected structure; else None, after one warning and
+        removing a damaged entry (the caller recomputes it). Sets the normalizer and
+        ``frozen``'s state only from an entry that passed every check."""
         if not (cache.path.exists() or cache.path.is_symlink()):
             return None
         try:
             record = store.verify_entry(cache.path)
-            saved = torch.load(cache.path / FEATURES_FILE, map_location="cpu", weights_only=True)
-            normalizer, features = _check_features(
-                saved, record, frames, crops, frozen, self._shape
+            saved = torch.load(cache.path / STATE_FILE, map_location="cpu", weights_only=True)
+            # allow_pickle=False: an .npy holding objects is refused, never unpickled
+            features = np.load(cache.path / FEATURES_FILE, mmap_mode="r", allow_pickle=False)
+            normalizer = _check_features(
+                saved, features, record, frames, crops, frozen, self._shape
             )
         except Exception as exc:  # whatever is wrong with it, the entry is rebuilt
             message = " ".join(str(exc).split())[:300] or repr(exc)
             logger.warning(
                 "%s: unusable feature cache %s (%s); recomputing", self.name, cache.path, message
             )
+            features = None  # unmapped before the entry is removed
             store.remove_entry(cache.path)
             return None
         frozen.load_state_dict(saved["frozen"])  # keys and shapes checked: loads whole
@@ -623,24 +656,22 @@ class _LearningLocalizer(Localizer):
             files,
         )
 
-    def _calibration_batches(self, images: np.ndarray, masks: np.ndarray | None, device: str):
+    def _calibration_batches(self, frames: list[Frame], device: str):
+        """Centre crops of a spread-out subset of ``frames``, ``inference_batch`` at a time
+        (at least 2: batch norm cannot use a batch of one), as network inputs."""
         crop = int(self.conf["input"]["crop"])
-        offsets = np.tile(centre_offset(images.shape[1:3], crop), (len(images), 1))
+        offset = centre_offset(self._shape, crop)
         chunk = max(int(self.conf["inference_batch"]), 2)
         # A spread-out subset: the statistics settle long before every frame is seen.
-        count = min(len(images), max(int(self.conf["backbone"]["calibration_frames"]), 2))
-        subset = np.linspace(0, len(images) - 1, count).round().astype(int)
-        images = images[subset]
-        masks = None if masks is None else masks[subset]
-        offsets = offsets[subset]
-        for start in range(0, len(images), chunk):
-            sl = slice(start, start + chunk)
-            if len(images[sl]) < 2 and start > 0:
+        count = min(len(frames), max(int(self.conf["backbone"]["calibration_frames"]), 2))
+        subset = np.linspace(0, len(frames) - 1, count).round().astype(int)
+        for sl, images, masks in frame_batches([frames[i] for i in subset], self._shape, chunk):
+            if len(images) < 2 and sl.start > 0:
                 continue  # batch norm cannot use a batch of one
-            x = self._normalizer(
-                images[sl], None if masks is None else masks[sl], offsets[sl], crop
+            offsets = np.tile(offset, (len(images), 1))
+            yield _to_device(
+                self._normalizer(images, masks, offsets, crop), device, self._precision
             )
-            yield _to_device(x, device, self._precision)
 
     # --- inference -----------------------------------------------------------------
 

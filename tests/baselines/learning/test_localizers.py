@@ -345,21 +345,28 @@ def _fit_with_feature_cache(scene, tmp_path, cache, tiny_conf, name):
     return loc
 
 
-def _feature_file(cache):
-    (path,) = (cache / "features").rglob("*.pt")
+def _feature_file(cache, name="features.npy"):
+    (path,) = (cache / "features").rglob(name)
     return path
 
 
 def _rewrite_features(path, change) -> None:
-    """Replace a feature cache's contents by ``change(contents)``, its manifest (if the
-    entry has one) rewritten to match: a well-formed entry holding the wrong thing."""
+    """Replace a feature cache's file ``path`` (its features.npy or state.pt) by
+    ``change(contents)``, its manifest rewritten to match: a well-formed entry holding
+    the wrong thing."""
     from locbench import store
 
-    state = torch.load(path, weights_only=True)
-    torch.save(change(state), path)
-    manifest = path.parent / "locbench_manifest.json"
-    if manifest.is_file():
-        store.write_entry_manifest(path.parent, store.read_json(manifest))
+    if path.suffix == ".npy":
+        np.save(path, change(np.load(path)))
+    else:
+        torch.save(change(torch.load(path, weights_only=True)), path)
+    store.write_entry_manifest(path.parent, store.read_json(path.parent / store.CACHE_MANIFEST))
+
+
+def _half_written(path) -> None:
+    """Cut ``path`` in half, the manifest left as it was (an interrupted write)."""
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
 
 
 def test_a_damaged_feature_cache_is_rebuilt_with_one_warning(
@@ -372,11 +379,13 @@ def test_a_damaged_feature_cache_is_rebuilt_with_one_warning(
     cache = tmp_path / "cache"
     clean = _fit_with_feature_cache(tiny_scene, tmp_path, cache, tiny_conf, "clean")
     changes = {
-        "truncated": lambda s: {**s, "features": s["features"][:-1]},
-        "a-list": lambda s: [s["features"], s["normalizer"]],  # the wrong structure
+        "truncated": ("features.npy", lambda f: _rewrite_features(f, lambda a: a[:-1])),
+        "float64": ("features.npy", lambda f: _rewrite_features(f, lambda a: a.astype(float))),
+        "half-written": ("features.npy", _half_written),
+        "a-list": ("state.pt", lambda f: _rewrite_features(f, lambda s: list(s.values()))),
     }
-    for name, change in changes.items():
-        _rewrite_features(_feature_file(cache), change)
+    for name, (file, change) in changes.items():
+        change(_feature_file(cache, file))
         caplog.clear()
         with caplog.at_level(logging.WARNING):
             again = _fit_with_feature_cache(tiny_scene, tmp_path, cache, tiny_conf, name)
@@ -385,3 +394,29 @@ def test_a_damaged_feature_cache_is_rebuilt_with_one_warning(
         first, second = clean._network.state_dict(), again._network.state_dict()
         assert all(torch.equal(first[k], second[k]) for k in first), name  # as if clean
         store.verify_entry(_feature_file(cache).parent)  # rebuilt, not left broken
+
+
+def test_features_read_memory_mapped_train_as_features_kept_in_memory(
+    tiny_scene, tmp_path, tiny_conf
+):
+    """The frozen trunk's outputs written to the cache and read back memory-mapped (by
+    the fit that wrote them and by a later one) give the network and the predictions
+    of a fit that keeps them in memory (no cache folder)."""
+    frozen = {"backbone": {"freeze_until": "inception4e", "cached_crops": 2}}
+    conf = merge(tiny_conf, {**frozen, "input": {"resize": 40}, "train": {"epochs": 2}})
+    memory = _fit(PoseNetLocalizer, tiny_scene, tmp_path / "memory", conf)
+    cache = tmp_path / "cache"
+    written = _fit_with_feature_cache(tiny_scene, tmp_path, cache, conf, "written")
+    read = _fit_with_feature_cache(tiny_scene, tmp_path, cache, conf, "read")
+    features = np.load(_feature_file(cache), mmap_mode="r")
+    frames = sum(len(s) for s in tiny_scene.train)
+    assert features.shape[:2] == (frames, 3)
+    expected = memory._network.state_dict()
+    centres = [
+        np.array([p.cam_from_world.centre for p in loc.localize(tiny_scene.test[0])])
+        for loc in (memory, written, read)
+    ]
+    for loc, got in zip((written, read), centres[1:], strict=True):
+        state = loc._network.state_dict()
+        assert all(torch.equal(expected[k], state[k]) for k in expected)
+        assert np.array_equal(got, centres[0])
