@@ -142,24 +142,27 @@ class RetrievalLocalizer(Localizer):
         self.descriptor.fit_vocabulary(samples, rng)
         vocabulary_s = time.perf_counter() - start
 
-        vectors, names, poses, empty = [], [], [], []
+        # One float32 row per image, filled as the images are described: the database
+        # is this array normalized in place, the only copy of the VLAD vectors.
+        vectors = np.empty((len(frames), len(self.descriptor.vocabulary) * SIFT_DIM), np.float32)
+        names, poses, empty = [], [], []
         describe_start = time.perf_counter()
         for frame in frames:
             local = self._local(frame)
             if len(local) == 0:  # nothing to compare with: it could never be retrieved fairly
                 empty.append(frame.name)
                 continue
-            vectors.append(self.descriptor.aggregate(local))
+            vectors[len(names)] = self.descriptor.aggregate(local)
             names.append(frame.name)
             poses.append(frame.cam_from_world)
-        if not vectors:
+        if not names:
             raise JobFailed("retrieval: no training image has a valid descriptor")
         describe_s = time.perf_counter() - describe_start
-        vectors = np.stack(vectors)
+        vectors = vectors[: len(names)]
         if self.conf["pca_dim"] > 0 and len(vectors) < 2:
             raise JobFailed("retrieval: PCA-whitening needs at least 2 training images")
         self.descriptor.fit_whitening(vectors)
-        self.database = self.descriptor.project(vectors)
+        self.database = self.descriptor.project(vectors, in_place=True)
         self.names, self.cam_from_world = names, poses
         self.fit_info = {
             "database_images": len(names),

@@ -285,10 +285,18 @@ def vlad(descriptors: np.ndarray, centres: np.ndarray) -> np.ndarray:
     return (vector / max(float(np.linalg.norm(vector)), 1e-12)).astype(np.float32)
 
 
-def l2_normalize_rows(x: np.ndarray) -> np.ndarray:
-    """Rows scaled to unit L2 norm (zero rows stay zero). (N, D) float32."""
+def l2_normalize_rows(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Rows scaled to unit L2 norm (zero rows stay zero). (N, D) float32.
+
+    Args:
+        x: (N, D) rows.
+        out: where to write them ((N, D) float32, may be ``x`` itself: a large database
+            normalized without a second copy); None: a new array.
+    """
     norms = np.linalg.norm(x, axis=1, keepdims=True)
-    return (x / np.maximum(norms, 1e-12)).astype(np.float32)
+    if out is not None:
+        return np.divide(x, np.maximum(norms, 1e-12), out=out)
+    return (x / np.maximum(norms, 1e-12)).astype(np.float32, copy=False)
 
 
 def fit_pca_whitening(
@@ -363,11 +371,14 @@ class DenseVlad:
         if self.conf["pca_dim"] > 0:
             self.pca_mean, self.pca_projection = fit_pca_whitening(vectors, self.conf["pca_dim"])
 
-    def project(self, vectors: np.ndarray) -> np.ndarray:
-        """Final descriptors (N, d) float32, unit L2: whitened when whitening is fitted."""
+    def project(self, vectors: np.ndarray, in_place: bool = False) -> np.ndarray:
+        """Final descriptors (N, d) float32, unit L2: whitened when whitening is fitted.
+
+        With ``in_place`` and no whitening, ``vectors`` (float32) is overwritten by them.
+        """
         vectors = np.atleast_2d(np.asarray(vectors, dtype=np.float32))
         if self.pca_projection is None:
-            return l2_normalize_rows(vectors)
+            return l2_normalize_rows(vectors, out=vectors if in_place else None)
         return l2_normalize_rows(matmul_bt(vectors - self.pca_mean, self.pca_projection.T))
 
     def describe(self, rgb: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, int]:
