@@ -4,6 +4,8 @@ import pytest
 from baselines.learning.data import (
     Normalizer,
     epoch_windows,
+    frame_batches,
+    load_frames,
     random_offsets,
     resized_shape,
     sampled_windows,
@@ -73,6 +75,32 @@ def test_pixel_mean_normalization_and_masks():
     assert np.array_equal(restored(images, masks, offsets, 10).numpy(), masked.numpy())
     imagenet = Normalizer("imagenet")(images, None, offsets, 10)
     assert imagenet.min() >= -1 and imagenet.max() <= 1
+
+
+def test_streamed_pixel_mean_is_the_pixel_mean_of_the_whole_stack():
+    rng = np.random.default_rng(3)
+    images = rng.integers(0, 255, size=(7, 6, 8, 3), dtype=np.uint8)
+    whole = Normalizer.fit(images, None)
+    streamed = Normalizer.fit_stream(lambda: (images[i : i + 3] for i in range(0, 7, 3)))
+    assert np.array_equal(whole.mean_image, streamed.mean_image) and whole.std == streamed.std
+    assert not np.array_equal(whole.mean_image, Normalizer.fit(images[:6], None).mean_image)
+    with pytest.raises(ValueError, match="at least one"):
+        Normalizer.fit_stream(lambda: [])
+
+
+def test_frame_batches_cover_the_frames_in_order(tmp_path):
+    import cv2
+
+    frames = []
+    for i in range(5):
+        path = tmp_path / f"f{i}.png"
+        cv2.imwrite(str(path), np.full((12, 16, 3), 40 * i, np.uint8))
+        frames.append(Frame(path.name, path, Pose.identity(), PinholeCamera.from_fov(16, 12, 60)))
+    batches = list(frame_batches(frames, (6, 8), 2))
+    assert [b[0] for b in batches] == [slice(0, 2), slice(2, 4), slice(4, 5)]
+    whole, _ = load_frames(frames, (6, 8))
+    assert np.array_equal(np.concatenate([b[1] for b in batches]), whole)
+    assert all(b[2] is None for b in batches)
 
 
 def test_random_offsets_stay_inside():

@@ -132,6 +132,15 @@ def test_fit_is_deterministic_for_a_seed(scene, fitted, tmp_path):
     assert not np.array_equal(other.descriptor.vocabulary, fitted.descriptor.vocabulary)
 
 
+def test_database_rows_are_the_training_images_described_one_at_a_time(scene, fitted):
+    """The database, filled row by row and normalized in place, holds what describing
+    each training image alone (the query path) gives."""
+    _, _, _, train_frames = scene
+    rows = [fitted.descriptor.describe(f.load_image(), f.load_mask())[0] for f in train_frames]
+    assert fitted.database.dtype == np.float32
+    assert np.array_equal(fitted.database, np.stack(rows))
+
+
 def test_configuration_errors():
     with pytest.raises(ConfigError, match="unknown option"):
         RetrievalLocalizer(conf={"vocab_size": 8})
