@@ -30,6 +30,7 @@ import logging
 import math
 import os
 import time
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -193,7 +194,6 @@ class _FeatureCache:
 # .npy that training reads memory-mapped, so the fit's memory does not grow with them.
 FEATURES_FILE, STATE_FILE, FEATURES_FORMAT = "features.npy", "state.pt", 2
 FEATURE_DTYPES = ("float16", "float32")
-_TORCH_DTYPES = {np.dtype(np.float16): torch.float16, np.dtype(np.float32): torch.float32}
 
 
 def _all_finite(array: np.ndarray, rows: int = 256) -> bool:
@@ -415,18 +415,12 @@ class _LearningLocalizer(Localizer):
         )
 
     def _frozen_outputs(
-        self,
-        frozen: nn.Module,
-        frames: list[Frame],
-        crops: int,
-        device: str,
-        path: Path | None,
-    ) -> np.ndarray:
-        """(N, 1 + crops, ...) frozen-trunk outputs: centre crop, then ``crops`` random ones.
+        self, frozen: nn.Module, frames: list[Frame], crops: int, device: str
+    ) -> Iterator[tuple[slice, np.ndarray]]:
+        """The frozen trunk's outputs, ``inference_batch`` frames at a time: (the frames'
+        slice, their outputs (n, 1 + crops, ...): centre crop, then ``crops`` random ones).
 
-        The frames are read ``inference_batch`` at a time and their outputs written to
-        ``path`` (an .npy, memory-mapped; in memory when None) as they come, so the pass
-        holds one batch of images and no copy of the outputs.
+        The frames are read a batch at a time, so the pass holds one batch of images.
         """
         crop = int(self.conf["input"]["crop"])
         shape = self._shape
@@ -436,24 +430,18 @@ class _LearningLocalizer(Localizer):
         chunk = int(self.conf["inference_batch"])
         # Same function as ``frozen`` in eval mode, one layer less per convolution.
         fused = fuse_for_inference(copy.deepcopy(frozen).eval())
-        out: np.ndarray | None = None
+        dtype: torch.dtype | None = None
         with torch.inference_mode():
             for sl, images, masks in frame_batches(frames, shape, chunk):
-                for k, offs in enumerate(offsets):
+                outputs = []
+                for offs in offsets:
                     x = self._normalizer(images, masks, offs[sl], crop)
                     with autocast(device, self._precision):
                         y = fused(_to_device(x, device, self._precision)).float().cpu()
-                    if out is None:
-                        # float16 keeps large spatial caches small; pool5 vectors stay float32
-                        dtype = np.float16 if y[0].numel() > 4096 else np.float32
-                        size = (len(frames), len(offsets), *y.shape[1:])
-                        out = (
-                            np.empty(size, dtype)
-                            if path is None
-                            else np.lib.format.open_memmap(path, "w+", dtype, size)
-                        )
-                    out[sl, k] = y.to(_TORCH_DTYPES[out.dtype]).numpy()
-        return out
+                    # float16 keeps large spatial caches small; pool5 vectors stay float32
+                    dtype = dtype or (torch.float16 if y[0].numel() > 4096 else torch.float32)
+                    outputs.append(y.to(dtype))
+                yield sl, torch.stack(outputs, 1).numpy()
 
     # --- fit -----------------------------------------------------------------------
 
@@ -576,24 +564,22 @@ class _LearningLocalizer(Localizer):
         if not self._backbone.pretrained:
             calibrate_batchnorm(frozen, self._calibration_batches(frames, device))
         frozen.eval()
+        blocks = self._frozen_outputs(frozen, frames, crops, device)
         if cache is None:
-            return _CachedFeatures(self._frozen_outputs(frozen, frames, crops, device, None))
-        return _CachedFeatures(self._write_features(cache, frames, crops, frozen, device))
+            return _CachedFeatures(_gather(blocks, len(frames)))
+        return _CachedFeatures(self._write_features(cache, blocks, len(frames), frozen))
 
     def _write_features(
-        self, cache: _FeatureCache, frames: list[Frame], crops: int, frozen, device: str
+        self, cache: _FeatureCache, blocks: Iterable[tuple[slice, np.ndarray]], frames: int, frozen
     ) -> np.ndarray:
-        """The cache entry: a folder with ``features.npy`` (the frozen trunk's outputs,
-        written as they are computed), ``state.pt`` (normalizer, frozen layers' state)
-        and its manifest (shape, dtype, sha256), moved into place at the end. Returns
-        the features memory-mapped from the entry."""
+        """The cache entry: a folder with ``features.npy`` (the frozen trunk's outputs
+        ``blocks`` of ``frames`` frames, written as they come), ``state.pt`` (normalizer,
+        frozen layers' state) and its manifest (shape, dtype, sha256), moved into place
+        at the end. Returns the features memory-mapped from the entry."""
         tmp = store.make_temp_dir(cache.path.parent, cache.path.name)
         try:
-            features = self._frozen_outputs(frozen, frames, crops, device, tmp / FEATURES_FILE)
-            features.flush()
-            meta = {"format": FEATURES_FORMAT, "shape": list(features.shape)}
-            meta["dtype"] = str(features.dtype)
-            del features  # unmapped: the file is complete
+            shape, dtype = _write_npy(tmp / FEATURES_FILE, blocks, frames)
+            meta = {"format": FEATURES_FORMAT, "shape": list(shape), "dtype": str(dtype)}
             state = {"normalizer": self._normalizer.state(), "frozen": frozen.state_dict()}
             save_file(tmp / STATE_FILE, state)
             store.write_entry_manifest(tmp, meta)
@@ -863,6 +849,40 @@ class _LearningLocalizer(Localizer):
                 last = self._result.history[-1]
                 info["final_train_loss"] = last["train_loss"]
         return info
+
+
+def _gather(blocks: Iterable[tuple[slice, np.ndarray]], frames: int) -> np.ndarray:
+    """(frames, ...) in memory from the row ``blocks`` (slice, (n, ...)) covering them."""
+    out: np.ndarray | None = None
+    for sl, block in blocks:
+        out = np.empty((frames, *block.shape[1:]), block.dtype) if out is None else out
+        out[sl] = block
+    return out
+
+
+def _write_npy(
+    path: Path, blocks: Iterable[tuple[slice, np.ndarray]], frames: int
+) -> tuple[tuple[int, ...], np.dtype]:
+    """Write the row ``blocks`` (consecutive slices (n, ...) covering ``frames`` rows) to
+    the .npy ``path`` as they come, by plain writes (no mapping: what is written does not
+    stay in this process's memory). Returns the array's shape and dtype."""
+    shape: tuple[int, ...] = ()
+    dtype, rows = np.dtype(np.float32), 0
+    with open(path, "wb") as f:
+        for sl, block in blocks:
+            if not shape:
+                shape, dtype = (frames, *block.shape[1:]), block.dtype
+                header = {"descr": np.lib.format.dtype_to_descr(dtype), "shape": shape}
+                np.lib.format.write_array_header_1_0(f, {**header, "fortran_order": False})
+            if sl.start != rows or block.shape[1:] != shape[1:]:
+                raise RuntimeError(f"{path}: feature rows {sl} after {rows}, or of another shape")
+            f.write(np.ascontiguousarray(block, dtype).data)
+            rows = sl.stop
+        if rows != frames:
+            raise RuntimeError(f"{path}: {rows} feature rows written for {frames} frames")
+        f.flush()
+        os.fsync(f.fileno())
+    return shape, dtype
 
 
 def _to_device(x: torch.Tensor, device: str, precision: str) -> torch.Tensor:
