@@ -431,9 +431,9 @@ class _LearningLocalizer(Localizer):
         # Same function as ``frozen`` in eval mode, one layer less per convolution.
         fused = fuse_for_inference(copy.deepcopy(frozen).eval())
         dtype: torch.dtype | None = None
-        with torch.inference_mode():
-            for sl, images, masks in frame_batches(frames, shape, chunk):
-                outputs = []
+        for sl, images, masks in frame_batches(frames, shape, chunk):
+            outputs = []
+            with torch.inference_mode():  # not across the yield: the caller runs outside it
                 for offs in offsets:
                     x = self._normalizer(images, masks, offs[sl], crop)
                     with autocast(device, self._precision):
@@ -441,7 +441,8 @@ class _LearningLocalizer(Localizer):
                     # float16 keeps large spatial caches small; pool5 vectors stay float32
                     dtype = dtype or (torch.float16 if y[0].numel() > 4096 else torch.float32)
                     outputs.append(y.to(dtype))
-                yield sl, torch.stack(outputs, 1).numpy()
+                block = torch.stack(outputs, 1).numpy()
+            yield sl, block
 
     # --- fit -----------------------------------------------------------------------
 
