@@ -394,7 +394,7 @@ def run_sfm_sift(folder: Path, work: Path, conf: dict[str, Any], seed: int = 0) 
     row.update(
         pipeline="sfm-sift",
         threads=(_cpu_s() - cpu) / (time.perf_counter() - wall),
-        per_query_ms=row.get("median_total_ms"),
+        per_query_ms=row.get("mean_total_ms"),  # a mean, as hloc's is
     )
     return row
 
@@ -481,11 +481,14 @@ def _cells(row: dict[str, Any]) -> list[str]:
             f"inliers; {row['fallback_poses']} PnP failures given hloc's fallback pose, "
             "the first retrieved image's, counted not localized)"
         )
-        per_query = f"{row['per_query_ms']:.0f} ms (+ {row['retrieval_ms']:.1f} ms retrieval)"
+        per_query = (
+            f"{row['per_query_ms']:.0f} ms (mean: the query phase's wall time; "
+            f"+ {row['retrieval_ms']:.1f} ms retrieval)"
+        )
         threads = f"{row['mapping_threads']:.1f} mapping, {row['query_threads']:.1f} queries"
     else:
         localized = f"{_percent(row['localized_fraction'])} (12-inlier gate)"
-        per_query = f"{row['per_query_ms']:.0f} ms (median)"
+        per_query = f"{row['per_query_ms']:.0f} ms (mean; median {row['median_total_ms']:.0f} ms)"
         threads = f"{row['threads']:.1f} ({row['cpus']} declared CPU)"
     agree = (
         "agrees"

@@ -170,6 +170,7 @@ def query_figures(
         median_matching_ms=1000 * float(np.median(times[:, 1])),
         median_ransac_ms=1000 * float(np.median(times[:, 2])),
         median_total_ms=1000 * float(np.median(total)),
+        mean_total_ms=1000 * float(np.mean(total)),
         median_opencv_sift_ms=1000 * float(np.median(times[:, 3])),
         median_ratio_to_opencv=float(np.median(total / times[:, 3])),
     )

@@ -190,7 +190,7 @@ def _row(pipeline: str, **extra) -> dict:
 
 
 def test_the_table_has_a_column_per_pipeline_and_says_what_localized_means():
-    sfm = _row("sfm-sift", cpus=1, threads=1.0)
+    sfm = _row("sfm-sift", cpus=1, threads=1.0, median_total_ms=98.2)
     hloc = _row(
         "hloc", median_inliers=325, fallback_poses=1, retrieval_ms=2.5, mapping_threads=1.4,
         query_threads=1.1,
@@ -203,7 +203,8 @@ def test_the_table_has_a_column_per_pipeline_and_says_what_localized_means():
     assert "99 % (12-inlier gate)" in lines[6]
     assert "99 % (median 325 inliers; 1 PnP failures given hloc's fallback pose" in lines[6]
     assert lines[8] == "| map building | 158 s | 158 s |"
-    assert "510 ms (+ 2.5 ms retrieval)" in lines[9]
+    assert "| 510 ms (mean; median 98 ms) |" in lines[9]
+    assert "510 ms (mean: the query phase's wall time; + 2.5 ms retrieval)" in lines[9]
     assert lines[11] == (
         "| threads (CPU time / wall) | 1.0 (1 declared CPU) | 1.4 mapping, 1.1 queries |"
     )
