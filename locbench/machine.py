@@ -12,9 +12,13 @@ import glob
 import os
 import platform
 import resource
+import subprocess
 import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
-from typing import Any
+from typing import IO, Any
 
 from locbench import __version__
 from locbench.errors import ConfigError
@@ -98,3 +102,29 @@ def peak_memory_mb() -> float:
         pass
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / 2**20 if sys.platform == "darwin" else peak / 1024
+
+
+@dataclass(frozen=True)
+class ChildRun:
+    """How a child process ran: its exit status, wall and CPU seconds (user + system),
+    and ``getrusage``'s ``ru_maxrss`` in MB (which also counts the resident memory its
+    parent had when it forked: see :func:`peak_memory_mb`)."""
+
+    status: int
+    wall_s: float
+    cpu_s: float
+    max_rss_mb: float
+
+
+def run_child(command: Sequence[str], stdout: int | IO[Any] | None = None) -> ChildRun:
+    """Run ``command`` to its end (``stdout`` as for :class:`subprocess.Popen`) and
+    measure it (Linux and the BSDs: ``ru_maxrss`` in kilobytes)."""
+    start = time.perf_counter()
+    child = subprocess.Popen(list(command), stdout=stdout)
+    _, status, usage = os.wait4(child.pid, 0)
+    return ChildRun(
+        status=os.waitstatus_to_exitcode(status),
+        wall_s=time.perf_counter() - start,
+        cpu_s=usage.ru_utime + usage.ru_stime,
+        max_rss_mb=usage.ru_maxrss / 1024,
+    )

@@ -58,3 +58,11 @@ def test_peak_memory_is_the_programs_own_not_its_parents():
     parent_mb, child_mb = map(float, out.split())
     assert parent_mb >= 300
     assert child_mb < 200
+
+
+def test_run_child_gives_the_exit_status_and_the_childs_times():
+    run = machine.run_child(
+        [sys.executable, "-c", "import sys; sum(range(10**6)); sys.exit(3)"], subprocess.DEVNULL
+    )
+    assert run.status == 3
+    assert run.wall_s > 0 and run.cpu_s > 0 and run.max_rss_mb > 0

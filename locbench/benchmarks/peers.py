@@ -47,7 +47,7 @@ import numpy as np
 from locbench.benchmarks.structure import CAMERAS, WORLDS, add_scene_options, scene_dir
 from locbench.datasets.synthetic.cli import config_from_args
 from locbench.errors import LocbenchError
-from locbench.machine import peak_memory_mb
+from locbench.machine import peak_memory_mb, run_child
 
 # The default scene, its two fisheye variants and the indoor perspective scene.
 DEFAULT_SCENES = (
@@ -439,24 +439,19 @@ def measure(pipeline: str, folder: Path, conf: dict[str, Any], seed: int = 0) ->
             sys.executable, "-m", "locbench.benchmarks.peers", "--child",
             pipeline, str(folder), work, json.dumps(conf), str(seed),
         ]  # fmt: skip
-        start = time.perf_counter()
-        child = subprocess.Popen(command)
-        _, status, usage = os.wait4(child.pid, 0)
-        wall = time.perf_counter() - start
-        child.returncode = os.waitstatus_to_exitcode(status)
+        run = run_child(command)
         row_file = Path(work) / "row.json"
-        if child.returncode != 0 or not row_file.is_file():
+        if run.status != 0 or not row_file.is_file():
             return {
                 "pipeline": pipeline,
                 "scene": folder.name,
-                "failed": f"exit status {child.returncode}",
+                "failed": f"exit status {run.status}",
             }
         row = json.loads(row_file.read_text(encoding="utf-8"))
-    cpu = usage.ru_utime + usage.ru_stime
     row.update(
-        cpu_s=cpu,
-        wall_s=wall,
-        process_threads=cpu / wall,
+        cpu_s=run.cpu_s,
+        wall_s=run.wall_s,
+        process_threads=run.cpu_s / run.wall_s,
     )
     return row
 

@@ -36,7 +36,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -45,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from locbench.localizer import Localizer, Prediction
+from locbench.machine import run_child
 from locbench.results import iter_hloc_results
 from locbench.store import default_cache_dir
 
@@ -265,19 +265,11 @@ def build_run(workdir: Path, scenes: int, queries: int, localizers: int, seeds: 
 # -- the measurements -----------------------------------------------------------------
 
 
-def measure_child(command: list[str]) -> tuple[float, float, int]:
-    """Run ``command``; (wall s, its peak resident memory MiB, exit status)."""
-    start = time.perf_counter()
-    child = subprocess.Popen(command, stdout=subprocess.DEVNULL)
-    _, status, usage = os.wait4(child.pid, 0)
-    wall = time.perf_counter() - start
-    return wall, usage.ru_maxrss / 1024, os.waitstatus_to_exitcode(status)  # Linux: KiB
-
-
 def part_report(args: argparse.Namespace) -> list[Row]:
     """``locbench report RUN`` on the generated run, in a fresh process."""
     run_dir = build_run(args.workdir, args.scenes, args.queries, args.localizers, args.seeds)
-    wall, peak, status = measure_child([sys.executable, "-m", "locbench", "report", str(run_dir)])
+    run = run_child([sys.executable, "-m", "locbench", "report", str(run_dir)], subprocess.DEVNULL)
+    wall, peak, status = run.wall_s, run.max_rss_mb, run.status
     size = (
         f"{args.scenes} scenes x {args.queries} queries x {args.localizers} localizers "
         f"x {args.seeds} seeds"
