@@ -328,6 +328,7 @@ class _LearningLocalizer(Localizer):
         self._beta: float | None = None
         self._result: TrainResult | None = None
         self._infer: nn.Module | None = None
+        self._fit_times: dict[str, float] = {}  # seconds of the frozen pass and training
 
     # --- configuration -------------------------------------------------------------
 
@@ -454,7 +455,9 @@ class _LearningLocalizer(Localizer):
         conf = self.conf
         with _threads(self._thread_count(conf)), torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.context.seed)
+            start = time.perf_counter()
             frozen, trainable, inputs = self._frozen_pass(frames, device)
+            self._fit_times = {"fit_frozen_pass_s": time.perf_counter() - start}
             targets = pose_targets(frames)
             centres, quats = targets[:, :3], targets[:, 3:]
             beta = conf["loss"]["beta"]
@@ -512,7 +515,9 @@ class _LearningLocalizer(Localizer):
                     [len(v) for v in val_seqs],
                 ),
             )
+            start = time.perf_counter()
             self._result = run_training(setup, Path(workdir) / "checkpoints", log=logger.info)
+            self._fit_times["fit_training_s"] = time.perf_counter() - start
             self._frozen, self._network = frozen.cpu(), network.cpu()
             self._infer = None
 
@@ -839,6 +844,7 @@ class _LearningLocalizer(Localizer):
             info["beta"] = self._beta
         if self._network is not None:
             info["parameters"] = count_parameters(self._frozen) + count_parameters(self._network)
+        info.update(self._fit_times)  # this process's fit (none when loaded)
         if self._result is not None:
             info["epochs_run"] = self._result.epochs_run
             info["best_epoch"] = self._result.best_epoch

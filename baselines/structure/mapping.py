@@ -361,6 +361,7 @@ def _pipeline_options(conf: Mapping[str, Any], seed: int, threads: int):
     options.triangulation.ignore_two_view_tracks = bool(conf["ignore_two_view_tracks"])
     if conf["mapping"] == "triangulate":
         options.ba_global_max_refinements = int(conf["triangulation_refinements"])
+        options.fix_existing_frames = True  # the known poses (as COLMAP's triangulator)
     # The intrinsics are known (dataset calibration): never refine them.
     options.ba_refine_focal_length = False
     options.ba_refine_principal_point = False
@@ -455,7 +456,7 @@ def build_model(
     if conf["mapping"] == "triangulate":
         images = (names, features, camera_ids, cam_from_world)
         reconstruction = _triangulate_known_poses(
-            images, pycolmap_cameras, database, image_dir or workdir, output, options
+            images, pycolmap_cameras, database, output, options
         )
         info["registered_images"] = len(names)
     else:
@@ -613,24 +614,36 @@ def _verified_pairs(
     return info
 
 
+# Bundle adjustment of a triangulation from known poses moves only the points, so each
+# point's problem is its own: above this many observations (~550 bytes each in Ceres)
+# the points are adjusted in chunks of about this many, which bounds its memory. The
+# reports' scenes (~215,000 on 300 images) stay one problem, as COLMAP solves it.
+BA_CHUNK_OBSERVATIONS = 250_000
+
+
 def _triangulate_known_poses(
     images: tuple[list[str], Sequence[ImageFeatures], list[int], list[Pose]],
     pycolmap_cameras: dict[int, Any],
     database: Path,
-    image_dir: Path,
     output: Path,
     options: Any,
 ) -> Any:
     """pycolmap's point triangulation with every image at its known pose.
 
+    COLMAP's point triangulator (``pycolmap.triangulate_points``) step by step: the
+    database cache, each image triangulated, then ``ba_global_max_refinements`` rounds
+    of bundle adjustment, track completion and merging, and filtering; the one change
+    is that a bundle adjustment of more than :data:`BA_CHUNK_OBSERVATIONS` observations
+    runs on chunks of points (:func:`_adjust_points_in_chunks`).
+
     Args:
         images: the N images' names, features, pycolmap camera ids and cam_from_world.
         pycolmap_cameras: camera id -> pycolmap camera.
-        database, image_dir, output: the matches database, the folder the names are
-            relative to, the reconstruction's folder.
+        database, output: the matches database, the reconstruction's folder.
         options: pycolmap pipeline options.
     Returns:
-        the pycolmap reconstruction.
+        the pycolmap reconstruction (also written to ``output``; without colours, which
+        nothing reads).
     """
     import pycolmap
 
@@ -643,7 +656,64 @@ def _triangulate_known_poses(
             name=name, keypoints=features[index].xy, camera_id=camera_ids[index], image_id=index + 1
         )
         reconstruction.add_image_with_trivial_frame(image, cam_from_world[index].to_pycolmap())
-    return pycolmap.triangulate_points(reconstruction, database, image_dir, output, options=options)
+    reconstruction.delete_all_points2D_and_points3D()  # the cache's keypoints are loaded
+    cache_options = pycolmap.DatabaseCacheOptions()
+    cache_options.min_num_matches = int(options.min_num_matches)
+    cache_options.ignore_watermarks = bool(options.ignore_watermarks)
+    cache_options.load_all_images = True
+    with pycolmap.Database.open(database) as db:
+        cache = pycolmap.DatabaseCache.create(db, cache_options)
+    mapper_options, triangulation = options.get_mapper(), options.get_triangulation()
+    ba_options = options.get_global_bundle_adjustment()
+    mapper = pycolmap.IncrementalMapper(cache)
+    mapper.begin_reconstruction(reconstruction)
+    for image_id in reconstruction.reg_image_ids():
+        mapper.triangulate_image(triangulation, image_id)
+    mapper.complete_and_merge_tracks(triangulation)
+    mapper.retriangulate(triangulation)
+    for _ in range(options.ba_global_max_refinements):  # IterativeGlobalRefinement
+        observations = reconstruction.compute_num_observations()
+        if observations <= BA_CHUNK_OBSERVATIONS:
+            mapper.adjust_global_bundle(mapper_options, ba_options)
+        else:
+            mapper.observation_manager.filter_observations_with_negative_depth()
+            _adjust_points_in_chunks(reconstruction, ba_options)
+        changed = mapper.complete_and_merge_tracks(triangulation)
+        changed += mapper.filter_points(mapper_options)
+        if observations == 0 or changed / observations < options.ba_global_max_refinement_change:
+            break
+    mapper.clear_modified_points3D()
+    mapper.end_reconstruction(False)
+    reconstruction.update_point_3d_errors()
+    reconstruction.write(output)
+    return reconstruction
+
+
+def _adjust_points_in_chunks(reconstruction: Any, ba_options: Any) -> None:
+    """Bundle-adjust the points of ``reconstruction`` with every pose and camera held
+    constant, in chunks of about :data:`BA_CHUNK_OBSERVATIONS` observations (in point
+    id order): each point's residuals are those the whole problem gives it."""
+    import pycolmap
+
+    def adjust(point_ids: list[int]) -> None:
+        config = pycolmap.BundleAdjustmentConfig()
+        for point_id in point_ids:
+            config.add_variable_point(point_id)
+        for frame_id in reconstruction.reg_frame_ids():
+            config.set_constant_rig_from_world_pose(frame_id)
+        for camera_id in reconstruction.cameras:
+            config.set_constant_cam_intrinsics(camera_id)
+        pycolmap.create_default_bundle_adjuster(ba_options, config, reconstruction).solve()
+
+    chunk, observations = [], 0
+    for point_id in sorted(reconstruction.point3D_ids()):
+        chunk.append(point_id)
+        observations += reconstruction.points3D[point_id].track.length()
+        if observations >= BA_CHUNK_OBSERVATIONS:
+            adjust(chunk)
+            chunk, observations = [], 0
+    if chunk:
+        adjust(chunk)
 
 
 def _incremental_mapping(database: Path, image_dir: Path, output: Path, options: Any) -> Any:

@@ -20,12 +20,23 @@ paired bootstrap of the report). Its input is built honestly, once, and cached u
   runner's seeds are the suite's one way to give a localizer several seeds, and the
   replayed poses are scored exactly as ``evaluate`` scores them.
 
+``--parts sfm-sift,retrieval,posenet,lstm`` fit and evaluate each localizer on the
+generated indoor scenes of ``--sizes`` training images (default 300, 1,000, 4,000: the
+issue's walks, 4 of N/4 frames spaced 50/N m, one test walk of ``--test-frames``,
+640x480, no anti-aliasing), each with ``locbench compare`` in a fresh process and an
+empty model cache, as a user's run does. A row gives the fit's time (per training
+image too; sfm-sift's split into SIFT, matching + verification, triangulation +
+bundle adjustment and vocabulary), the localization time per query, the median errors
+(failures count) and the run's peak memory. ``--full`` adds sfm-sift on a 1920x1080
+outdoor scene of 1,500 training images (Cambridge's GreatCourt's size). The learners
+train ``--learner-epochs`` epochs (default: their ``quick`` preset's 50): their memory
+does not grow with epochs (the frozen trunk's features are on disk, memory-mapped).
+
 Each part runs in a child process, so its peak memory (``resource.getrusage`` of the
 child, ``ru_maxrss``) is its own: ``ru_maxrss`` also carries the resident memory this
-process had when it forked the child, so this driver stays small (it builds its inputs
-in child processes too) and the figure is the child's. Further parts (sfm-sift fits
-at size, learners) are entries of :data:`PARTS`: a function of the options returning
-:class:`Row` s.
+process had when it forked the child, so this driver stays small (it builds its inputs,
+the scenes too, in child processes) and the figure is the child's. A part is an entry
+of :data:`PARTS`: a function of the options returning :class:`Row` s.
 """
 
 from __future__ import annotations
@@ -37,12 +48,13 @@ import shutil
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from locbench.datasets.synthetic.generator import SyntheticConfig
 from locbench.localizer import Localizer, Prediction
 from locbench.machine import run_child
 from locbench.results import iter_hloc_results
@@ -64,6 +76,15 @@ class Row:
         wall_s: the child process's wall time, seconds.
         peak_mb: the child process's peak resident memory, MiB (``ru_maxrss``).
         notes: anything a reader needs (exit status, what was cached).
+        train_images: a localizer's training images (None: the report part).
+        fit_s: the fit's time, seconds (the job's ``fit_s``).
+        fit_split_s: the fit's parts, seconds (sfm-sift: features, matching,
+            reconstruction, vocabulary; a learner: the frozen trunk's pass, training;
+            empty for the others).
+        query_ms: mean localization time per test query, milliseconds.
+        median_translation_m, median_rotation_deg: the medians over every test query,
+            failures counted as failures.
+        localized_fraction: the test queries localized.
     """
 
     part: str
@@ -71,6 +92,13 @@ class Row:
     wall_s: float
     peak_mb: float
     notes: str = ""
+    train_images: int | None = None
+    fit_s: float | None = None
+    fit_split_s: dict[str, float] = field(default_factory=dict)
+    query_ms: float | None = None
+    median_translation_m: float | None = None
+    median_rotation_deg: float | None = None
+    localized_fraction: float | None = None
 
 
 # -- the replayed localizers --------------------------------------------------------
@@ -278,18 +306,200 @@ def part_report(args: argparse.Namespace) -> list[Row]:
     return [Row("report", size, wall, peak, notes)]
 
 
-PARTS: dict[str, Callable[[argparse.Namespace], list[Row]]] = {"report": part_report}
+# -- localizers at size ---------------------------------------------------------------
+
+INDOOR_WALK_M = 50.0  # the indoor scenes' training frames are spaced INDOOR_WALK_M / N
+TRAIN_WALKS = 4
+FULL_TRAIN_IMAGES = 1500  # Cambridge's GreatCourt: 1,532
+FULL_SIZE = (1920, 1080)
+URBAN_SPACING_M = 2.0  # the urban canyon's default training-frame spacing (world.py)
+LEARNERS = ("posenet", "lstm")
+# a fit's parts, as the localizers' runtime_info names them (sfm-sift; the learners)
+FIT_SPLIT = {
+    "features": "fit_features_s",
+    "matching": "fit_matching_s",
+    "reconstruction": "fit_reconstruction_s",
+    "vocabulary": "fit_vocabulary_s",
+    "frozen pass": "fit_frozen_pass_s",
+    "training": "fit_training_s",
+}
 
 
-def markdown(rows: list[Row]) -> str:
-    """The rows as a Markdown table."""
+@dataclass(frozen=True)
+class SceneSpec:
+    """A generated scene of the benchmark: world, camera and generator options."""
+
+    world: str
+    camera: str
+    config: SyntheticConfig
+
+    @property
+    def train_images(self) -> int:
+        return self.config.train_sequences * self.config.train_frames
+
+
+def indoor_scene(train_images: int, test_frames: int) -> SceneSpec:
+    """The issue's indoor scene of ``train_images`` (rounded down to 4 walks' worth)."""
+    frames = max(2, train_images // TRAIN_WALKS)
+    config = SyntheticConfig(
+        width=640,
+        height=480,
+        supersample=1,
+        train_sequences=TRAIN_WALKS,
+        train_frames=frames,
+        test_sequences=1,
+        test_frames=test_frames,
+        frame_spacing_m=INDOOR_WALK_M / (TRAIN_WALKS * frames),
+    )
+    return SceneSpec("indoor", "perspective-90", config)
+
+
+def full_scene(test_frames: int) -> SceneSpec:
+    """The outdoor 1920x1080 scene of 1,500 training images, its walks as long as the
+    default scene's (75 frames at the urban canyon's 2.0 m: 5x denser)."""
+    frames = FULL_TRAIN_IMAGES // TRAIN_WALKS
+    spacing = URBAN_SPACING_M * SyntheticConfig().train_frames / frames
+    width, height = FULL_SIZE
+    config = SyntheticConfig(
+        width=width,
+        height=height,
+        supersample=1,
+        train_sequences=TRAIN_WALKS,
+        train_frames=frames,
+        test_sequences=1,
+        test_frames=test_frames,
+        frame_spacing_m=spacing,
+    )
+    return SceneSpec("urban-canyon", "perspective-90", config)
+
+
+def render(data: Path, scene: SceneSpec) -> Path:
+    """The scene's folder under ``data`` (``locbench bench structure``'s cache layout),
+    rendered in a child process unless cached; a failed render is a RuntimeError."""
+    command = [
+        sys.executable, "-m", "locbench.benchmarks.scale", "--child-render", str(data),
+        scene.world, scene.camera, json.dumps(scene.config.to_dict()),
+    ]  # fmt: skip
+    finished = subprocess.run(command, stdout=subprocess.PIPE, text=True, check=False)
+    if finished.returncode != 0:
+        raise RuntimeError(f"rendering {scene.world} failed: exit status {finished.returncode}")
+    return Path(finished.stdout.strip().splitlines()[-1])
+
+
+def _render_child(argv: list[str]) -> int:
+    from locbench.benchmarks.structure import scene_dir
+
+    data, world, camera, config = Path(argv[0]), argv[1], argv[2], json.loads(argv[3])
+    print(scene_dir(data, world, camera, SyntheticConfig(**config)), flush=True)
+    return 0
+
+
+def fit_and_score(localizer: str, folder: Path, sets: list[str]) -> tuple[Any, dict, dict]:
+    """``locbench compare`` of one localizer on one scene folder, in a fresh process with
+    an empty model cache; returns (its :class:`~locbench.machine.ChildRun`, the job's
+    record (empty when it left none), the job's score (empty unless it is done))."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix=f"locbench-scale-{localizer}-") as work:
+        command = [
+            sys.executable, "-m", "locbench", "compare", "--dataset", "cambridge",
+            "--root", str(folder.parent), "--scenes", folder.name, "--localizers", localizer,
+            "--out", f"{work}/run", "--workdir", f"{work}/cache",
+        ]  # fmt: skip
+        for assignment in sets:
+            command += ["--set", assignment]
+        run = run_child(command, subprocess.DEVNULL)
+        jobs = sorted(Path(work, "run", "jobs").glob(f"*__{localizer}__seed0"))
+        record = score = {}
+        if jobs and (jobs[0] / "job.json").is_file():
+            record = json.loads((jobs[0] / "job.json").read_text(encoding="utf-8"))
+        if record.get("status") == "done":
+            score = json.loads((jobs[0] / "metrics.json").read_text(encoding="utf-8"))
+    return run, record, score
+
+
+def localizer_row(localizer: str, scene: SceneSpec, folder: Path, sets: list[str]) -> Row:
+    """One localizer fitted and scored on one generated scene (:func:`fit_and_score`)."""
+    run, record, score = fit_and_score(localizer, folder, sets)
+    config = scene.config
+    size = (
+        f"{scene.world} {config.width}x{config.height}, {scene.train_images} training / "
+        f"{config.test_sequences * config.test_frames} test"
+    )
+    notes = [f"exit status {run.status}"] if run.status not in (0, 1) or not record else []
+    if record.get("status") == "failed":
+        notes.append(f"failed: {record.get('message', '')}")
+    notes += sets
+    info = record.get("runtime_info", {}) if score else {}
+    queries = score.get("queries") or 0
+    return Row(
+        part=localizer,
+        size=size,
+        wall_s=run.wall_s,
+        peak_mb=run.max_rss_mb,
+        notes="; ".join(notes),
+        train_images=scene.train_images,
+        fit_s=record["fit_s"] if score else None,
+        fit_split_s={k: info[key] for k, key in FIT_SPLIT.items() if key in info},
+        query_ms=1000 * record["localize_s"] / queries if queries else None,
+        median_translation_m=score.get("median_translation_m"),
+        median_rotation_deg=score.get("median_rotation_deg"),
+        localized_fraction=score.get("localized_fraction"),
+    )
+
+
+def localizer_part(localizer: str) -> Callable[[argparse.Namespace], list[Row]]:
+    """The part measuring ``localizer`` at each ``--sizes`` (sfm-sift also on the
+    ``--full`` scene)."""
+
+    def part(args: argparse.Namespace) -> list[Row]:
+        scenes = [indoor_scene(n, args.test_frames) for n in args.sizes]
+        if args.full and localizer == "sfm-sift":
+            scenes.append(full_scene(args.test_frames))
+        sets = [f"train.epochs={args.learner_epochs}"] if localizer in LEARNERS else []
+        sets = sets if args.learner_epochs else []
+        rows = []
+        for scene in scenes:
+            row = localizer_row(localizer, scene, render(args.data, scene), sets)
+            print(markdown([row], header=not rows), flush=True)  # a long part shows its rows
+            rows.append(row)
+        return rows
+
+    return part
+
+
+PARTS: dict[str, Callable[[argparse.Namespace], list[Row]]] = {
+    "report": part_report,
+    **{name: localizer_part(name) for name in ("sfm-sift", "retrieval", *LEARNERS)},
+}
+
+
+def _cell(value: float | None, spec: str, scale: float = 1.0) -> str:
+    return "–" if value is None else format(value * scale, spec)
+
+
+def markdown(rows: list[Row], header: bool = True) -> str:
+    """The rows as a Markdown table (``header``: with its two header lines)."""
     lines = [
-        "| part | size | wall s | peak memory MiB | notes |",
-        "|:--|:--|--:|--:|:--|",
+        "| part | size | wall s | peak memory MiB | fit s | fit ms per training image "
+        "| fit split s | query ms | median cm, ° | localized | notes |",
+        "|:--|:--|--:|--:|--:|--:|:--|--:|--:|--:|:--|",
     ]
-    lines += [
-        f"| {r.part} | {r.size} | {r.wall_s:.1f} | {r.peak_mb:.0f} | {r.notes} |" for r in rows
-    ]
+    lines = lines if header else []
+    for r in rows:
+        split = " / ".join(f"{k} {v:.0f}" for k, v in r.fit_split_s.items())
+        per_image = r.fit_s / r.train_images if r.fit_s is not None and r.train_images else None
+        median = (
+            "–"
+            if r.median_translation_m is None
+            else f"{100 * r.median_translation_m:.2f}, {r.median_rotation_deg:.3f}"
+        )
+        cells = [
+            r.part, r.size, f"{r.wall_s:.1f}", f"{r.peak_mb:.0f}", _cell(r.fit_s, ".0f"),
+            _cell(per_image, ".0f", 1000), split or "–", _cell(r.query_ms, ".0f"), median,
+            _cell(r.localized_fraction, ".0%"), r.notes,
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -298,6 +508,10 @@ def _positive(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
     return value
+
+
+def _sizes(text: str) -> list[int]:
+    return [_positive(t) for t in text.split(",") if t]
 
 
 def _parts(text: str) -> list[str]:
@@ -325,18 +539,41 @@ def parser() -> argparse.ArgumentParser:
         default=default_cache_dir() / "bench-scale",
         help="generated inputs, cached (default: $LOCBENCH_CACHE/bench-scale)",
     )
+    p.add_argument(
+        "--sizes",
+        type=_sizes,
+        default=[300, 1000, 4000],
+        help="training images of the localizers' indoor scenes (comma-separated)",
+    )
+    p.add_argument("--test-frames", type=_positive, default=80, help="test queries, one walk")
+    p.add_argument(
+        "--full", action="store_true", help="sfm-sift also on the 1920x1080 1,500-image scene"
+    )
+    p.add_argument(
+        "--learner-epochs", type=_positive, help="the learners' epochs (default: the preset's)"
+    )
+    p.add_argument(
+        "--data",
+        type=Path,
+        default=default_cache_dir() / "bench-scale" / "scenes",
+        help="generated scenes, cached (default: $LOCBENCH_CACHE/bench-scale/scenes)",
+    )
     p.add_argument("--json", type=Path, help="also write the rows to this JSON file")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """``locbench bench scale``: measure each ``--parts`` entry, print the table."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--child-render"]:
+        return _render_child(argv[1:])
     args = parser().parse_args(argv)
     rows = [row for part in args.parts for row in PARTS[part](args)]
-    print(markdown(rows), flush=True)
+    print("\n" + markdown(rows), flush=True)
     if args.json:
         args.json.write_text(json.dumps([asdict(r) for r in rows], indent=2) + "\n")
-    return 0 if all("exit status" not in r.notes for r in rows) else 1
+    failed = ("exit status", "failed:")
+    return 0 if all(not any(f in r.notes for f in failed) for r in rows) else 1
 
 
 if __name__ == "__main__":

@@ -60,8 +60,7 @@ def in_memory_index(localizer, frames, workdir):
     output.mkdir()
     images = ([f.name for f in frames], features, camera_ids, poses)
     options = _pipeline_options(conf, 0, localizer._thread_count())
-    image_dir = frames[0].image_path.parents[1]
-    reconstruction = _triangulate_known_poses(images, cameras, database, image_dir, output, options)
+    reconstruction = _triangulate_known_poses(images, cameras, database, output, options)
     model = _model_from_reconstruction(reconstruction, {i + 1: i for i in range(len(frames))})
     descriptors = np.stack(
         [
@@ -143,3 +142,68 @@ def test_a_half_written_database_is_rebuilt_and_a_complete_one_reused(
     again.fit(pinhole_street.train, work)
     assert_same_index(again.index, fitted.index)
     assert again.runtime_info()["verified_pairs"] == fitted.runtime_info()["verified_pairs"]
+
+
+def triangulated(images, cameras, database, output, options, replica=True):
+    """(sorted point ids' xyz (P, 3), their tracks) of one triangulation."""
+    import pycolmap
+
+    if replica:
+        reconstruction = _triangulate_known_poses(images, cameras, database, output, options)
+    else:  # COLMAP's point triangulator in one call
+        names, features, camera_ids, poses = images
+        reconstruction = pycolmap.Reconstruction()
+        for camera in cameras.values():
+            reconstruction.add_camera_with_trivial_rig(camera)
+        for i, name in enumerate(names):
+            image = pycolmap.Image(
+                name=name, keypoints=features[i].xy, camera_id=camera_ids[i], image_id=i + 1
+            )
+            reconstruction.add_image_with_trivial_frame(image, poses[i].to_pycolmap())
+        reconstruction = pycolmap.triangulate_points(
+            reconstruction, database, output, output, options=options
+        )
+    ids = sorted(reconstruction.point3D_ids())
+    points = [reconstruction.points3D[i] for i in ids]
+    tracks = [sorted((e.image_id, e.point2D_idx) for e in p.track.elements) for p in points]
+    return np.array([p.xyz for p in points]), tracks
+
+
+def test_the_triangulation_is_colmaps_and_its_chunked_adjustment_moves_no_track(
+    streamed, pinhole_street, tmp_path, monkeypatch
+):
+    import pycolmap
+
+    import baselines.structure.mapping as mapping
+
+    localizer, workdir = streamed
+    frames = [frame for sequence in pinhole_street.train for frame in sequence]
+    (database,) = workdir.glob("features-*.db")
+    store = FeatureStore.open_complete(database, [f.name for f in frames])
+    camera_ids, cameras = pycolmap_cameras_of([f.camera for f in frames])
+    images = ([f.name for f in frames], store, camera_ids, [f.cam_from_world for f in frames])
+    options = _pipeline_options(localizer.conf, 0, 1)
+    runs = {}
+    for name, replica in (("colmap", False), ("one", True)):
+        (tmp_path / name).mkdir()
+        runs[name] = triangulated(images, cameras, database, tmp_path / name, options, replica)
+    # one problem: exactly COLMAP's point triangulator
+    np.testing.assert_array_equal(runs["one"][0], runs["colmap"][0])
+    assert runs["one"][1] == runs["colmap"][1]
+    observations = sum(len(track) for track in runs["one"][1])
+    adjusters = []
+    create = pycolmap.create_default_bundle_adjuster
+
+    def counted(ba_options, config, reconstruction):
+        adjusters.append(config.num_variable_points())
+        return create(ba_options, config, reconstruction)
+
+    monkeypatch.setattr(mapping, "BA_CHUNK_OBSERVATIONS", observations // 3)
+    monkeypatch.setattr(pycolmap, "create_default_bundle_adjuster", counted)
+    (tmp_path / "chunks").mkdir()
+    xyz, tracks = triangulated(images, cameras, database, tmp_path / "chunks", options)
+    # every point adjusted once (the filter after it removes a few)
+    assert len(adjusters) >= 3 and len(xyz) <= sum(adjusters) < 1.01 * len(xyz)
+    assert tracks == runs["one"][1]  # the same points seen in the same keypoints
+    moved = np.linalg.norm(xyz - runs["one"][0], axis=1)
+    assert np.median(moved) < 1e-9 and np.percentile(moved, 95) < 1e-5, np.percentile(moved, 99)
