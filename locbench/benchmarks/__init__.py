@@ -8,8 +8,10 @@ module has a ``main(argv) -> int`` that parses its own options and prints its fi
 - ``peers``: sfm-sift beside hloc's SIFT pipeline on the same scenes (hloc installed
   from its repository: README, "Benchmarks"; without it, one line and exit code 2);
 - ``render``: the synthetic renderer's throughput, SIFT counts, one scene's generation;
-- ``scale``: the suite at real dataset sizes, time and peak memory per part (``--parts``;
-  ``report``: ``locbench report`` on 7 scenes x 2,000 queries x 7 localizers x 3 seeds);
+- ``scale``: the suite at real dataset sizes, time and peak memory per part (``--parts``:
+  ``report``, ``locbench report`` on 7 scenes x 2,000 queries x 7 localizers x 3 seeds;
+  sfm-sift, retrieval and the learners fitted on 300 to 4,000 training images, hours:
+  ``locbench bench`` runs the report part only);
 - ``statistics``: the paired rule on simulated tables (false separation, power, Holm);
 - ``structure``: sfm-sift's accuracy, mapping and query time on synthetic scenes;
 - ``inputs`` (not a ``locbench bench`` choice; one case per fresh process, ``python -m
@@ -47,7 +49,7 @@ BENCHMARKS = {
     "learning": Benchmark("locbench.benchmarks.learning", all_args=("--fit",)),  # whole fits
     "peers": Benchmark("locbench.benchmarks.peers"),
     "render": Benchmark("locbench.benchmarks.render"),
-    "scale": Benchmark("locbench.benchmarks.scale"),
+    "scale": Benchmark("locbench.benchmarks.scale", all_args=("--parts", "report")),
     "statistics": Benchmark("locbench.benchmarks.statistics"),
     "structure": Benchmark("locbench.benchmarks.structure"),
 }

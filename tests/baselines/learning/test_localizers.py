@@ -63,6 +63,7 @@ def test_each_model_overfits_a_handful_of_frames(cls, tiny_scene, tmp_path, tiny
     info = loc.runtime_info()
     assert info["backbone_weights"].startswith("random initialization")
     assert info["epochs_run"] == 150 and info["parameters"] > 5_000_000
+    assert 0 < info["fit_frozen_pass_s"] and 0 < info["fit_training_s"]  # bench scale's split
 
 
 def test_info_carries_gates_and_uncertainty(tiny_scene, tmp_path, tiny_conf):
@@ -127,6 +128,7 @@ def test_save_and_load_give_the_same_predictions(tiny_scene, tmp_path, tiny_conf
         assert np.allclose(p.cam_from_world.matrix(), q.cam_from_world.matrix(), atol=1e-6)
         assert p.info["uncertainty_m"] == pytest.approx(q.info["uncertainty_m"], abs=1e-6)
     assert other.runtime_info()["backbone_weights"] == loc.runtime_info()["backbone_weights"]
+    assert "fit_training_s" not in other.runtime_info()  # a loaded model was not fitted here
     # mc_samples is a query option: the same network serves any number of samples ...
     fewer = BayesianPoseNetLocalizer(merge(loc.conf, {"mc_samples": 3}), loc.context)
     fewer.load(tmp_path / "model")
