@@ -614,6 +614,26 @@ def _verified_pairs(
     return info
 
 
+def known_pose_reconstruction(
+    images: tuple[list[str], Sequence[ImageFeatures], list[int], list[Pose]],
+    pycolmap_cameras: dict[int, Any],
+) -> Any:
+    """A pycolmap reconstruction of the N images at their known poses, no points yet
+    (``images``: names, features, pycolmap camera ids, cam_from_world)."""
+    import pycolmap
+
+    names, features, camera_ids, cam_from_world = images
+    reconstruction = pycolmap.Reconstruction()
+    for camera in pycolmap_cameras.values():
+        reconstruction.add_camera_with_trivial_rig(camera)
+    for index, name in enumerate(names):
+        image = pycolmap.Image(
+            name=name, keypoints=features[index].xy, camera_id=camera_ids[index], image_id=index + 1
+        )
+        reconstruction.add_image_with_trivial_frame(image, cam_from_world[index].to_pycolmap())
+    return reconstruction
+
+
 # Bundle adjustment of a triangulation from known poses moves only the points, so each
 # point's problem is its own: above this many observations (~550 bytes each in Ceres)
 # the points are adjusted in chunks of about this many, which bounds its memory. The
@@ -647,15 +667,7 @@ def _triangulate_known_poses(
     """
     import pycolmap
 
-    names, features, camera_ids, cam_from_world = images
-    reconstruction = pycolmap.Reconstruction()
-    for camera in pycolmap_cameras.values():
-        reconstruction.add_camera_with_trivial_rig(camera)
-    for index, name in enumerate(names):
-        image = pycolmap.Image(
-            name=name, keypoints=features[index].xy, camera_id=camera_ids[index], image_id=index + 1
-        )
-        reconstruction.add_image_with_trivial_frame(image, cam_from_world[index].to_pycolmap())
+    reconstruction = known_pose_reconstruction(images, pycolmap_cameras)
     reconstruction.delete_all_points2D_and_points3D()  # the cache's keypoints are loaded
     cache_options = pycolmap.DatabaseCacheOptions()
     cache_options.min_num_matches = int(options.min_num_matches)

@@ -63,7 +63,7 @@ def test_each_model_overfits_a_handful_of_frames(cls, tiny_scene, tmp_path, tiny
     info = loc.runtime_info()
     assert info["backbone_weights"].startswith("random initialization")
     assert info["epochs_run"] == 150 and info["parameters"] > 5_000_000
-    assert 0 < info["fit_frozen_pass_s"] and 0 < info["fit_training_s"]  # bench scale's split
+    assert info["fit_frozen_pass_s"] > 0 and info["fit_training_s"] > 0  # bench scale's split
 
 
 def test_info_carries_gates_and_uncertainty(tiny_scene, tmp_path, tiny_conf):

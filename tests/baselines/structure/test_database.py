@@ -12,6 +12,7 @@ from baselines.structure.mapping import (
     _model_from_reconstruction,
     _pipeline_options,
     _triangulate_known_poses,
+    known_pose_reconstruction,
     pycolmap_cameras_of,
     select_pairs,
     verify_pairs,
@@ -151,17 +152,8 @@ def triangulated(images, cameras, database, output, options, replica=True):
     if replica:
         reconstruction = _triangulate_known_poses(images, cameras, database, output, options)
     else:  # COLMAP's point triangulator in one call
-        names, features, camera_ids, poses = images
-        reconstruction = pycolmap.Reconstruction()
-        for camera in cameras.values():
-            reconstruction.add_camera_with_trivial_rig(camera)
-        for i, name in enumerate(names):
-            image = pycolmap.Image(
-                name=name, keypoints=features[i].xy, camera_id=camera_ids[i], image_id=i + 1
-            )
-            reconstruction.add_image_with_trivial_frame(image, poses[i].to_pycolmap())
         reconstruction = pycolmap.triangulate_points(
-            reconstruction, database, output, output, options=options
+            known_pose_reconstruction(images, cameras), database, output, output, options=options
         )
     ids = sorted(reconstruction.point3D_ids())
     points = [reconstruction.points3D[i] for i in ids]
