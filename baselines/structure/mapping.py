@@ -4,8 +4,9 @@ Two ways to obtain 3D points from the training images (DESIGN.md, "Structure-bas
 baseline"):
 
 - ``triangulate`` (default): the training poses are known, so pycolmap only
-  triangulates tracks (``pycolmap.triangulate_points``, COLMAP's point triangulator,
-  as hloc does for Cambridge and 7-Scenes); camera poses stay fixed.
+  triangulates tracks (COLMAP's point triangulator, as hloc does for Cambridge and
+  7-Scenes, run step by step so that a large map's bundle adjustment goes in chunks of
+  points: :func:`_triangulate_known_poses`); camera poses stay fixed.
 - ``incremental``: pycolmap's incremental SfM from the images alone, then a robust
   Sim3 (LO-RANSAC on camera centres) into the frame of the training poses, as the
   paper registered its VisualSFM model to the ground truth. The alignment residual

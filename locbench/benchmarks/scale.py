@@ -456,8 +456,8 @@ def localizer_part(localizer: str) -> Callable[[argparse.Namespace], list[Row]]:
         scenes = [indoor_scene(n, args.test_frames) for n in args.sizes]
         if args.full and localizer == "sfm-sift":
             scenes.append(full_scene(args.test_frames))
-        sets = [f"train.epochs={args.learner_epochs}"] if localizer in LEARNERS else []
-        sets = sets if args.learner_epochs else []
+        learner = args.learner_epochs and localizer in LEARNERS
+        sets = [f"train.epochs={args.learner_epochs}"] if learner else []
         rows = []
         for scene in scenes:
             row = localizer_row(localizer, scene, render(args.data, scene), sets)
@@ -543,7 +543,8 @@ def parser() -> argparse.ArgumentParser:
         "--sizes",
         type=_sizes,
         default=[300, 1000, 4000],
-        help="training images of the localizers' indoor scenes (comma-separated)",
+        help="training images of the localizers' indoor scenes (comma-separated; empty "
+        "with --full: that scene only)",
     )
     p.add_argument("--test-frames", type=_positive, default=80, help="test queries, one walk")
     p.add_argument(
