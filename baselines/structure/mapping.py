@@ -455,7 +455,7 @@ def build_model(
     output = workdir / conf["mapping"]
     output.mkdir(exist_ok=True)
     if conf["mapping"] == "triangulate":
-        images = (names, features, camera_ids, cam_from_world)
+        images = (names, camera_ids, cam_from_world)
         reconstruction = _triangulate_known_poses(
             images, pycolmap_cameras, database, output, options
         )
@@ -616,21 +616,19 @@ def _verified_pairs(
 
 
 def known_pose_reconstruction(
-    images: tuple[list[str], Sequence[ImageFeatures], list[int], list[Pose]],
-    pycolmap_cameras: dict[int, Any],
+    images: tuple[list[str], list[int], list[Pose]], pycolmap_cameras: dict[int, Any]
 ) -> Any:
-    """A pycolmap reconstruction of the N images at their known poses, no points yet
-    (``images``: names, features, pycolmap camera ids, cam_from_world)."""
+    """A pycolmap reconstruction of the N images at their known poses, without 2D or 3D
+    points (``images``: names, pycolmap camera ids, cam_from_world): COLMAP's
+    triangulator takes each image's keypoints from the database."""
     import pycolmap
 
-    names, features, camera_ids, cam_from_world = images
+    names, camera_ids, cam_from_world = images
     reconstruction = pycolmap.Reconstruction()
     for camera in pycolmap_cameras.values():
         reconstruction.add_camera_with_trivial_rig(camera)
     for index, name in enumerate(names):
-        image = pycolmap.Image(
-            name=name, keypoints=features[index].xy, camera_id=camera_ids[index], image_id=index + 1
-        )
+        image = pycolmap.Image(name=name, camera_id=camera_ids[index], image_id=index + 1)
         reconstruction.add_image_with_trivial_frame(image, cam_from_world[index].to_pycolmap())
     return reconstruction
 
@@ -643,7 +641,7 @@ BA_CHUNK_OBSERVATIONS = 250_000
 
 
 def _triangulate_known_poses(
-    images: tuple[list[str], Sequence[ImageFeatures], list[int], list[Pose]],
+    images: tuple[list[str], list[int], list[Pose]],
     pycolmap_cameras: dict[int, Any],
     database: Path,
     output: Path,
@@ -658,7 +656,7 @@ def _triangulate_known_poses(
     runs on chunks of points (:func:`_adjust_points_in_chunks`).
 
     Args:
-        images: the N images' names, features, pycolmap camera ids and cam_from_world.
+        images: the N images' names, pycolmap camera ids and cam_from_world.
         pycolmap_cameras: camera id -> pycolmap camera.
         database, output: the matches database, the reconstruction's folder.
         options: pycolmap pipeline options.
@@ -669,7 +667,6 @@ def _triangulate_known_poses(
     import pycolmap
 
     reconstruction = known_pose_reconstruction(images, pycolmap_cameras)
-    reconstruction.delete_all_points2D_and_points3D()  # the cache's keypoints are loaded
     cache_options = pycolmap.DatabaseCacheOptions()
     cache_options.min_num_matches = int(options.min_num_matches)
     cache_options.ignore_watermarks = bool(options.ignore_watermarks)

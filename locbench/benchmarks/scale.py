@@ -47,6 +47,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -398,8 +399,6 @@ def fit_and_score(localizer: str, folder: Path, sets: list[str]) -> tuple[Any, d
     """``locbench compare`` of one localizer on one scene folder, in a fresh process with
     an empty model cache; returns (its :class:`~locbench.machine.ChildRun`, the job's
     record (empty when it left none), the job's score (empty unless it is done))."""
-    import tempfile
-
     with tempfile.TemporaryDirectory(prefix=f"locbench-scale-{localizer}-") as work:
         command = [
             sys.executable, "-m", "locbench", "compare", "--dataset", "cambridge",

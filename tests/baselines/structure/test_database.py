@@ -59,7 +59,7 @@ def in_memory_index(localizer, frames, workdir):
             db.write_two_view_geometry(i + 1, j + 1, geometry)
     output = workdir / "reference"
     output.mkdir()
-    images = ([f.name for f in frames], features, camera_ids, poses)
+    images = ([f.name for f in frames], camera_ids, poses)
     options = _pipeline_options(conf, 0, localizer._thread_count())
     reconstruction = _triangulate_known_poses(images, cameras, database, output, options)
     model = _model_from_reconstruction(reconstruction, {i + 1: i for i in range(len(frames))})
@@ -171,9 +171,8 @@ def test_the_triangulation_is_colmaps_and_its_chunked_adjustment_moves_no_track(
     localizer, workdir = streamed
     frames = [frame for sequence in pinhole_street.train for frame in sequence]
     (database,) = workdir.glob("features-*.db")
-    store = FeatureStore.open_complete(database, [f.name for f in frames])
     camera_ids, cameras = pycolmap_cameras_of([f.camera for f in frames])
-    images = ([f.name for f in frames], store, camera_ids, [f.cam_from_world for f in frames])
+    images = ([f.name for f in frames], camera_ids, [f.cam_from_world for f in frames])
     options = _pipeline_options(localizer.conf, 0, 1)
     runs = {}
     for name, replica in (("colmap", False), ("one", True)):
