@@ -245,7 +245,9 @@ def nvm_loads(edit: Edit) -> bool | None:
         return False  # focal 0
     if edit.kind in ("number", "benign-number", "swap", "separators"):
         return True  # other columns are not used; names are looked up, not ordered
-    return None  # a dropped, added or emptied line shifts the camera count's reach
+    if edit.kind == "drop":
+        return False  # a listed image without its camera, or a line short of the count
+    return None  # an added line shifts the camera count's reach
 
 
 def pose_file_loads(edit: Edit) -> bool | None:

@@ -5,7 +5,8 @@
 coordinates and WPQR the w-first quaternion of the world-to-camera rotation.
 Intrinsics come from, in this order: a COLMAP ``cameras.txt`` in the scene folder
 (written by locbench's synthetic generator), ``reconstruction.nvm`` (per-image
-focal and k1), or the nominal focal of the original 1920x1080 images.
+focal and k1; a listed image it lacks is an error), or the nominal focal of the
+original 1920x1080 images.
 """
 
 from __future__ import annotations
@@ -250,8 +251,7 @@ class CambridgeDataset(Dataset):
         size = check_image_sizes(
             (folder / name, split.path) for split in splits.values() for name, _ in split.entries
         )
-        names = [name for split in splits.values() for name, _ in split.entries]
-        cameras = self._cameras(folder, names, size)
+        cameras = self._cameras(folder, list(splits.values()), size)
         mask_path = scene_mask(folder)
         sequences = {
             key: self._sequences(folder, split.entries, cameras, mask_path)
@@ -268,8 +268,15 @@ class CambridgeDataset(Dataset):
             dropped_frames={k: tuple(s.dropped) for k, s in splits.items() if s.dropped},
         )
 
-    def _cameras(self, folder: Path, names: list[str], size: tuple[int, int]) -> dict[str, Camera]:
-        """One camera per image name; ``size`` is the images' (width, height)."""
+    def _cameras(
+        self, folder: Path, splits: list[SplitFile], size: tuple[int, int]
+    ) -> dict[str, Camera]:
+        """One camera per image name of ``splits``; ``size`` is the images' (width, height).
+
+        With a ``reconstruction.nvm``, every listed image must have its camera there: a
+        missing one is a DatasetError naming it (and the count), never a nominal focal.
+        """
+        names = [name for split in splits for name, _ in split.entries]
         colmap = folder / "cameras.txt"
         if colmap.is_file():
             cameras = read_colmap_cameras(colmap)
@@ -283,14 +290,27 @@ class CambridgeDataset(Dataset):
         width, height = size
         scale = width / NOMINAL_WIDTH
         nvm = folder / "reconstruction.nvm"
-        per_image = read_nvm_cameras(nvm) if nvm.is_file() else {}
-        if not per_image:
+        has_nvm = nvm.is_file()
+        per_image = read_nvm_cameras(nvm) if has_nvm else {}
+        if not has_nvm:
             log.warning(
                 "%s: no reconstruction.nvm; assuming focal %.1f px for %dx%d images",
                 folder,
                 NOMINAL_FOCAL * scale,
                 width,
                 height,
+            )
+        missing = [
+            (split, name)
+            for split in splits
+            for name, _ in split.entries
+            if has_nvm and str(Path(name).with_suffix("")) not in per_image
+        ]
+        if missing:
+            split, name = missing[0]
+            raise DatasetError(
+                f"{split.path}:{split.lines[name]}: image {name} has no camera in {nvm} "
+                f"({len(missing)} of the {len(names)} listed images have none)"
             )
         out = {}
         for name in names:

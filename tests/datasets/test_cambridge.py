@@ -369,3 +369,27 @@ def test_an_unreadable_sequence_folder_is_one_error(tmp_path):
         (root / "Cambridge" / "Toy" / "seq1").chmod(0o755)
     assert "seq1/frame00001.png: image listed in" in str(info.value)
     assert "cannot be read (Permission denied)" in str(info.value)
+
+
+def test_an_nvm_without_a_listed_image_is_an_error_naming_it(cambridge_scene, capsys, tmp_path):
+    from runfolders import assert_one_error, call
+
+    folder = cambridge_scene.root / "Toy"
+    names = list(cambridge_scene.train) + list(cambridge_scene.test)
+    missing = ("seq2/frame00001.png", "seq3/frame00002.png")  # dataset_train.txt line 8, test
+    rows = [f"{n} 1600 1 0 0 0 0 0 0 -0.01 0" for n in names if n not in missing]
+    nvm = folder / "reconstruction.nvm"
+    nvm.write_text("NVM_V3\n\n" + f"{len(rows)}\n" + "\n".join(rows) + "\n")
+    message = (
+        f"{folder / 'dataset_train.txt'}:8: image seq2/frame00001.png has no camera in {nvm} "
+        f"(2 of the {len(names)} listed images have none)"
+    )
+    with pytest.raises(DatasetError) as info:
+        load_toy(cambridge_scene)
+    assert str(info.value) == message
+    code, _, err = call(
+        capsys, "compare", "--dataset", "cambridge", "--root", cambridge_scene.root,
+        "--localizers", "mean-pose", "--out", tmp_path / "run", "--workdir", tmp_path / "c",
+    )  # fmt: skip
+    assert assert_one_error(code, err) == f"locbench: error: {message}"
+    assert not (tmp_path / "run").exists()
