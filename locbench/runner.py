@@ -169,6 +169,7 @@ def select_scenes(dataset: Dataset, root: Path, scenes: Sequence[str] | None) ->
     else:
         unknown = [s for s in scenes if s not in found]
         if unknown:
+            dataset.explain_unlisted_scene(root, unknown[0])
             raise ConfigError(
                 f"option --scenes: unknown scene {unknown[0]!r} in {dataset.name} "
                 f"at {root} (found: {', '.join(found) or 'none'})"

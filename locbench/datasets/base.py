@@ -326,6 +326,12 @@ class Dataset(ABC):
         """The scenes a comparison runs when ``--scenes`` is not given."""
         return found
 
+    def explain_unlisted_scene(self, root: Path, scene: str) -> None:
+        """Raise a DatasetError naming what the folder of ``scene``, which
+        :meth:`scene_names` does not list, lacks when it is there but incomplete (a file
+        it needs); return when there is no more to say than "unknown scene"."""
+        return None  # by default "unknown scene" says it all
+
     @abstractmethod
     def load_scene(self, root: Path, scene: str) -> Scene:
         """Load one scene; DatasetError names the file and line of any bad input."""

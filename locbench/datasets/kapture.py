@@ -28,7 +28,9 @@ with :mod:`locbench.textfile`, so an error names the file and the line.
   world points into the device: ``x_dev = R(q) x_world + t``), which for a camera is
   locbench's ``cam_from_world``. A device may be a rig of ``rigs.txt`` (``rig_id,
   sensor_id, qw, qx, qy, qz, tx, ty, tz``: ``sensor_from_rig``); then a camera's pose is
-  ``sensor_from_rig @ rig_from_world``, as kapture's ``rigs_remove`` composes it.
+  ``sensor_from_rig @ rig_from_world``, as kapture's ``rigs_remove`` composes it. A
+  camera posed both by its own line and through a rig (or by two rigs) at one timestamp
+  is an error naming both lines: neither pose may silently win.
 
 Sequences are the cameras: each camera's records in timestamp order. Every record needs
 a pose; one without is a DatasetError naming it.
@@ -328,23 +330,51 @@ def read_rigs(path: Path) -> dict[str, dict[str, Pose]]:
     return rigs
 
 
+def note_pose(
+    seen: dict[tuple[int, str], tuple[int, str]],
+    key: tuple[int, str],
+    device: str,
+    line: int,
+    path: Path,
+) -> None:
+    """Record that line ``line`` of the trajectories file ``path`` gives camera
+    ``key[1]`` its pose at timestamp ``key[0]``, through ``device`` (the camera itself or
+    a rig holding it); a camera given a pose twice at one timestamp (its own and its
+    rig's, or two rigs') is a DatasetError naming both lines, as no pose may win."""
+
+    def via(device: str) -> str:
+        return "" if device == key[1] else f" through rig {device}"
+
+    if key in seen:
+        first, first_device = seen[key]
+        raise DatasetError(
+            f"{path}:{line}: timestamp {key[0]} gives camera {key[1]} a pose{via(device)}, "
+            f"and line {first} gives it one{via(first_device)}: a pose given twice"
+        )
+    seen[key] = (line, device)
+
+
 def camera_poses(
     trajectories: Mapping[tuple[int, str], tuple[np.ndarray, np.ndarray, int]],
     rigs: Mapping[str, Mapping[str, Pose]],
+    path: Path,
 ) -> dict[tuple[int, str], tuple[Pose, int]]:
-    """Every camera's ``cam_from_world`` at each timestamp, with its trajectories.txt
-    line: a rig's pose becomes the pose of each sensor on it (``sensor_from_rig @
-    rig_from_world``, kapture's ``rigs_remove``; one level of rigs). A camera's own
-    trajectory line wins over its rig's."""
-    out = {
-        key: (Pose.from_quat_t(quat, t), line)
-        for key, (quat, t, line) in trajectories.items()
-        if key[1] not in rigs
-    }
+    """Every camera's ``cam_from_world`` at each timestamp, with its line of the
+    trajectories file ``path``: a rig's pose becomes the pose of each sensor on it
+    (``sensor_from_rig @ rig_from_world``, kapture's ``rigs_remove``; one level of rigs).
+    A camera posed both by its own line and through a rig at one timestamp is a
+    DatasetError (:func:`note_pose`)."""
+    out: dict[tuple[int, str], tuple[Pose, int]] = {}
+    seen: dict[tuple[int, str], tuple[int, str]] = {}
     for (timestamp, device), (quat, t, line) in trajectories.items():
-        for sensor, sensor_from_rig in rigs.get(device, {}).items():
-            rig_from_world = Pose.from_quat_t(quat, t)
-            out.setdefault((timestamp, sensor), (sensor_from_rig @ rig_from_world, line))
+        device_from_world = Pose.from_quat_t(quat, t)
+        if device not in rigs:
+            note_pose(seen, (timestamp, device), device, line, path)
+            out[timestamp, device] = (device_from_world, line)
+            continue
+        for sensor, sensor_from_rig in rigs[device].items():
+            note_pose(seen, (timestamp, sensor), device, line, path)
+            out[timestamp, sensor] = (sensor_from_rig @ device_from_world, line)
     return out
 
 
@@ -357,7 +387,7 @@ def read_kapture(folder: Path) -> Kapture:
     out.records = read_records(sensors / RECORDS_FILE, out.cameras)
     trajectories = read_trajectories(sensors / TRAJECTORIES_FILE)
     rigs = read_rigs(sensors / RIGS_FILE) if (sensors / RIGS_FILE).exists() else {}
-    out.poses = camera_poses(trajectories, rigs)
+    out.poses = camera_poses(trajectories, rigs, sensors / TRAJECTORIES_FILE)
     if not out.records:
         raise DatasetError(f"{sensors / RECORDS_FILE}: no camera record")
     return out
@@ -415,16 +445,15 @@ class KaptureDataset(Dataset):
 
     def load_scene(self, root: Path, scene: str) -> Scene:
         import_kapture()  # before any file: the one-line hint when it is missing
-        folder_name, _, query = scene.partition(SEPARATOR)
-        folder = Path(root) / folder_name
-        query = query or QUERY
-        if not (_is_kapture(folder / MAPPING) and _is_kapture(folder / query)):
+        folder, mapping, test = _scene_folders(root, scene)
+        if not (_is_kapture(mapping) and _is_kapture(test)):
+            self.explain_unlisted_scene(root, scene)
             known = ", ".join(self.scene_names(root)) or "none"
             raise DatasetError(f"unknown scene {scene!r} under {root} (found: {known})")
         from locbench.datasets.cambridge import read_scene_info, scene_mask
 
         info = read_scene_info(folder)  # the same optional locbench_scene.json
-        kaptures = {"train": read_kapture(folder / MAPPING), "test": read_kapture(folder / query)}
+        kaptures = {"train": read_kapture(mapping), "test": read_kapture(test)}
         _check_disjoint(kaptures["train"], kaptures["test"])
         mask = scene_mask(folder)
         sequences = {split: _sequences(data, mask) for split, data in kaptures.items()}
@@ -437,6 +466,27 @@ class KaptureDataset(Dataset):
             environment=info.get("environment", "outdoor"),
             extra={**info, "kapture_records": _record_keys(kaptures["test"])},
         )
+
+    def explain_unlisted_scene(self, root: Path, scene: str) -> None:
+        """A scene whose ``mapping/`` and query folders are there, one without
+        ``sensors/sensors.txt``: a DatasetError naming that file."""
+        _, mapping, test = _scene_folders(root, scene)
+        if not (mapping.is_dir() and test.is_dir()):
+            return
+        for role, part in (("tests", test), ("trains", mapping)):
+            path = part / SENSORS_DIR / SENSORS_FILE
+            if not _is_kapture(part):
+                raise DatasetError(
+                    f"{path}: {file_problem(path)} (scene {scene!r} {role} on {part}, "
+                    "a kapture that needs it)"
+                )
+
+
+def _scene_folders(root: Path, scene: str) -> tuple[Path, Path, Path]:
+    """(scene folder, its mapping kapture, its query kapture) of ``NAME[@KAPTURE]``."""
+    folder_name, _, query = scene.partition(SEPARATOR)
+    folder = Path(root) / folder_name
+    return folder, folder / MAPPING, folder / (query or QUERY)
 
 
 def _is_kapture(folder: Path) -> bool:
@@ -525,8 +575,9 @@ def read_kapture_results(path: Path) -> list[PoseLine]:
     it) gives one per camera on the rig. Plain text: the kapture package is not needed.
 
     Raises:
-        DatasetError: naming the file and line, for a bad line, a repeated pose, or a
-            pose whose (timestamp, device) has no camera record.
+        DatasetError: naming the file and line, for a bad line, a repeated pose (a
+            camera's own and its rig's too), or a pose whose (timestamp, device) has no
+            camera record.
     """
     path = Path(path)
     if path.is_dir():  # the kapture folder, or its sensors/ folder
@@ -538,6 +589,7 @@ def read_kapture_results(path: Path) -> list[PoseLine]:
     rigs = read_rigs(folder / RIGS_FILE) if (folder / RIGS_FILE).exists() else {}
     trajectories = read_trajectories(path)
     out = []
+    seen: dict[tuple[int, str], tuple[int, str]] = {}
     for (timestamp, device), (quat, t, line) in trajectories.items():
         devices = list(rigs[device].items()) if device in rigs else [(device, None)]
         named = False
@@ -545,10 +597,9 @@ def read_kapture_results(path: Path) -> list[PoseLine]:
             name = by_key.get((timestamp, sensor))
             if name is None:
                 continue
+            note_pose(seen, (timestamp, sensor), device, line, path)
             if sensor_from_rig is None:
                 out.append(PoseLine(name, quat, t, line))
-            elif (timestamp, sensor) in trajectories:
-                pass  # the camera's own pose wins over its rig's, as in the loader
             else:  # a camera on the rig
                 placed = sensor_from_rig @ Pose.from_quat_t(quat, t)
                 out.append(PoseLine(name, placed.quat, placed.t.copy(), line))

@@ -365,6 +365,59 @@ def test_a_rig_places_its_cameras_as_kaptures_rigs_remove_does(kapture_root):
         )
 
 
+@pytest.mark.parametrize("rig_first", [False, True])
+def test_a_camera_posed_itself_and_through_its_rig_at_one_timestamp_is_refused(
+    kapture_root, rig_first
+):
+    sensors = kapture_root / "Toy" / "query" / "sensors"
+    (sensors / "rigs.txt").write_text("rig, seq3, 1, 0, 0, 0, 0, 0, 0\n")
+    trajectories = sensors / "trajectories.txt"
+    lines = trajectories.read_text().splitlines()
+    (own, line), *_ = data_lines(trajectories)
+    stamp, _, *values = [f.strip() for f in line.split(",")]
+    rig_line = ", ".join([stamp, "rig", *values])
+    if rig_first:  # the rig's line above the camera's own: refused the same way
+        lines.insert(own - 1, rig_line)
+        first, second, via_first, via_second = own, own + 1, " through rig rig", ""
+    else:
+        lines.append(rig_line)
+        first, second, via_first, via_second = own, len(lines), "", " through rig rig"
+    trajectories.write_text("\n".join(lines) + "\n")
+    message = (
+        f"{trajectories}:{second}: timestamp {stamp} gives camera seq3 a pose{via_second}, "
+        f"and line {first} gives it one{via_first}: a pose given twice"
+    )
+    for read in (load, lambda root: read_kapture_results(trajectories)):
+        with pytest.raises(DatasetError) as info:
+            read(kapture_root)
+        assert str(info.value) == message
+
+
+def test_a_query_folder_without_its_sensors_file_is_named(kapture_root, capsys, tmp_path):
+    sensors = sensors_file(kapture_root, name="sensors.txt")
+    sensors.unlink()
+    message = (
+        f"{sensors}: does not exist (scene 'Toy' tests on {sensors.parent.parent}, "
+        "a kapture that needs it)"
+    )
+    with pytest.raises(DatasetError) as info:
+        load(kapture_root)
+    assert str(info.value) == message
+    code, _, err = call(
+        capsys, "compare", "--dataset", "kapture", "--root", kapture_root, "--scenes", "Toy",
+        "--localizers", "mean-pose", "--out", tmp_path / "run", "--workdir", tmp_path / "cache",
+    )  # fmt: skip
+    assert assert_one_error(code, err) == f"locbench: error: {message}"
+    # the mapping kapture the same way; a query kapture that is not there is an unknown scene
+    shutil.copy(sensors_file(kapture_root, "mapping", "sensors.txt"), sensors)
+    mapping = sensors_file(kapture_root, "mapping", "sensors.txt")
+    mapping.unlink()
+    with pytest.raises(DatasetError, match=rf"^{mapping}: does not exist \(scene 'Toy' trains"):
+        load(kapture_root)
+    with pytest.raises(DatasetError, match=r"^unknown scene 'Toy@day'"):
+        load(kapture_root, "Toy@day")
+
+
 def _rotmat(pose) -> np.ndarray:
     import quaternion
 
