@@ -103,6 +103,15 @@ def list_folder(folder: Path, pattern: str, what: str) -> list[Path]:
     return sorted(Path(folder) / name for name in fnmatch.filter(names, pattern))
 
 
+def listed_image_size(path: Path, listed_in: Path) -> tuple[int, int]:
+    """(width, height) of the image ``path`` from its header; a missing or unreadable
+    one is a DatasetError naming ``listed_in``, the file that lists it."""
+    problem = file_problem(path)
+    if problem:
+        raise DatasetError(f"{path}: image listed in {listed_in} {problem}")
+    return image_size(path)
+
+
 def check_image_sizes(images: Iterable[tuple[Path, Path]]) -> tuple[int, int]:
     """The common (width, height) of images, read from their headers only (no pixels).
 
@@ -112,10 +121,7 @@ def check_image_sizes(images: Iterable[tuple[Path, Path]]) -> tuple[int, int]:
     """
     first, size = None, None
     for path, listed_in in images:
-        problem = file_problem(path)
-        if problem:
-            raise DatasetError(f"{path}: image listed in {listed_in} {problem}")
-        this = image_size(path)
+        this = listed_image_size(path, listed_in)
         if size is None:
             first, size = path, this
         elif this != size:

@@ -21,9 +21,11 @@ reports only a failed check). Sequences, for the learners, are the images' folde
 natural order, or one sequence ``images`` when the names carry no folder. A frame's
 name is the list's (relative to ``images/``, as COLMAP and hloc name images).
 
-Cameras: one per model camera (several may be used); the images must share one size
-(:func:`locbench.datasets.base.check_image_sizes`; the learners batch frames of one
-shape), and each image's size must be its camera's.
+Cameras: one per model camera (several may be used, of several sizes, as COLMAP's
+mapper gives each image size a camera); each image's size, read from its header, must
+be its camera's. The learners resize every frame to one shape (the first training
+frame's), so an image of another aspect ratio is stretched; a ``mask.png``, shared by
+every image, needs images of one size.
 
 :func:`read_colmap_results` reads a COLMAP model of localized queries as a results
 file for ``locbench evaluate``.
@@ -48,7 +50,7 @@ from locbench.datasets.base import (
     Scene,
     Sequence,
     check_disjoint_splits,
-    check_image_sizes,
+    listed_image_size,
     natural_key,
 )
 from locbench.errors import DatasetError
@@ -486,23 +488,31 @@ class ColmapDataset(Dataset):
                         f"{listed.path}:{line}: image {name!r} has no pose in the COLMAP "
                         f"model ({image.where}: not registered)"
                     )
-        size = check_image_sizes(
-            (images / name, listed.path) for listed in lists.values() for name in listed.lines
-        )
+        # Every image's header (not its pixels): each image has its own camera's size.
         cameras: dict[int, Camera] = {}
+        sizes: dict[tuple[int, int], Path] = {}  # each size -> the first image of it
         for listed in lists.values():
             for name in listed.lines:
+                size = listed_image_size(images / name, listed.path)
+                sizes.setdefault(size, images / name)
                 camera_id = model.images[name].camera_id
                 if camera_id not in cameras:
-                    cameras[camera_id] = camera = locbench_camera(model, camera_id)
-                    if (camera.width, camera.height) != size:
-                        raise DatasetError(
-                            f"{model.camera_where(camera_id)}: camera {camera_id} is "
-                            f"{camera.width}x{camera.height} but image {images / name} is "
-                            f"{size[0]}x{size[1]}"
-                        )
+                    cameras[camera_id] = locbench_camera(model, camera_id)
+                camera = cameras[camera_id]
+                if (camera.width, camera.height) != size:
+                    raise DatasetError(
+                        f"{model.camera_where(camera_id)}: camera {camera_id} is "
+                        f"{camera.width}x{camera.height} but image {images / name} is "
+                        f"{size[0]}x{size[1]}"
+                    )
             self._check_intrinsics(listed, model, cameras)
         mask_path = scene_mask(folder)
+        if mask_path is not None and len(sizes) > 1:
+            (a, first), (b, other) = list(sizes.items())[:2]
+            raise DatasetError(
+                f"{mask_path}: one mask for every image, but {first} is {a[0]}x{a[1]} and "
+                f"{other} is {b[0]}x{b[1]} (a mask.png needs images of one size)"
+            )
         sequences = {
             split: self._sequences(images, listed, model, cameras, mask_path)
             for split, listed in lists.items()

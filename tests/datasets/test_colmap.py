@@ -147,6 +147,50 @@ def test_cameras_are_per_image_and_a_size_mismatch_names_the_camera(tmp_path, ca
         load(project)
 
 
+def test_images_of_several_sizes_load_with_their_cameras_and_run(tmp_path, cambridge_scene, capsys):
+    """A model whose cameras differ in size (COLMAP's mapper gives each image size a
+    camera): each image has its camera's size; mean-pose and retrieval run end to end."""
+    scene, project = toy(tmp_path, cambridge_scene)
+    frames = [*scene.train_frames, *scene.test_frames]
+    sized = {  # a training sequence, and one test image of another aspect ratio
+        "seq2/": PinholeCamera.from_fov(96, 72, 60),
+        "seq3/frame00002": SimpleRadialCamera(80, 48, 50.0, 40.0, 24.0, 0.01),
+    }
+    for i, frame in enumerate(frames):
+        camera = next((c for prefix, c in sized.items() if frame.name.startswith(prefix)), None)
+        if camera is None:
+            continue
+        path = project / "images" / frame.name
+        image = cv2.imread(str(path))
+        cv2.imwrite(str(path), cv2.resize(image, (camera.width, camera.height)))
+        frames[i] = type(frame)(frame.name, path, frame.cam_from_world, camera)
+    write_model(project / "sparse" / "0", frames, "txt")
+    loaded = load(project)
+    sizes = {(f.camera.width, f.camera.height) for f in loaded.train_frames + loaded.test_frames}
+    assert sizes == {(64, 48), (96, 72), (80, 48)}
+    for got, want in zip(loaded.train_frames + loaded.test_frames, frames, strict=True):
+        assert got.camera == want.camera and got.name == want.name
+    code, _, err = call(
+        capsys, "-q", "compare", "--dataset", "colmap", "--root", project.parent,
+        "--localizers", "mean-pose,retrieval", "--out", tmp_path / "run",
+        "--workdir", tmp_path / "cache", *QUICK_RETRIEVAL_SET,
+    )  # fmt: skip
+    assert code == 0, err
+    rows = store.read_csv(tmp_path / "run" / "metrics.csv")
+    assert sorted(rows["localizer"]) == ["mean-pose", "retrieval"]
+    assert (rows["queries"] == 4).all() and (rows["localized_fraction"] == 1).all()
+    # One mask.png for images of several sizes cannot fit them all: named in the loader.
+    cv2.imwrite(str(project / "mask.png"), np.full((48, 64), 255, np.uint8))
+    first, other = project / "images" / frames[0].name, project / "images" / frames[4].name
+    message = (
+        f"{project / 'mask.png'}: one mask for every image, but {first} is 64x48 and "
+        f"{other} is 96x72 (a mask.png needs images of one size)"
+    )
+    with pytest.raises(DatasetError) as info:
+        load(project)
+    assert str(info.value) == message
+
+
 def test_an_unsupported_camera_model_names_model_camera_and_file(tmp_path, cambridge_scene):
     _, project = toy(tmp_path, cambridge_scene, "txt")
     cameras = project / "sparse" / "0" / "cameras.txt"
