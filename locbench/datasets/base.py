@@ -103,6 +103,15 @@ def list_folder(folder: Path, pattern: str, what: str) -> list[Path]:
     return sorted(Path(folder) / name for name in fnmatch.filter(names, pattern))
 
 
+def listed_image_size(path: Path, listed_in: Path) -> tuple[int, int]:
+    """(width, height) of the image ``path`` from its header; a missing or unreadable
+    one is a DatasetError naming ``listed_in``, the file that lists it."""
+    problem = file_problem(path)
+    if problem:
+        raise DatasetError(f"{path}: image listed in {listed_in} {problem}")
+    return image_size(path)
+
+
 def check_image_sizes(images: Iterable[tuple[Path, Path]]) -> tuple[int, int]:
     """The common (width, height) of images, read from their headers only (no pixels).
 
@@ -112,10 +121,7 @@ def check_image_sizes(images: Iterable[tuple[Path, Path]]) -> tuple[int, int]:
     """
     first, size = None, None
     for path, listed_in in images:
-        problem = file_problem(path)
-        if problem:
-            raise DatasetError(f"{path}: image listed in {listed_in} {problem}")
-        this = image_size(path)
+        this = listed_image_size(path, listed_in)
         if size is None:
             first, size = path, this
         elif this != size:
@@ -325,6 +331,12 @@ class Dataset(ABC):
     def default_scenes(self, found: list[str]) -> list[str]:
         """The scenes a comparison runs when ``--scenes`` is not given."""
         return found
+
+    def explain_unlisted_scene(self, root: Path, scene: str) -> None:
+        """Raise a DatasetError naming what the folder of ``scene``, which
+        :meth:`scene_names` does not list, lacks when it is there but incomplete (a file
+        it needs); return when there is no more to say than "unknown scene"."""
+        return None  # by default "unknown scene" says it all
 
     @abstractmethod
     def load_scene(self, root: Path, scene: str) -> Scene:
