@@ -94,8 +94,9 @@ def test_the_options_reach_the_scene_and_sfm_sift(calls, tmp_path):
         (tmp_path, "indoor", "fisheye-130", config),
         (tmp_path, "urban-canyon", "fisheye-130", config),
     ]
-    # --set as everywhere else (locbench.config.parse_assignments): dotted keys nest
-    conf = {"ratio_test": 0.8, "dlt_refine": False, "a": {"b": [1, 2]}}
+    # --set as everywhere else (locbench.config.parse_assignments): dotted keys nest, and
+    # the values stay text for sfm-sift's merge to type
+    conf = {"ratio_test": "0.8", "dlt_refine": "false", "a": {"b": "[1, 2]"}}
     assert [run[1:] for run in calls["run"]] == [(conf, 7, "paper")] * 2
 
 
