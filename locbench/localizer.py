@@ -21,7 +21,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from locbench.config import canonical_json, drop, freeze, merge, reset
-from locbench.datasets.base import Environment, Sequence
+from locbench.datasets.base import Environment, Scene, Sequence
 from locbench.errors import ConfigError, LocbenchError
 from locbench.geometry import Pose
 
@@ -109,6 +109,7 @@ class Localizer(ABC):
 
     and may override the class methods below, each with a default that fits a
     localizer without such needs: :meth:`validate_conf` (value checks; none),
+    :meth:`check_scene` (checks against a scene of the run; none),
     :meth:`fit_conf` (the options the fit depends on; all but ``query_options``),
     :meth:`resume_conf` (the options a fit's scratch folder is keyed by; also all but
     ``resume_options``), :meth:`default_preset` (None) and :meth:`declared_resources`
@@ -179,6 +180,15 @@ class Localizer(ABC):
         naming the option, for the first bad one. Default: nothing to check (unknown keys
         and wrong types are already errors of the merge). Called before any job runs, so
         it must be cheap and must not touch the scene."""
+        return None
+
+    @classmethod
+    def check_scene(cls, conf: Mapping[str, Any], scene: Scene) -> None:
+        """Check a resolved configuration against one scene of the run, for options that
+        some scenes cannot serve (e.g. a model the scene must hold); raise
+        :class:`~locbench.errors.ConfigError` through :meth:`conf_error`. The runner
+        calls it for every scene and selected localizer once the scene has loaded, before
+        any job runs, so it must be cheap (no image read). Default: nothing to check."""
         return None
 
     @classmethod

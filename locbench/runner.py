@@ -257,6 +257,7 @@ class Runner:
                 if device not in by_device:
                     by_device[device] = self.setups_for(device)
                 chosen = by_device[device][index]
+                chosen.cls.check_scene(chosen.conf, loaded)  # before any job or folder
                 wants = chosen.cls.declared_resources(device, chosen.conf)
                 granted = executor.resources(wants)
                 for seed in self.config.seeds:

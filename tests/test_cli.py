@@ -103,6 +103,21 @@ def test_compare_writes_tables_and_report_reproduces_them(cambridge_scene, tmp_p
         ),
         (["compare", "--localizers", "mean-pose", "--threshold", "1,inf"], "--threshold"),
         (["compare", "--localizers", "mean-pose", "--threshold", "0,5"], "--threshold"),
+        # a --set value is typed by its option's declared type before any work
+        *(
+            (["compare", "--localizers", name, "--set", f"{name}.{option}={text}"], message)
+            for name, option, text, message in (
+                ("retrieval", "pca_dim", "none", "option retrieval.pca_dim: expected int"),
+                ("retrieval", "image_size", "null", "option retrieval.image_size: expected int"),
+                ("retrieval", "bin_sizes", "none", "option retrieval.bin_sizes: expected a list"),
+                ("retrieval", "bin_sizes", "[2, inf]", "option retrieval.bin_sizes: expected"),
+                ("sfm-sift", "ratio_test", "none", "option sfm-sift.ratio_test: expected a finite"),
+                ("sfm-sift", "ransac_max_error_px", "1e999", "sfm-sift.ransac_max_error_px"),
+                ("posenet", "train.epochs", "none", "option posenet.train.epochs: expected int"),
+                ("posenet", "train", "none", "option posenet.train: expected a mapping"),
+                ("lstm", "window", "null", "option lstm.window: expected int"),
+            )
+        ),
     ],
 )
 def test_user_errors_are_one_line_with_exit_code_2(

@@ -410,3 +410,34 @@ def test_after_a_failed_run_untouched_folders_are_left_as_they_were(cambridge_sc
         run_matrix(_runners(cambridge_scene, tmp_path), _Recording(fail=True))
     for name in ("a", "b"):
         assert not (tmp_path / name).exists()
+
+
+def test_set_values_are_typed_by_each_options_declared_type():
+    """``none`` is a word for a text option (freeze_until's documented value) and None for
+    an option declared None; the learners get it as their merge typed it."""
+    from locbench.config import parse_assignments
+    from locbench.runner import setup_localizers
+
+    texts = ["posenet.backbone.freeze_until=none", "loss.beta=null", "posenet.train.lr=1e-3"]
+    (posenet,) = setup_localizers(["posenet"], None, parse_assignments(texts), "cpu")
+    assert posenet.conf["backbone"]["freeze_until"] == "none"
+    assert posenet.conf["loss"]["beta"] is None and posenet.conf["train"]["lr"] == 1e-3
+    with pytest.raises(ConfigError, match="option posenet.loss.beta: expected a finite number"):
+        setup_localizers(["posenet"], None, parse_assignments(["loss.beta=1e999"]), "cpu")
+
+
+def test_options_the_scene_cannot_serve_are_errors_before_any_job(tmp_path):
+    """sfm-sift's mapping = given needs the scene's COLMAP model: a kapture scene has none,
+    which is an error naming the option and the scene before any job runs."""
+    from kapturedata import write_kapture_scene
+
+    from locbench.datasets import get_dataset
+
+    write_cambridge_scene(tmp_path / "cambridge", "Toy", frames=3)
+    scene = get_dataset("cambridge").load_scene(tmp_path / "cambridge", "Toy")
+    write_kapture_scene(scene, tmp_path / "kapture" / "Toy")
+    given = {"sfm-sift": {"mapping": "given"}}
+    with pytest.raises(ConfigError, match=r"option sfm-sift\.mapping: given needs .* Toy"):
+        run(config(tmp_path / "kapture", tmp_path, dataset="kapture", localizers=("sfm-sift",),
+                   overrides=given))  # fmt: skip
+    assert not (tmp_path / "run").exists()

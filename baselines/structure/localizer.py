@@ -36,7 +36,7 @@ from baselines.structure.query import (
     prioritized_search,
 )
 from locbench.cameras import Camera
-from locbench.datasets.base import Frame, Sequence
+from locbench.datasets.base import Frame, Scene, Sequence
 from locbench.errors import JobFailed, LocbenchError
 from locbench.localizer import Localizer, Prediction, Resources
 from locbench.store import read_model, write_model
@@ -190,6 +190,18 @@ class SfmSiftLocalizer(Localizer):
                 raise cls.conf_error(key, f"must be >= 0, got {conf[key]}")
 
     @classmethod
+    def check_scene(cls, conf: Mapping[str, Any], scene: Scene) -> None:
+        """``mapping = given`` needs a scene that holds a COLMAP model."""
+        if conf["mapping"] == "given":
+            model, where = _given_model([f for sequence in scene.train for f in sequence])
+            if model is None:
+                raise cls.conf_error(
+                    "mapping",
+                    f"given needs {GIVEN_MODEL}; {scene.dataset} scene {scene.name} has none "
+                    f"{where}",
+                )
+
+    @classmethod
     def declared_resources(cls, device: str, conf=None) -> Resources:
         """``num_threads`` CPUs (pycolmap's extraction, matching and bundle adjustment)."""
         return Resources(cpus=max(1, int(conf["num_threads"])) if conf else 1, gpus=0)
@@ -232,7 +244,13 @@ class SfmSiftLocalizer(Localizer):
         names = [frame.name for frame in frames]
         if len(set(names)) != len(names):
             raise JobFailed("sfm-sift: training frame names are not unique")
-        given = _given_model_dir(frames) if self.conf["mapping"] == "given" else None
+        given = None
+        if self.conf["mapping"] == "given":
+            given, where = _given_model(frames)
+            if given is None:
+                raise JobFailed(
+                    f"sfm-sift: mapping = given needs {GIVEN_MODEL}, and there is none {where}"
+                )
         start = time.perf_counter()
         features = self._feature_store(frames, Path(workdir))
         features_s = time.perf_counter() - start
@@ -456,18 +474,19 @@ def _image_dir(frames: list[Frame]) -> Path | None:
     return root
 
 
-def _given_model_dir(frames: list[Frame]) -> Path:
+# What mapping = given asks of a scene, in the errors that say a scene lacks it.
+GIVEN_MODEL = "the scene's COLMAP model (a --dataset colmap scene's sparse/0 or sparse)"
+
+
+def _given_model(frames: list[Frame]) -> tuple[Path | None, str]:
     """The COLMAP model of the scene the frames come from (``mapping = given``): the
     ``sparse/0`` or ``sparse`` beside the folder their names are relative to, as a
-    ``--dataset colmap`` scene holds it; JobFailed when there is none."""
+    ``--dataset colmap`` scene holds it; (None, where it was looked for) when there is
+    none."""
     from locbench.datasets.colmap import find_model
 
-    image_dir = _image_dir(frames)
+    image_dir = _image_dir(frames) if frames else None
     model = find_model(image_dir.parent) if image_dir is not None else None
     if model is None or model == image_dir.parent:
-        where = f"beside {image_dir}" if image_dir is not None else "for these frames"
-        raise JobFailed(
-            f"sfm-sift: mapping = given needs the scene's COLMAP model (a --dataset colmap "
-            f"scene's sparse/0 or sparse), and there is none {where}"
-        )
-    return model
+        return None, f"beside {image_dir}" if image_dir is not None else "for its frames"
+    return model, ""
