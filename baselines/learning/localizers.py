@@ -380,7 +380,18 @@ class _LearningLocalizer(Localizer):
             raise cls.conf_error(
                 "train.val_fraction", f"must be in [0, 1), got {conf['train']['val_fraction']}"
             )
-        problem = weights_problem(conf["backbone"]["weights"])
+        # the two options declared None, which the merge cannot type
+        weights, beta = conf["backbone"]["weights"], conf["loss"]["beta"]
+        if weights is not None and not isinstance(weights, str):
+            raise cls.conf_error(
+                "backbone.weights", f"expected imagenet, random or a file, got {weights!r}"
+            )
+        number = isinstance(beta, int | float) and not isinstance(beta, bool)
+        if beta is not None and not (number and math.isfinite(beta) and beta >= 0):
+            raise cls.conf_error(
+                "loss.beta", f"expected none (balanced) or a finite number >= 0, got {beta!r}"
+            )
+        problem = weights_problem(weights)
         if problem:
             raise cls.conf_error("backbone.weights", problem)
 

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from locbench.config import freeze, merge
 from locbench.datasets.synthetic import SyntheticConfig
-from locbench.errors import ConfigError
+from locbench.errors import ConfigError, LocbenchError
 
 if TYPE_CHECKING:
     from locbench.executors import Executor
@@ -141,6 +141,22 @@ def check_names(option: str, values: Sequence[str], known: Sequence[str]) -> Non
     if not values:
         raise ConfigError(f"option --set {option}: needs at least one value")
     check_unique(option, values)
+
+
+def check_localizers(values: Sequence[str]) -> None:
+    """Raise a one-line error naming the ``localizers`` option for an empty list, a
+    localizer that does not load (a registered name or a ``package.module:Class``
+    path) or one listed twice."""
+    from locbench.localizer import load_localizer_class
+
+    if not values:  # an empty selection is a mistake, never every installed localizer
+        raise ConfigError("option --set localizers: needs at least one value")
+    for value in values:
+        try:
+            load_localizer_class(value)
+        except LocbenchError as exc:
+            raise ConfigError(f"option --set localizers: {exc}") from None
+    check_unique("localizers", values)
 
 
 def check_unique(option: str, values: Sequence[Any]) -> None:

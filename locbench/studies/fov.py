@@ -28,8 +28,8 @@ from locbench.studies.configuration import (
     MINIATURE_SCENE,
     STUDY_SCENE,
     StudyContext,
+    check_localizers,
     check_names,
-    check_unique,
 )
 from locbench.studies.findings import (
     PAIRED_RULE,
@@ -209,7 +209,7 @@ def check(conf: Mapping[str, Any]) -> None:
     """Known worlds and cameras, each once; localizers once."""
     check_names("worlds", conf["worlds"], WORLDS)
     check_names("cameras", conf["cameras"], CAMERAS)
-    check_unique("localizers", conf["localizers"])
+    check_localizers(conf["localizers"])
 
 
 def variants(conf: Mapping[str, Any]) -> pipeline.Variants:

@@ -38,8 +38,8 @@ from locbench.studies.configuration import (
     MINIATURE_SCENE,
     STUDY_SCENE,
     StudyContext,
+    check_localizers,
     check_names,
-    check_unique,
     test_windowings,
 )
 from locbench.studies.findings import (
@@ -247,7 +247,7 @@ def check(conf: Mapping[str, Any]) -> None:
     check_names("world", [conf["world"]], WORLDS)
     if not conf["scene"]["occluder"]:
         raise ConfigError("option --set scene.occluder: the occlusion study needs True")
-    check_unique("localizers", conf["localizers"])
+    check_localizers(conf["localizers"])
     test_windowings(conf)
 
 

@@ -40,7 +40,7 @@ from locbench.studies.configuration import (
     MINIATURE_SCENE,
     STUDY_SCENE,
     StudyContext,
-    check_unique,
+    check_localizers,
     sweep_values,
     test_windowings,
 )
@@ -151,7 +151,7 @@ def check(conf: Mapping[str, Any]) -> None:
     """Window lengths >= 1 each once, localizers once, the test windowings known,
     ``windows_per_epoch`` >= 0."""
     sweep_values(conf, "windows", int, 1)
-    check_unique("localizers", conf["localizers"])
+    check_localizers(conf["localizers"])
     test_windowings(conf)
     if int(conf["windows_per_epoch"]) < 0:
         raise ConfigError("option --set windows_per_epoch: must be >= 0")
