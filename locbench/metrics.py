@@ -34,9 +34,17 @@ def frame_errors(estimates: Sequence[Pose | None], truths: Sequence[Pose]) -> np
     return out
 
 
+def threshold_text(value: float) -> str:
+    """A threshold as column names and table headers write it: ``%g`` (``0.25``, ``2``),
+    or every digit Python needs to tell it from its neighbours where ``%g`` would round
+    it (``2.0000001``), so that two thresholds never share a column."""
+    text = f"{value:g}"
+    return text if float(text) == value else repr(float(value))
+
+
 def recall_key(translation_m: float, rotation_deg: float) -> str:
     """Column name of a recall threshold, e.g. ``recall_0.25m_2deg``."""
-    return f"recall_{translation_m:g}m_{rotation_deg:g}deg"
+    return f"recall_{threshold_text(translation_m)}m_{threshold_text(rotation_deg)}deg"
 
 
 def recall(

@@ -319,3 +319,24 @@ def test_a_results_folders_digest_covers_its_model_files_not_its_images(tmp_path
     assert source_sha256(tmp_path / "query") == before
     (sensors / "records_camera.txt").write_text("0, cam, seq1/b.png\n")
     assert source_sha256(tmp_path / "query") != before
+
+
+def test_thresholds_that_round_alike_are_columns_of_their_own(scene, tmp_path, capsys):
+    """Two thresholds that %g writes alike (2.0000001 and 2.0000002 m), or one that it
+    writes as a default one (5.0000001 m, 10°), each keep a column of their own."""
+    results = _write_results(tmp_path / "truth.txt", list(scene.test.items()))
+    extra = ["--threshold", "2.0000001,10", "--threshold", "2.0000002,10"]
+    code, _, err = call(
+        capsys, "evaluate", "--dataset", "cambridge", "--root", scene.root, "--out",
+        tmp_path / "run", "--predictions", results, "--name", "oracle", *extra,
+        "--threshold", "5.0000001,10",
+    )  # fmt: skip
+    assert code == 0, err
+    columns = [c for c in store.read_csv(tmp_path / "run" / "metrics.csv").columns if "recall" in c]
+    assert sorted(columns) == [
+        "recall_0.25m_2deg", "recall_0.5m_5deg", "recall_2.0000001m_10deg",
+        "recall_2.0000002m_10deg", "recall_5.0000001m_10deg", "recall_5m_10deg",
+    ]  # fmt: skip
+    details = (tmp_path / "run" / "details.md").read_text()
+    for header in ("<2.0000001m, 10°", "<2.0000002m, 10°", "<5.0000001m, 10°", "<5m, 10°"):
+        assert header in details

@@ -53,6 +53,16 @@ def test_user_thresholds_add_recall_columns():
     assert s["recall_2m_3deg"] == 1.0 and s["recall_0.25m_2deg"] == 0.0
 
 
+def test_thresholds_that_round_alike_keep_columns_of_their_own():
+    s = summarize(np.array([[2.00000015, 1.0]]), np.array([True]),
+                  thresholds=[(2.0000001, 10), (2.0000002, 10), (5.0000001, 10)])  # fmt: skip
+    assert s["recall_2.0000001m_10deg"] == 0.0 and s["recall_2.0000002m_10deg"] == 1.0
+    assert "recall_5.0000001m_10deg" in s and "recall_5m_10deg" in s
+    assert (
+        recall_key(0.25, 2.0) == "recall_0.25m_2deg" and recall_key(1e-7, 1) == "recall_1e-07m_1deg"
+    )
+
+
 def test_bootstrap_interval_brackets_the_median_and_is_reproducible():
     values = np.random.default_rng(0).exponential(1.0, size=301)
     low, high = bootstrap_median_ci(values, seed=3)

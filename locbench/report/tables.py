@@ -32,6 +32,7 @@ from collections.abc import Mapping, Sequence
 
 import pandas as pd
 
+from locbench.metrics import threshold_text
 from locbench.report import literature
 from locbench.report.literature import Published
 from locbench.run_statistics import (
@@ -493,7 +494,7 @@ def table_caption(
 
 def recall_label(threshold: Threshold) -> str:
     """``<0.25m, 2°``."""
-    return f"<{threshold.metres:g}m, {threshold.degrees:g}°"
+    return f"<{threshold_text(threshold.metres)}m, {threshold_text(threshold.degrees)}°"
 
 
 def _format_ms(value: float) -> str:
