@@ -355,10 +355,10 @@ def _optional_module(module: str, attr: str, *args):
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from locbench.runner import RunConfig, run
-    from locbench.store import Transaction, check_output_folder, default_cache_dir
+    from locbench.store import Transaction, check_cache_folder, check_output_folder
 
     out = check_output_folder(args.out or Path("runs") / args.dataset, "--out")
-    workdir = check_output_folder(args.workdir or default_cache_dir(), "--workdir")
+    workdir = check_cache_folder(args.workdir)
     config = RunConfig(
         dataset=args.dataset,
         root=args.root,
@@ -448,11 +448,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_study(args: argparse.Namespace) -> int:
-    from locbench.store import check_output_folder, default_cache_dir
+    from locbench.store import check_cache_folder, check_output_folder
     from locbench.studies import run_study
 
     out = check_output_folder(args.out or Path("runs") / f"study-{args.name}", "--out")
-    workdir = check_output_folder(args.workdir or default_cache_dir(), "--workdir")
+    workdir = check_cache_folder(args.workdir)
     if args.detach:
         raise ConfigError(
             "option --detach: only for compare (a study renders its tables at the end)"

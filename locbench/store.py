@@ -83,13 +83,26 @@ METRICS_COLUMNS = [
 ]
 
 
+CACHE_VARIABLE = "LOCBENCH_CACHE"
+
+
 def default_cache_dir() -> Path:
     """The cache folder (fitted models, generated datasets): ``$LOCBENCH_CACHE`` (``~``
     expanded, as ``--workdir`` is) or ``~/.cache/locbench``. The one reader of the
     variable: every default cache path comes from here."""
-    return Path(
-        os.environ.get("LOCBENCH_CACHE") or Path.home() / ".cache" / "locbench"
-    ).expanduser()
+    return Path(os.environ.get(CACHE_VARIABLE) or Path.home() / ".cache" / "locbench").expanduser()
+
+
+def check_cache_folder(workdir: Path | None) -> Path:
+    """``--workdir``, else :func:`default_cache_dir`, checked as :func:`check_output_folder`
+    checks a folder; the error names where the folder came from (``--workdir``,
+    ``LOCBENCH_CACHE`` or the default)."""
+    if workdir is not None:
+        return check_output_folder(workdir, "--workdir")
+    path = default_cache_dir()
+    if os.environ.get(CACHE_VARIABLE):
+        return _check_folder(path, f"{CACHE_VARIABLE}={path}", "")
+    return _check_folder(path, f"cache folder {path}", f" (set --workdir or {CACHE_VARIABLE})")
 
 
 def check_output_folder(path: Path, option: str) -> Path:
@@ -99,18 +112,24 @@ def check_output_folder(path: Path, option: str) -> Path:
     file, or a folder without write permission. Nothing is created here.
     """
     path = Path(path).expanduser()
+    return _check_folder(path, f"option {option} {path}", "")
+
+
+def _check_folder(path: Path, named: str, hint: str) -> Path:
+    """:func:`check_output_folder` of ``path``, its errors starting ``named: `` and ending
+    with ``hint``."""
     if path.exists() and not path.is_dir():
-        raise ConfigError(f"option {option} {path}: exists and is not a folder")
+        raise ConfigError(f"{named}: exists and is not a folder{hint}")
     existing = path
     while not existing.exists():
         if existing.parent == existing:
             break
         existing = existing.parent
     if existing != path and not existing.is_dir():
-        raise ConfigError(f"option {option} {path}: cannot create it, {existing} is not a folder")
+        raise ConfigError(f"{named}: cannot create it, {existing} is not a folder{hint}")
     if not os.access(existing, os.W_OK | os.X_OK):
         what = "folder" if existing == path else f"parent folder {existing}"
-        raise ConfigError(f"option {option} {path}: {what} is not writable")
+        raise ConfigError(f"{named}: {what} is not writable{hint}")
     return path
 
 

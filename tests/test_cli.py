@@ -310,6 +310,21 @@ def test_unusable_out_and_workdir_are_one_line_errors_before_any_job(cambridge_s
     assert_one_line_error(study, "option --out", a_file)
 
 
+def test_an_unusable_locbench_cache_is_named_as_the_variable(
+    cambridge_scene, tmp_path, capsys, monkeypatch
+):
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("not a folder")
+    monkeypatch.setenv("LOCBENCH_CACHE", str(a_file))
+    study = ["study", "fov", "--preset", "miniature", "--out", tmp_path / "s"]
+    for command in (run_args(cambridge_scene, tmp_path, "--out", tmp_path / "r"), study):
+        code, _, err = call(capsys, *command)
+        assert code == 2 and len(err.strip().splitlines()) == 1, err
+        assert f"LOCBENCH_CACHE={a_file}: exists and is not a folder" in err
+        assert "--workdir" not in err.split("(")[0], err  # named as the variable, not the option
+    assert not (tmp_path / "r").exists() and not (tmp_path / "s").exists()
+
+
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
 def test_a_read_only_out_folder_is_a_one_line_error(cambridge_scene, tmp_path):
     locked = tmp_path / "locked"
