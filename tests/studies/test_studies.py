@@ -8,18 +8,24 @@ reused by the next, as it is for users.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 from runfolders import call
 
+from locbench.config import parse_assignments, thaw
 from locbench.errors import ConfigError
+from locbench.runner import setup_localizers
 from locbench.studies import STUDIES, load_study, run_study
 from locbench.studies.configuration import options_for, resolve_conf
 from locbench.studies.delta import jitter_m
+
+README = Path(__file__).parents[2] / "README.md"
 
 
 def test_delta_sweep(miniature_study):
@@ -161,6 +167,49 @@ def test_study_options_are_checked():
     # options for a localizer the variant does not run are left out, shared keys kept
     assert options_for({"lstm": {"window": 4}, "seed_x": 1}, ["posenet"]) == {"seed_x": 1}
     assert set(STUDIES) == {"fov", "seq-length", "occlusion", "delta"}
+
+
+def test_the_readmes_set_examples_are_accepted_as_written():
+    """Each ``--set`` of the README's Studies section, as a user types it (bare words in
+    a list too), configures the studies that declare its option, or its localizer."""
+    section = README.read_text().split("\n## Studies", 1)[1].split("\n## ", 1)[0]
+    found = dict(re.findall(r"`--set ([\w.-]+)=([^` ]+)", section))
+    expected = {"cameras": ["fisheye-180"], "windows": [2, 10], "lstm.train.epochs": 30,
+                "scene.width": 640}  # fmt: skip
+    assert set(found) == set(expected)
+    for key, text in found.items():
+        got = []
+        for name in STUDIES:
+            study = load_study(name)
+            if key.split(".")[0] in study.default_conf:
+                assignments = parse_assignments([f"{key}={text}"])
+                conf, _ = resolve_conf(study.default_conf, study.presets, "full", assignments)
+                study.steps.check(conf)
+                got.append(thaw(value_at(conf, key)))
+        if not got:  # a localizer option
+            (setup,) = setup_localizers(["lstm"], None, parse_assignments([f"{key}={text}"]), "cpu")
+            got.append(value_at(setup.conf, key.split(".", 1)[1]))
+        assert got and all(value == expected[key] for value in got), (key, got)
+
+
+def test_a_study_option_given_none_is_a_one_line_error(tmp_path, capsys):
+    for assignment, needle in (
+        ("scene=none", "option scene: expected a mapping"),
+        ("scene.width=null", "option scene.width: expected int"),
+        ("deltas=[none]", "option deltas: expected a list of finite numbers"),
+        ("localizers=[]", "option --set localizers: needs at least one value"),
+    ):
+        study = "fov" if assignment.startswith("localizers") else "delta"
+        code, _, err = call(capsys, "study", study, "--out", tmp_path / "s", "--workdir",
+                            tmp_path / "c", "--set", assignment)  # fmt: skip
+        assert code == 2 and needle in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "s").exists() and not (tmp_path / "c").exists()
+
+
+def value_at(conf, path: str):
+    for part in path.split("."):
+        conf = conf[part]
+    return conf
 
 
 def test_jitter_is_zero_for_a_constant_offset_and_grows_with_noise():
