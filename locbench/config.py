@@ -37,9 +37,9 @@ def thaw(value: Any) -> Any:
     return value
 
 
-def _literal(text: str) -> Any:
-    """A ``--set`` text as a Python/JSON literal (``true``, ``none`` and ``null`` in any
-    case too), or the text itself."""
+def parse_value(text: str) -> Any:
+    """A ``--set`` text read without a declared type: a Python/JSON literal (``true``,
+    ``none`` and ``null`` in any case too), or else the text itself."""
     lowered = text.strip().lower()
     if lowered in ("true", "false"):
         return lowered == "true"
@@ -100,12 +100,12 @@ def _typed_list(value: Any, kind: str) -> list[Any] | None:
     two words), an item of a number list a literal."""
     items = value
     if isinstance(value, str):
-        items = _literal(value)
+        items = parse_value(value)
         if not isinstance(items, list | tuple) or (
             kind == "str" and not all(isinstance(v, str) for v in items)
         ):
             words = _words(value)
-            items = words if words is None or kind == "str" else [_literal(w) for w in words]
+            items = words if words is None or kind == "str" else [parse_value(w) for w in words]
     if not isinstance(items, list | tuple):
         return None
     if kind == "str":
@@ -133,7 +133,7 @@ def _coerce(key: str, default: Any, value: Any, where: str) -> Any:
         raise ConfigError(f"{name}: expected str like {default!r}, got {value!r}")
     text = value if isinstance(value, str) else None
     if isinstance(default, Mapping):
-        given = _literal(text) if text is not None else value
+        given = parse_value(text) if text is not None else value
         if isinstance(given, Mapping):
             return merge(default, given, where=f"{where}{key}.")
         example = f"{key}.{next(iter(default), 'key')}=..."
@@ -147,7 +147,7 @@ def _coerce(key: str, default: Any, value: Any, where: str) -> Any:
                 f"{name}: expected a list{of.get(kind, '')} like {list(default)!r}, got {value!r}"
             )
         return typed
-    given = _literal(text) if text is not None else value
+    given = parse_value(text) if text is not None else value
     if default is None:
         if _is_number(given) and not math.isfinite(given):
             raise ConfigError(f"{name}: expected a finite number, got {value!r}")
@@ -224,12 +224,6 @@ def drop(conf: Mapping, paths: Iterable[str]) -> dict:
         if isinstance(node, dict):
             node.pop(leaf, None)
     return out
-
-
-def parse_value(text: str) -> Any:
-    """A ``--set`` text read without a declared type: a Python/JSON literal (``true``,
-    ``none``, ``null`` in any case), or else the plain string."""
-    return _literal(text)
 
 
 def parse_assignments(items: list[str]) -> dict[str, Any]:
