@@ -89,7 +89,8 @@ CACHE_VARIABLE = "LOCBENCH_CACHE"
 def default_cache_dir() -> Path:
     """The cache folder (fitted models, generated datasets): ``$LOCBENCH_CACHE`` (``~``
     expanded, as ``--workdir`` is) or ``~/.cache/locbench``. The one reader of the
-    variable: every default cache path comes from here."""
+    variable (:func:`check_cache_folder` names it in its errors): every default cache
+    path comes from here."""
     return Path(os.environ.get(CACHE_VARIABLE) or Path.home() / ".cache" / "locbench").expanduser()
 
 

@@ -39,7 +39,7 @@ FUZZ = settings(
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow],
 )
-LOCALIZER_EXAMPLES, STUDY_EXAMPLES = 250, 120  # about 10 ms each
+LOCALIZER_EXAMPLES, STUDY_EXAMPLES = 160, 80  # about 15 ms each
 BUILT_IN = ("mean-pose", "retrieval", "sfm-sift", "posenet", "bayesian-posenet", "lstm", "lstm-reg")
 HOSTILE = [
     "none", "null", "None", "NULL", "inf", "-inf", "nan", "NaN", "1e999", "-1e999", "true",

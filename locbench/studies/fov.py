@@ -206,7 +206,7 @@ def error_figure(metrics: pd.DataFrame, conf: Mapping[str, Any]) -> Figure:
 
 
 def check(conf: Mapping[str, Any]) -> None:
-    """Known worlds and cameras, each once; localizers once."""
+    """Known worlds and cameras, each once; localizers that load, each once."""
     check_names("worlds", conf["worlds"], WORLDS)
     check_names("cameras", conf["cameras"], CAMERAS)
     check_localizers(conf["localizers"])

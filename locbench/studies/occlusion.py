@@ -243,7 +243,8 @@ def timeline_figure(
 
 
 def check(conf: Mapping[str, Any]) -> None:
-    """A known world, an occluder in the scene, localizers once, known test windowings."""
+    """A known world, an occluder in the scene, localizers that load, each once, known
+    test windowings."""
     check_names("world", [conf["world"]], WORLDS)
     if not conf["scene"]["occluder"]:
         raise ConfigError("option --set scene.occluder: the occlusion study needs True")

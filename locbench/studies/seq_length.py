@@ -148,7 +148,7 @@ def trajectory_figure(
 
 
 def check(conf: Mapping[str, Any]) -> None:
-    """Window lengths >= 1 each once, localizers once, the test windowings known,
+    """Window lengths >= 1 each once, localizers that load, each once, the test windowings known,
     ``windows_per_epoch`` >= 0."""
     sweep_values(conf, "windows", int, 1)
     check_localizers(conf["localizers"])
