@@ -94,7 +94,9 @@ class Localizer(ABC):
     - ``description``: one line (``locbench localizers`` lists it).
     - ``default_conf``: every option with its default, plain data. It is merged down
       the class hierarchy (:meth:`__init_subclass__`): a subclass states only the
-      options it adds or whose default it changes.
+      options it adds or whose default it changes. A user's value is typed by its
+      default's type (:func:`locbench.config.merge`); an option whose default is None
+      takes any literal, so :meth:`validate_conf` checks what it may hold.
     - ``presets``: named partial configurations, merged down the hierarchy the same
       way (a subclass's ``quick`` is applied over its parent's ``quick``).
     - ``query_options``: dotted paths of the options that change only how queries are

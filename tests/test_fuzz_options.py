@@ -10,7 +10,8 @@ study's configuration and its own checks), before any work:
 - it is valid: the resolved configuration holds it typed as the option's default is
   (bool, int, finite float, text, a mapping, a list of text or of finite numbers); an
   option whose default is None holds None, a text or a finite number, its localizer's
-  ``validate_conf`` having checked which.
+  ``validate_conf`` having checked which. An option's default written as a user writes
+  it (lists as bare words) is always valid and gives the default.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from testdata import FUZZ_CASES
 
-from locbench.config import parse_assignments
+from locbench.config import parse_assignments, thaw
 from locbench.errors import LocbenchError
 from locbench.localizer import load_localizer_class
 from locbench.runner import setup_localizers
@@ -48,6 +49,17 @@ HOSTILE = [
     "[", "]", "[a, 'b]", "(1, 2)", "1_0", "0x10",
 ]  # fmt: skip
 VALUES = st.sampled_from(HOSTILE) | st.text(max_size=6) | st.floats().map(repr)
+
+
+def as_text(default: object) -> str:
+    """A default as a user writes it after ``--set key=``: lists as bare words."""
+    if default is None or isinstance(default, bool):
+        return str(default).lower()
+    if isinstance(default, list | tuple):
+        return f"[{', '.join(map(as_text, default))}]"
+    if isinstance(default, Mapping):
+        return repr(thaw(default))
+    return str(default) if isinstance(default, str) else repr(default)
 
 
 def options(conf: Mapping, prefix: str = "") -> list[tuple[str, object]]:
@@ -132,18 +144,21 @@ STUDY_OPTIONS = [
 @pytest.mark.filterwarnings("ignore")
 def test_every_localizer_option_is_typed_or_refused_in_one_line():
     @settings(FUZZ, max_examples=LOCALIZER_EXAMPLES)
-    @given(option=st.sampled_from(LOCALIZER_OPTIONS), text=VALUES, shared=st.booleans())
-    def case(option, text, shared):
+    @given(data=st.data(), option=st.sampled_from(LOCALIZER_OPTIONS), shared=st.booleans())
+    def case(data, option, shared):
         name, path, default = option
+        text = data.draw(VALUES | st.just(as_text(default)))
         key = path if shared else f"{name}.{path}"  # --set key=... or --set name.key=...
         try:
             (setup,) = setup_localizers([name], None, parse_assignments([f"{key}={text}"]), "cpu")
         except LocbenchError as exc:
+            assert text != as_text(default), f"{name}.{path}: its default refused: {exc}"
             check_refusal(exc, path)
             record("localizer options", "refused")
             return
         value = value_at(setup.conf, path)
         assert typed_like(value, default), f"{name}.{path}={text!r} gave {value!r}"
+        assert text != as_text(default) or value == thaw(default), (path, value)
         record("localizer options", "typed")
 
     with timed("localizer options"):
@@ -152,9 +167,10 @@ def test_every_localizer_option_is_typed_or_refused_in_one_line():
 
 def test_every_study_option_is_typed_or_refused_in_one_line():
     @settings(FUZZ, max_examples=STUDY_EXAMPLES)
-    @given(option=st.sampled_from(STUDY_OPTIONS), text=VALUES)
-    def case(option, text):
+    @given(data=st.data(), option=st.sampled_from(STUDY_OPTIONS))
+    def case(data, option):
         name, path, default = option
+        text = data.draw(VALUES | st.just(as_text(default)))
         study = load_study(name)
         try:  # what `locbench study` checks before any scene is rendered or job run
             conf, _ = resolve_conf(
@@ -164,11 +180,13 @@ def test_every_study_option_is_typed_or_refused_in_one_line():
             study.steps.variants(conf)
             synthetic_config(conf["scene"])
         except LocbenchError as exc:
+            assert text != as_text(default), f"{name} {path}: its default refused: {exc}"
             check_refusal(exc, path)
             record("study options", "refused")
             return
         value = value_at(conf, path)
         assert typed_like(value, default), f"{name} {path}={text!r} gave {value!r}"
+        assert text != as_text(default) or thaw(value) == thaw(default), (path, value)
         record("study options", "typed")
 
     with timed("study options"):
