@@ -116,7 +116,7 @@ def resolve_conf(
     chosen = presets[preset]
     study_user = {k: v for k, v in assignments.items() if k in default_conf}
     localizer_user = {k: v for k, v in assignments.items() if k not in default_conf}
-    conf = merge(merge(default_conf, chosen.get("conf", {})), study_user)
+    conf = merge(merge(default_conf, chosen.get("conf", {})), study_user, where="--set ")
     return freeze(conf), merge(chosen.get("localizers", {}), localizer_user, strict=False)
 
 

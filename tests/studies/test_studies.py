@@ -194,9 +194,9 @@ def test_the_readmes_set_examples_are_accepted_as_written():
 
 def test_a_study_option_given_none_is_a_one_line_error(tmp_path, capsys):
     for assignment, needle in (
-        ("scene=none", "option scene: expected a mapping"),
-        ("scene.width=null", "option scene.width: expected int"),
-        ("deltas=[none]", "option deltas: expected a list of finite numbers"),
+        ("scene=none", "option --set scene: expected a mapping"),
+        ("scene.width=null", "option --set scene.width: expected int"),
+        ("deltas=[none]", "option --set deltas: expected a list of finite numbers"),
         ("localizers=[]", "option --set localizers: needs at least one value"),
     ):
         study = "fov" if assignment.startswith("localizers") else "delta"
