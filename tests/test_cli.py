@@ -103,6 +103,21 @@ def test_compare_writes_tables_and_report_reproduces_them(cambridge_scene, tmp_p
         ),
         (["compare", "--localizers", "mean-pose", "--threshold", "1,inf"], "--threshold"),
         (["compare", "--localizers", "mean-pose", "--threshold", "0,5"], "--threshold"),
+        # a --set value is typed by its option's declared type before any work
+        *(
+            (["compare", "--localizers", name, "--set", f"{name}.{option}={text}"], message)
+            for name, option, text, message in (
+                ("retrieval", "pca_dim", "none", "option retrieval.pca_dim: expected int"),
+                ("retrieval", "image_size", "null", "option retrieval.image_size: expected int"),
+                ("retrieval", "bin_sizes", "none", "option retrieval.bin_sizes: expected a list"),
+                ("retrieval", "bin_sizes", "[2, inf]", "option retrieval.bin_sizes: expected"),
+                ("sfm-sift", "ratio_test", "none", "option sfm-sift.ratio_test: expected a finite"),
+                ("sfm-sift", "ransac_max_error_px", "1e999", "sfm-sift.ransac_max_error_px"),
+                ("posenet", "train.epochs", "none", "option posenet.train.epochs: expected int"),
+                ("posenet", "train", "none", "option posenet.train: expected a mapping"),
+                ("lstm", "window", "null", "option lstm.window: expected int"),
+            )
+        ),
     ],
 )
 def test_user_errors_are_one_line_with_exit_code_2(
@@ -293,6 +308,21 @@ def test_unusable_out_and_workdir_are_one_line_errors_before_any_job(cambridge_s
     assert not (tmp_path / "r").exists() and not (tmp_path / "cache").exists()
     study = locbench("study", "fov", "--preset", "miniature", "--out", a_file)
     assert_one_line_error(study, "option --out", a_file)
+
+
+def test_an_unusable_locbench_cache_is_named_as_the_variable(
+    cambridge_scene, tmp_path, capsys, monkeypatch
+):
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("not a folder")
+    monkeypatch.setenv("LOCBENCH_CACHE", str(a_file))
+    study = ["study", "fov", "--preset", "miniature", "--out", tmp_path / "s"]
+    for command in (run_args(cambridge_scene, tmp_path, "--out", tmp_path / "r"), study):
+        code, _, err = call(capsys, *command)
+        assert code == 2 and len(err.strip().splitlines()) == 1, err
+        assert f"LOCBENCH_CACHE={a_file}: exists and is not a folder" in err
+        assert "--workdir" not in err.split("(")[0], err  # named as the variable, not the option
+    assert not (tmp_path / "r").exists() and not (tmp_path / "s").exists()
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")

@@ -28,8 +28,8 @@ from locbench.studies.configuration import (
     MINIATURE_SCENE,
     STUDY_SCENE,
     StudyContext,
+    check_localizers,
     check_names,
-    check_unique,
 )
 from locbench.studies.findings import (
     PAIRED_RULE,
@@ -206,10 +206,10 @@ def error_figure(metrics: pd.DataFrame, conf: Mapping[str, Any]) -> Figure:
 
 
 def check(conf: Mapping[str, Any]) -> None:
-    """Known worlds and cameras, each once; localizers once."""
+    """Known worlds and cameras, each once; localizers that load, each once."""
     check_names("worlds", conf["worlds"], WORLDS)
     check_names("cameras", conf["cameras"], CAMERAS)
-    check_unique("localizers", conf["localizers"])
+    check_localizers(conf["localizers"])
 
 
 def variants(conf: Mapping[str, Any]) -> pipeline.Variants:

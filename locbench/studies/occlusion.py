@@ -38,8 +38,8 @@ from locbench.studies.configuration import (
     MINIATURE_SCENE,
     STUDY_SCENE,
     StudyContext,
+    check_localizers,
     check_names,
-    check_unique,
     test_windowings,
 )
 from locbench.studies.findings import (
@@ -243,11 +243,12 @@ def timeline_figure(
 
 
 def check(conf: Mapping[str, Any]) -> None:
-    """A known world, an occluder in the scene, localizers once, known test windowings."""
+    """A known world, an occluder in the scene, localizers that load, each once, known
+    test windowings."""
     check_names("world", [conf["world"]], WORLDS)
     if not conf["scene"]["occluder"]:
         raise ConfigError("option --set scene.occluder: the occlusion study needs True")
-    check_unique("localizers", conf["localizers"])
+    check_localizers(conf["localizers"])
     test_windowings(conf)
 
 

@@ -40,7 +40,7 @@ from locbench.studies.configuration import (
     MINIATURE_SCENE,
     STUDY_SCENE,
     StudyContext,
-    check_unique,
+    check_localizers,
     sweep_values,
     test_windowings,
 )
@@ -148,10 +148,10 @@ def trajectory_figure(
 
 
 def check(conf: Mapping[str, Any]) -> None:
-    """Window lengths >= 1 each once, localizers once, the test windowings known,
+    """Window lengths >= 1 each once, localizers that load, each once, the test windowings known,
     ``windows_per_epoch`` >= 0."""
     sweep_values(conf, "windows", int, 1)
-    check_unique("localizers", conf["localizers"])
+    check_localizers(conf["localizers"])
     test_windowings(conf)
     if int(conf["windows_per_epoch"]) < 0:
         raise ConfigError("option --set windows_per_epoch: must be >= 0")
