@@ -12,7 +12,14 @@ error, naming the file and the line, whichever reader meets it.
   still split by ``str.split()`` (any whitespace).
 - UTF-8, with or without a byte-order mark; anything else is an error naming the line.
 - Files are streamed: memory holds one line, and the first bad line is reported as
-  soon as it is read, however large the file.
+  soon as it is read, however large the file. A line is at most ``MAX_LINE_BYTES``
+  (16 MiB) long: a file without line ends (``/dev/zero``'s copy, a binary blob) is
+  refused at its cap, not buffered until memory is gone. A NUL byte is refused too: no
+  text input has one, and a path that holds one cannot be opened.
+- Only regular files are read: a pipe (``/dev/stdin``, ``<(...)``), a FIFO or a device
+  is refused before any byte is read (every reader reads its file more than once, and a
+  pipe gives its bytes only once; a FIFO without a writer would block ``open`` for
+  ever). The file is opened non-blocking, so that check itself never waits.
 - A number is a decimal or scientific ASCII literal as ``float`` reads it, without
   ``_`` digit separators (``1_0`` is not 10), finite, and at most ``MAX_ABS`` = 1e12
   in magnitude: no real scene, focal length or calibration coefficient comes near it,
@@ -24,6 +31,8 @@ from __future__ import annotations
 
 import difflib
 import math
+import os
+import stat
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -38,6 +47,44 @@ MAX_ABS = 1e12  # the largest magnitude a number of an input file may have
 SUGGEST_CUTOFF = 0.6
 SUGGEST_SCAN = 20_000  # names compared in full; above, only those of the same stem
 _BOM = b"\xef\xbb\xbf"
+# The longest line read: a COLMAP images.txt POINTS2D line of 500,000 points fits, and
+# memory stays bounded whatever the file.
+MAX_LINE_BYTES = 16 * 2**20
+_KINDS = (
+    (stat.S_ISFIFO, "a pipe (FIFO)"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISSOCK, "a socket"),
+)
+
+
+def file_kind(mode: int) -> str:
+    """What an ``os.stat`` mode is, for messages: ``a regular file``, ``a folder``,
+    ``a pipe (FIFO)``, ``a character device``, ``a block device``, ``a socket``."""
+    if stat.S_ISREG(mode):
+        return "a regular file"
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    return next((kind for test, kind in _KINDS if test(mode)), "a special file")
+
+
+def check_not_special(path: Path, what: str) -> None:
+    """A DatasetError when ``path`` is a pipe, FIFO, device or socket (``os.stat``, no
+    ``open``: nothing blocks and nothing is read): ``{path}: {what} is a pipe (FIFO),
+    not a regular file (save it to a file and give that)``. A regular file, a folder or
+    a path that does not stat passes (their readers name what is wrong)."""
+    try:
+        mode = os.stat(path).st_mode
+    except (OSError, ValueError):
+        return
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        raise _special(path, what, mode)
+
+
+def _special(path: Path, what: str, mode: int) -> DatasetError:
+    return DatasetError(
+        f"{path}: {what} is {file_kind(mode)}, not a regular file (save it to a file and give that)"
+    )
 
 
 def iter_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
@@ -51,26 +98,43 @@ def iter_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
         what: how messages call the file (e.g. ``"split file"``).
     Raises:
         DatasetError: ``{path}: {what} is missing`` / ``is a folder, not a file`` /
-            ``cannot read {what} (reason)``, or ``{path}:{line}: not UTF-8 text`` for a
-            line that does not decode.
+            ``is a pipe (FIFO), not a regular file ...`` (or a device, a socket) /
+            ``cannot read {what} (reason)``, or naming ``{path}:{line}`` for a line that
+            does not decode, holds a NUL byte or is longer than ``MAX_LINE_BYTES``.
     """
     path = Path(path)
-    try:
-        handle = open(path, "rb")  # noqa: SIM115 (the with below closes it)
+    try:  # non-blocking: a FIFO without a writer opens at once, to be refused below
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
     except FileNotFoundError:
         raise DatasetError(f"{path}: {what} is missing") from None
-    except IsADirectoryError:
-        raise DatasetError(f"{path}: {what} is a folder, not a file") from None
     except OSError as exc:
         raise DatasetError(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
-    with handle:  # binary lines end at b"\n" only
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        if stat.S_ISDIR(mode):
+            raise DatasetError(f"{path}: {what} is a folder, not a file")
+        raise _special(path, what, mode)
+    with open(fd, "rb") as handle:  # binary lines end at b"\n" only
         number = 0
         try:
-            for number, raw in enumerate(handle, 1):  # noqa: B007 (number is read after an error)
+            while raw := handle.readline(MAX_LINE_BYTES + 1):
+                number += 1
+                if len(raw) > MAX_LINE_BYTES and not raw.endswith(b"\n"):
+                    raise DatasetError(
+                        f"{path}:{number}: {what} has a line longer than "
+                        f"{MAX_LINE_BYTES // 2**20} MiB (no line end in it): not a text file "
+                        "of this kind"
+                    )
                 if number == 1 and raw.startswith(_BOM):
                     raw = raw[len(_BOM) :]
                 if raw.endswith(b"\n"):
                     raw = raw[:-2] if raw.endswith(b"\r\n") else raw[:-1]
+                if b"\0" in raw:
+                    raise DatasetError(
+                        f"{path}:{number}: {what} holds a NUL byte (byte "
+                        f"{raw.index(0) + 1} of the line)"
+                    )
                 try:
                     text = raw.decode("utf-8")
                 except UnicodeDecodeError as exc:
@@ -79,9 +143,7 @@ def iter_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
                         f"line is {raw[exc.start : exc.start + 1]!r})"
                     ) from None
                 yield number, text
-        except OSError as exc:  # e.g. EISDIR on the first read, an I/O error mid-file
-            if isinstance(exc, IsADirectoryError):
-                raise DatasetError(f"{path}: {what} is a folder, not a file") from None
+        except OSError as exc:  # e.g. an I/O error mid-file
             raise DatasetError(
                 f"{path}:{number + 1}: cannot read {what} ({exc.strerror or exc})"
             ) from None

@@ -1,6 +1,11 @@
 """The one text-line reader and number parser every input reader uses."""
 
+import os
 import re
+import resource
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -134,3 +139,87 @@ def test_a_suggestion_among_many_names_compares_those_of_the_same_stem(monkeypat
         "seq-05/frame-000013.color.png"
     )
     assert closest_name("seq-05/frame-13.color.png", known) is None  # no name of that stem
+
+
+def test_a_line_longer_than_the_cap_is_an_error_read_no_further(tmp_path):
+    """A huge file without a line end (sparse: nothing is written) is refused at its cap,
+    not buffered whole."""
+    path = tmp_path / "zeros.txt"
+    with open(path, "wb") as handle:
+        handle.write(b"a 1 2\n")
+        handle.truncate(64 * textfile.MAX_LINE_BYTES)
+    lines = iter_lines(path, "results file")
+    assert next(lines) == (1, "a 1 2")
+    with pytest.raises(DatasetError) as caught:
+        next(lines)
+    assert str(caught.value) == (
+        f"{path}:2: results file has a line longer than {textfile.MAX_LINE_BYTES // 2**20} MiB "
+        "(no line end in it): not a text file of this kind"
+    )
+    exact = tmp_path / "long.txt"  # a line of exactly the cap, its line end beyond it, reads
+    exact.write_bytes(b"x" * textfile.MAX_LINE_BYTES + b"\nlast")
+    assert [(n, len(text)) for n, text in iter_lines(exact, "f")] == [
+        (1, textfile.MAX_LINE_BYTES),
+        (2, 4),
+    ]
+
+
+def test_a_nul_byte_is_an_error_naming_the_line(tmp_path):
+    path = tmp_path / "split.txt"
+    path.write_bytes(b"header\nseq1/fr\x00ame.png 1 2\n")
+    with pytest.raises(DatasetError) as caught:
+        list(iter_lines(path, "split file"))
+    assert str(caught.value) == f"{path}:2: split file holds a NUL byte (byte 8 of the line)"
+
+
+def _read_in_child(path: Path) -> str:
+    """What reading ``path`` with iter_lines says, in a child process held to 1 GiB of
+    memory and a minute: a reader that blocks or buffers without end fails, not hangs."""
+    code = (
+        "import sys\n"
+        "from locbench.textfile import iter_lines\n"
+        "try:\n"
+        "    print(sum(1 for _ in iter_lines(sys.argv[1], 'results file')), 'lines')\n"
+        "except Exception as exc:\n"
+        "    print(type(exc).__name__, exc)\n"
+    )
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (2**30, 2**30))
+
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", code, str(path)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            preexec_fn=limit,
+        )
+    except subprocess.TimeoutExpired:
+        return "blocked"
+    return done.stdout.strip() or done.stderr.strip().splitlines()[-1]
+
+
+def test_a_pipe_or_a_device_is_refused_without_blocking(tmp_path):
+    """A FIFO without a writer would block open() for ever; a pipe would be read once and
+    found empty at a second reading; /dev/zero never ends."""
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    for path, kind in [(fifo, "a pipe (FIFO)"), (Path("/dev/zero"), "a character device")]:
+        assert _read_in_child(path) == (
+            f"DatasetError {path}: results file is {kind}, not a regular file (save it to a "
+            "file and give that)"
+        )
+    read_end, write_end = os.pipe()
+    os.write(write_end, b"a 1 2\n")
+    os.close(write_end)
+    path = Path(f"/dev/fd/{read_end}")
+    try:
+        with pytest.raises(DatasetError) as caught:
+            list(iter_lines(path, "results file"))
+    finally:
+        os.close(read_end)
+    assert str(caught.value) == (
+        f"{path}: results file is a pipe (FIFO), not a regular file (save it to a file and "
+        "give that)"
+    )
