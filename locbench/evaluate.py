@@ -38,7 +38,7 @@ from locbench.datasets.kapture import job_export
 from locbench.errors import ConfigError, LocbenchError
 from locbench.jobs import RESULTS_SPEC, job_id, open_dataset, results_identity, scene_facts
 from locbench.records import JobRecord
-from locbench.results import RESULT_FORMATS, detect_format, results_reader
+from locbench.results import RESULT_FORMATS, check_source, detect_format, results_reader
 from locbench.runner import RunResult, dataset_root, select_scenes
 
 log = logging.getLogger(__name__)
@@ -196,11 +196,19 @@ def _read_files(config: EvaluateConfig, scenes: Sequence[Scene]) -> list[_Result
         )
     files = []
     for path, name in zip(config.predictions, config.names, strict=True):
+        check_source(Path(path))
         fmt = config.format or detect_format(Path(path))
         # hloc's is streamed: each line is matched as it is read, so the first bad one
         # stops the reading, and memory holds at most one line per test query.
         poses = results_reader(fmt)(Path(path))
         matched = evaluation.match_results(poses, scenes, str(path))
+        if matched.training:  # a mapping model's (image_registrator's) own images
+            log.warning(
+                "%s: %d training image(s) of %s skipped (not test queries)",
+                path,
+                sum(matched.training.values()),
+                ", ".join(matched.training),
+            )
         if not matched.poses and config.scenes is None:
             raise LocbenchError(f"{path}: results file lists no pose (give --scenes to score it)")
         # a kapture trajectories.txt is named by the records_camera.txt beside it: the

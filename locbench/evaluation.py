@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import PurePosixPath
 
 import numpy as np
@@ -133,10 +133,13 @@ class MatchedResults:
     Attributes:
         poses: scene name -> test frame name -> the line that gives its pose.
         scenes: the scenes at least one line belongs to, in the order given.
+        training: scene name -> how many lines named a training image of it (skipped),
+            for the scenes with any.
     """
 
     poses: Mapping[str, Mapping[str, PoseLine]]
     scenes: tuple[str, ...]
+    training: Mapping[str, int] = field(default_factory=dict)
 
 
 def match_results(lines: Iterable[PoseLine], scenes: Sequence[Scene], where: str) -> MatchedResults:
@@ -146,46 +149,68 @@ def match_results(lines: Iterable[PoseLine], scenes: Sequence[Scene], where: str
     A line's name may be the frame's name as the dataset lists it
     (``seq1/frame00001.png``), that name prefixed with the scene
     (``KingsCollege/seq1/frame00001.png``), or the bare file name when it is
-    unique among the test frames.
+    unique among the test frames. A line naming a training image (by the same rules) is
+    skipped and counted: a model that COLMAP's ``image_registrator`` or ``mapper
+    --input_path`` writes, or a kapture with its mapping records, holds them beside the
+    queries.
 
     Raises:
-        LocbenchError: naming ``where`` (the file) and the line, for a name that is
-            no test query (shown with ``repr`` and the closest query name suggested,
-            :func:`locbench.textfile.unknown_name`), one that fits several, or two lines
-            for one frame.
+        LocbenchError: naming the line (``where``, the file, or the line's own
+            :attr:`~locbench.results.PoseLine.where` inside a results folder), for a name
+            that is neither a test query nor a training image (shown with ``repr`` and
+            the closest query name suggested, :func:`locbench.textfile.unknown_name`), one
+            that fits several, or two lines for one frame.
     """
     exact: dict[str, list[tuple[str, str]]] = {}
     bare: dict[str, list[tuple[str, str]]] = {}
+    train_exact: dict[str, str] = {}
+    train_bare: dict[str, str] = {}
     for scene in scenes:
         for frame in scene.test_frames:
             target = (scene.name, frame.name)
             exact.setdefault(frame.name, []).append(target)
             exact.setdefault(f"{scene.name}/{frame.name}", []).append(target)
             bare.setdefault(PurePosixPath(frame.name).name, []).append(target)
+        for frame in scene.train_frames:
+            train_exact[frame.name] = train_exact[f"{scene.name}/{frame.name}"] = scene.name
+            train_bare[PurePosixPath(frame.name).name] = scene.name
     poses: dict[str, dict[str, PoseLine]] = {}
     lines_of: dict[tuple[str, str], int] = {}
+    training: dict[str, int] = {}
     names = ", ".join(scene.name for scene in scenes)
     for line in lines:
+        at = line.where or f"{where}:{line.line}"
         candidates = exact.get(line.name) or ("/" not in line.name and bare.get(line.name)) or []
         if not candidates:
+            owner = train_exact.get(line.name) or (
+                "/" not in line.name and train_bare.get(line.name)
+            )
+            if owner:
+                training[owner] = training.get(owner, 0) + 1
+                continue
             raise LocbenchError(
                 unknown_name(
-                    f"{where}:{line.line}", line.name, f"is not a test query of {names}", exact
+                    at, line.name, f"is neither a test query nor a training image of {names}", exact
                 )
             )
         if len(set(candidates)) > 1:
-            owners = ", ".join(dict.fromkeys(scene for scene, _ in candidates))
+            owners = list(dict.fromkeys(scene for scene, _ in candidates))
+            if len(owners) == 1:
+                frames = ", ".join(frame for _, frame in candidates)
+                raise LocbenchError(
+                    f"{at}: {line.name} names a test image of several sequences of "
+                    f"{owners[0]} ({frames}); write it as one of those"
+                )
             raise LocbenchError(
-                f"{where}:{line.line}: {line.name} names a test image of several scenes "
-                f"({owners}); write it as SCENE/{candidates[0][1]}"
+                f"{at}: {line.name} names a test image of several scenes "
+                f"({', '.join(owners)}); write it as SCENE/{candidates[0][1]}"
             )
         target = candidates[0]
         if target in lines_of:
             raise LocbenchError(
-                f"{where}:{line.line}: {target[0]}/{target[1]} is already given at line "
-                f"{lines_of[target]}"
+                f"{at}: {target[0]}/{target[1]} is already given at line {lines_of[target]}"
             )
         lines_of[target] = line.line
         poses.setdefault(target[0], {})[target[1]] = line
     order = tuple(scene.name for scene in scenes if scene.name in poses)
-    return MatchedResults(poses, order)
+    return MatchedResults(poses, order, training)

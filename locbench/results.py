@@ -30,7 +30,7 @@ import numpy as np
 
 from locbench.errors import ConfigError, DatasetError
 from locbench.geometry import Pose
-from locbench.textfile import iter_lines, parse_numbers
+from locbench.textfile import check_not_special, iter_lines, parse_numbers
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +62,9 @@ class PoseLine:
         t: translation (3,), metres, ``x_cam = R(q) x_world + t``.
         line: 1-based line number in the file.
         extra: the extra columns' values, in the order they were asked for.
+        where: the file (and line, or image id) that gives the pose, for messages, when
+            it is not the results file itself at ``line`` (a file inside a results
+            folder: a COLMAP model's ``images.txt``, a kapture's ``trajectories.txt``).
     """
 
     name: str
@@ -69,6 +72,7 @@ class PoseLine:
     t: np.ndarray
     line: int
     extra: tuple[float, ...] = ()
+    where: str = ""
 
     @property
     def cam_from_world(self) -> Pose:
@@ -219,6 +223,21 @@ def results_reader(fmt: str) -> Callable[[Path], Iterable[PoseLine]]:
     if reader is None:
         raise ConfigError(f"option --format {fmt}: {module_name} has no {function}()")
     return reader
+
+
+def check_source(path: Path) -> None:
+    """A results source every reader can read, checked before any reads it.
+
+    Raises:
+        DatasetError: a pipe, FIFO or device (:func:`locbench.textfile.check_not_special`:
+            it gives its bytes once, and every source is read more than once: its format
+            told, its poses read, its digest taken), or an empty file (no pose at all is
+            a file not written, not a method that failed every query).
+    """
+    path = Path(path)
+    check_not_special(path, "results file")
+    if path.is_file() and path.stat().st_size == 0:
+        raise DatasetError(f"{path}: results file is empty")
 
 
 def detect_format(path: Path) -> str:

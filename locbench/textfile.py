@@ -130,11 +130,6 @@ def iter_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
                     raw = raw[len(_BOM) :]
                 if raw.endswith(b"\n"):
                     raw = raw[:-2] if raw.endswith(b"\r\n") else raw[:-1]
-                if b"\0" in raw:
-                    raise DatasetError(
-                        f"{path}:{number}: {what} holds a NUL byte (byte "
-                        f"{raw.index(0) + 1} of the line)"
-                    )
                 try:
                     text = raw.decode("utf-8")
                 except UnicodeDecodeError as exc:
@@ -142,6 +137,11 @@ def iter_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
                         f"{path}:{number}: {what} is not UTF-8 text (byte {exc.start + 1} of the "
                         f"line is {raw[exc.start : exc.start + 1]!r})"
                     ) from None
+                if "\0" in text:
+                    raise DatasetError(
+                        f"{path}:{number}: {what} holds a NUL byte (byte "
+                        f"{raw.index(0) + 1} of the line)"
+                    )
                 yield number, text
         except OSError as exc:  # e.g. an I/O error mid-file
             raise DatasetError(

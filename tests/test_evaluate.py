@@ -1,6 +1,8 @@
 """`locbench evaluate`: results files from elsewhere scored beside the built-ins."""
 
 import hashlib
+import logging
+import os
 
 import numpy as np
 import pytest
@@ -146,7 +148,10 @@ def _snapshot(folder):
 @pytest.mark.parametrize(
     "line, message",
     [
-        ("seq9/frame00001.png 1 0 0 0 0 0 0", "is not a test query of Toy"),
+        (
+            "seq9/frame00001.png 1 0 0 0 0 0 0",
+            "is neither a test query nor a training image of Toy",
+        ),
         ("{first} 1 0 0 0 0 0 0", "is already listed at line 1"),
         ("Toy/{first} 1 0 0 0 0 0 0", "Toy/{first} is already given at line 1"),
         ("{second} 1 0 0 0 0 0", "expected 'name qw qx qy qz tx ty tz', got 7 columns"),
@@ -224,7 +229,10 @@ def test_a_results_file_is_matched_as_it_is_read(scene, tmp_path):
         format_pose_lines([(name, pose.quat, pose.t), ("nope.png", pose.quat, pose.t)]).encode()
         + b"\xff\xfe" * 1000
     )
-    with pytest.raises(LocbenchError, match=r"r.txt:2: 'nope.png' is not a test query of Toy"):
+    with pytest.raises(
+        LocbenchError,
+        match=r"r.txt:2: 'nope.png' is neither a test query nor a training image of Toy",
+    ):
         evaluate(_config(scene, tmp_path, [path], ["m"]))
     assert not (tmp_path / "run").exists()
 
@@ -288,7 +296,7 @@ def test_a_name_that_matches_no_query_shows_it_and_the_closest(
     assert_one_error(
         code,
         err,
-        f"{path}:2: {written.format(**fields)!r} is not a test query of Toy; "
+        f"{path}:2: {written.format(**fields)!r} is neither a test query nor a training image of Toy; "
         f"the closest is {closest.format(**fields)!r}",
     )
     assert not (tmp_path / "run").exists()
@@ -319,3 +327,117 @@ def test_a_results_folders_digest_covers_its_model_files_not_its_images(tmp_path
     assert source_sha256(tmp_path / "query") == before
     (sensors / "records_camera.txt").write_text("0, cam, seq1/b.png\n")
     assert source_sha256(tmp_path / "query") != before
+
+
+def test_results_from_a_pipe_are_refused_not_read_twice_and_scored_empty(scene, tmp_path, capsys):
+    """``--predictions /dev/stdin`` or ``<(cat poses.txt)``: the pipe's bytes come once,
+    and a second reading would find it empty (every query a failure)."""
+    text = format_pose_lines((name, pose.quat, pose.t) for name, pose in scene.test.items())
+    read_end, write_end = os.pipe()
+    os.write(write_end, text.encode())
+    os.close(write_end)
+    pipe = f"/dev/fd/{read_end}"
+    try:
+        code, _, err = call(
+            capsys, "evaluate", "--dataset", "cambridge", "--root", scene.root, "--scenes",
+            "Toy", "--out", tmp_path / "run", "--predictions", pipe, "--name", "piped",
+        )  # fmt: skip
+    finally:
+        os.close(read_end)
+    assert_one_error(code, err, f"{pipe}: results file is a pipe (FIFO), not a regular file")
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("fmt", [None, "hloc", "kapture"])
+def test_an_empty_results_file_is_an_error_not_a_column_of_failures(scene, tmp_path, capsys, fmt):
+    empty = tmp_path / "empty.txt"
+    empty.write_bytes(b"")
+    chosen = [] if fmt is None else ["--format", fmt]
+    code, _, err = call(
+        capsys, "evaluate", "--dataset", "cambridge", "--root", scene.root, "--scenes", "Toy",
+        "--out", tmp_path / "run", "--predictions", empty, "--name", "none", *chosen,
+    )  # fmt: skip
+    assert_one_error(code, err, f"{empty}: results file is empty")
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_bare_name_of_two_sequences_of_one_scene_names_the_sequences(scene, tmp_path):
+    name = sorted(scene.test)[0]  # seq3/frame00001.png; seq4/frame00001.png is a query too
+    bare = name.split("/")[-1]
+    results = _write_results(tmp_path / "bare.txt", [(bare, scene.test[name])])
+    with pytest.raises(LocbenchError) as caught:
+        evaluate(_config(scene, tmp_path, [results], ["bare"]))
+    assert str(caught.value) == (
+        f"{results}:1: {bare} names a test image of several sequences of Toy "
+        f"(seq3/{bare}, seq4/{bare}); write it as one of those"
+    )
+
+
+def _model_of(frames, folder, fmt):
+    from colmapdata import write_model
+
+    write_model(folder, frames, fmt)
+    return folder
+
+
+@pytest.mark.parametrize("fmt", ["txt", "bin"])
+def test_a_colmap_model_holding_the_mapping_images_scores_its_queries(scene, tmp_path, caplog, fmt):
+    """What COLMAP's image_registrator or ``mapper --input_path`` writes: the training
+    images beside the registered queries."""
+    from locbench.datasets import get_dataset
+
+    loaded = get_dataset("cambridge").load_scene(scene.root, "Toy")
+    model = _model_of([*loaded.train_frames, *loaded.test_frames], tmp_path / "model", fmt)
+    with caplog.at_level(logging.INFO, logger="locbench"):
+        (record,) = evaluate(_config(scene, tmp_path, [model], ["registered"])).records
+    assert record["metrics"]["localized_fraction"] == 1.0
+    assert record["metrics"]["median_translation_m"] == pytest.approx(0, abs=1e-9)
+    skipped = [r.getMessage() for r in caplog.records if "training image" in r.getMessage()]
+    assert skipped == [
+        f"{model}: {len(loaded.train_frames)} training image(s) of Toy skipped (not test queries)"
+    ]
+
+
+@pytest.mark.parametrize("fmt", ["txt", "bin"])
+def test_an_error_inside_a_colmap_model_names_its_file_and_line(scene, tmp_path, fmt):
+    import dataclasses
+
+    from locbench.datasets import get_dataset
+
+    loaded = get_dataset("cambridge").load_scene(scene.root, "Toy")
+    stray = dataclasses.replace(loaded.test_frames[1], name="seq9/frame00001.png")
+    model = _model_of([loaded.test_frames[0], stray], tmp_path / "model", fmt)
+    with pytest.raises(LocbenchError) as caught:
+        evaluate(_config(scene, tmp_path, [model], ["m"], format="colmap"))
+    where = f"{model / 'images.txt'}:7" if fmt == "txt" else f"{model / 'images.bin'} (image id 2)"
+    assert str(caught.value) == (
+        f"{where}: 'seq9/frame00001.png' is neither a test query nor a training image of "
+        "Toy; the closest is 'seq4/frame00001.png'"
+    )
+
+
+def test_a_kapture_with_mapping_records_is_scored_and_its_errors_name_the_file(
+    scene, tmp_path, caplog
+):
+    sensors = tmp_path / "kfull" / "sensors"
+    sensors.mkdir(parents=True)
+    poses = [*scene.train.items(), *scene.test.items()]
+    records = [f"{i}, cam, {name}" for i, (name, _) in enumerate(poses)]
+    rows = [
+        f"{i}, cam, " + ", ".join(f"{v:.17g}" for v in [*pose.quat, *pose.t])
+        for i, (_, pose) in enumerate(poses)
+    ]
+    (sensors / "records_camera.txt").write_text("\n".join(records) + "\n")
+    (sensors / "trajectories.txt").write_text("\n".join(rows) + "\n")
+    with caplog.at_level(logging.INFO, logger="locbench"):
+        (record,) = evaluate(_config(scene, tmp_path, [tmp_path / "kfull"], ["k"])).records
+    assert record["metrics"]["localized_fraction"] == 1.0
+    assert f"{len(scene.train)} training image(s) of Toy skipped" in caplog.text
+    records[2] = "2, cam, seq9/frame00003.png"
+    (sensors / "records_camera.txt").write_text("\n".join(records) + "\n")
+    with pytest.raises(LocbenchError) as caught:
+        evaluate(_config(scene, tmp_path, [tmp_path / "kfull"], ["k2"]))
+    assert str(caught.value).startswith(
+        f"{sensors / 'trajectories.txt'}:3: 'seq9/frame00003.png' is neither a test query nor "
+        "a training image of Toy"
+    )

@@ -598,5 +598,7 @@ def read_colmap_results(path: Path) -> list[PoseLine]:
         if image.cam_from_world is None:
             continue
         line = colmap.lines.images.get(image.name, 0)
-        out.append(PoseLine(image.name, image.quat, image.cam_from_world.t, line))
+        out.append(
+            PoseLine(image.name, image.quat, image.cam_from_world.t, line, where=image.where)
+        )
     return out

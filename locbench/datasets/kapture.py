@@ -546,12 +546,14 @@ def read_kapture_results(path: Path) -> list[PoseLine]:
             if name is None:
                 continue
             if sensor_from_rig is None:
-                out.append(PoseLine(name, quat, t, line))
+                out.append(PoseLine(name, quat, t, line, where=f"{path}:{line}"))
             elif (timestamp, sensor) in trajectories:
                 pass  # the camera's own pose wins over its rig's, as in the loader
             else:  # a camera on the rig
                 placed = sensor_from_rig @ Pose.from_quat_t(quat, t)
-                out.append(PoseLine(name, placed.quat, placed.t.copy(), line))
+                out.append(
+                    PoseLine(name, placed.quat, placed.t.copy(), line, where=f"{path}:{line}")
+                )
             named = True
         if not named:
             raise DatasetError(
