@@ -296,8 +296,8 @@ def test_a_name_that_matches_no_query_shows_it_and_the_closest(
     assert_one_error(
         code,
         err,
-        f"{path}:2: {written.format(**fields)!r} is neither a test query nor a training image of Toy; "
-        f"the closest is {closest.format(**fields)!r}",
+        f"{path}:2: {written.format(**fields)!r} is neither a test query nor a training "
+        f"image of Toy; the closest is {closest.format(**fields)!r}",
     )
     assert not (tmp_path / "run").exists()
 
