@@ -132,12 +132,13 @@ def scan_text_model(model: Path) -> TextModelLines:
         out.cameras[camera_id] = number
     path = Path(model) / "images.txt"
     ids: dict[int, int] = {}
-    points_line_next = False
+    image_line = 0  # the image line whose POINTS2D line comes next, if any
     for number, line in iter_lines(path, "COLMAP images file"):
-        if points_line_next:  # the image's 2D points: pycolmap checks them
-            points_line_next = False
-            continue
         fields = line.split()
+        if image_line:  # the image's 2D points: pycolmap checks their values
+            _check_points_line(fields, f"{path}:{number}", image_line)
+            image_line = 0
+            continue
         if not fields or fields[0].startswith("#"):
             continue
         where = f"{path}:{number}"
@@ -161,7 +162,7 @@ def scan_text_model(model: Path) -> TextModelLines:
             raise DatasetError(f"{where}: {name} is already listed at line {out.images[name]}")
         ids[image_id] = number
         out.images[name] = number
-        points_line_next = True
+        image_line = number
     path = Path(model) / "frames.txt"  # COLMAP 3.12+: the poses are the frames' (rig_from_world)
     if path.is_file():
         for number, line in iter_lines(path, "COLMAP frames file"):
@@ -180,6 +181,29 @@ def scan_text_model(model: Path) -> TextModelLines:
                 raise DatasetError(f"{where}: zero quaternion")
             parse_numbers(fields[6:9], where, "pose value")
     return out
+
+
+def _check_points_line(fields: list[str], where: str, image_line: int) -> None:
+    """The line after an image line is its POINTS2D line, ``X Y POINT3D_ID`` triples (or
+    empty); a DatasetError names it when it is not, e.g. the next image's line of a file
+    written without them, which COLMAP would read as points, losing that image. The
+    field count and the first and last fields tell (an image line ends with its name)."""
+    if fields and (
+        len(fields) % 3 or not all(_is_number(text) for text in (fields[0], fields[-1]))
+    ):
+        raise DatasetError(
+            f"{where}: expected the POINTS2D line of the image on line {image_line} "
+            f"('X Y POINT3D_ID ...', possibly empty), got {len(fields)} fields: images.txt "
+            "gives two lines per image"
+        )
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 @dataclass(frozen=True)

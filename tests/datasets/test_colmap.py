@@ -354,3 +354,30 @@ def test_the_fingerprint_follows_the_model_points(tmp_path, cambridge_scene):
     points = project / "sparse" / "0" / "points3D.txt"
     points.write_text(points.read_text() + "# edited\n")
     assert load(project).fingerprint() != before
+
+
+def test_an_images_txt_without_its_points_lines_is_an_error_naming_the_line(
+    tmp_path, cambridge_scene
+):
+    """Without the (possibly empty) POINTS2D line after each image line, every second
+    image line would be read as points and its query lost as a failure."""
+    scene, project = toy(tmp_path, cambridge_scene, "txt")
+    folder = tmp_path / "localized"
+    write_model(folder, scene.test_frames, "txt")
+    images = folder / "images.txt"
+    lines = images.read_text().splitlines()
+    assert lines[4].split()[9] == scene.test_frames[0].name and lines[5] == ""
+    points = "12.5 7.25 -1 3 4 -1"  # two 2D points, neither triangulated
+    kept = [*lines[:5], points, *(line for line in lines[6:] if line)]
+    images.write_text("\n".join(kept) + "\n")
+    with pytest.raises(DatasetError) as caught:
+        read_colmap_results(folder)
+    assert str(caught.value) == (
+        f"{images}:8: expected the POINTS2D line of the image on line 7 ('X Y POINT3D_ID "
+        "...', possibly empty), got 10 fields: images.txt gives two lines per image"
+    )
+    model = project / "sparse" / "0" / "images.txt"
+    lines = model.read_text().splitlines()
+    model.write_text("\n".join(line for line in lines if line) + "\n")
+    with pytest.raises(DatasetError, match=rf"{model}:6: expected the POINTS2D line of the "):
+        load(project)
