@@ -15,7 +15,7 @@ import threading
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import ClassVar, Literal
 
 import numpy as np
@@ -72,6 +72,19 @@ def file_problem(path: Path) -> str | None:
     if stat.S_ISDIR(mode):
         return "is a folder, not a file"
     return None if stat.S_ISREG(mode) else "is not a regular file"
+
+
+def check_inside(name: str, where: str, folder: str) -> None:
+    """A DatasetError when an image name read from a file leaves the folder it is
+    relative to (``folder``, for the message: ``the scene folder``, ``data/``): an
+    absolute path, or one with a ``..`` part. Such an image would be read and scored,
+    and its name copied into a job's ``poses.txt`` and kapture export."""
+    relative = PurePosixPath(name)
+    if relative.is_absolute() or ".." in relative.parts:
+        raise DatasetError(
+            f"{where}: image name {name!r} leaves {folder} (expected a relative path below "
+            "it, without '..')"
+        )
 
 
 def image_size(path: Path) -> tuple[int, int]:

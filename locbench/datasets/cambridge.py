@@ -26,6 +26,7 @@ from locbench.datasets.base import (
     Sequence,
     check_disjoint_splits,
     check_image_sizes,
+    check_inside,
     image_size,  # noqa: F401 (re-exported: other loaders import it from here)
     natural_key,
 )
@@ -109,6 +110,7 @@ def read_split_file(path: Path) -> SplitFile:
         if not line.strip():
             continue
         name, pose, norm = parse_pose_line(line, f"{path}:{number}")
+        check_inside(name, f"{path}:{number}", "the scene folder")
         if name in seen:
             raise DatasetError(f"{path}:{number}: {name} is already listed at line {seen[name]}")
         seen[name] = number

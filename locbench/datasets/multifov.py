@@ -45,6 +45,7 @@ from locbench.datasets.base import (
     Scene,
     Sequence,
     check_image_sizes,
+    check_inside,
     image_size,
 )
 from locbench.errors import DatasetError, LocbenchError
@@ -351,10 +352,8 @@ def read_images(path: Path) -> dict[int, tuple[str, int]]:
             raise DatasetError(f"{where}: expected 3 columns 'id seconds path', got {len(fields)}")
         frame_id = parse_int(fields[0], where, "image id")
         parse_number(fields[1], where, "time (seconds)")
-        relative = PurePosixPath(fields[2])
-        if relative.is_absolute() or ".." in relative.parts:
-            raise DatasetError(f"{where}: image path {fields[2]!r} must lie inside data/")
-        name = str(PurePosixPath("data") / relative)
+        check_inside(fields[2], where, "data/")
+        name = str(PurePosixPath("data") / fields[2])
         if frame_id in out:
             raise DatasetError(
                 f"{where}: image id {frame_id} is listed twice (first on line {out[frame_id][1]})"

@@ -369,3 +369,31 @@ def test_an_unreadable_sequence_folder_is_one_error(tmp_path):
         (root / "Cambridge" / "Toy" / "seq1").chmod(0o755)
     assert "seq1/frame00001.png: image listed in" in str(info.value)
     assert "cannot be read (Permission denied)" in str(info.value)
+
+
+def test_a_nul_byte_in_an_image_name_is_an_error_naming_the_line(cambridge_scene):
+    path = cambridge_scene.root / "Toy" / "dataset_test.txt"
+    replace_line(path, 4, "seq3/frame\x0000001.png 1 2 3 1 0 0 0")
+    with pytest.raises(DatasetError) as caught:
+        get_dataset("cambridge").load_scene(cambridge_scene.root, "Toy")
+    assert str(caught.value) == f"{path}:4: split file holds a NUL byte (byte 11 of the line)"
+
+
+@pytest.mark.parametrize(
+    "name", ["../../outside.png", "/tmp/outside.png", "seq3/../../../outside.png"]
+)
+def test_an_image_name_leaving_the_scene_folder_is_an_error(cambridge_scene, tmp_path, name):
+    """It would be read and scored, and copied into poses.txt and the kapture export."""
+    import shutil
+
+    outside = cambridge_scene.root.parent / "outside.png"
+    shutil.copyfile(cambridge_scene.root / "Toy" / "seq3" / "frame00001.png", outside)
+    name = name.replace("/tmp/outside.png", str(outside))
+    path = cambridge_scene.root / "Toy" / "dataset_test.txt"
+    replace_line(path, 4, f"{name} 1 2 3 1 0 0 0")
+    with pytest.raises(DatasetError) as caught:
+        get_dataset("cambridge").load_scene(cambridge_scene.root, "Toy")
+    assert str(caught.value) == (
+        f"{path}:4: image name {name!r} leaves the scene folder (expected a relative path "
+        "below it, without '..')"
+    )

@@ -279,7 +279,7 @@ def test_images_txt_lists_the_images(tmp_path):
         (listing + "9 0.3 rgb/img0008_0.png\n", r"images.txt:8: image id 9 .* has no pose"),
         (listing + "8 0.3\n", r"images.txt:8: expected 3 columns"),
         (listing + "8 x rgb/img0008_0.png\n", r"images.txt:8: time \(seconds\) 'x'"),
-        (listing + "8 0.3 ../img0008_0.png\n", r"images.txt:8: .* must lie inside data/"),
+        (listing + "8 0.3 ../img0008_0.png\n", r"images.txt:8: .* leaves data/"),
         (listing + "8 0.3 rgb/none.png\n", r"none.png: image listed in .*images.txt does not"),
     ]:
         images.write_text(content)
