@@ -49,6 +49,7 @@ from locbench.datasets.base import (
     Sequence,
     check_disjoint_splits,
     check_image_sizes,
+    check_inside,
     natural_key,
 )
 from locbench.errors import DatasetError
@@ -409,6 +410,7 @@ def read_image_list(path: Path) -> ImageList:
             continue
         where = f"{path}:{number}"
         name = fields[0]
+        check_inside(name, where, IMAGES_FOLDER + "/")
         if name in lines:
             raise DatasetError(f"{where}: {name} is already listed at line {lines[name]}")
         lines[name] = number

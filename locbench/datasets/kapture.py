@@ -58,6 +58,7 @@ from locbench.datasets.base import (
     Frame,
     Scene,
     Sequence,
+    check_inside,
     file_problem,
     image_size,
     list_folder,
@@ -278,6 +279,7 @@ def read_records(path: Path, sensors: Mapping[str, object] | None) -> list[Recor
         timestamp = parse_int(stamp, row.where, "timestamp")
         if not name:
             raise DatasetError(f"{row.where}: empty image path")
+        check_inside(name, row.where, RECORDS_DATA + "/")
         if sensors is not None and sensor not in sensors:
             raise DatasetError(
                 f"{row.where}: camera {sensor!r} is not a camera of {path.parent / SENSORS_FILE}"

@@ -184,6 +184,7 @@ IMAGE = "seq1/frame00009.png"
         (f"{IMAGE} PINHOLE 64 x 1 1 2 3", r"test.txt:5: height 'x' is not an integer"),
         (f"{IMAGE} CUBE 64 48 1 1 2 3", r"test.txt:5: camera model CUBE: unsupported"),
         (f"{IMAGE} PINHOLE 64", r"test.txt:5: expected 'name' or 'name MODEL"),
+        ("../outside.png", r"test.txt:5: image name '../outside.png' leaves images/ "),
         (None, r"test.txt: no image listed"),
     ],
 )  # fmt: skip

@@ -253,6 +253,8 @@ def test_a_query_without_a_pose_is_an_error_naming_it(kapture_root):
         ("trajectories.txt", lambda f: ["1.5", *f[1:]], "timestamp '1.5' is not an integer"),
         ("records_camera.txt", lambda f: [f[0], "cam9", f[2]], "camera 'cam9' is not a camera of"),
         ("records_camera.txt", lambda f: [f[0], f[1], ""], "empty image path"),
+        ("records_camera.txt", lambda f: [f[0], f[1], "../../x.png"],
+         "image name '../../x.png' leaves records_data/ "),
         ("sensors.txt", lambda f: [*f[:6], "x", *f[7:]], "camera parameter 'x' is not a number"),
         ("sensors.txt", lambda f: [*f[:4], "640", *f[5:]], "is 64x48 but its camera seq3"),
         ("sensors.txt", lambda f: [*f[:3], "UNKNOWN_CAMERA", f[4], f[5]],
