@@ -3,7 +3,9 @@
 Small Cambridge- and 7-Scenes-format scenes (32x24 images) are written once, then
 every example copies one, mutates it (lines dropped, repeated or swapped; a number
 replaced by NaN, inf, text or nothing; the header broken; CRLF, UTF-16 or Latin-1;
-image bytes truncated or corrupted; an image of another size) and checks the contract:
+image bytes truncated or corrupted; an image of another size; an image name leaving the
+scene folder, its image copied there; a line longer than the reader's cap, without a
+line end) and checks the contract:
 
 - the load succeeds and accounts for every listed frame: the scene holds exactly the
   frames the mutated files list (minus those dropped for a broken label, which the scene
@@ -266,16 +268,58 @@ def seven_split_loads(edit: Edit, remaining: int) -> bool | None:
     return True  # swap, blank
 
 
+# Paths from the scene folder (root/Toy) to root's parent's outside/IMAGE, in the forms
+# a split file could write them.
+ESCAPES = ["../../outside/{base}", "{folder}/../../../outside/{base}", "./../../outside/{base}",
+           "{absolute}"]  # fmt: skip
+
+
+def escape_name(draw, split: Path, root: Path) -> str:
+    """A data line of a Cambridge split renamed to a path leaving the scene folder, and
+    the image copied to where that path leads (so that only the name can refuse it)."""
+    lines = split.read_text(encoding="utf-8").splitlines()
+    i = draw(st.integers(len(HEADER), len(lines) - 1))
+    name, *values = lines[i].split()
+    base = Path(name).name
+    outside = root.parent / "outside" / base
+    outside.parent.mkdir(exist_ok=True)
+    shutil.copyfile(split.parent / name, outside)
+    form = draw(st.sampled_from(ESCAPES))
+    escaped = form.format(base=base, folder=name.split("/")[0], absolute=outside)
+    assert (split.parent / escaped).resolve() == outside.resolve()
+    lines[i] = " ".join([escaped, *values])
+    split.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return f"line {i + 1} names {escaped}"
+
+
+def append_huge_line(path: Path) -> None:
+    """A line of NUL bytes one byte longer than the reader's cap, without a line end,
+    after the file's lines (sparse: nothing is written to disk)."""
+    from locbench.textfile import MAX_LINE_BYTES
+
+    size = path.stat().st_size
+    with open(path, "r+b") as handle:
+        handle.truncate(size + MAX_LINE_BYTES + 1)
+
+
 @st.composite
 def cambridge_mutation(draw, root: Path) -> Mutation:
     folder = root / "Toy"
     target = draw(
-        st.sampled_from(["dataset_train.txt", "dataset_test.txt", "image", "nvm", "overlap"])
+        st.sampled_from(
+            ["dataset_train.txt", "dataset_test.txt", "image", "nvm", "overlap", "escape", "huge"]
+        )
     )
     if target == "image":
         image = draw(st.sampled_from(sorted(folder.rglob("*.png"))))
         what, loads = mutate_image(draw, image)
         return Mutation(what, str(image.relative_to(root)), loads)
+    if target in ("escape", "huge"):
+        split = draw(st.sampled_from(["dataset_train.txt", "dataset_test.txt"]))
+        if target == "escape":  # a name leaving the scene folder, its image there to be read
+            return Mutation(escape_name(draw, folder / split, root), f"Toy/{split}", False)
+        append_huge_line(folder / split)  # no line end within the reader's cap
+        return Mutation("a line longer than the cap, no line end", f"Toy/{split}", False)
     if target == "overlap":  # a training image listed in the test split as well
         train = (folder / "dataset_train.txt").read_text().splitlines()[len(HEADER) :]
         line = draw(st.sampled_from(train))
