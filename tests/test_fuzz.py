@@ -29,6 +29,8 @@ read them; mean-pose does not).
 
 from __future__ import annotations
 
+import hashlib
+import os
 import shutil
 import tempfile
 import time
@@ -42,9 +44,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from testdata import FUZZ_CASES, write_cambridge_scene, write_seven_scenes
 
+from locbench import store
 from locbench.datasets import get_dataset
 from locbench.datasets.cambridge import HEADER
-from locbench.errors import DatasetError
+from locbench.errors import DatasetError, LocbenchError
 from locbench.geometry import Pose
 
 settings.register_profile(
@@ -550,5 +553,97 @@ def test_cli_keeps_the_contract(base_scenes, tmp_path):
                 record("cli", "ran")
         finally:
             shutil.rmtree(root.parent, ignore_errors=True)
+
+    case()
+
+
+# -- results sources (locbench evaluate) ------------------------------------------------
+
+RESULTS_EXAMPLES = 60  # each an evaluate call in this process: tens of milliseconds
+# How a results file reaches --predictions: a regular file (mutated or not), or a source
+# that must be refused in one line naming it: a pipe (read once, its second reading
+# empty), a FIFO without a writer (open() would block), a device (/dev/zero never
+# ends, /dev/null is empty), an empty file, a file with a line beyond the reader's cap.
+SOURCES = ["file"] * 4 + ["pipe", "fifo", "/dev/zero", "/dev/null", "empty", "huge"]
+
+
+def results_source(draw, folder: Path, text: str) -> tuple[Path, str, list[int]]:
+    """(the path to give, the source's kind, file descriptors to close afterwards)."""
+    kind = draw(st.sampled_from(SOURCES))
+    path = folder / "results.txt"
+    if kind in ("/dev/zero", "/dev/null"):
+        return Path(kind), kind, []
+    if kind == "pipe":  # a few lines: they fit the pipe's buffer, so the write returns
+        read_end, write_end = os.pipe()
+        os.write(write_end, text.encode())
+        os.close(write_end)
+        return Path(f"/dev/fd/{read_end}"), kind, [read_end]
+    if kind == "fifo":
+        os.mkfifo(path)
+        return path, kind, []
+    path.write_text("" if kind == "empty" else text, encoding="utf-8")
+    if kind == "huge":
+        append_huge_line(path)
+    return path, kind, []
+
+
+def test_results_sources_keep_the_contract(base_scenes):
+    """``locbench evaluate`` of a results file, mutated as the dataset files are, and
+    given as a file, a pipe, a FIFO, a device, empty, or with a line beyond the cap:
+    scored with exactly the poses the file lists and its sha256 recorded, or one
+    LocbenchError line naming it and no run folder; never blocked."""
+    from locbench.evaluate import EvaluateConfig, evaluate
+    from locbench.results import format_pose_lines
+    from locbench.textfile import check_not_special
+
+    # A FIFO that was opened would block this process, and /dev/zero read would fill its
+    # memory: they must be refused by their file type (os.stat) first, checked here, so
+    # that a regression fails this test instead of hanging it.
+    fifo = base_scenes[0].parent / "fifo"
+    if not fifo.exists():
+        os.mkfifo(fifo)
+    for special in (fifo, Path("/dev/zero")):
+        with pytest.raises(DatasetError, match="not a regular file"):
+            check_not_special(special, "results file")
+    scene = get_dataset("cambridge").load_scene(base_scenes[0], "Toy")
+    queries = {frame.name for frame in scene.test_frames}
+    lines = format_pose_lines(
+        (f.name, f.cam_from_world.quat, f.cam_from_world.t) for f in scene.test_frames
+    ).splitlines()
+
+    @timed
+    @settings(max_examples=RESULTS_EXAMPLES)
+    @given(st.data())
+    def case(data):
+        folder = Path(tempfile.mkdtemp(prefix="locbench-fuzz-results-"))
+        close: list[int] = []
+        try:
+            mutated, edit = edit_lines(data.draw, lines, 0)
+            path, kind, close = results_source(data.draw, folder, "\n".join(mutated) + "\n")
+            config = EvaluateConfig(
+                dataset="cambridge", root=base_scenes[0], predictions=(path,), names=("fuzz",),
+                out=folder / "run", scenes=("Toy",),
+            )  # fmt: skip
+            try:
+                (scored,) = evaluate(config).records
+            except LocbenchError as exc:
+                message = str(exc)
+                assert "\n" not in message and str(path) in message, (kind, edit, message)
+                assert not (folder / "run").exists(), (kind, edit)
+                outcome = "error"
+            else:
+                assert kind == "file", (kind, edit, "must be refused, but was scored")
+                listed = {line.split()[0] for line in _lines(path) if line.split()}
+                localized = round(scored["metrics"]["localized_fraction"] * len(queries))
+                assert localized == len(listed & queries), (edit, listed)
+                job = store.read_json(folder / "run" / "jobs" / scored["job_id"] / "job.json")
+                digest = hashlib.sha256(path.read_bytes()).hexdigest()
+                assert job["source"]["sha256"] == digest, edit
+                outcome = "scored"
+            record(f"results source {kind}", outcome)
+        finally:
+            for fd in close:
+                os.close(fd)
+            shutil.rmtree(folder, ignore_errors=True)
 
     case()
