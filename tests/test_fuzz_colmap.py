@@ -5,7 +5,8 @@ A small COLMAP project (the fuzz suite's 32x24 Toy scene with a pycolmap text mo
 COLMAP 3.x's layout, without rigs and frames) is written once; every example copies it
 and mutates one thing: a line of ``train.txt`` / ``test.txt`` (dropped, repeated,
 swapped, garbage, an extra column, CRLF, a byte-order mark, UTF-16, Latin-1), a number
-of the model's ``images.txt`` or ``cameras.txt``, two images' pose lines swapped, a
+of the model's ``images.txt`` or ``cameras.txt``, two images' pose lines swapped, the
+(empty) POINTS2D lines after some image lines left out, a
 training image listed for testing as well, a listed image the model lacks, or an image
 file (truncated, corrupted, resized, emptied). The load then succeeds with exactly the
 listed frames at the poses ``images.txt`` gives (read here independently), or fails with
@@ -86,7 +87,8 @@ def pose_lines(lines: list[str]) -> list[int]:
 
 @st.composite
 def model_mutation(draw, root):
-    """A number of images.txt or cameras.txt replaced, or two pose lines swapped."""
+    """A number of images.txt or cameras.txt replaced, two pose lines swapped, or the
+    POINTS2D lines after some image lines left out."""
     target = draw(st.sampled_from(["images.txt", "cameras.txt"]))
     path = root / MODEL / target
     lines = _lines(path)[:-1]
@@ -98,7 +100,13 @@ def model_mutation(draw, root):
         first_field = 1  # qw ... tz
     fields = lines[i].split()
     last = len(fields) - 1 if target == "cameras.txt" else 7
-    if target == "images.txt" and draw(st.booleans()):
+    kind = draw(st.sampled_from(["number", "swap", "points"])) if target == "images.txt" else ""
+    if kind == "points":  # POINTS2D lines left out (COLMAP would read the next image's)
+        images = pose_lines(lines)
+        dropped = set(draw(st.sampled_from([images, images[:1], images[1:2]])))
+        lines = [line for k, line in enumerate(lines) if k - 1 not in dropped]
+        what, loads = f"no POINTS2D line after image line(s) {sorted(dropped)}", False
+    elif kind == "swap":
         j = draw(st.sampled_from(pose_lines(lines)))
         lines[i], lines[j] = lines[j], lines[i]
         what, loads = f"swap {target} lines {i + 1} and {j + 1}", True
