@@ -42,6 +42,8 @@ from testdata import write_cambridge_scene
 
 from locbench.cameras import PinholeCamera
 from locbench.datasets import get_dataset
+from locbench.datasets.colmap import read_colmap_results
+from locbench.errors import DatasetError
 
 COLMAP_EXAMPLES = 250  # loader calls: ~40 ms each (a copy, pycolmap, 12 PNG headers)
 MODEL = "Toy/sparse/0"
@@ -189,6 +191,9 @@ def test_colmap_loader_keeps_the_contract(colmap_root):
             mutation = data.draw(colmap_mutation(root))
             outcome = check_load("colmap", "Toy", root, mutation, check_colmap_scene)
             record("colmap loader", outcome)
+            if "POINTS2D" in mutation.what:  # read as results, no image may be lost either
+                with pytest.raises(DatasetError, match=r"images\.txt:\d+: "):
+                    read_colmap_results(root / MODEL)
         finally:
             shutil.rmtree(root.parent, ignore_errors=True)
 
