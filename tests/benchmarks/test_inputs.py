@@ -17,7 +17,9 @@ def test_the_benchmark_inputs_give_the_error_they_promise(tmp_path, capsys):
         names=("bad",),
         out=tmp_path / "run",
     )
-    with pytest.raises(LocbenchError, match=r"bad.txt:41: 'seq9/not-a-query.png' is not a test"):
+    with pytest.raises(
+        LocbenchError, match=r"bad.txt:41: 'seq9/not-a-query.png' is neither a test query"
+    ):
         evaluate(config)
     inputs.main(["valid", str(tmp_path), "--queries", "30"])
     assert "scene of 30 test frames" in capsys.readouterr().out
