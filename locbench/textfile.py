@@ -30,6 +30,7 @@ error, naming the file and the line, whichever reader meets it.
 from __future__ import annotations
 
 import difflib
+import functools
 import math
 import os
 import stat
@@ -117,9 +118,9 @@ def iter_lines(path: Path, what: str) -> Iterator[tuple[int, str]]:
         raise _special(path, what, mode)
     with open(fd, "rb") as handle:  # binary lines end at b"\n" only
         number = 0
+        lines = iter(functools.partial(handle.readline, MAX_LINE_BYTES + 1), b"")
         try:
-            while raw := handle.readline(MAX_LINE_BYTES + 1):
-                number += 1
+            for number, raw in enumerate(lines, 1):  # noqa: B007 (number is read after an error)
                 if len(raw) > MAX_LINE_BYTES and not raw.endswith(b"\n"):
                     raise DatasetError(
                         f"{path}:{number}: {what} has a line longer than "
