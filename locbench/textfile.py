@@ -15,7 +15,7 @@ error, naming the file and the line, whichever reader meets it.
   soon as it is read, however large the file. A line is at most ``MAX_LINE_BYTES``
   (16 MiB) long: a file without line ends (``/dev/zero``'s copy, a binary blob) is
   refused at its cap, not buffered until memory is gone. A NUL byte is refused too: no
-  text input has one, and a path that holds one cannot be opened.
+  text input has one, and an image name that holds one could not be opened.
 - Only regular files are read: a pipe (``/dev/stdin``, ``<(...)``), a FIFO or a device
   is refused before any byte is read (every reader reads its file more than once, and a
   pipe gives its bytes only once; a FIFO without a writer would block ``open`` for
@@ -59,16 +59,6 @@ _KINDS = (
 )
 
 
-def file_kind(mode: int) -> str:
-    """What an ``os.stat`` mode is, for messages: ``a regular file``, ``a folder``,
-    ``a pipe (FIFO)``, ``a character device``, ``a block device``, ``a socket``."""
-    if stat.S_ISREG(mode):
-        return "a regular file"
-    if stat.S_ISDIR(mode):
-        return "a folder"
-    return next((kind for test, kind in _KINDS if test(mode)), "a special file")
-
-
 def check_not_special(path: Path, what: str) -> None:
     """A DatasetError when ``path`` is a pipe, FIFO, device or socket (``os.stat``, no
     ``open``: nothing blocks and nothing is read): ``{path}: {what} is a pipe (FIFO),
@@ -83,8 +73,10 @@ def check_not_special(path: Path, what: str) -> None:
 
 
 def _special(path: Path, what: str, mode: int) -> DatasetError:
+    """The error for a file that is neither regular nor a folder, naming its kind."""
+    kind = next((kind for test, kind in _KINDS if test(mode)), "a special file")
     return DatasetError(
-        f"{path}: {what} is {file_kind(mode)}, not a regular file (save it to a file and give that)"
+        f"{path}: {what} is {kind}, not a regular file (save it to a file and give that)"
     )
 
 
