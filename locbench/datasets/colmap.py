@@ -50,6 +50,7 @@ from locbench.datasets.base import (
     Scene,
     Sequence,
     check_disjoint_splits,
+    check_inside,
     listed_image_size,
     natural_key,
 )
@@ -134,12 +135,13 @@ def scan_text_model(model: Path) -> TextModelLines:
         out.cameras[camera_id] = number
     path = Path(model) / "images.txt"
     ids: dict[int, int] = {}
-    points_line_next = False
+    image_line = 0  # the image line whose POINTS2D line comes next, if any
     for number, line in iter_lines(path, "COLMAP images file"):
-        if points_line_next:  # the image's 2D points: pycolmap checks them
-            points_line_next = False
-            continue
         fields = line.split()
+        if image_line:  # the image's 2D points: pycolmap checks their values
+            _check_points_line(fields, f"{path}:{number}", image_line)
+            image_line = 0
+            continue
         if not fields or fields[0].startswith("#"):
             continue
         where = f"{path}:{number}"
@@ -163,7 +165,7 @@ def scan_text_model(model: Path) -> TextModelLines:
             raise DatasetError(f"{where}: {name} is already listed at line {out.images[name]}")
         ids[image_id] = number
         out.images[name] = number
-        points_line_next = True
+        image_line = number
     path = Path(model) / "frames.txt"  # COLMAP 3.12+: the poses are the frames' (rig_from_world)
     if path.is_file():
         for number, line in iter_lines(path, "COLMAP frames file"):
@@ -182,6 +184,29 @@ def scan_text_model(model: Path) -> TextModelLines:
                 raise DatasetError(f"{where}: zero quaternion")
             parse_numbers(fields[6:9], where, "pose value")
     return out
+
+
+def _check_points_line(fields: list[str], where: str, image_line: int) -> None:
+    """The line after an image line is its POINTS2D line, ``X Y POINT3D_ID`` triples (or
+    empty); a DatasetError names it when it is not, e.g. the next image's line of a file
+    written without them, which COLMAP would read as points, losing that image. The
+    field count and the first and last fields tell (an image line ends with its name)."""
+    if fields and (
+        len(fields) % 3 or not all(_is_number(text) for text in (fields[0], fields[-1]))
+    ):
+        raise DatasetError(
+            f"{where}: expected the POINTS2D line of the image on line {image_line} "
+            f"('X Y POINT3D_ID ...', possibly empty), got {len(fields)} fields: images.txt "
+            "gives two lines per image"
+        )
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 @dataclass(frozen=True)
@@ -387,6 +412,7 @@ def read_image_list(path: Path) -> ImageList:
             continue
         where = f"{path}:{number}"
         name = fields[0]
+        check_inside(name, where, IMAGES_FOLDER + "/")
         if name in lines:
             raise DatasetError(f"{where}: {name} is already listed at line {lines[name]}")
         lines[name] = number
@@ -608,5 +634,7 @@ def read_colmap_results(path: Path) -> list[PoseLine]:
         if image.cam_from_world is None:
             continue
         line = colmap.lines.images.get(image.name, 0)
-        out.append(PoseLine(image.name, image.quat, image.cam_from_world.t, line))
+        out.append(
+            PoseLine(image.name, image.quat, image.cam_from_world.t, line, where=image.where)
+        )
     return out

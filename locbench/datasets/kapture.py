@@ -60,6 +60,7 @@ from locbench.datasets.base import (
     Frame,
     Scene,
     Sequence,
+    check_inside,
     file_problem,
     image_size,
     list_folder,
@@ -280,6 +281,7 @@ def read_records(path: Path, sensors: Mapping[str, object] | None) -> list[Recor
         timestamp = parse_int(stamp, row.where, "timestamp")
         if not name:
             raise DatasetError(f"{row.where}: empty image path")
+        check_inside(name, row.where, RECORDS_DATA + "/")
         if sensors is not None and sensor not in sensors:
             raise DatasetError(
                 f"{row.where}: camera {sensor!r} is not a camera of {path.parent / SENSORS_FILE}"
@@ -599,10 +601,12 @@ def read_kapture_results(path: Path) -> list[PoseLine]:
                 continue
             note_pose(seen, (timestamp, sensor), device, line, path)
             if sensor_from_rig is None:
-                out.append(PoseLine(name, quat, t, line))
+                out.append(PoseLine(name, quat, t, line, where=f"{path}:{line}"))
             else:  # a camera on the rig
                 placed = sensor_from_rig @ Pose.from_quat_t(quat, t)
-                out.append(PoseLine(name, placed.quat, placed.t.copy(), line))
+                out.append(
+                    PoseLine(name, placed.quat, placed.t.copy(), line, where=f"{path}:{line}")
+                )
             named = True
         if not named:
             raise DatasetError(
