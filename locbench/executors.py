@@ -14,7 +14,9 @@ failed.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
+import io
 import logging
 import os
 import shutil
@@ -669,21 +671,49 @@ class SlurmExecutor:
         executor.update_parameters(**parameters)
         return executor
 
+    def _submit_array(self, resources: Resources, group: Sequence[JobSpec]) -> list:
+        """One job array of ``group`` (submitit's jobs, in the group's order)."""
+        # submitit prints sbatch's refusal before raising it; the run's error says it once
+        with contextlib.redirect_stderr(io.StringIO()):
+            return self._executor(resources).map_array(
+                _execute_on_worker, [spec.to_json() for spec in group]
+            )
+
+    def _remove_new_files(self, kept: set[Path] | None) -> None:
+        """Remove what submitit wrote into ``folder`` besides ``kept`` (None: the folder
+        did not exist, it goes too)."""
+        if not self.folder.is_dir():
+            return
+        if kept is None:
+            shutil.rmtree(self.folder, ignore_errors=True)
+            return
+        for path in set(self.folder.iterdir()) - kept:
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+
     def run(self, specs: Sequence[JobSpec]) -> list[dict]:
+        from submitit.core.utils import FailedJobError
+
         progress = Progress(len(specs), len(specs))
         records, todo = _submit_only_missing(specs, progress)
         classes: dict[Resources, list[JobSpec]] = {}
         for spec in todo:
             classes.setdefault(Resources(spec.cpus, spec.gpus), []).append(spec)
         submitted: list[_Tracked] = []
+        kept = set(self.folder.iterdir()) if self.folder.is_dir() else None
         for resources, group in classes.items():
             try:
-                array = self._executor(resources).map_array(
-                    _execute_on_worker, [spec.to_json() for spec in group]
-                )
-            except subprocess.CalledProcessError as exc:  # sbatch refused (partition, ...)
-                text = (exc.stderr or exc.output or b"").decode(errors="replace")
-                raise ConfigError(f"option --executor slurm: sbatch: {_last_line(text)}") from None
+                array = self._submit_array(resources, group)
+            except BaseException as exc:
+                # a failed start leaves the folder as it was: no job of it queued, none
+                # of submitit's scripts or pickles left
+                self._cancel(submitted)
+                self._remove_new_files(kept)
+                if isinstance(exc, FailedJobError):  # sbatch refused (no controller, ...)
+                    raise ConfigError(f"option --executor slurm: {_last_line(str(exc))}") from None
+                raise
             submitted += [_Tracked(spec, job) for spec, job in zip(group, array, strict=True)]
             log.info(
                 "submitted %d job(s) with %d CPU(s), %d GPU(s) each as Slurm array %s",

@@ -12,7 +12,7 @@ import sys
 import tempfile
 
 import pytest
-from runfolders import call
+from runfolders import assert_one_error, call, snapshot
 from test_cli import TESTS, assert_one_line_error, locbench, run_args
 from testdata import QUICK_RETRIEVAL
 
@@ -389,3 +389,49 @@ def test_plugin_modules_ships_what_is_not_installed(tmp_path, monkeypatch):
         str(package.resolve()),
         str((tmp_path / "single.py").resolve()),
     ]
+
+
+@pytest.fixture(params=["slurm-installed", "stand-in"])
+def sbatch_without_controller(request, tmp_path, monkeypatch):
+    """sbatch with no controller answering: Debian's, given a configuration whose
+    controller port nothing listens on, or a stand-in that answers as it does."""
+    if request.param == "slurm-installed":
+        if shutil.which("sbatch") is None or shutil.which("srun") is None:
+            pytest.skip("Slurm is not installed (make cluster-packages)")
+        with socket.socket() as sock:  # a port nothing listens on
+            sock.bind(("127.0.0.1", 0))
+            port = sock.getsockname()[1]
+        conf = tmp_path / "slurm.conf"
+        conf.write_text(
+            f"ClusterName=none\nSlurmctldHost={socket.gethostname()}(127.0.0.1)\n"
+            f"SlurmctldPort={port}\nMessageTimeout=1\nAuthType=auth/munge\n"
+            "NodeName=n NodeAddr=127.0.0.1 CPUs=1\nPartitionName=debug Nodes=n Default=YES\n"
+        )
+        monkeypatch.setenv("SLURM_CONF", str(conf))
+    else:
+        fake = tmp_path / "bin"
+        fake.mkdir()
+        refused = "sbatch: error: Batch job submission failed: Unable to contact slurm controller"
+        for name, body in {"sbatch": f"echo '{refused} (connect failure)' >&2; exit 1",
+                           "srun": "exit 0"}.items():  # fmt: skip
+            (fake / name).write_text(f"#!/bin/sh\n{body}\n")
+            (fake / name).chmod(0o755)
+        monkeypatch.setenv("PATH", f"{fake}{os.pathsep}{os.environ['PATH']}")
+
+
+def test_a_failed_slurm_start_is_one_line_and_leaves_the_run_folder_as_it_was(
+    cambridge_scene, tmp_path, capsys, sbatch_without_controller
+):
+    run_dir = tmp_path / "r"
+    args = (*run_args(cambridge_scene, tmp_path, "--out", run_dir),
+            "--workdir", tmp_path / "cache", "--device", "cpu")  # fmt: skip
+    code, _, err = call(capsys, *args)
+    assert code == 0, err
+    before = snapshot(run_dir)
+    code, _, err = call(capsys, *args, "--seeds", "2", "--executor", "slurm")
+    assert_one_error(
+        code, err, "option --executor slurm: sbatch: error: Batch job submission failed: "
+        "Unable to contact slurm controller"
+    )  # fmt: skip
+    assert err.count("Unable to contact slurm controller") == 1  # not submitit's print too
+    assert snapshot(run_dir) == before  # no .submitit scripts or pickles left
