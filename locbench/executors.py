@@ -222,12 +222,14 @@ class RayExecutor:
 
     Without ``address`` the instance is this run's own (in a temporary folder of its
     own, removed afterwards): a cluster running on the machine, ``RAY_ADDRESS`` or
-    ``/tmp/ray`` are never joined. A process already connected to Ray (the caller's
-    ``ray.init()``) keeps that connection when it is the one asked for (its address,
-    or no address and an instance the process started) and is refused otherwise, a
-    one-line error naming the option. On a cluster, a plug-in given as ``module:Class``
-    that is not installed where locbench is travels with its tasks (its module file
-    or package folder, through Ray's ``runtime_env`` ``py_modules``).
+    ``/tmp/ray`` are never joined. It ends with this process however that ends: a
+    watchdog (:mod:`locbench.reaper`) kills what is left of it and removes its folder
+    once this process is gone, ``kill -9`` included. A process already connected to
+    Ray (the caller's ``ray.init()``) keeps that connection when it is the one asked for
+    (its address, or no address and an instance the process started) and is refused
+    otherwise, a one-line error naming the option. On a cluster, a plug-in given as
+    ``module:Class`` that is not installed where locbench is travels with its tasks (its
+    module file or package folder, through Ray's ``runtime_env`` ``py_modules``).
 
     Args:
         address: None starts a local instance (``workers`` CPUs); ``auto`` or
@@ -249,6 +251,7 @@ class RayExecutor:
         self.address, self.workers, self.max_retries = address, workers, max_retries
         self._owned = False
         self._temp_dir: str | None = None
+        self._reaper: subprocess.Popen | None = None
 
     def __enter__(self) -> RayExecutor:
         try:
@@ -307,6 +310,7 @@ class RayExecutor:
         options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": True}
         if self.address is None:
             self._temp_dir = tempfile.mkdtemp(prefix="locbench-ray-")
+            self._reaper = _start_reaper(self._temp_dir)
             # a local instance's workers import what this process can (e.g. a
             # plug-in given as package.module:Class from the working folder)
             path = os.pathsep.join(p for p in sys.path if p and Path(p).is_dir())
@@ -344,6 +348,13 @@ class RayExecutor:
         self._remove_temp_dir()
 
     def _remove_temp_dir(self) -> None:
+        if self._reaper is not None:
+            self._reaper.stdin.close()  # end of file: it ends what is left, removes the folder
+            try:
+                self._reaper.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                self._reaper.kill()
+            self._reaper = None
         if self._temp_dir is not None:
             shutil.rmtree(self._temp_dir, ignore_errors=True)
             self._temp_dir = None
@@ -407,6 +418,19 @@ class RayExecutor:
                 ray.cancel(ref, force=True)
             raise
         return records
+
+
+def _start_reaper(folder: str) -> subprocess.Popen:
+    """The watchdog of the local Ray instance in ``folder`` (:mod:`locbench.reaper`):
+    in a session of its own (a terminal's signals are this process's to handle), reading
+    a pipe that only this process writes, so that it sees this process end."""
+    script = Path(__file__).with_name("reaper.py")
+    return subprocess.Popen(
+        [sys.executable, "-I", str(script), folder, str(os.getpid())],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        start_new_session=True,
+    )
 
 
 def ray_address(address: str) -> str:

@@ -28,8 +28,8 @@ class _Constant(Localizer):
     # trace_dir: where the plug-ins leave their traces (an option, so that it reaches
     # workers whose environment was fixed before the test started); seed k sleeps
     # sleep_s + k * stagger_s, so that the seeds finish at distinct moments; with
-    # hold_file, localize waits until that file exists (a job held until a test lets
-    # it go, however slow the machine)
+    # hold_file, localize leaves held-<seed> in trace_dir and waits until that file
+    # exists (a job held until a test lets it go, however slow the machine)
     default_conf = {"sleep_s": 0.0, "stagger_s": 0.0, "trace_dir": "", "hold_file": ""}
 
     def _trace_dir(self) -> Path:
@@ -41,6 +41,7 @@ class _Constant(Localizer):
     def localize(self, sequence):
         time.sleep(float(self.conf["sleep_s"]) + self.context.seed * float(self.conf["stagger_s"]))
         if self.conf["hold_file"]:
+            (self._trace_dir() / f"held-{self.context.seed}").write_text("x")
             deadline = time.time() + 300
             while not Path(self.conf["hold_file"]).exists():
                 if time.time() > deadline:

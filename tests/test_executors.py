@@ -10,6 +10,7 @@ import stat
 import subprocess
 import sys
 import tempfile
+from pathlib import Path
 
 import pytest
 from runfolders import assert_one_error, call, snapshot
@@ -283,6 +284,83 @@ def test_ctrl_c_during_a_ray_run_keeps_finished_jobs_and_a_rerun_does_the_rest(
     assert again.returncode == 0, again.stderr
     assert again.stderr.count("(reused)") == len(finished)
     assert len(store.read_csv(run_dir / "metrics.csv")) == 6
+
+
+def _process_table() -> dict[int, tuple[int, str, str]]:
+    """{pid: (parent pid, start time, state)} of every process in /proc."""
+    table = {}
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            fields = (proc / "stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue  # gone
+        table[int(proc.name)] = (int(fields[1]), fields[19], fields[0])
+    return table
+
+
+def _descendants(pid: int) -> list[tuple[int, str]]:
+    """(pid, start time) of every live descendant of ``pid``."""
+    table = _process_table()
+    found, todo = [], [pid]
+    while todo:
+        parent = todo.pop()
+        for child, (ppid, start, state) in table.items():
+            if ppid == parent and state != "Z":
+                found.append((child, start))
+                todo.append(child)
+    return found
+
+
+def _alive(process: tuple[int, str]) -> bool:
+    """Whether ``(pid, start time)`` still runs (the same process, not a zombie)."""
+    entry = _process_table().get(process[0])
+    return entry is not None and entry[1] == process[1] and entry[2] != "Z"
+
+
+def test_kill_9_of_a_ray_run_takes_its_local_instance_with_it(cambridge_scene, tmp_path):
+    import signal
+    import time
+
+    args = [
+        sys.executable, "-m", "locbench", "compare", "--dataset", "cambridge",
+        "--root", str(cambridge_scene.root),
+        "--localizers", "executor_plugins:GpuRecorderLocalizer", "--device", "cpu",
+        "--set", f"trace_dir={tmp_path}", "--set", f"hold_file={tmp_path / 'never'}",
+        "--out", str(tmp_path / "run"), "--workdir", str(tmp_path / "cache"),
+        "--executor", "ray", "--workers", "1",
+    ]  # fmt: skip
+    log = tmp_path / "stderr.txt"
+    with log.open("w") as err:
+        process = subprocess.Popen(
+            args,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+            env={**os.environ, "PYTHONPATH": str(TESTS)},
+        )
+    instance, temp = [], None
+    try:
+        deadline = time.time() + 240
+        while not (tmp_path / "held-0").exists():  # the job runs on a Ray worker
+            assert process.poll() is None and time.time() < deadline, log.read_text()
+            time.sleep(0.2)
+        temp = Path(log.read_text().split("a local instance in ")[1].split(",")[0])
+        instance = _descendants(process.pid)  # gcs_server, raylet, its agents and workers
+        assert len(instance) >= 4, instance
+        process.send_signal(signal.SIGKILL)  # no handler, no atexit, no finally
+        process.wait()
+        deadline = time.time() + 60
+        while (any(map(_alive, instance)) or temp.exists()) and time.time() < deadline:
+            time.sleep(0.5)
+        assert not [p for p in instance if _alive(p)], log.read_text()
+        assert not temp.exists()
+    finally:
+        process.kill()
+        for pid, _ in filter(_alive, instance):  # what a failure left
+            os.kill(pid, signal.SIGKILL)
+        if temp is not None:
+            shutil.rmtree(temp, ignore_errors=True)
 
 
 def _fake_slurm(tmp_path, squeue_lines):
