@@ -154,7 +154,12 @@ class Progress:
 
 class SerialExecutor:
     """Every job in this process, one after the other, each with the CPUs its
-    localizer declares (as under Ray, so that both compute the same numbers)."""
+    localizer declares (as under Ray, so that both compute the same numbers).
+
+    A plug-in that calls Ray in a job (``ray.get_runtime_context()``: Ray's first call in
+    a process connects it) gets a local instance of this run's own, stopped when the jobs
+    are done, never the machine's cluster (:func:`_local_ray_only`).
+    """
 
     name = "serial"
 
@@ -174,12 +179,43 @@ class SerialExecutor:
     def run(self, specs: Sequence[JobSpec]) -> list[dict]:
         progress = Progress(len(specs))
         records = []
-        for spec in specs:
-            t0 = time.time()
-            record = jobs.execute(spec)
-            records.append(record)
-            progress.finished(record, time.time() - t0)
+        with _local_ray_only():
+            for spec in specs:
+                t0 = time.time()
+                record = jobs.execute(spec)
+                records.append(record)
+                progress.finished(record, time.time() - t0)
         return records
+
+
+@contextlib.contextmanager
+def _local_ray_only():
+    """Ray's first call in this process starts a local instance of its own (Ray's
+    ``RAY_ADDRESS=local``) instead of joining the cluster that ``RAY_ADDRESS`` names or
+    that the machine's latest ``ray start`` left its address for (``/tmp/ray``), which
+    Ray's connection on first use would join; an instance started so is shut down
+    afterwards. A connection this process had before is left as it is."""
+    connected = _ray_initialized()
+    previous = os.environ.get("RAY_ADDRESS")
+    os.environ["RAY_ADDRESS"] = "local"
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop("RAY_ADDRESS", None)
+        else:
+            os.environ["RAY_ADDRESS"] = previous
+        if not connected and _ray_initialized():
+            import ray
+
+            ray.shutdown()
+
+
+def _ray_initialized() -> bool:
+    """Whether this process is connected to Ray (not imported: not connected; importing
+    Ray to ask takes seconds)."""
+    ray = sys.modules.get("ray")
+    return ray is not None and ray.is_initialized()
 
 
 def _submit_only_missing(specs: Sequence[JobSpec], progress: Progress) -> tuple[list, list]:

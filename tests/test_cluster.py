@@ -7,9 +7,11 @@ test-cluster`` installs both)."""
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -308,3 +310,28 @@ def test_a_local_ray_run_beside_a_cluster_starts_its_own_instance(
     assert "a local instance in" in ran.stderr
     temp = ran.stderr.split("a local instance in ")[1].split(",")[0]
     assert not Path(temp).exists()  # its own folder, removed afterwards
+
+
+@pytest.mark.parametrize("found_through", ["RAY_ADDRESS", "ray_current_cluster"])
+def test_a_plugin_calling_ray_in_a_serial_run_beside_a_cluster_gets_a_local_instance(
+    ray_cluster, cambridge_scene, tmp_path, found_through
+):
+    # Ray's first call in a process joins the machine's cluster when RAY_ADDRESS names
+    # it or the latest `ray start` left its address in $RAY_TMPDIR/ray (/tmp/ray)
+    env = ray_cluster.env(_env())
+    machine = Path(tempfile.mkdtemp(prefix="lb-tmp-"))  # short: Ray's socket paths
+    if found_through == "RAY_ADDRESS":
+        env["RAY_ADDRESS"] = ray_cluster.address
+    else:
+        (machine / "ray").mkdir()
+        (machine / "ray" / "ray_current_cluster").write_text(ray_cluster.address)
+    env["RAY_TMPDIR"] = str(machine)
+    try:
+        ran = _compare(
+            cambridge_scene, tmp_path, ("executor_plugins:RayRecorderLocalizer",), env=env
+        )
+    finally:
+        shutil.rmtree(machine, ignore_errors=True)
+    assert ran.returncode == 0, ran.stderr
+    (trace,) = [json.loads(p.read_text()) for p in tmp_path.glob("ray-*.json")]
+    assert _port(trace["gcs_address"]) != _port(ray_cluster.address)
