@@ -733,11 +733,20 @@ class SlurmExecutor:
 
     def _submit_array(self, resources: Resources, group: Sequence[JobSpec]) -> list:
         """One job array of ``group`` (submitit's jobs, in the group's order)."""
-        # submitit prints sbatch's refusal before raising it; the run's error says it once
-        with contextlib.redirect_stderr(io.StringIO()):
-            return self._executor(resources).map_array(
-                _execute_on_worker, [spec.to_json() for spec in group]
-            )
+        from submitit.core.utils import FailedJobError
+
+        printed, refused = io.StringIO(), False
+        try:
+            with contextlib.redirect_stderr(printed):
+                return self._executor(resources).map_array(
+                    _execute_on_worker, [spec.to_json() for spec in group]
+                )
+        except FailedJobError:
+            refused = True  # submitit printed sbatch's refusal: the run's error says it once
+            raise
+        finally:
+            if not refused:
+                sys.stderr.write(printed.getvalue())
 
     def _remove_new_files(self, kept: set[Path] | None) -> None:
         """Remove what submitit wrote into ``folder`` besides ``kept`` (None: the folder
