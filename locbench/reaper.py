@@ -7,8 +7,8 @@ with its stdin the read end of a pipe whose write end only the driver holds. End
 file on stdin means the driver closed it or died: every process of the instance is
 then killed and its folder removed. Ray's own fate sharing does not cover this: its
 ``gcs_server`` and ``raylet`` die with the driver, but the raylet's agents
-(``ray::DashboardAgent``, ``ray::RuntimeEnvAgent``) outlive it by minutes, and nothing
-removes the folder.
+(``ray::DashboardAgent``, ``ray::RuntimeEnvAgent``, stuck reporting the raylet's death
+to the dead GCS) outlive it by minutes, and nothing removes the folder.
 
 Usage: ``python -I reaper.py FOLDER DRIVER_PID`` (``FOLDER``: the instance's ``_temp_dir``).
 """
@@ -77,8 +77,6 @@ def main(argv: list[str]) -> None:
     """Wait for end of file on stdin, then :func:`reap` the folder ``argv[1]`` of the
     driver ``argv[2]`` (a PID: spared, as it holds its own log files there, in case it
     is the one that closed stdin)."""
-    # a terminal's Ctrl-C reaches the driver, which ends the instance itself
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
     while sys.stdin.buffer.read(4096):
         pass
     reap(argv[1], int(argv[2]))
