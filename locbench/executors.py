@@ -190,11 +190,10 @@ class SerialExecutor:
 
 @contextlib.contextmanager
 def _local_ray_only():
-    """Ray's first call in this process starts a local instance of its own (Ray's
-    ``RAY_ADDRESS=local``) instead of joining the cluster that ``RAY_ADDRESS`` names or
-    that the machine's latest ``ray start`` left its address for (``/tmp/ray``), which
-    Ray's connection on first use would join; an instance started so is shut down
-    afterwards. A connection this process had before is left as it is."""
+    """Within: Ray's first call in this process (which connects it) starts a local
+    instance (``RAY_ADDRESS=local``) instead of joining the cluster that ``RAY_ADDRESS``
+    names or the machine's latest ``ray start`` (its address in ``/tmp/ray``); an
+    instance started so is shut down afterwards. A connection made before stays."""
     connected = _ray_initialized()
     previous = os.environ.get("RAY_ADDRESS")
     os.environ["RAY_ADDRESS"] = "local"
