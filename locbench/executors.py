@@ -14,7 +14,9 @@ failed.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
+import io
 import logging
 import os
 import shutil
@@ -152,7 +154,12 @@ class Progress:
 
 class SerialExecutor:
     """Every job in this process, one after the other, each with the CPUs its
-    localizer declares (as under Ray, so that both compute the same numbers)."""
+    localizer declares (as under Ray, so that both compute the same numbers).
+
+    A plug-in that calls Ray in a job (``ray.get_runtime_context()``: Ray's first call in
+    a process connects it) gets a local instance of this run's own, stopped when the jobs
+    are done, never the machine's cluster (:func:`_local_ray_only`).
+    """
 
     name = "serial"
 
@@ -172,12 +179,42 @@ class SerialExecutor:
     def run(self, specs: Sequence[JobSpec]) -> list[dict]:
         progress = Progress(len(specs))
         records = []
-        for spec in specs:
-            t0 = time.time()
-            record = jobs.execute(spec)
-            records.append(record)
-            progress.finished(record, time.time() - t0)
+        with _local_ray_only():
+            for spec in specs:
+                t0 = time.time()
+                record = jobs.execute(spec)
+                records.append(record)
+                progress.finished(record, time.time() - t0)
         return records
+
+
+@contextlib.contextmanager
+def _local_ray_only():
+    """Within: Ray's first call in this process (which connects it) starts a local
+    instance (``RAY_ADDRESS=local``) instead of joining the cluster that ``RAY_ADDRESS``
+    names or the machine's latest ``ray start`` (its address in ``/tmp/ray``); an
+    instance started so is shut down afterwards. A connection made before stays."""
+    connected = _ray_initialized()
+    previous = os.environ.get("RAY_ADDRESS")
+    os.environ["RAY_ADDRESS"] = "local"
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop("RAY_ADDRESS", None)
+        else:
+            os.environ["RAY_ADDRESS"] = previous
+        if not connected and _ray_initialized():
+            import ray
+
+            ray.shutdown()
+
+
+def _ray_initialized() -> bool:
+    """Whether this process is connected to Ray (not imported: not connected; importing
+    Ray to ask takes seconds)."""
+    ray = sys.modules.get("ray")
+    return ray is not None and ray.is_initialized()
 
 
 def _submit_only_missing(specs: Sequence[JobSpec], progress: Progress) -> tuple[list, list]:
@@ -220,12 +257,14 @@ class RayExecutor:
 
     Without ``address`` the instance is this run's own (in a temporary folder of its
     own, removed afterwards): a cluster running on the machine, ``RAY_ADDRESS`` or
-    ``/tmp/ray`` are never joined. A process already connected to Ray (the caller's
-    ``ray.init()``) keeps that connection when it is the one asked for (its address,
-    or no address and an instance the process started) and is refused otherwise, a
-    one-line error naming the option. On a cluster, a plug-in given as ``module:Class``
-    that is not installed where locbench is travels with its tasks (its module file
-    or package folder, through Ray's ``runtime_env`` ``py_modules``).
+    ``/tmp/ray`` are never joined. It ends with this process however that ends: a
+    watchdog (:mod:`locbench.reaper`) kills what is left of it and removes its folder
+    once this process is gone, ``kill -9`` included. A process already connected to
+    Ray (the caller's ``ray.init()``) keeps that connection when it is the one asked for
+    (its address, or no address and an instance the process started) and is refused
+    otherwise, a one-line error naming the option. On a cluster, a plug-in given as
+    ``module:Class`` that is not installed where locbench is travels with its tasks (its
+    module file or package folder, through Ray's ``runtime_env`` ``py_modules``).
 
     Args:
         address: None starts a local instance (``workers`` CPUs); ``auto`` or
@@ -247,6 +286,7 @@ class RayExecutor:
         self.address, self.workers, self.max_retries = address, workers, max_retries
         self._owned = False
         self._temp_dir: str | None = None
+        self._reaper: subprocess.Popen | None = None
 
     def __enter__(self) -> RayExecutor:
         try:
@@ -305,6 +345,7 @@ class RayExecutor:
         options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": True}
         if self.address is None:
             self._temp_dir = tempfile.mkdtemp(prefix="locbench-ray-")
+            self._reaper = _start_reaper(self._temp_dir)
             # a local instance's workers import what this process can (e.g. a
             # plug-in given as package.module:Class from the working folder)
             path = os.pathsep.join(p for p in sys.path if p and Path(p).is_dir())
@@ -342,6 +383,13 @@ class RayExecutor:
         self._remove_temp_dir()
 
     def _remove_temp_dir(self) -> None:
+        if self._reaper is not None:
+            self._reaper.stdin.close()  # end of file: it ends what is left, removes the folder
+            try:
+                self._reaper.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                self._reaper.kill()
+            self._reaper = None
         if self._temp_dir is not None:
             shutil.rmtree(self._temp_dir, ignore_errors=True)
             self._temp_dir = None
@@ -405,6 +453,19 @@ class RayExecutor:
                 ray.cancel(ref, force=True)
             raise
         return records
+
+
+def _start_reaper(folder: str) -> subprocess.Popen:
+    """The watchdog of the local Ray instance in ``folder`` (:mod:`locbench.reaper`):
+    in a session of its own (a terminal's signals are this process's to handle), reading
+    a pipe that only this process writes, so that it sees this process end."""
+    script = Path(__file__).with_name("reaper.py")
+    return subprocess.Popen(
+        [sys.executable, "-I", str(script), folder, str(os.getpid())],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        start_new_session=True,
+    )
 
 
 def ray_address(address: str) -> str:
@@ -669,21 +730,58 @@ class SlurmExecutor:
         executor.update_parameters(**parameters)
         return executor
 
+    def _submit_array(self, resources: Resources, group: Sequence[JobSpec]) -> list:
+        """One job array of ``group`` (submitit's jobs, in the group's order)."""
+        from submitit.core.utils import FailedJobError
+
+        printed, refused = io.StringIO(), False
+        try:
+            with contextlib.redirect_stderr(printed):
+                return self._executor(resources).map_array(
+                    _execute_on_worker, [spec.to_json() for spec in group]
+                )
+        except FailedJobError:
+            refused = True  # submitit printed sbatch's refusal: the run's error says it once
+            raise
+        finally:
+            if not refused:
+                sys.stderr.write(printed.getvalue())
+
+    def _remove_new_files(self, kept: set[Path] | None) -> None:
+        """Remove what submitit wrote into ``folder`` besides ``kept`` (None: the folder
+        did not exist, it goes too)."""
+        if not self.folder.is_dir():
+            return
+        if kept is None:
+            shutil.rmtree(self.folder, ignore_errors=True)
+            return
+        for path in set(self.folder.iterdir()) - kept:
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+
     def run(self, specs: Sequence[JobSpec]) -> list[dict]:
+        from submitit.core.utils import FailedJobError
+
         progress = Progress(len(specs), len(specs))
         records, todo = _submit_only_missing(specs, progress)
         classes: dict[Resources, list[JobSpec]] = {}
         for spec in todo:
             classes.setdefault(Resources(spec.cpus, spec.gpus), []).append(spec)
         submitted: list[_Tracked] = []
+        kept = set(self.folder.iterdir()) if self.folder.is_dir() else None
         for resources, group in classes.items():
             try:
-                array = self._executor(resources).map_array(
-                    _execute_on_worker, [spec.to_json() for spec in group]
-                )
-            except subprocess.CalledProcessError as exc:  # sbatch refused (partition, ...)
-                text = (exc.stderr or exc.output or b"").decode(errors="replace")
-                raise ConfigError(f"option --executor slurm: sbatch: {_last_line(text)}") from None
+                array = self._submit_array(resources, group)
+            except BaseException as exc:
+                # a failed start leaves the folder as it was: no job of it queued, none
+                # of submitit's scripts or pickles left
+                self._cancel(submitted)
+                self._remove_new_files(kept)
+                if isinstance(exc, FailedJobError):  # sbatch refused (no controller, ...)
+                    raise ConfigError(f"option --executor slurm: {_last_line(str(exc))}") from None
+                raise
             submitted += [_Tracked(spec, job) for spec, job in zip(group, array, strict=True)]
             log.info(
                 "submitted %d job(s) with %d CPU(s), %d GPU(s) each as Slurm array %s",

@@ -10,9 +10,10 @@ import stat
 import subprocess
 import sys
 import tempfile
+from pathlib import Path
 
 import pytest
-from runfolders import call
+from runfolders import assert_one_error, call, snapshot
 from test_cli import TESTS, assert_one_line_error, locbench, run_args
 from testdata import QUICK_RETRIEVAL
 
@@ -285,6 +286,83 @@ def test_ctrl_c_during_a_ray_run_keeps_finished_jobs_and_a_rerun_does_the_rest(
     assert len(store.read_csv(run_dir / "metrics.csv")) == 6
 
 
+def _process_table() -> dict[int, tuple[int, str, str]]:
+    """{pid: (parent pid, start time, state)} of every process in /proc."""
+    table = {}
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            fields = (proc / "stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue  # gone
+        table[int(proc.name)] = (int(fields[1]), fields[19], fields[0])
+    return table
+
+
+def _descendants(pid: int) -> list[tuple[int, str]]:
+    """(pid, start time) of every live descendant of ``pid``."""
+    table = _process_table()
+    found, todo = [], [pid]
+    while todo:
+        parent = todo.pop()
+        for child, (ppid, start, state) in table.items():
+            if ppid == parent and state != "Z":
+                found.append((child, start))
+                todo.append(child)
+    return found
+
+
+def _alive(process: tuple[int, str]) -> bool:
+    """Whether ``(pid, start time)`` still runs (the same process, not a zombie)."""
+    entry = _process_table().get(process[0])
+    return entry is not None and entry[1] == process[1] and entry[2] != "Z"
+
+
+def test_kill_9_of_a_ray_run_takes_its_local_instance_with_it(cambridge_scene, tmp_path):
+    import signal
+    import time
+
+    args = [
+        sys.executable, "-m", "locbench", "compare", "--dataset", "cambridge",
+        "--root", str(cambridge_scene.root),
+        "--localizers", "executor_plugins:GpuRecorderLocalizer", "--device", "cpu",
+        "--set", f"trace_dir={tmp_path}", "--set", f"hold_file={tmp_path / 'never'}",
+        "--out", str(tmp_path / "run"), "--workdir", str(tmp_path / "cache"),
+        "--executor", "ray", "--workers", "1",
+    ]  # fmt: skip
+    log = tmp_path / "stderr.txt"
+    with log.open("w") as err:
+        process = subprocess.Popen(
+            args,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+            env={**os.environ, "PYTHONPATH": str(TESTS)},
+        )
+    instance, temp = [], None
+    try:
+        deadline = time.time() + 240
+        while not (tmp_path / "held-0").exists():  # the job runs on a Ray worker
+            assert process.poll() is None and time.time() < deadline, log.read_text()
+            time.sleep(0.2)
+        temp = Path(log.read_text().split("a local instance in ")[1].split(",")[0])
+        instance = _descendants(process.pid)  # gcs_server, raylet, its agents and workers
+        assert len(instance) >= 4, instance
+        process.send_signal(signal.SIGKILL)  # no handler, no atexit, no finally
+        process.wait()
+        deadline = time.time() + 60
+        while (any(map(_alive, instance)) or temp.exists()) and time.time() < deadline:
+            time.sleep(0.5)
+        assert not [p for p in instance if _alive(p)], log.read_text()
+        assert not temp.exists()
+    finally:
+        process.kill()
+        for pid, _ in filter(_alive, instance):  # what a failure left
+            os.kill(pid, signal.SIGKILL)
+        if temp is not None:
+            shutil.rmtree(temp, ignore_errors=True)
+
+
 def _fake_slurm(tmp_path, squeue_lines):
     """sbatch, srun, sacct (accounting off), squeue (prints ``squeue_lines``) and scancel
     (records its arguments) as shell scripts in tmp_path/bin."""
@@ -389,3 +467,49 @@ def test_plugin_modules_ships_what_is_not_installed(tmp_path, monkeypatch):
         str(package.resolve()),
         str((tmp_path / "single.py").resolve()),
     ]
+
+
+@pytest.fixture(params=["slurm-installed", "stand-in"])
+def sbatch_without_controller(request, tmp_path, monkeypatch):
+    """sbatch with no controller answering: Debian's, given a configuration whose
+    controller port nothing listens on, or a stand-in that answers as it does."""
+    if request.param == "slurm-installed":
+        if shutil.which("sbatch") is None or shutil.which("srun") is None:
+            pytest.skip("Slurm is not installed (make cluster-packages)")
+        with socket.socket() as sock:  # a port nothing listens on
+            sock.bind(("127.0.0.1", 0))
+            port = sock.getsockname()[1]
+        conf = tmp_path / "slurm.conf"
+        conf.write_text(
+            f"ClusterName=none\nSlurmctldHost={socket.gethostname()}(127.0.0.1)\n"
+            f"SlurmctldPort={port}\nMessageTimeout=1\nAuthType=auth/munge\n"
+            "NodeName=n NodeAddr=127.0.0.1 CPUs=1\nPartitionName=debug Nodes=n Default=YES\n"
+        )
+        monkeypatch.setenv("SLURM_CONF", str(conf))
+    else:
+        fake = tmp_path / "bin"
+        fake.mkdir()
+        refused = "sbatch: error: Batch job submission failed: Unable to contact slurm controller"
+        for name, body in {"sbatch": f"echo '{refused} (connect failure)' >&2; exit 1",
+                           "srun": "exit 0"}.items():  # fmt: skip
+            (fake / name).write_text(f"#!/bin/sh\n{body}\n")
+            (fake / name).chmod(0o755)
+        monkeypatch.setenv("PATH", f"{fake}{os.pathsep}{os.environ['PATH']}")
+
+
+def test_a_failed_slurm_start_is_one_line_and_leaves_the_run_folder_as_it_was(
+    cambridge_scene, tmp_path, capsys, sbatch_without_controller
+):
+    run_dir = tmp_path / "r"
+    args = (*run_args(cambridge_scene, tmp_path, "--out", run_dir),
+            "--workdir", tmp_path / "cache", "--device", "cpu")  # fmt: skip
+    code, _, err = call(capsys, *args)
+    assert code == 0, err
+    before = snapshot(run_dir)
+    code, _, err = call(capsys, *args, "--seeds", "2", "--executor", "slurm")
+    assert_one_error(
+        code, err, "option --executor slurm: sbatch: error: Batch job submission failed: "
+        "Unable to contact slurm controller"
+    )  # fmt: skip
+    assert err.count("Unable to contact slurm controller") == 1  # not submitit's print too
+    assert snapshot(run_dir) == before  # no .submitit scripts or pickles left
