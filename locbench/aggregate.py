@@ -302,7 +302,7 @@ def aggregate(
     order = [
         j
         for j in _ordered_unique(previous.get("jobs") or [], planned, on_disk)
-        if j in set(on_disk)
+        if j in set(on_disk) or store.not_a_folder(store.job_dir(run_dir, j))  # named unusable
     ]
     records, unusable = [], []
     for job_id in order:

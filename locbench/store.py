@@ -556,13 +556,25 @@ def job_lock(run_dir: Path, job_id: str):
     return file_lock(Path(run_dir) / JOB_LOCKS_DIR / f"{job_id}.lock")
 
 
+def not_a_folder(path: Path) -> bool:
+    """``path`` is there (a file, a link to nothing) but is not a folder."""
+    return (path.exists() or path.is_symlink()) and not path.is_dir()
+
+
 def read_job(directory: Path, tx: Transaction | None = None) -> dict | None:
     """The job record if the job finished (its job.json exists), else None.
 
     Raises:
-        locbench.records.DamagedRecord: job.json does not parse or holds a bad field.
+        locbench.records.DamagedRecord: job.json does not parse, holds a bad field, or
+            names another job than its folder's name says (another dataset, scene,
+            localizer or seed); the job folder is a file.
     """
-    path = Path(directory) / JOB_FILE
+    from locbench.jobs import job_id
+
+    directory = Path(directory)
+    path = directory / JOB_FILE
+    if not_a_folder(directory):
+        raise DamagedRecord(f"{directory}: is not a folder")
     source = tx.source(path) if tx is not None else path
     if source is None or not source.is_file():
         return None
@@ -572,7 +584,14 @@ def read_job(directory: Path, tx: Transaction | None = None) -> dict | None:
         raise DamagedRecord(f"{path}: cannot be read ({exc.strerror})") from None
     except DamagedRecord as exc:  # named by its place in the run folder, not the stage
         raise DamagedRecord(str(exc).replace(str(source), str(path), 1)) from None
-    return record.to_json()
+    data = record.to_json()
+    named = job_id(record.dataset, record.scene, record.localizer, record.seed)
+    if named != directory.name or data.get("job_id", named) != named:
+        raise DamagedRecord(
+            f"{path}: holds {record.localizer!r} on {record.dataset} {record.scene} "
+            f"(seed {record.seed}), not the job its folder {directory.name} names"
+        )
+    return data
 
 
 def poses_text(predictions: pd.DataFrame) -> str:
@@ -670,7 +689,42 @@ def load_predictions(directory: Path, record: dict, tx: Transaction | None = Non
         raise UnusableJob(f"{path}: {len(frame)} predictions, job.json says {rows}")
     if not len(frame):
         raise UnusableJob(f"{path}: predictions file has no rows")
+    _check_prediction_rows(path, frame)
     return frame
+
+
+def _check_prediction_rows(path: Path, frame: pd.DataFrame) -> None:
+    """Each query once, and errors a scoring can have written: a localized query's
+    translation error in [0, inf] m and rotation error in [0, 180]°, a failed one's
+    inf m / 180° (an edited file whose sha256 was updated is caught here)."""
+    repeated = frame.duplicated(["sequence", "frame"])
+    if repeated.any():
+        row = frame[repeated].iloc[0]
+        raise UnusableJob(
+            f"{path}: query {row['sequence']}/{row['frame']} is listed twice "
+            f"(line {int(np.flatnonzero(repeated)[0]) + 2})"
+        )
+    try:
+        metres = frame["translation_error_m"].to_numpy(dtype=np.float64)
+        degrees = frame["rotation_error_deg"].to_numpy(dtype=np.float64)
+    except (TypeError, ValueError):
+        raise UnusableJob(f"{path}: predictions file holds an error that is not a number") from None
+    localized = frame["localized"].to_numpy(dtype=bool)
+    checks = [
+        (~(metres >= 0), "translation_error_m is NaN or negative"),
+        (~((degrees >= 0) & (degrees <= 180)), "rotation_error_deg is NaN or outside [0, 180]"),
+        (
+            ~localized & ~((metres == np.inf) & (degrees == 180)),
+            "not localized, yet its errors are not inf m / 180°",
+        ),
+    ]
+    for bad, what in checks:
+        if bad.any():
+            line = int(np.flatnonzero(bad)[0])
+            raise UnusableJob(
+                f"{path}: line {line + 2}: {what} (query "
+                f"{frame['sequence'].iloc[line]}/{frame['frame'].iloc[line]})"
+            )
 
 
 def write_model(directory: Path, stem: str, arrays: Mapping[str, Any], meta: dict) -> None:

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from executor_plugins import CpuSerialExecutor
 from runfolders import (
@@ -345,3 +346,92 @@ def test_report_after_a_predictions_file_was_emptied_names_it(folder, capsys):
     assert "unusable and left out" in out.splitlines()[-1]
     assert str(job / "predictions.csv") in out.splitlines()[-1]
     assert "unusable job left out" in (run_dir / "README.md").read_text()
+
+
+# -- a job folder is what its name says ----------------------------------------------------
+
+
+def _job(run_dir: Path) -> Path:
+    (job,) = (run_dir / "jobs").iterdir()
+    return job
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("localizer", "retrieval"), ("scene", "Other"), ("dataset", "sevenscenes"), ("seed", 1)],
+)
+def test_a_job_record_that_contradicts_its_folder_is_unusable_and_named(
+    folder, capsys, field, value
+):
+    _, run_dir = folder
+    job = _job(run_dir)
+    record = store.read_json(job / "job.json")
+    (job / "job.json").write_text(json.dumps({**record, field: value}))
+    code, out, err = call(capsys, "report", run_dir)
+    assert code == 1 and "Traceback" not in err, err
+    last = out.splitlines()[-1]
+    assert "unusable and left out" in last and str(job / "job.json") in last, last
+    assert f"{value!r}" in last or str(value) in last, last
+    assert len(store.read_csv(run_dir / "metrics.csv")) == 0
+    assert store.read_json(run_dir / "run.json")["unusable_jobs"][0]["job_id"] == job.name
+
+
+def test_a_job_folder_replaced_by_a_file_is_unusable_and_named(folder, capsys):
+    _, run_dir = folder
+    job = _job(run_dir)
+    store.remove_entry(job)
+    job.write_text("not a job folder\n")
+    code, out, err = call(capsys, "report", run_dir)
+    assert code == 1 and "Traceback" not in err, err
+    last = out.splitlines()[-1]
+    assert "unusable and left out" in last and f"{job}: is not a folder" in last, last
+
+
+def _edit_predictions(job: Path, edit) -> None:
+    """``edit`` the job's predictions table, with job.json's row count and sha256 made to
+    match (a hand-edited file whose checksum was updated)."""
+    import hashlib
+
+    frame = store.read_predictions(job / "predictions.csv")
+    text = store.csv_text(edit(frame))
+    (job / "predictions.csv").write_text(text)
+    record = store.read_json(job / "job.json")
+    record["queries"] = text.count("\n") - 1
+    record["predictions_sha256"] = hashlib.sha256(text.encode()).hexdigest()
+    (job / "job.json").write_text(json.dumps(record))
+
+
+def _set(column: str, value: float, localized: bool | None = None):
+    def edit(frame):
+        frame = frame.copy()
+        frame.loc[0, column] = value
+        if localized is not None:
+            frame.loc[0, "localized"] = localized
+        return frame
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    ("edit", "needle"),
+    [
+        (_set("translation_error_m", float("nan")), "translation_error_m"),
+        (_set("translation_error_m", -1.0), "translation_error_m"),
+        (_set("rotation_error_deg", float("nan")), "rotation_error_deg"),
+        (_set("rotation_error_deg", -0.5), "rotation_error_deg"),
+        (_set("rotation_error_deg", 181.0), "rotation_error_deg"),
+        (_set("translation_error_m", 0.0, localized=False), "not localized"),
+        (lambda frame: pd.concat([frame, frame.iloc[[1]]], ignore_index=True), "twice"),
+    ],
+    ids=["nan-m", "negative-m", "nan-deg", "negative-deg", "over-180", "failed-0", "duplicate"],
+)
+def test_predictions_out_of_range_or_repeated_make_the_job_unusable(folder, capsys, edit, needle):
+    _, run_dir = folder
+    job = _job(run_dir)
+    _edit_predictions(job, edit)
+    code, out, err = call(capsys, "report", run_dir)
+    assert code == 1 and "Traceback" not in err, err
+    last = out.splitlines()[-1]
+    assert "unusable and left out" in last and str(job / "predictions.csv") in last, last
+    assert needle in last, last
+    assert len(store.read_csv(run_dir / "metrics.csv")) == 0  # no "inf" cell

@@ -181,17 +181,19 @@ def test_a_cache_entry_is_trusted_only_as_its_manifest_lists_it(tmp_path):
 def test_a_job_written_from_its_record_or_its_json_is_the_same_bytes(tmp_path):
     import pandas as pd
 
+    from locbench.jobs import job_id
     from locbench.records import JobRecord
 
-    record = JobRecord.new(job_id="j", dataset="d", scene="s", localizer="l", seed=0, spec="l",
+    jid = job_id("d", "s", "l", 0)  # a record is read back only from the folder it names
+    record = JobRecord.new(job_id=jid, dataset="d", scene="s", localizer="l", seed=0, spec="l",
                            preset=None, conf={"x": 1.5}, status="failed", message="boom",
                            device="cpu", key="k")  # fmt: skip
     empty = pd.DataFrame(columns=store.PREDICTION_COLUMNS)
-    written = store.write_job(tmp_path / "a", empty, {}, record)
-    assert store.write_job(tmp_path / "b", empty, {}, record.to_json()) == written
-    text = (tmp_path / "a" / store.JOB_FILE).read_text()
-    assert text == (tmp_path / "b" / store.JOB_FILE).read_text()
-    assert store.read_job(tmp_path / "a") == written
+    a, b = tmp_path / "a" / jid, tmp_path / "b" / jid
+    written = store.write_job(a, empty, {}, record)
+    assert store.write_job(b, empty, {}, record.to_json()) == written
+    assert (a / store.JOB_FILE).read_text() == (b / store.JOB_FILE).read_text()
+    assert store.read_job(a) == written
     assert written["queries"] == 0 and written["message"] == "boom"
 
 
