@@ -451,7 +451,7 @@ def _fit(localizer: Localizer, scene: Scene, spec: JobSpec) -> dict:
         if not spec.overwrite and (model_dir.exists() or model_dir.is_symlink()):
             try:
                 # the files first: a model is loaded only as it was saved
-                store.verify_entry(model_dir, MODEL_MARKER)
+                store.verify_entry(model_dir, MODEL_MARKER, key=fit_key)
                 localizer.load(model_dir)
                 return {"fit_s": 0.0, "fit_cached": True, "model_dir": str(model_dir)}
             except Exception as exc:  # a damaged cache entry is rebuilt, never trusted
@@ -486,6 +486,7 @@ def _save_model(localizer: Localizer, model_dir: Path, spec: JobSpec, scene: Sce
                 "scene": scene.name,
             },
             MODEL_MARKER,
+            key=model_dir.name,
         )
         store.move_into_place(tmp, model_dir)
     except BaseException:

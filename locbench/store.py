@@ -17,8 +17,9 @@ Layout of a run directory::
                                     holds the predictions' row count and sha256
 
 Cache entries (fitted models, a learner's features, rendered scenes) are folders whose
-manifest, written last, holds the sha256 and size of every file and a digest of itself
-(:func:`write_entry_manifest`); :func:`verify_entry` checks one before it is trusted.
+manifest, written last, holds the sha256 and size of every file, the key it was written
+for and a digest of itself (:func:`write_entry_manifest`); :func:`verify_entry` checks one
+before it is trusted.
 
 Every file is written to a temporary name and renamed into place, so an
 interrupted run never leaves a half-written file that a later run trusts; files and
@@ -839,33 +840,47 @@ def _manifest_sha256(record: Mapping[str, Any]) -> str:
 
 
 def write_entry_manifest(
-    directory: Path, meta: Mapping[str, Any], manifest: str = CACHE_MANIFEST
+    directory: Path,
+    meta: Mapping[str, Any],
+    manifest: str = CACHE_MANIFEST,
+    *,
+    key: str | None = None,
 ) -> dict:
     """Write ``directory/manifest``: ``meta`` plus ``files`` (:func:`file_digests`) and
     ``manifest_sha256``, the digest of the rest, so an edited manifest is caught too.
+    ``key`` (the cache key the entry is written for, e.g. the name of the folder it is
+    moved to) is recorded as ``key``, so an entry moved to another key's place is caught.
 
     Call it last, once every other file of the entry is written; returns the record.
     """
     record: dict[str, Any] = {**meta, "files": file_digests(directory, manifest)}
+    if key is not None:
+        record["key"] = key
     record["manifest_sha256"] = _manifest_sha256(record)
     write_json(Path(directory) / manifest, record)
     return record
 
 
 def verify_entry(
-    directory: Path, manifest: str = CACHE_MANIFEST, *, extra_files: bool = False
+    directory: Path,
+    manifest: str = CACHE_MANIFEST,
+    *,
+    extra_files: bool = False,
+    key: str | None = None,
 ) -> dict:
     """The manifest of the cache entry ``directory``, once its files are checked against it.
 
-    The manifest's own digest is checked first, then sizes, before any byte of the files
-    is hashed (a truncated file costs one stat).
+    The manifest's own digest is checked first, then its ``key`` (when ``key`` is given:
+    the entry was written for this key), then sizes, before any byte of the files is
+    hashed (a truncated file costs one stat).
     With ``extra_files``, files the manifest does not list are allowed (a user's folder);
     otherwise they make the entry damaged too.
 
     Raises:
         DamagedEntry: ``directory`` is not a folder; the manifest is missing, does not
-            parse, lists no files or was edited; a listed file is missing or differs in size or
-            sha256; or an unlisted file is present. The message is one line.
+            parse, lists no files, was edited or was written for another key; a listed file
+            is missing or differs in size or sha256; or an unlisted file is present. The
+            message is one line.
     """
     directory = Path(directory)
     if directory.is_symlink() or not directory.is_dir():
@@ -885,6 +900,8 @@ def verify_entry(
         raise DamagedEntry(f"{path}: not a manifest (no files with bytes and sha256)")
     if record.get("manifest_sha256") != _manifest_sha256(record):
         raise DamagedEntry(f"{path}: its content differs from its manifest_sha256")
+    if key is not None and record.get("key") != key:
+        raise DamagedEntry(f"{path}: written for key {record.get('key')}, not {key}")
     on_disk = {
         p.relative_to(directory).as_posix(): p
         for p in directory.rglob("*")

@@ -410,3 +410,32 @@ def test_after_a_failed_run_untouched_folders_are_left_as_they_were(cambridge_sc
         run_matrix(_runners(cambridge_scene, tmp_path), _Recording(fail=True))
     for name in ("a", "b"):
         assert not (tmp_path / name).exists()
+
+
+def test_two_valid_cached_models_exchanged_are_refitted_with_one_warning_each(
+    cambridge_scene, tmp_path, caplog
+):
+    """Each entry matches its own files; its manifest names the key it was written for."""
+    import logging
+
+    write_cambridge_scene(cambridge_scene.root, "Other", seed=7)
+    scenes = ("Toy", "Other")
+    first = run(config(cambridge_scene.root, tmp_path, localizers=("mean-pose",), scenes=scenes))
+    toy, other = (Path(r["model_dir"]) for r in first.records)
+    toy.rename(tmp_path / "swap")
+    other.rename(toy)
+    (tmp_path / "swap").rename(other)
+    with caplog.at_level(logging.WARNING):
+        second = run(
+            config(
+                cambridge_scene.root, tmp_path, localizers=("mean-pose",), scenes=scenes,
+                out=tmp_path / "b",
+            )
+        )  # fmt: skip
+    assert [r["fit_cached"] for r in second.records] == [False, False]
+    for a, b in zip(first.records, second.records, strict=True):
+        assert _scores(a) == _scores(b)
+    warnings = _model_warnings(caplog)
+    assert len(warnings) == 2 and all("written for key" in w for w in warnings), warnings
+    for model_dir in (toy, other):
+        store.verify_entry(model_dir, "locbench_model.json", key=model_dir.name)

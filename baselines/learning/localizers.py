@@ -588,7 +588,7 @@ class _LearningLocalizer(Localizer):
             meta = {"format": FEATURES_FORMAT, "shape": list(shape), "dtype": str(dtype)}
             state = {"normalizer": self._normalizer.state(), "frozen": frozen.state_dict()}
             save_file(tmp / STATE_FILE, state)
-            store.write_entry_manifest(tmp, meta)
+            store.write_entry_manifest(tmp, meta, key=cache.path.name)
             store.move_into_place(tmp, cache.path)
         except BaseException:
             store.remove_entry(tmp)
@@ -606,7 +606,7 @@ class _LearningLocalizer(Localizer):
         if not (cache.path.exists() or cache.path.is_symlink()):
             return None
         try:
-            record = store.verify_entry(cache.path)
+            record = store.verify_entry(cache.path, key=cache.path.name)
             saved = torch.load(cache.path / STATE_FILE, map_location="cpu", weights_only=True)
             # allow_pickle=False: an .npy holding objects is refused, never unpickled
             features = np.load(cache.path / FEATURES_FILE, mmap_mode="r", allow_pickle=False)

@@ -398,6 +398,41 @@ def test_a_damaged_feature_cache_is_rebuilt_with_one_warning(
         store.verify_entry(_feature_file(cache).parent)  # rebuilt, not left broken
 
 
+def test_two_valid_feature_caches_exchanged_are_rebuilt_with_one_warning(
+    tiny_scene, tmp_path, tiny_conf, caplog
+):
+    """Seed 0's entry where seed 1's belongs: each manifest matches its own files, and
+    names the key it was written for."""
+    import logging
+
+    from locbench import store
+
+    cache = tmp_path / "cache"
+    conf = merge(PoseNetLocalizer.resolve_conf(tiny_conf), {"train": {"epochs": 2}})
+
+    def fit(seed: int, name: str):
+        context = RunContext(seed=seed, device="cpu", environment="outdoor", cache_dir=str(cache))
+        loc = PoseNetLocalizer(conf, context)
+        loc.fit(tiny_scene.train, tmp_path / name)
+        return loc
+
+    clean = fit(0, "clean")
+    fit(1, "other")
+    a, b = sorted(p.parent for p in (cache / "features").rglob("features.npy"))
+    a.rename(tmp_path / "swap")
+    b.rename(a)
+    (tmp_path / "swap").rename(b)
+    with caplog.at_level(logging.WARNING):
+        again = fit(0, "again")
+    warnings = [r.getMessage() for r in caplog.records if "feature cache" in r.getMessage()]
+    assert len(warnings) == 1 and "written for key" in warnings[0], warnings
+    first, second = clean._network.state_dict(), again._network.state_dict()
+    assert all(torch.equal(first[k], second[k]) for k in first)
+    # seed 0's entry rebuilt in its place; seed 1's, not read, still in the wrong one
+    keys = [store.read_json(entry / store.CACHE_MANIFEST)["key"] == entry.name for entry in (a, b)]
+    assert sorted(keys) == [False, True]
+
+
 def test_features_read_memory_mapped_train_as_features_kept_in_memory(
     tiny_scene, tmp_path, tiny_conf
 ):
