@@ -21,13 +21,15 @@ import torch
 from torch import nn
 
 from locbench.errors import JobFailed
-from locbench.store import write_bytes
+from locbench.store import DamagedEntry, verify_entry, write_bytes, write_entry_manifest
 
 from .data import epoch_windows, sampled_windows
 from .losses import pose_loss, quat_distance
 from .models import LstmHead, PoseNetwork
 
 CHECKPOINT_SECONDS = 30.0  # the longest stretch of training an interruption can lose
+# Written after every checkpoint file: their sha256, under the training digest as its key.
+CHECKPOINT_MANIFEST = "locbench_checkpoints.json"
 
 
 class NonFiniteLoss(JobFailed):
@@ -301,8 +303,10 @@ def train(
 
     Checkpoints: ``last.pt`` after every epoch (network, optimizer, RNG states,
     history: everything to resume bit-for-bit on the CPU) and ``best.pt``
-    (network at the best validation score). A ``last.pt`` with the same
-    ``setup.digest`` is resumed; a finished run is not trained again.
+    (network at the best validation score), each followed by the folder's manifest
+    (:data:`CHECKPOINT_MANIFEST`, as a cache entry's). A ``last.pt`` with the same
+    ``setup.digest`` whose files match the manifest is resumed; any other starts over,
+    in one line of ``log``; a finished run is not trained again.
 
     Raises:
         NonFiniteLoss: a batch loss became NaN or infinite; the message names
@@ -315,6 +319,7 @@ def train(
     start_epoch = resumed_from or 0
     run.saved_at, run.saved_epoch = time.monotonic(), start_epoch
     if resumed_from is None:
+        run.best_path.unlink(missing_ok=True)  # an earlier run's: never sealed as this one's
         _checkpoint(run, 0, force=True)  # so that a divergence in epoch 1 leaves a good checkpoint
     lengths = [len(s) for s in setup.train_sequences]
     epoch, finished = start_epoch, run.result.stopped_early
@@ -377,9 +382,18 @@ def _prepare(setup: TrainSetup, checkpoint_dir: Path) -> _Training:
 def _resume(run: _Training, log: Callable[[str], None]) -> int | None:
     """Restore ``run`` from a ``last.pt`` of the same configuration digest (network,
     optimizer, both random states, history, early-stopping state); returns its epoch,
-    or None when there is none to resume."""
+    or None when there is none to resume. Checkpoints that do not match their manifest
+    (edited, cut short, of another digest) are not resumed."""
     setup = run.setup
-    state = _load(run.last_path) if run.last_path.exists() else None
+    if not run.last_path.exists():
+        return None
+    folder = run.last_path.parent
+    try:
+        verify_entry(folder, CHECKPOINT_MANIFEST, extra_files=True, key=setup.digest)
+    except DamagedEntry as exc:
+        log(f"{setup.name}: not resuming from {folder} ({exc}); training from epoch 0")
+        return None
+    state = _load(run.last_path)
     if state is None or state.get("digest") != setup.digest:
         return None
     run.network.load_state_dict(state["network"])
@@ -418,6 +432,14 @@ def _checkpoint(run: _Training, epoch: int, force: bool = False) -> None:
             "best_epoch": run.result.best_epoch,
             "stopped_early": run.result.stopped_early,
         },
+    )
+    _seal(run)
+
+
+def _seal(run: _Training) -> None:
+    """The checkpoint folder's manifest, after a checkpoint file was written."""
+    write_entry_manifest(
+        run.last_path.parent, {"format": 1}, CHECKPOINT_MANIFEST, key=run.setup.digest
     )
 
 
@@ -499,6 +521,7 @@ def _end_epoch(run: _Training, epoch: int, train_loss: float) -> dict:
                 run.best_path,
                 {"digest": setup.digest, "epoch": epoch, "network": run.network.state_dict()},
             )
+            _seal(run)
     else:
         run.bad_epochs += 1
     result.history.append(record)

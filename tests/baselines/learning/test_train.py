@@ -257,3 +257,40 @@ def test_block_test_windows_reset_the_state_at_each_block_start():
     assert not torch.allclose(blocks[4:7], sliding[4:7], atol=1e-3)
     short, _ = predict_features_with_gates(head, features[:3], 4, "blocks")  # one short block
     assert torch.allclose(short, expected[:3], atol=1e-5)
+
+
+@pytest.mark.parametrize("edit", ["network", "truncate", "best"])
+def test_an_edited_checkpoint_is_never_resumed_the_fit_starts_over(
+    tiny_scene, tmp_path, tiny_conf, caplog, edit
+):
+    """A checkpoint is resumed only when its files match the manifest written with them
+    (as a cache entry is trusted), else the fit starts over and says so in one line."""
+    import logging
+
+    extra = {"train": {"epochs": 3, "val_fraction": 0.5, "select": "best"}}
+    clean = _loc(PoseNetLocalizer, tiny_conf, 3, extra)
+    clean.fit(tiny_scene.train, tmp_path / "clean")
+    _loc(PoseNetLocalizer, tiny_conf, 3, extra).fit(tiny_scene.train, tmp_path / "edited")
+    folder = tmp_path / "edited" / "checkpoints"
+    if edit == "truncate":
+        data = (folder / "last.pt").read_bytes()
+        (folder / "last.pt").write_bytes(data[: len(data) // 2])
+    else:  # a well-formed checkpoint of this configuration, other weights
+        path = folder / ("best.pt" if edit == "best" else "last.pt")
+        state = torch.load(path, weights_only=True)
+        state["network"] = {k: v + 1 if v.is_floating_point() else v
+                            for k, v in state["network"].items()}  # fmt: skip
+        torch.save(state, path)
+    caplog.clear()
+    with caplog.at_level(logging.INFO):
+        again = _loc(PoseNetLocalizer, tiny_conf, 3, extra)
+        again.fit(tiny_scene.train, tmp_path / "edited")
+    assert again._result.resumed_from is None and again._result.epochs_run == 3
+    a, b = clean._network.state_dict(), again._network.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)  # as the clean fit, not the edited one
+    lines = [r.getMessage() for r in caplog.records if "not resuming" in r.getMessage()]
+    assert len(lines) == 1 and str(folder) in lines[0] and "\n" not in lines[0], lines
+    # the new checkpoints are sealed again: a third fit resumes from them
+    third = _loc(PoseNetLocalizer, tiny_conf, 3, extra)
+    third.fit(tiny_scene.train, tmp_path / "edited")
+    assert third._result.resumed_from == 3
