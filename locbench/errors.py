@@ -9,6 +9,11 @@ class ConfigError(LocbenchError):
     """An unknown configuration key, a value of the wrong type, or a bad preset."""
 
 
+class FolderTaken(ConfigError):
+    """A job folder holds another localizer's job (another identity, or another scene,
+    localizer or seed under the same folder name) that the command may not replace."""
+
+
 class DatasetError(LocbenchError):
     """A dataset folder, split file, pose line or image that cannot be used."""
 

@@ -147,6 +147,7 @@ def evaluate(config: EvaluateConfig, tx: store.Transaction | None = None) -> Run
     dataset = open_dataset(config.dataset, config.ground_truth, config.gt_root)
     root = dataset_root(dataset, config.root)
     run_dir = Path(config.out)
+    tx.lock()  # the checks of the folder and the commit are one critical section
     check_dataset(run_dir, dataset.name)
     scenes = [
         dataset.load_scene(root, name) for name in select_scenes(dataset, root, config.scenes)

@@ -35,10 +35,11 @@ import numpy as np
 import pandas as pd
 
 from locbench import __version__, evaluation, store
+from locbench.aggregate import PlannedJob, check_job_folder
 from locbench.config import digest, thaw
 from locbench.datasets import Dataset, Scene, get_dataset
 from locbench.datasets.kapture import job_export
-from locbench.errors import DatasetError, JobFailed, LocbenchError
+from locbench.errors import DatasetError, FolderTaken, JobFailed, LocbenchError
 from locbench.localizer import Localizer, RunContext, check_predictions, load_localizer_class
 from locbench.records import JobRecord
 
@@ -328,8 +329,10 @@ def _execute_locked(spec: JobSpec) -> dict:
             return done
         facts.update(key=key, **scene_facts(scene))
         return _fit_and_localize(spec, scene, facts)
-    except (KeyboardInterrupt, DatasetError, store.DiskFull):
-        raise  # Ctrl-C, broken data that every job of the scene would meet, a full disk: the run's
+    except (KeyboardInterrupt, DatasetError, store.DiskFull, FolderTaken):
+        # Ctrl-C, broken data that every job of the scene would meet, a full disk, a
+        # folder another command's job took since the run was planned: the run's
+        raise
     except BaseException as exc:  # any plug-in fault is this job's failure, not the run's
         return write_failure(spec, exc, facts)
 
@@ -369,10 +372,39 @@ def write_failure(
     else:
         message, trace = str(exc), (trace or str(exc)).rstrip("\n") + "\n"
     record = _spec_record(spec, "failed", message, facts)
-    store.write_text(spec.directory / LOG_FILE, trace)
     log.error("%s on %s failed: %s", spec.localizer, spec.scene, message)
     empty = pd.DataFrame(columns=store.PREDICTION_COLUMNS)
-    return store.write_job(spec.directory, empty, {}, record)
+    return _write_job_folder(spec, empty, {}, record, log_text=trace)
+
+
+def _write_job_folder(
+    spec: JobSpec,
+    table: pd.DataFrame,
+    summary: dict,
+    record: JobRecord,
+    exports: Mapping[str, str] | None = None,
+    log_text: str | None = None,
+) -> dict:
+    """:func:`locbench.store.write_job` of ``spec``'s folder (with ``log_text`` as its
+    ``log.txt``, or none), under the run folder's lock and after checking there that the
+    folder holds no other localizer's job (:func:`locbench.aggregate.check_job_folder`):
+    the check and the write are one critical section, so a column another command wrote
+    since the run was planned is never replaced.
+
+    Raises:
+        FolderTaken: the folder holds such a job (and ``spec.overwrite`` is not set).
+    """
+    run_dir = Path(spec.run_dir)
+    job = PlannedJob(
+        spec.job_id, spec.dataset, spec.scene, spec.localizer, spec.seed, spec.identity
+    )
+    with store.run_lock(run_dir):
+        check_job_folder(run_dir, job, spec.overwrite, "--localizers")
+        if log_text is None:
+            (spec.directory / LOG_FILE).unlink(missing_ok=True)  # a failed earlier attempt's
+        else:
+            store.write_text(spec.directory / LOG_FILE, log_text)
+        return store.write_job(spec.directory, table, summary, record, exports=exports)
 
 
 def _fit_and_localize(spec: JobSpec, scene: Scene, facts: dict[str, Any]) -> dict:
@@ -395,7 +427,6 @@ def _fit_and_localize(spec: JobSpec, scene: Scene, facts: dict[str, Any]) -> dic
         return write_failure(spec, exc, facts)
     table = evaluation.predictions_table(scene, predictions, times_s)
     summary = evaluation.score(table, spec.thresholds, bootstrap_seed=spec.seed)
-    (spec.directory / LOG_FILE).unlink(missing_ok=True)  # a failed earlier attempt's
     facts.update(
         localize_s=localize_s,
         runtime_info=localizer.runtime_info(),
@@ -403,10 +434,7 @@ def _fit_and_localize(spec: JobSpec, scene: Scene, facts: dict[str, Any]) -> dic
     )
     record = _spec_record(spec, "done", "", facts)
     exports = job_export(scene, table)  # the poses as a kapture too, for kapture's tools
-    return {
-        **store.write_job(spec.directory, table, summary, record, exports=exports),
-        "metrics": summary,
-    }
+    return {**_write_job_folder(spec, table, summary, record, exports), "metrics": summary}
 
 
 def fit_keys(cls: type[Localizer], scene: Scene, spec: JobSpec) -> tuple[str, str]:

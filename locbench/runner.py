@@ -36,7 +36,7 @@ from locbench.aggregate import (
     scene_scored_on,
 )
 from locbench.datasets import Dataset
-from locbench.errors import ConfigError, LocbenchError
+from locbench.errors import ConfigError, FolderTaken, LocbenchError
 from locbench.executors import Executor, SerialExecutor
 from locbench.jobs import (
     JobSpec,
@@ -368,7 +368,9 @@ def run_matrix(
     full disk) the folders where a job finished are aggregated, each through a
     transaction of its own, before the exception goes on, so those jobs are counted; a
     folder where none finished is left as it was (a new one is removed): a failed command
-    leaves the folder as it was.
+    leaves the folder as it was. A job whose folder another command took since the check
+    (:class:`~locbench.errors.FolderTaken`, found at its write) stops the run with no
+    aggregation: that command's ``run.json`` stands.
 
     Args:
         runners: the runs, each into its own folder.
@@ -389,6 +391,8 @@ def run_matrix(
         before = [store.job_states(runner.run_dir) for runner in runners]
         try:
             records = executor.run(specs)
+        except FolderTaken:
+            raise  # another command's job took a folder: the run.json it wrote stands
         except BaseException:
             for runner, old, states in zip(runners, existed, before, strict=True):
                 if store.job_states(runner.run_dir) != states:

@@ -284,6 +284,11 @@ class Transaction:
             for stale in self.root.glob(f".{STAGE_PREFIX}.*"):
                 shutil.rmtree(stale, ignore_errors=True)
 
+    def lock(self) -> None:
+        """Take the run folder's lock now (it is held until the transaction ends): what
+        the command checks from here on is what its commit replaces."""
+        self._begin()
+
     def relative(self, path: Path) -> Path:
         """``path`` (absolute, or relative to the working folder as every path given to
         locbench is: ``run_dir / name``) relative to the resolved root.

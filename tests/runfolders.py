@@ -99,3 +99,22 @@ class Impostor(Localizer):
 
     def localize(self, sequence) -> list[Prediction]:
         return [Prediction(Pose.identity(), {}) for _ in sequence]
+
+
+class Racer(Localizer):
+    """A plug-in whose fit runs ``locbench evaluate`` (:attr:`evaluate_config`) into the
+    run folder under its own name: another command's column appears between compare's
+    check and its job's write."""
+
+    name = "racer"
+    description = "identity pose for every frame; evaluates a results file while it fits"
+    evaluate_config = None  # an EvaluateConfig, set by the test
+
+    def fit(self, train, workdir: Path) -> None:
+        from locbench.evaluate import evaluate
+
+        if self.evaluate_config is not None:
+            evaluate(self.evaluate_config)
+
+    def localize(self, sequence) -> list[Prediction]:
+        return [Prediction(Pose.identity(), {}) for _ in sequence]

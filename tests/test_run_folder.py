@@ -181,6 +181,97 @@ def test_compare_never_replaces_an_evaluated_column_nor_the_reverse(base, tmp_pa
     assert len(metrics) == 1 and metrics["median_translation_m"].iloc[0] < 1e-9
 
 
+def test_a_column_evaluated_while_compare_runs_is_never_replaced(base, tmp_path, capsys):
+    """The identity check and the job's write are one critical section: a column that
+    appears after compare checked the folder stops compare at its job's write."""
+    import runfolders
+
+    from locbench.evaluate import EvaluateConfig
+    from locbench.jobs import job_id
+
+    fixture, _ = base
+    run_dir = tmp_path / "run"
+    results = write_results(tmp_path / "truth.txt", fixture.test)
+    evaluated = EvaluateConfig(
+        dataset="cambridge", predictions=(results,), names=("racer",), out=run_dir,
+        root=fixture.root,
+    )  # fmt: skip
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(runfolders.Racer, "evaluate_config", evaluated)
+        code, _, err = call(
+            capsys, "compare", *_common(fixture, run_dir), "--localizers", "runfolders:Racer",
+            "--workdir", tmp_path / "cache",
+        )  # fmt: skip
+    assert_one_error(code, err, "already has a column 'racer'", "results file", "--overwrite")
+    job = store.read_json(run_dir / "jobs" / job_id("cambridge", "Toy", "racer", 0) / "job.json")
+    assert job["spec"] == "results file"  # the evaluated column stands
+    metrics = store.read_csv(run_dir / "metrics.csv")
+    assert list(metrics["localizer"]) == ["racer"] and metrics["median_translation_m"][0] < 1e-9
+
+
+def test_concurrent_evaluations_under_one_name_leave_one_and_refuse_the_others(base, tmp_path):
+    """Four ``evaluate --name same`` of different files into one folder, each started
+    while the folder's lock is held: one writes the column, three are refused."""
+    import logging
+    import threading
+
+    from locbench.evaluate import EvaluateConfig, evaluate
+    from locbench.geometry import Pose
+    from locbench.jobs import job_id
+
+    fixture, _ = base
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    lock_file = str(run_dir / store.LOCK_FILE)
+    waiting: set[str] = set()
+    changed = threading.Condition()
+
+    class Waiting(logging.Handler):  # filelock says when an acquire has to wait
+        def emit(self, record):
+            if "waiting" in record.getMessage() and lock_file in record.getMessage():
+                with changed:
+                    waiting.add(threading.current_thread().name)
+                    changed.notify_all()
+
+    outcomes: dict[str, object] = {}
+
+    def one(k: int) -> None:
+        poses = {n: Pose.from_quat_t(p.quat, p.t + 0.1 * k) for n, p in fixture.test.items()}
+        path = write_results(tmp_path / f"results{k}.txt", poses)
+        config = EvaluateConfig(
+            dataset="cambridge", predictions=(path,), names=("same",), out=run_dir,
+            root=fixture.root,
+        )  # fmt: skip
+        try:
+            evaluate(config)
+            outcomes[threading.current_thread().name] = path
+        except ConfigError as exc:
+            outcomes[threading.current_thread().name] = exc
+
+    handler, logger = Waiting(logging.DEBUG), logging.getLogger("filelock")
+    level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.DEBUG)
+    threads = [threading.Thread(target=one, args=(k,), name=f"evaluate-{k}") for k in range(4)]
+    try:
+        with store.run_lock(run_dir):
+            for thread in threads:
+                thread.start()
+            with changed:
+                assert changed.wait_for(lambda: len(waiting) == 4, timeout=300), waiting
+    finally:
+        for thread in threads:
+            thread.join(timeout=300)
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+    written = [v for v in outcomes.values() if isinstance(v, Path)]
+    refused = [v for v in outcomes.values() if isinstance(v, ConfigError)]
+    assert len(written) == 1 and len(refused) == 3, outcomes
+    assert all("already has a column 'same'" in str(exc) for exc in refused), refused
+    job = store.read_json(run_dir / "jobs" / job_id("cambridge", "Toy", "same", 0) / "job.json")
+    assert job["source"]["sha256"] == store.file_sha256(written[0])  # the one that said so
+
+
 def test_a_plugin_with_a_builtins_name_is_run_or_refused_never_reused(folder, capsys):
     fixture, run_dir = folder
     before = snapshot(run_dir)
