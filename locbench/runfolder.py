@@ -198,17 +198,26 @@ def read_study_variants(study_dir: Path) -> tuple[StudyManifest, list[Path]]:
     Raises:
         DamagedRecord: study.json does not parse, or a variant is not a relative path
             below the study (exit code 1).
-        LocbenchError: a variant resolves outside the study or is not a run folder.
+        LocbenchError: a variant resolves outside the study, is not a run folder, or is
+            the folder of another variant.
     """
     study_dir = Path(study_dir)
     path = study_dir / STUDY_FILE
     manifest = StudyManifest.read(path)
     folders = []
+    seen: dict[Path, str] = {}  # resolved folder -> its first variant
     for label, relative in manifest.variants.items():
         folder = study_dir / relative
         target = store.check_inside(study_dir, folder)
         if target == study_dir.resolve():
             raise LocbenchError(f"{path}: variant {label!r} is the study folder itself")
+        first = seen.setdefault(target, label)
+        if first != label:
+            shown = target.relative_to(study_dir.resolve()).as_posix()
+            raise LocbenchError(
+                f"{path}: variants {first!r} and {label!r} are one folder ({shown}); "
+                "each variant has a run folder of its own"
+            )
         if not (folder / store.RUN_FILE).is_file():
             raise LocbenchError(
                 f"{path}: variant {label!r}: {folder} is not a run folder (no {store.RUN_FILE})"

@@ -127,6 +127,11 @@ def test_study_variants_are_run_folders_below_the_study(run_dir, tmp_path):
     write({"x": "runs/x", "y": "runs"})
     with pytest.raises(LocbenchError, match="'y'.* is not a run folder"):
         read_study_variants(study)
+    (study / "runs" / "z").symlink_to("x")
+    for second in ("runs/x", "runs/z"):  # two variants, one folder (z links to x)
+        write({"x": "runs/x", "y": second})
+        with pytest.raises(LocbenchError, match=r"variants 'x' and 'y' are one folder \(runs/x\)"):
+            read_study_variants(study)
     (study / "self").symlink_to(study)
     write({"x": "self"})
     with pytest.raises(LocbenchError, match="the study folder itself"):

@@ -342,9 +342,10 @@ def check_complete(
     """
     path = Path(study_dir) / output.STUDY_FILE
     if dict(recorded.variants or {}) != plan.folders:
+        recorded_folders = dict(sorted((recorded.variants or {}).items()))
         raise LocbenchError(
-            f"{path}: variants {sorted(recorded.variants or {})} are not the ones its "
-            f"configuration gives ({sorted(plan.folders)})"
+            f"{path}: variants {recorded_folders} are not the ones its configuration "
+            f"gives ({dict(sorted(plan.folders.items()))})"
         )
     missing: list[str] = []
     for variant in plan.variants:
