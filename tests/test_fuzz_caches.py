@@ -5,7 +5,8 @@ A clean entry is made once; every example copies it, damages it (a byte flipped,
 file cut short or grown, a JSON file replaced by another JSON value or one of its keys
 changed, a file deleted or added, the entry replaced by a file or an empty folder; for
 the feature cache also a well-formed file of the wrong structure with a manifest that
-matches it) and uses it. The contract:
+matches it; for models also valid entries exchanged between their keys' places) and uses
+it. The contract:
 
 - model and feature entries, and scenes in the cache: an entry whose bytes are
   unchanged is used without a warning; any other is rebuilt after exactly one warning,
@@ -43,6 +44,7 @@ FUZZ = settings(
     suppress_health_check=[HealthCheck.too_slow],
 )
 MODEL_EXAMPLES, FEATURE_EXAMPLES, CACHED_SCENE_EXAMPLES, USER_SCENE_EXAMPLES = 15, 15, 4, 20
+EXCHANGE_EXAMPLES = 8
 
 JSON_VALUES = st.recursive(
     st.none() | st.booleans() | st.integers(-3, 3) | st.floats(-1e3, 1e3) | st.text(max_size=4),
@@ -198,6 +200,62 @@ def test_a_damaged_model_entry_is_refitted_with_one_warning(tmp_path):
         record("model entry", "refitted" if changed else "reused")
 
     with timed("model entry"):
+        case()
+
+
+def test_valid_model_entries_exchanged_between_keys_are_refitted_with_one_warning_each(tmp_path):
+    """Clean entries of two scenes and two seeds, moved to each other's places by a drawn
+    permutation: each one out of its place is refitted after one warning (its manifest
+    names the key it was written for), each in its place is reused; every job scores as
+    the clean one did, and every place holds its own entry again."""
+    from locbench.jobs import JobSpec, execute
+
+    root = tmp_path / "Cambridge"
+    write_cambridge_scene(root)
+    write_cambridge_scene(root, "Other", seed=7)
+    cells = [(scene, seed) for scene in ("Toy", "Other") for seed in (0, 1)]
+
+    def spec(scene: str, seed: int, run: str) -> JobSpec:
+        return JobSpec(
+            job_id=f"cambridge__{scene}__mean-pose__seed{seed}",
+            dataset="cambridge",
+            root=str(root),
+            scene=scene,
+            localizer="mean-pose",
+            spec="mean-pose",
+            preset=None,
+            conf={},
+            seed=seed,
+            run_dir=str(tmp_path / "runs" / run),
+            workdir=str(tmp_path / "cache"),
+        )
+
+    first = [execute(spec(scene, seed, "clean")) for scene, seed in cells]
+    entries = [Path(job["model_dir"]) for job in first]
+    clean = [snapshot(entry, MODEL_MARKER) for entry in entries]
+    counter = iter(range(10**6))
+
+    @settings(FUZZ, max_examples=EXCHANGE_EXAMPLES)
+    @given(st.permutations(range(len(cells))))
+    def case(order):
+        moved = [tmp_path / f"moving{i}" for i in range(len(entries))]
+        for entry, aside in zip(entries, moved, strict=True):
+            entry.rename(aside)
+        for target, source in zip(entries, order, strict=True):  # place i gets entry order[i]
+            moved[source].rename(target)
+        run = f"r{next(counter)}"
+        with warnings_of("locbench.jobs") as warnings:
+            jobs = [execute(spec(scene, seed, run)) for scene, seed in cells]
+        misplaced = [i != source for i, source in enumerate(order)]
+        assert len(warnings) == sum(misplaced), (order, warnings)
+        assert all("written for key" in w for w in warnings), warnings
+        for job, clean_job, out_of_place in zip(jobs, first, misplaced, strict=True):
+            assert job["status"] == "done" and _scores(job) == _scores(clean_job), order
+            assert job["fit_cached"] is not out_of_place, order
+        assert [snapshot(entry, MODEL_MARKER) for entry in entries] == clean, order
+        record("exchanged model entries", f"{sum(misplaced)} out of place")
+
+    with timed("exchanged model entries"):
         case()
 
 

@@ -13,6 +13,11 @@ Two levels:
   exit 1 or 2, and nothing inside the folder changed; or a correct report: exit 0, or
   exit 1 naming the unusable job, and every job left in ``metrics.csv`` scored as the
   undamaged run scores it. In every case nothing outside the folder changes.
+- ``locbench report`` on a copy of the run folder whose ``job.json`` is a valid record
+  of another job than its folder's name says (another localizer, scene, dataset or
+  seed), or whose job folder is a plain file. Property: exit 1, the last line names the
+  job as unusable and left out, ``metrics.csv`` has no row for it, nothing outside the
+  folder changes.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ CLI_SETTINGS = settings(
     max_examples=2, derandomize=True, database=None, deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )  # fmt: skip
+CONTRADICTION_SETTINGS = settings(CLI_SETTINGS, max_examples=10)
 
 JSON = st.recursive(
     st.none() | st.booleans() | st.integers(-10, 10**6) | st.text(max_size=4)
@@ -217,3 +223,53 @@ def test_report_on_a_damaged_run_folder_is_one_line_or_a_correct_report(world, c
 
     check()
     assert snapshot(scene_root) == scenes
+
+
+NAMES = st.text(st.characters(codec="ascii", categories=["L", "N"]), min_size=1, max_size=6)
+
+
+@st.composite
+def contradiction(draw, record: dict):
+    """(field or "file", the value it gets): a job.json that stays a valid record of
+    another job, or the job folder replaced by a plain file."""
+    field = draw(st.sampled_from(["localizer", "scene", "dataset", "seed", "file"]))
+    if field == "file":
+        return field, draw(st.binary(max_size=16))
+    if field == "seed":
+        return field, draw(st.integers(0, 10**6).filter(lambda s: s != record["seed"]))
+    choices = ["retrieval", "sevenscenes", "Other"] if field != "scene" else ["Other", "chess"]
+    return field, draw((st.sampled_from(choices) | NAMES).filter(lambda v: v != record[field]))
+
+
+def test_report_names_a_job_whose_record_contradicts_its_folder(world, capsys):
+    _, base_study = world
+    base = base_study / "runs" / "a"
+    (base_job,) = (base / "jobs").iterdir()
+    record = store.read_json(base_job / "job.json")
+
+    @CONTRADICTION_SETTINGS
+    @given(contradiction(record))
+    def check(damage):
+        field, value = damage
+        parent = Path(tempfile.mkdtemp(prefix="locbench-fuzz-job-"))
+        try:
+            run_dir = parent / "run"
+            shutil.copytree(base, run_dir)
+            (parent / "neighbour.txt").write_text("not the run's\n")
+            job = run_dir / "jobs" / base_job.name
+            if field == "file":
+                shutil.rmtree(job)
+                job.write_bytes(value)
+            else:
+                (job / "job.json").write_text(json.dumps({**record, field: value}))
+            code, out, err = call(capsys, "report", run_dir)
+            assert "Traceback" not in err and code == 1, (damage, code, err)
+            last = out.splitlines()[-1]
+            assert "unusable and left out" in last and str(job) in last, (damage, last)
+            assert len(store.read_csv(run_dir / "metrics.csv")) == 0, damage
+            assert sorted(p.name for p in parent.iterdir()) == ["neighbour.txt", "run"]
+            assert (parent / "neighbour.txt").read_text() == "not the run's\n"
+        finally:
+            shutil.rmtree(parent, ignore_errors=True)
+
+    check()
