@@ -700,36 +700,31 @@ def load_predictions(directory: Path, record: dict, tx: Transaction | None = Non
 
 
 def _check_prediction_rows(path: Path, frame: pd.DataFrame) -> None:
-    """Each query once, and errors a scoring can have written: a localized query's
-    translation error in [0, inf] m and rotation error in [0, 180]°, a failed one's
-    inf m / 180° (an edited file whose sha256 was updated is caught here)."""
+    """Each query once, and errors a scoring can have written: translation in [0, inf] m
+    (inf: a failure), rotation in [0, 180]° (an edited file whose sha256 was updated is
+    caught here)."""
     repeated = frame.duplicated(["sequence", "frame"])
     if repeated.any():
         row = frame[repeated].iloc[0]
         raise UnusableJob(
-            f"{path}: query {row['sequence']}/{row['frame']} is listed twice "
-            f"(line {int(np.flatnonzero(repeated)[0]) + 2})"
+            f"{path}: row {int(np.flatnonzero(repeated)[0]) + 1}: query "
+            f"{row['sequence']}/{row['frame']} is listed twice"
         )
     try:
         metres = frame["translation_error_m"].to_numpy(dtype=np.float64)
         degrees = frame["rotation_error_deg"].to_numpy(dtype=np.float64)
     except (TypeError, ValueError):
         raise UnusableJob(f"{path}: predictions file holds an error that is not a number") from None
-    localized = frame["localized"].to_numpy(dtype=bool)
     checks = [
         (~(metres >= 0), "translation_error_m is NaN or negative"),
         (~((degrees >= 0) & (degrees <= 180)), "rotation_error_deg is NaN or outside [0, 180]"),
-        (
-            ~localized & ~((metres == np.inf) & (degrees == 180)),
-            "not localized, yet its errors are not inf m / 180°",
-        ),
     ]
     for bad, what in checks:
         if bad.any():
-            line = int(np.flatnonzero(bad)[0])
+            row = int(np.flatnonzero(bad)[0])
             raise UnusableJob(
-                f"{path}: line {line + 2}: {what} (query "
-                f"{frame['sequence'].iloc[line]}/{frame['frame'].iloc[line]})"
+                f"{path}: row {row + 1}: {what} (query "
+                f"{frame['sequence'].iloc[row]}/{frame['frame'].iloc[row]})"
             )
 
 

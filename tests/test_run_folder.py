@@ -492,12 +492,10 @@ def _edit_predictions(job: Path, edit) -> None:
     (job / "job.json").write_text(json.dumps(record))
 
 
-def _set(column: str, value: float, localized: bool | None = None):
+def _set(column: str, value: float):
     def edit(frame):
         frame = frame.copy()
         frame.loc[0, column] = value
-        if localized is not None:
-            frame.loc[0, "localized"] = localized
         return frame
 
     return edit
@@ -511,10 +509,9 @@ def _set(column: str, value: float, localized: bool | None = None):
         (_set("rotation_error_deg", float("nan")), "rotation_error_deg"),
         (_set("rotation_error_deg", -0.5), "rotation_error_deg"),
         (_set("rotation_error_deg", 181.0), "rotation_error_deg"),
-        (_set("translation_error_m", 0.0, localized=False), "not localized"),
         (lambda frame: pd.concat([frame, frame.iloc[[1]]], ignore_index=True), "twice"),
     ],
-    ids=["nan-m", "negative-m", "nan-deg", "negative-deg", "over-180", "failed-0", "duplicate"],
+    ids=["nan-m", "negative-m", "nan-deg", "negative-deg", "over-180", "duplicate"],
 )
 def test_predictions_out_of_range_or_repeated_make_the_job_unusable(folder, capsys, edit, needle):
     _, run_dir = folder

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from locbench import metrics, store
+from locbench import jobs, metrics, store
 from locbench.geometry import Pose, look_at
 
 DATASET = "cambridge"
@@ -118,7 +118,7 @@ def build_run(run_dir: Path, seeds: tuple[int, ...] = (0,), *, metrics_csv: bool
         truth = _ground_truth(scene_index)
         for localizer, (sigma_m, sigma_deg, fail) in LOCALIZERS.items():
             for seed in seeds:
-                job_id = f"{DATASET}-{scene}-{localizer}-{seed}"
+                job_id = jobs.job_id(DATASET, scene, localizer, seed)
                 job_ids.append(job_id)
                 base = {"dataset": DATASET, "scene": scene, "localizer": localizer, "seed": seed}
                 if (scene, localizer) == FAILED_JOB:
