@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from locbench import jobs, store
-from locbench.errors import ConfigError, LocbenchError
+from locbench.errors import ConfigError, FolderTaken, LocbenchError
 from locbench.jobs import JobSpec
 from locbench.localizer import Resources
 from locbench.machine import resolve_device
@@ -400,7 +400,7 @@ class RayExecutor:
                         record = jobs.write_failure(spec, message, trace=str(exc))
                     records.append(record)
                     progress.finished(record, time.time() - submitted)
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, FolderTaken):  # a taken folder stops the run: the rest too
             for ref in pending:
                 ray.cancel(ref, force=True)
             raise
@@ -742,7 +742,7 @@ class SlurmExecutor:
                 waiting = still
                 if waiting:
                     time.sleep(1.0)
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, FolderTaken):  # a taken folder stops the run: the rest too
             self._cancel(waiting)
             raise
         return records
