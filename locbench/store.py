@@ -901,7 +901,9 @@ def verify_entry(
     if record.get("manifest_sha256") != _manifest_sha256(record):
         raise DamagedEntry(f"{path}: its content differs from its manifest_sha256")
     if key is not None and record.get("key") != key:
-        raise DamagedEntry(f"{path}: written for key {record.get('key')}, not {key}")
+        held = record.get("key")
+        what = f"written for key {held}" if held else "names no key (an older entry)"
+        raise DamagedEntry(f"{path}: {what}, not {key}")
     on_disk = {
         p.relative_to(directory).as_posix(): p
         for p in directory.rglob("*")
