@@ -17,8 +17,9 @@ Layout of a run directory::
                                     holds the predictions' row count and sha256
 
 Cache entries (fitted models, a learner's features, rendered scenes) are folders whose
-manifest, written last, holds the sha256 and size of every file and a digest of itself
-(:func:`write_entry_manifest`); :func:`verify_entry` checks one before it is trusted.
+manifest, written last, holds the sha256 and size of every file, the key it was written
+for and a digest of itself (:func:`write_entry_manifest`); :func:`verify_entry` checks one
+before it is trusted.
 
 Every file is written to a temporary name and renamed into place, so an
 interrupted run never leaves a half-written file that a later run trusts; files and
@@ -303,6 +304,11 @@ class Transaction:
             for stale in self.root.glob(f".{STAGE_PREFIX}.*"):
                 shutil.rmtree(stale, ignore_errors=True)
 
+    def lock(self) -> None:
+        """Take the run folder's lock now (it is held until the transaction ends): what
+        the command checks from here on is what its commit replaces."""
+        self._begin()
+
     def relative(self, path: Path) -> Path:
         """``path`` (absolute, or relative to the working folder as every path given to
         locbench is: ``run_dir / name``) relative to the resolved root.
@@ -576,13 +582,25 @@ def job_lock(run_dir: Path, job_id: str):
     return file_lock(Path(run_dir) / JOB_LOCKS_DIR / f"{job_id}.lock")
 
 
+def not_a_folder(path: Path) -> bool:
+    """``path`` is there (a file, a link to nothing) but is not a folder."""
+    return (path.exists() or path.is_symlink()) and not path.is_dir()
+
+
 def read_job(directory: Path, tx: Transaction | None = None) -> dict | None:
     """The job record if the job finished (its job.json exists), else None.
 
     Raises:
-        locbench.records.DamagedRecord: job.json does not parse or holds a bad field.
+        locbench.records.DamagedRecord: job.json does not parse, holds a bad field, or
+            names another job than its folder's name says (another dataset, scene,
+            localizer or seed); the job folder is a file.
     """
-    path = Path(directory) / JOB_FILE
+    from locbench.jobs import job_id
+
+    directory = Path(directory)
+    path = directory / JOB_FILE
+    if not_a_folder(directory):
+        raise DamagedRecord(f"{directory}: is not a folder")
     source = tx.source(path) if tx is not None else path
     if source is None or not source.is_file():
         return None
@@ -592,7 +610,14 @@ def read_job(directory: Path, tx: Transaction | None = None) -> dict | None:
         raise DamagedRecord(f"{path}: cannot be read ({exc.strerror})") from None
     except DamagedRecord as exc:  # named by its place in the run folder, not the stage
         raise DamagedRecord(str(exc).replace(str(source), str(path), 1)) from None
-    return record.to_json()
+    data = record.to_json()
+    named = job_id(record.dataset, record.scene, record.localizer, record.seed)
+    if named != directory.name or data.get("job_id", named) != named:
+        raise DamagedRecord(
+            f"{path}: holds {record.localizer!r} on {record.dataset} {record.scene} "
+            f"(seed {record.seed}), not the job its folder {directory.name} names"
+        )
+    return data
 
 
 def poses_text(predictions: pd.DataFrame) -> str:
@@ -690,7 +715,37 @@ def load_predictions(directory: Path, record: dict, tx: Transaction | None = Non
         raise UnusableJob(f"{path}: {len(frame)} predictions, job.json says {rows}")
     if not len(frame):
         raise UnusableJob(f"{path}: predictions file has no rows")
+    _check_prediction_rows(path, frame)
     return frame
+
+
+def _check_prediction_rows(path: Path, frame: pd.DataFrame) -> None:
+    """Each query once, and errors a scoring can have written: translation in [0, inf] m
+    (inf: a failure), rotation in [0, 180]° (an edited file whose sha256 was updated is
+    caught here)."""
+    repeated = frame.duplicated(["sequence", "frame"])
+    if repeated.any():
+        row = frame[repeated].iloc[0]
+        raise UnusableJob(
+            f"{path}: row {int(np.flatnonzero(repeated)[0]) + 1}: query "
+            f"{row['sequence']}/{row['frame']} is listed twice"
+        )
+    try:
+        metres = frame["translation_error_m"].to_numpy(dtype=np.float64)
+        degrees = frame["rotation_error_deg"].to_numpy(dtype=np.float64)
+    except (TypeError, ValueError):
+        raise UnusableJob(f"{path}: predictions file holds an error that is not a number") from None
+    checks = [
+        (~(metres >= 0), "translation_error_m is NaN or negative"),
+        (~((degrees >= 0) & (degrees <= 180)), "rotation_error_deg is NaN or outside [0, 180]"),
+    ]
+    for bad, what in checks:
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise UnusableJob(
+                f"{path}: row {row + 1}: {what} (query "
+                f"{frame['sequence'].iloc[row]}/{frame['frame'].iloc[row]})"
+            )
 
 
 def write_model(directory: Path, stem: str, arrays: Mapping[str, Any], meta: dict) -> None:
@@ -805,33 +860,47 @@ def _manifest_sha256(record: Mapping[str, Any]) -> str:
 
 
 def write_entry_manifest(
-    directory: Path, meta: Mapping[str, Any], manifest: str = CACHE_MANIFEST
+    directory: Path,
+    meta: Mapping[str, Any],
+    manifest: str = CACHE_MANIFEST,
+    *,
+    key: str | None = None,
 ) -> dict:
     """Write ``directory/manifest``: ``meta`` plus ``files`` (:func:`file_digests`) and
     ``manifest_sha256``, the digest of the rest, so an edited manifest is caught too.
+    ``key`` (the cache key the entry is written for, e.g. the name of the folder it is
+    moved to) is recorded as ``key``, so an entry moved to another key's place is caught.
 
     Call it last, once every other file of the entry is written; returns the record.
     """
     record: dict[str, Any] = {**meta, "files": file_digests(directory, manifest)}
+    if key is not None:
+        record["key"] = key
     record["manifest_sha256"] = _manifest_sha256(record)
     write_json(Path(directory) / manifest, record)
     return record
 
 
 def verify_entry(
-    directory: Path, manifest: str = CACHE_MANIFEST, *, extra_files: bool = False
+    directory: Path,
+    manifest: str = CACHE_MANIFEST,
+    *,
+    extra_files: bool = False,
+    key: str | None = None,
 ) -> dict:
     """The manifest of the cache entry ``directory``, once its files are checked against it.
 
-    The manifest's own digest is checked first, then sizes, before any byte of the files
-    is hashed (a truncated file costs one stat).
+    The manifest's own digest is checked first, then its ``key`` (when ``key`` is given:
+    the entry was written for this key), then sizes, before any byte of the files is
+    hashed (a truncated file costs one stat).
     With ``extra_files``, files the manifest does not list are allowed (a user's folder);
     otherwise they make the entry damaged too.
 
     Raises:
         DamagedEntry: ``directory`` is not a folder; the manifest is missing, does not
-            parse, lists no files or was edited; a listed file is missing or differs in size or
-            sha256; or an unlisted file is present. The message is one line.
+            parse, lists no files, was edited or was written for another key; a listed file
+            is missing or differs in size or sha256; or an unlisted file is present. The
+            message is one line.
     """
     directory = Path(directory)
     if directory.is_symlink() or not directory.is_dir():
@@ -851,6 +920,10 @@ def verify_entry(
         raise DamagedEntry(f"{path}: not a manifest (no files with bytes and sha256)")
     if record.get("manifest_sha256") != _manifest_sha256(record):
         raise DamagedEntry(f"{path}: its content differs from its manifest_sha256")
+    if key is not None and record.get("key") != key:
+        held = record.get("key")
+        what = f"written for key {held}" if held else "names no key (an older entry)"
+        raise DamagedEntry(f"{path}: {what}, not {key}")
     on_disk = {
         p.relative_to(directory).as_posix(): p
         for p in directory.rglob("*")

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from executor_plugins import CpuSerialExecutor
 from runfolders import (
@@ -180,6 +181,97 @@ def test_compare_never_replaces_an_evaluated_column_nor_the_reverse(base, tmp_pa
     assert len(metrics) == 1 and metrics["median_translation_m"].iloc[0] < 1e-9
 
 
+def test_a_column_evaluated_while_compare_runs_is_never_replaced(base, tmp_path, capsys):
+    """The identity check and the job's write are one critical section: a column that
+    appears after compare checked the folder stops compare at its job's write."""
+    import runfolders
+
+    from locbench.evaluate import EvaluateConfig
+    from locbench.jobs import job_id
+
+    fixture, _ = base
+    run_dir = tmp_path / "run"
+    results = write_results(tmp_path / "truth.txt", fixture.test)
+    evaluated = EvaluateConfig(
+        dataset="cambridge", predictions=(results,), names=("racer",), out=run_dir,
+        root=fixture.root,
+    )  # fmt: skip
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(runfolders.Racer, "evaluate_config", evaluated)
+        code, _, err = call(
+            capsys, "compare", *_common(fixture, run_dir), "--localizers", "runfolders:Racer",
+            "--workdir", tmp_path / "cache",
+        )  # fmt: skip
+    assert_one_error(code, err, "already has a column 'racer'", "results file", "--overwrite")
+    job = store.read_json(run_dir / "jobs" / job_id("cambridge", "Toy", "racer", 0) / "job.json")
+    assert job["spec"] == "results file"  # the evaluated column stands
+    metrics = store.read_csv(run_dir / "metrics.csv")
+    assert list(metrics["localizer"]) == ["racer"] and metrics["median_translation_m"][0] < 1e-9
+
+
+def test_concurrent_evaluations_under_one_name_leave_one_and_refuse_the_others(base, tmp_path):
+    """Four ``evaluate --name same`` of different files into one folder, each started
+    while the folder's lock is held: one writes the column, three are refused."""
+    import logging
+    import threading
+
+    from locbench.evaluate import EvaluateConfig, evaluate
+    from locbench.geometry import Pose
+    from locbench.jobs import job_id
+
+    fixture, _ = base
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    lock_file = str(run_dir / store.LOCK_FILE)
+    waiting: set[str] = set()
+    changed = threading.Condition()
+
+    class Waiting(logging.Handler):  # filelock says when an acquire has to wait
+        def emit(self, record):
+            if "waiting" in record.getMessage() and lock_file in record.getMessage():
+                with changed:
+                    waiting.add(threading.current_thread().name)
+                    changed.notify_all()
+
+    outcomes: dict[str, object] = {}
+
+    def one(k: int) -> None:
+        poses = {n: Pose.from_quat_t(p.quat, p.t + 0.1 * k) for n, p in fixture.test.items()}
+        path = write_results(tmp_path / f"results{k}.txt", poses)
+        config = EvaluateConfig(
+            dataset="cambridge", predictions=(path,), names=("same",), out=run_dir,
+            root=fixture.root,
+        )  # fmt: skip
+        try:
+            evaluate(config)
+            outcomes[threading.current_thread().name] = path
+        except ConfigError as exc:
+            outcomes[threading.current_thread().name] = exc
+
+    handler, logger = Waiting(logging.DEBUG), logging.getLogger("filelock")
+    level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.DEBUG)
+    threads = [threading.Thread(target=one, args=(k,), name=f"evaluate-{k}") for k in range(4)]
+    try:
+        with store.run_lock(run_dir):
+            for thread in threads:
+                thread.start()
+            with changed:
+                assert changed.wait_for(lambda: len(waiting) == 4, timeout=300), waiting
+    finally:
+        for thread in threads:
+            thread.join(timeout=300)
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+    written = [v for v in outcomes.values() if isinstance(v, Path)]
+    refused = [v for v in outcomes.values() if isinstance(v, ConfigError)]
+    assert len(written) == 1 and len(refused) == 3, outcomes
+    assert all("already has a column 'same'" in str(exc) for exc in refused), refused
+    job = store.read_json(run_dir / "jobs" / job_id("cambridge", "Toy", "same", 0) / "job.json")
+    assert job["source"]["sha256"] == store.file_sha256(written[0])  # the one that said so
+
+
 def test_a_plugin_with_a_builtins_name_is_run_or_refused_never_reused(folder, capsys):
     fixture, run_dir = folder
     before = snapshot(run_dir)
@@ -345,3 +437,89 @@ def test_report_after_a_predictions_file_was_emptied_names_it(folder, capsys):
     assert "unusable and left out" in out.splitlines()[-1]
     assert str(job / "predictions.csv") in out.splitlines()[-1]
     assert "unusable job left out" in (run_dir / "README.md").read_text()
+
+
+# -- a job folder is what its name says ----------------------------------------------------
+
+
+def _job(run_dir: Path) -> Path:
+    (job,) = (run_dir / "jobs").iterdir()
+    return job
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("localizer", "retrieval"), ("scene", "Other"), ("dataset", "sevenscenes"), ("seed", 1)],
+)
+def test_a_job_record_that_contradicts_its_folder_is_unusable_and_named(
+    folder, capsys, field, value
+):
+    _, run_dir = folder
+    job = _job(run_dir)
+    record = store.read_json(job / "job.json")
+    (job / "job.json").write_text(json.dumps({**record, field: value}))
+    code, out, err = call(capsys, "report", run_dir)
+    assert code == 1 and "Traceback" not in err, err
+    last = out.splitlines()[-1]
+    assert "unusable and left out" in last and str(job / "job.json") in last, last
+    assert f"{value!r}" in last or str(value) in last, last
+    assert len(store.read_csv(run_dir / "metrics.csv")) == 0
+    assert store.read_json(run_dir / "run.json")["unusable_jobs"][0]["job_id"] == job.name
+
+
+def test_a_job_folder_replaced_by_a_file_is_unusable_and_named(folder, capsys):
+    _, run_dir = folder
+    job = _job(run_dir)
+    store.remove_entry(job)
+    job.write_text("not a job folder\n")
+    code, out, err = call(capsys, "report", run_dir)
+    assert code == 1 and "Traceback" not in err, err
+    last = out.splitlines()[-1]
+    assert "unusable and left out" in last and f"{job}: is not a folder" in last, last
+
+
+def _edit_predictions(job: Path, edit) -> None:
+    """``edit`` the job's predictions table, with job.json's row count and sha256 made to
+    match (a hand-edited file whose checksum was updated)."""
+    import hashlib
+
+    frame = store.read_predictions(job / "predictions.csv")
+    text = store.csv_text(edit(frame))
+    (job / "predictions.csv").write_text(text)
+    record = store.read_json(job / "job.json")
+    record["queries"] = text.count("\n") - 1
+    record["predictions_sha256"] = hashlib.sha256(text.encode()).hexdigest()
+    (job / "job.json").write_text(json.dumps(record))
+
+
+def _set(column: str, value: float):
+    def edit(frame):
+        frame = frame.copy()
+        frame.loc[0, column] = value
+        return frame
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    ("edit", "needle"),
+    [
+        (_set("translation_error_m", float("nan")), "translation_error_m"),
+        (_set("translation_error_m", -1.0), "translation_error_m"),
+        (_set("rotation_error_deg", float("nan")), "rotation_error_deg"),
+        (_set("rotation_error_deg", -0.5), "rotation_error_deg"),
+        (_set("rotation_error_deg", 181.0), "rotation_error_deg"),
+        (lambda frame: pd.concat([frame, frame.iloc[[1]]], ignore_index=True), "twice"),
+    ],
+    ids=["nan-m", "negative-m", "nan-deg", "negative-deg", "over-180", "duplicate"],
+)
+def test_predictions_out_of_range_or_repeated_make_the_job_unusable(folder, capsys, edit, needle):
+    _, run_dir = folder
+    job = _job(run_dir)
+    _edit_predictions(job, edit)
+    code, out, err = call(capsys, "report", run_dir)
+    assert code == 1 and "Traceback" not in err, err
+    last = out.splitlines()[-1]
+    assert "unusable and left out" in last and str(job / "predictions.csv") in last, last
+    assert needle in last, last
+    assert len(store.read_csv(run_dir / "metrics.csv")) == 0  # no "inf" cell
