@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from locbench import __version__, evaluation, store
-from locbench.errors import ConfigError, FolderTaken, LocbenchError
+from locbench.errors import ConfigError, LocbenchError
 from locbench.records import DamagedRecord, RunManifest
 from locbench.run_statistics import DEFAULT_BLOCK
 
@@ -181,72 +181,6 @@ def check_scored_on(run_dir: Path, scored_on: Mapping[str, Mapping[str, str]], o
                 f" differ from those the run folder {run_dir} scored {scene} on "
                 f"({_scored_text(old)}); one ground truth per table: choose another --out"
             )
-
-
-@dataclass(frozen=True)
-class PlannedJob:
-    """A job a command is about to write: its folder and what it measures."""
-
-    job_id: str
-    dataset: str
-    scene: str
-    localizer: str
-    seed: int
-    identity: str
-
-
-def check_jobs(run_dir: Path, planned: Sequence[PlannedJob], overwrite: bool, option: str) -> None:
-    """One identity per job, before anything is written.
-
-    Two planned jobs never share a folder; a planned job never takes the folder of
-    another (scene, localizer, seed); and it never replaces a job of another localizer
-    identity under the same name (a plug-in class declaring a built-in's name, computed
-    against evaluated columns, another results file), unless ``overwrite``. Each is a
-    ConfigError (:class:`~locbench.errors.FolderTaken`) naming both. A damaged job record
-    is left for the job to redo; a job folder that resolves outside the run folder is a
-    LocbenchError.
-    """
-    seen: dict[str, PlannedJob] = {}
-    for job in planned:
-        other = seen.setdefault(job.job_id, job)
-        if other is not job and other != job:
-            raise ConfigError(
-                f"option {option}: {other.localizer!r} and {job.localizer!r} map to one job "
-                f"folder ({job.job_id}); rename one"
-            )
-    for job in seen.values():
-        check_job_folder(run_dir, job, overwrite, option)
-
-
-def check_job_folder(run_dir: Path, job: PlannedJob, overwrite: bool, option: str) -> None:
-    """The folder of ``job`` holds nothing, a damaged record, or a job of the same
-    (scene, localizer, seed) and localizer identity (any identity with ``overwrite``);
-    else :class:`~locbench.errors.FolderTaken` naming both (see :func:`check_jobs`). Run
-    it under the run folder's lock, with the write it allows."""
-    from locbench.jobs import record_identity
-
-    directory = store.job_dir(run_dir, job.job_id)
-    store.check_inside(run_dir, directory)  # a job folder never links out of the run
-    try:
-        record = store.read_job(directory)
-    except LocbenchError:
-        return
-    if record is None:
-        return
-    held = (record["dataset"], record["scene"], record["localizer"], int(record["seed"]))
-    if held != (job.dataset, job.scene, job.localizer, job.seed):
-        raise FolderTaken(
-            f"option {option}: job folder {directory} holds {held[2]!r} on {held[1]} "
-            f"(seed {held[3]}), not {job.localizer!r} on {job.scene} (seed {job.seed}); "
-            "rename the localizer"
-        )
-    identity = record_identity(record)
-    if job.identity and identity != job.identity and not overwrite:
-        raise FolderTaken(
-            f"option {option}: the run folder {run_dir} already has a column "
-            f"{job.localizer!r} from {identity}, not from {job.identity}; choose another "
-            "name or --out, or give --overwrite to replace it"
-        )
 
 
 def _ordered_unique(*iterables) -> list:

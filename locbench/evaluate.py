@@ -25,10 +25,8 @@ import pandas as pd
 from locbench import evaluation, store
 from locbench.aggregate import (
     Invocation,
-    PlannedJob,
     aggregate,
     check_dataset,
-    check_jobs,
     check_scored_on,
     scene_scored_on,
 )
@@ -36,7 +34,15 @@ from locbench.config import digest
 from locbench.datasets import Scene
 from locbench.datasets.kapture import job_export
 from locbench.errors import ConfigError, LocbenchError
-from locbench.jobs import RESULTS_SPEC, job_id, open_dataset, results_identity, scene_facts
+from locbench.jobs import (
+    RESULTS_SPEC,
+    PlannedJob,
+    check_jobs,
+    job_id,
+    open_dataset,
+    results_identity,
+    scene_facts,
+)
 from locbench.records import JobRecord
 from locbench.results import RESULT_FORMATS, check_source, detect_format, results_reader
 from locbench.runner import RunResult, dataset_root, select_scenes

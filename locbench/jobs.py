@@ -35,13 +35,12 @@ import numpy as np
 import pandas as pd
 
 from locbench import __version__, evaluation, store
-from locbench.aggregate import PlannedJob, check_job_folder
 from locbench.config import digest, thaw
 from locbench.datasets import Dataset, Scene, get_dataset
 from locbench.datasets.kapture import job_export
-from locbench.errors import DatasetError, FolderTaken, JobFailed, LocbenchError
+from locbench.errors import ConfigError, DatasetError, FolderTaken, JobFailed, LocbenchError
 from locbench.localizer import Localizer, RunContext, check_predictions, load_localizer_class
-from locbench.records import JobRecord
+from locbench.records import JobRecord, job_id
 
 log = logging.getLogger(__name__)
 
@@ -117,19 +116,6 @@ class JobSpec:
 RESULTS_SPEC = "results file"  # the spec of a job `locbench evaluate` wrote
 
 
-def job_id(dataset: str, scene: str, localizer: str, seed: int) -> str:
-    """The job's folder name under ``<run>/jobs``: one name per (dataset, scene, localizer,
-    seed). A localizer name that is not a safe file name (``a/b``, ``my method``) is
-    written safely and suffixed with a digest of the name itself, so two names never share
-    a folder (``a/b`` and ``a_b``); a safe name is kept as it is."""
-    safe = "".join(
-        ch if ch.isascii() and (ch.isalnum() or ch in "-_.") else "_" for ch in localizer
-    )
-    if safe != localizer or safe in ("", ".", ".."):
-        safe = f"{safe}-{digest('localizer', localizer, length=8)}"
-    return f"{dataset}__{scene}__{safe}__seed{seed}"
-
-
 def matrix_job_ids(
     dataset: str, scenes: Sequence[str], localizers: Sequence[str], seeds: Sequence[int]
 ) -> tuple[str, ...]:
@@ -167,6 +153,70 @@ def record_identity(record: Mapping[str, Any]) -> str:
         return class_identity(load_localizer_class(spec))
     except Exception:  # noqa: BLE001 (a plug-in that is gone or broken: its spec names it)
         return f"spec {spec}"
+
+
+@dataclass(frozen=True)
+class PlannedJob:
+    """A job a command is about to write: its folder and what it measures."""
+
+    job_id: str
+    dataset: str
+    scene: str
+    localizer: str
+    seed: int
+    identity: str
+
+
+def check_jobs(run_dir: Path, planned: Sequence[PlannedJob], overwrite: bool, option: str) -> None:
+    """One identity per job, before anything is written.
+
+    Two planned jobs never share a folder; a planned job never takes the folder of
+    another (scene, localizer, seed); and it never replaces a job of another localizer
+    identity under the same name (a plug-in class declaring a built-in's name, computed
+    against evaluated columns, another results file), unless ``overwrite``. Each is a
+    ConfigError (:class:`~locbench.errors.FolderTaken`) naming both. A damaged job record
+    is left for the job to redo; a job folder that resolves outside the run folder is a
+    LocbenchError.
+    """
+    seen: dict[str, PlannedJob] = {}
+    for job in planned:
+        other = seen.setdefault(job.job_id, job)
+        if other is not job and other != job:
+            raise ConfigError(
+                f"option {option}: {other.localizer!r} and {job.localizer!r} map to one job "
+                f"folder ({job.job_id}); rename one"
+            )
+    for job in seen.values():
+        check_job_folder(run_dir, job, overwrite, option)
+
+
+def check_job_folder(run_dir: Path, job: PlannedJob, overwrite: bool, option: str) -> None:
+    """The folder of ``job`` holds nothing, a damaged record, or a job of the same
+    (scene, localizer, seed) and localizer identity (any identity with ``overwrite``);
+    else :class:`~locbench.errors.FolderTaken` naming both (see :func:`check_jobs`). Run
+    it under the run folder's lock, with the write it allows."""
+    directory = store.job_dir(run_dir, job.job_id)
+    store.check_inside(run_dir, directory)  # a job folder never links out of the run
+    try:
+        record = store.read_job(directory)
+    except LocbenchError:
+        return
+    if record is None:
+        return
+    held = (record["dataset"], record["scene"], record["localizer"], int(record["seed"]))
+    if held != (job.dataset, job.scene, job.localizer, job.seed):
+        raise FolderTaken(
+            f"option {option}: job folder {directory} holds {held[2]!r} on {held[1]} "
+            f"(seed {held[3]}), not {job.localizer!r} on {job.scene} (seed {job.seed}); "
+            "rename the localizer"
+        )
+    identity = record_identity(record)
+    if job.identity and identity != job.identity and not overwrite:
+        raise FolderTaken(
+            f"option {option}: the run folder {run_dir} already has a column "
+            f"{job.localizer!r} from {identity}, not from {job.identity}; choose another "
+            "name or --out, or give --overwrite to replace it"
+        )
 
 
 def open_dataset(name: str, ground_truth: str = "dataset", gt_root: Path | None = None) -> Dataset:
@@ -387,7 +437,7 @@ def _write_job_folder(
 ) -> dict:
     """:func:`locbench.store.write_job` of ``spec``'s folder (with ``log_text`` as its
     ``log.txt``, or none), under the run folder's lock and after checking there that the
-    folder holds no other localizer's job (:func:`locbench.aggregate.check_job_folder`):
+    folder holds no other localizer's job (:func:`check_job_folder`):
     the check and the write are one critical section, so a column another command wrote
     since the run was planned is never replaced.
 

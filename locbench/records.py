@@ -18,7 +18,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from locbench import __version__
-from locbench.config import thaw
+from locbench.config import digest, thaw
 from locbench.errors import LocbenchError
 
 JOB_STATUSES = ("done", "failed")
@@ -237,6 +237,19 @@ class _Unset:
 
 
 _UNSET: Any = _Unset()  # a field the file does not have (written back as absent)
+
+
+def job_id(dataset: str, scene: str, localizer: str, seed: int) -> str:
+    """The job's folder name under ``<run>/jobs``: one name per (dataset, scene, localizer,
+    seed). A localizer name that is not a safe file name (``a/b``, ``my method``) is
+    written safely and suffixed with a digest of the name itself, so two names never share
+    a folder (``a/b`` and ``a_b``); a safe name is kept as it is."""
+    safe = "".join(
+        ch if ch.isascii() and (ch.isalnum() or ch in "-_.") else "_" for ch in localizer
+    )
+    if safe != localizer or safe in ("", ".", ".."):
+        safe = f"{safe}-{digest('localizer', localizer, length=8)}"
+    return f"{dataset}__{scene}__{safe}__seed{seed}"
 
 
 @dataclass(frozen=True)

@@ -28,10 +28,8 @@ from locbench import store
 from locbench.aggregate import (
     Aggregate,
     Invocation,
-    PlannedJob,
     aggregate,
     check_dataset,
-    check_jobs,
     check_scored_on,
     scene_scored_on,
 )
@@ -40,6 +38,8 @@ from locbench.errors import ConfigError, FolderTaken, LocbenchError
 from locbench.executors import Executor, SerialExecutor
 from locbench.jobs import (
     JobSpec,
+    PlannedJob,
+    check_jobs,
     class_identity,
     job_id,
     load_scene,

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from locbench import records
 from locbench.errors import ConfigError, LocbenchError
 from locbench.records import DamagedRecord, JobRecord, restore_non_finite
 
@@ -595,8 +596,6 @@ def read_job(directory: Path, tx: Transaction | None = None) -> dict | None:
             names another job than its folder's name says (another dataset, scene,
             localizer or seed); the job folder is a file.
     """
-    from locbench.jobs import job_id
-
     directory = Path(directory)
     path = directory / JOB_FILE
     if not_a_folder(directory):
@@ -611,7 +610,7 @@ def read_job(directory: Path, tx: Transaction | None = None) -> dict | None:
     except DamagedRecord as exc:  # named by its place in the run folder, not the stage
         raise DamagedRecord(str(exc).replace(str(source), str(path), 1)) from None
     data = record.to_json()
-    named = job_id(record.dataset, record.scene, record.localizer, record.seed)
+    named = records.job_id(record.dataset, record.scene, record.localizer, record.seed)
     if named != directory.name or data.get("job_id", named) != named:
         raise DamagedRecord(
             f"{path}: holds {record.localizer!r} on {record.dataset} {record.scene} "

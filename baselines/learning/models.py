@@ -9,9 +9,29 @@ the LSTM head carries state along T.
 
 from __future__ import annotations
 
+import functools
+import logging
+
 import numpy as np
 import torch
 from torch import nn
+
+log = logging.getLogger(__name__)
+
+
+@functools.cache
+def cpu_bf16_lstm_runs() -> bool:
+    """Whether ``torch.nn.LSTM`` runs under bfloat16 autocast on this CPU: oneDNN's
+    bfloat16 LSTM needs AVX-512, and without it the call raises (a one-step probe, run
+    once per process; False is logged once)."""
+    probe = nn.LSTM(1, 1, batch_first=True)
+    try:
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            probe(torch.zeros(1, 1, 1))
+    except RuntimeError:
+        log.info("this CPU has no bfloat16 LSTM (oneDNN): the LSTM layer runs in float32")
+        return False
+    return True
 
 
 class PoseRegressor(nn.Module):
@@ -109,8 +129,20 @@ class LstmHead(nn.Module):
         self.regressor = regressor
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        """features (B, T, in_dim) -> poses (B, T, 7); the state starts at zero."""
-        h, _ = self.lstm(features)
+        """features (B, T, in_dim) -> poses (B, T, 7); the state starts at zero.
+
+        Under bfloat16 autocast on a CPU whose oneDNN has no bfloat16 LSTM (no AVX-512:
+        :func:`cpu_bf16_lstm_runs`), the recurrent layer alone runs in float32.
+        """
+        if (
+            features.device.type == "cpu"
+            and torch.is_autocast_enabled("cpu")
+            and not cpu_bf16_lstm_runs()
+        ):
+            with torch.autocast("cpu", enabled=False):
+                h, _ = self.lstm(features.float())
+        else:
+            h, _ = self.lstm(features)
         return self.regressor(self.drop(h))
 
     def input_projection(self, features: torch.Tensor) -> torch.Tensor:
