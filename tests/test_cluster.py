@@ -312,19 +312,17 @@ def test_a_local_ray_run_beside_a_cluster_starts_its_own_instance(
     assert not Path(temp).exists()  # its own folder, removed afterwards
 
 
-@pytest.mark.parametrize("found_through", ["RAY_ADDRESS", "ray_current_cluster"])
 def test_a_plugin_calling_ray_in_a_serial_run_beside_a_cluster_gets_a_local_instance(
-    ray_cluster, cambridge_scene, tmp_path, found_through
+    ray_cluster, cambridge_scene, tmp_path
 ):
     # Ray's first call in a process joins the machine's cluster when RAY_ADDRESS names
-    # it or the latest `ray start` left its address in $RAY_TMPDIR/ray (/tmp/ray)
+    # it, else when the latest `ray start` left its address in $RAY_TMPDIR/ray (/tmp/ray):
+    # both are set, so a run that only cleared RAY_ADDRESS would still join through the file
     env = ray_cluster.env(_env())
     machine = Path(tempfile.mkdtemp(prefix="lb-tmp-"))  # short: Ray's socket paths
-    if found_through == "RAY_ADDRESS":
-        env["RAY_ADDRESS"] = ray_cluster.address
-    else:
-        (machine / "ray").mkdir()
-        (machine / "ray" / "ray_current_cluster").write_text(ray_cluster.address)
+    env["RAY_ADDRESS"] = ray_cluster.address
+    (machine / "ray").mkdir()
+    (machine / "ray" / "ray_current_cluster").write_text(ray_cluster.address)
     env["RAY_TMPDIR"] = str(machine)
     try:
         ran = _compare(
