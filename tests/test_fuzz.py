@@ -33,7 +33,6 @@ import hashlib
 import os
 import shutil
 import tempfile
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,7 +41,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from testdata import FUZZ_CASES, write_cambridge_scene, write_seven_scenes
+from testdata import (
+    record_fuzz_case,
+    timed_fuzz,
+    write_cambridge_scene,
+    write_seven_scenes,
+)
 
 from locbench import store
 from locbench.datasets import get_dataset
@@ -451,19 +455,12 @@ def check_load(dataset: str, scene_name: str, root: Path, mutation: Mutation, ch
     return "loaded"
 
 
-def record(kind: str, outcome: str) -> None:
-    FUZZ_CASES[f"{kind}: {outcome}"] += 1
-
-
 def timed(test):
     """Record the test's wall time for the session summary (tests/conftest.py)."""
 
     def wrapper(*args, **kwargs):
-        start = time.perf_counter()
-        try:
+        with timed_fuzz(test.__name__):
             return test(*args, **kwargs)
-        finally:
-            FUZZ_CASES[f"seconds: {test.__name__}"] += time.perf_counter() - start
 
     wrapper.__name__ = test.__name__
     return wrapper
@@ -479,7 +476,7 @@ def test_cambridge_loader_keeps_the_contract(base_scenes):
         try:
             mutation = data.draw(cambridge_mutation(root))
             outcome = check_load("cambridge", "Toy", root, mutation, check_cambridge_scene)
-            record("cambridge loader", outcome)
+            record_fuzz_case("cambridge loader", outcome)
         finally:
             shutil.rmtree(root.parent, ignore_errors=True)
 
@@ -496,7 +493,7 @@ def test_seven_scenes_loader_keeps_the_contract(base_scenes):
         try:
             mutation = data.draw(seven_mutation(root))
             outcome = check_load("7scenes", "chess", root, mutation, check_seven_scene)
-            record("7scenes loader", outcome)
+            record_fuzz_case("7scenes loader", outcome)
         finally:
             shutil.rmtree(root.parent, ignore_errors=True)
 
@@ -543,7 +540,7 @@ def test_cli_keeps_the_contract(base_scenes, tmp_path):
                 assert all("quaternion norm" in o or "dropped" in o for o in others), lines
                 assert str(root / "Toy") in errors[0], (mutation, errors[0])
                 assert snapshot(run_dir) == before, mutation  # the earlier run is untouched
-                record("cli", "error")
+                record_fuzz_case("cli", "error")
             else:
                 assert result.returncode == 0, (mutation, result.returncode, result.stderr)
                 assert mutation.loads is not False, (mutation, result.stderr)
@@ -552,7 +549,7 @@ def test_cli_keeps_the_contract(base_scenes, tmp_path):
                 scene = get_dataset("cambridge").load_scene(root, "Toy")
                 metrics = pd.read_csv(run_dir / "metrics.csv")
                 assert list(metrics["queries"]) == [len(scene.test_frames)]
-                record("cli", "ran")
+                record_fuzz_case("cli", "ran")
         finally:
             shutil.rmtree(root.parent, ignore_errors=True)
 
@@ -642,7 +639,7 @@ def test_results_sources_keep_the_contract(base_scenes):
                 digest = hashlib.sha256(path.read_bytes()).hexdigest()
                 assert job["source"]["sha256"] == digest, edit
                 outcome = "scored"
-            record(f"results source {kind}", outcome)
+            record_fuzz_case(f"results source {kind}", outcome)
         finally:
             for fd in close:
                 os.close(fd)

@@ -23,7 +23,6 @@ import copy
 import json
 import logging
 import shutil
-import time
 from contextlib import contextmanager, suppress
 from pathlib import Path
 
@@ -31,7 +30,13 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from testdata import FUZZ_CASES, TINY_LEARNER_CONF, make_learner_scene, write_cambridge_scene
+from testdata import (
+    TINY_LEARNER_CONF,
+    make_learner_scene,
+    record_fuzz_case,
+    timed_fuzz,
+    write_cambridge_scene,
+)
 
 from locbench import store
 from locbench.errors import DatasetError
@@ -144,19 +149,6 @@ def check_rebuilt(
     assert snapshot(entry, manifest) == clean, what
 
 
-def record(kind: str, outcome: str) -> None:
-    FUZZ_CASES[f"{kind}: {outcome}"] += 1
-
-
-@contextmanager
-def timed(name: str):
-    start = time.perf_counter()
-    try:
-        yield
-    finally:
-        FUZZ_CASES[f"seconds: {name}"] += time.perf_counter() - start
-
-
 def _scores(record: dict) -> dict:
     return {k: v for k, v in record["metrics"].items() if "time" not in k}
 
@@ -197,9 +189,9 @@ def test_a_damaged_model_entry_is_refitted_with_one_warning(tmp_path):
         assert job["status"] == "done" and _scores(job) == _scores(first), what
         assert job["fit_cached"] is not changed, what
         check_rebuilt(entry, clean, changed, warnings, what, MODEL_MARKER)
-        record("model entry", "refitted" if changed else "reused")
+        record_fuzz_case("model entry", "refitted" if changed else "reused")
 
-    with timed("model entry"):
+    with timed_fuzz("model entry"):
         case()
 
 
@@ -253,9 +245,9 @@ def test_valid_model_entries_exchanged_between_keys_are_refitted_with_one_warnin
             assert job["status"] == "done" and _scores(job) == _scores(clean_job), order
             assert job["fit_cached"] is not out_of_place, order
         assert [snapshot(entry, MODEL_MARKER) for entry in entries] == clean, order
-        record("exchanged model entries", f"{sum(misplaced)} out of place")
+        record_fuzz_case("exchanged model entries", f"{sum(misplaced)} out of place")
 
-    with timed("exchanged model entries"):
+    with timed_fuzz("exchanged model entries"):
         case()
 
 
@@ -336,10 +328,10 @@ def test_a_damaged_feature_cache_is_rebuilt_with_one_warning(tmp_path, monkeypat
         assert np.array_equal(features, clean_features), what
         assert norm["std"] == clean_norm["std"] and norm["mode"] == clean_norm["mode"], what
         check_rebuilt(entry, clean, changed, warnings, what, store.CACHE_MANIFEST)
-        record("feature cache", "rebuilt" if changed else "reused")
+        record_fuzz_case("feature cache", "rebuilt" if changed else "reused")
 
     try:
-        with timed("feature cache"):
+        with timed_fuzz("feature cache"):
             case()
     finally:
         torch.set_num_threads(previous)
@@ -390,9 +382,9 @@ def test_a_damaged_scene_in_the_cache_is_rendered_again_with_one_warning(
         assert [len(s) for s in scene.train] == [TINY_SCENE["train_frames"]], what
         assert _images(snapshot(folder)) == _images(clean), what
         store.verify_entry(folder)
-        record("cached scene", "rendered again" if changed else "reused")
+        record_fuzz_case("cached scene", "rendered again" if changed else "reused")
 
-    with timed("cached scene"):
+    with timed_fuzz("cached scene"):
         case()
 
 
@@ -417,17 +409,17 @@ def test_a_damaged_scene_under_a_user_folder_is_never_rendered_over(clean_scene,
             message = str(exc)
             assert "\n" not in message and str(root) in message, (what, message)
             assert snapshot(folder) == before, what
-            record("user scene", "error")
+            record_fuzz_case("user scene", "error")
             return
         if before == {}:  # an empty folder is a scene to render
             assert _images(snapshot(folder)) != {}, what
-            record("user scene", "rendered into an empty folder")
+            record_fuzz_case("user scene", "rendered into an empty folder")
             return
         assert snapshot(folder) == before, what
         listed = {k for k in clean if not k.startswith("locbench_")}
         assert _images(before).keys() >= listed, what
         assert len(scene.test[0]) == TINY_SCENE["test_frames"], what
-        record("user scene", "loaded")
+        record_fuzz_case("user scene", "loaded")
 
-    with timed("user scene"):
+    with timed_fuzz("user scene"):
         case()

@@ -17,14 +17,12 @@ study's configuration and its own checks), before any work:
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Mapping
-from contextlib import contextmanager
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from testdata import FUZZ_CASES
+from testdata import record_fuzz_case, timed_fuzz
 
 from locbench.config import parse_assignments, thaw
 from locbench.errors import LocbenchError
@@ -116,19 +114,6 @@ def check_refusal(exc: LocbenchError, path: str) -> None:
     assert path.split(".")[-1] in message, f"{path}: names another option: {message}"
 
 
-def record(kind: str, outcome: str) -> None:
-    FUZZ_CASES[f"{kind}: {outcome}"] += 1
-
-
-@contextmanager
-def timed(name: str):
-    start = time.perf_counter()
-    try:
-        yield
-    finally:
-        FUZZ_CASES[f"seconds: {name}"] += time.perf_counter() - start
-
-
 LOCALIZER_OPTIONS = [
     (name, path, default)
     for name in BUILT_IN
@@ -154,14 +139,14 @@ def test_every_localizer_option_is_typed_or_refused_in_one_line():
         except LocbenchError as exc:
             assert text != as_text(default), f"{name}.{path}: its default refused: {exc}"
             check_refusal(exc, path)
-            record("localizer options", "refused")
+            record_fuzz_case("localizer options", "refused")
             return
         value = value_at(setup.conf, path)
         assert typed_like(value, default), f"{name}.{path}={text!r} gave {value!r}"
         assert text != as_text(default) or value == thaw(default), (path, value)
-        record("localizer options", "typed")
+        record_fuzz_case("localizer options", "typed")
 
-    with timed("localizer options"):
+    with timed_fuzz("localizer options"):
         case()
 
 
@@ -182,12 +167,12 @@ def test_every_study_option_is_typed_or_refused_in_one_line():
         except LocbenchError as exc:
             assert text != as_text(default), f"{name} {path}: its default refused: {exc}"
             check_refusal(exc, path)
-            record("study options", "refused")
+            record_fuzz_case("study options", "refused")
             return
         value = value_at(conf, path)
         assert typed_like(value, default), f"{name} {path}={text!r} gave {value!r}"
         assert text != as_text(default) or thaw(value) == thaw(default), (path, value)
-        record("study options", "typed")
+        record_fuzz_case("study options", "typed")
 
-    with timed("study options"):
+    with timed_fuzz("study options"):
         case()

@@ -10,6 +10,7 @@ import contextlib
 import os
 import shutil
 import tempfile
+import time
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
@@ -31,6 +32,21 @@ from locbench.testing import (  # noqa: F401 (re-exported for the tests)
 # Cases the fuzz suite (tests/test_fuzz.py) tried, by outcome, and its seconds; printed
 # at the end of the session by tests/conftest.py.
 FUZZ_CASES: Counter = Counter()
+
+
+def record_fuzz_case(kind: str, outcome: str) -> None:
+    """Count one fuzz case of `kind` by its outcome."""
+    FUZZ_CASES[f"{kind}: {outcome}"] += 1
+
+
+@contextlib.contextmanager
+def timed_fuzz(name: str) -> Iterator[None]:
+    """Add the block's wall time to the seconds of fuzz test `name`."""
+    start = time.perf_counter()
+    try:
+        yield
+    finally:
+        FUZZ_CASES[f"seconds: {name}"] += time.perf_counter() - start
 
 
 def write_seven_scenes(
