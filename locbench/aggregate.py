@@ -217,7 +217,7 @@ def aggregate(
     invocation: Invocation | None = None,
     *,
     thresholds: Sequence[tuple[float, float]] | None = None,
-    block: int | None = None,
+    block: int | str | None = None,
     tx: store.Transaction | None = None,
 ) -> Aggregate:
     """Re-score every finished job of a run folder and write its aggregate files.
@@ -226,7 +226,7 @@ def aggregate(
         run_dir: the run folder.
         invocation: the command that just ran jobs into it (None: re-scoring only).
         thresholds: extra recall thresholds (metres, degrees); None keeps the run's.
-        block: the moving-block length (frames) of the report's ≈ rule, recorded as
+        block: the moving-block length (frames, or ``auto``) of the report's ≈ rule, recorded as
             ``bootstrap_block``; None keeps the run's.
         tx: the transaction to write through (its staged files are read too); None: one
             of its own, committed at the end, so a failure changes nothing.
@@ -270,7 +270,7 @@ def aggregate(
         log.warning("job %s is unusable and left out: %s", job_id, reason)
     manifest = _manifest(previous, invocation, records, unusable, thresholds)
     # Recorded always, so a later re-render marks with the same blocks.
-    manifest["bootstrap_block"] = int(
+    manifest["bootstrap_block"] = (
         block if block is not None else previous.get("bootstrap_block") or DEFAULT_BLOCK
     )
     if invocation is not None:  # every job it planned has a record now

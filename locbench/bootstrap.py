@@ -13,13 +13,25 @@ moving blocks within each sequence).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
 
 
+def sequence_bounds(sequences: Sequence[str]) -> np.ndarray:
+    """(K + 1,) the start of each of the K test sequences of ``sequences`` (runs of equal
+    labels, in test order), then N."""
+    labels = np.asarray(sequences, dtype=object)
+    breaks = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+    return np.r_[0, breaks, len(labels)].astype(np.int64) if len(labels) else np.zeros(1, int)
+
+
 def block_indices(
-    sequences: Sequence[str], block: int, resamples: int, rng: np.random.Generator
+    sequences: Sequence[str],
+    block: int | Sequence[int],
+    resamples: int,
+    rng: np.random.Generator,
 ) -> np.ndarray:
     """Moving-block bootstrap indices (resamples, N) of N queries in test order.
 
@@ -27,22 +39,24 @@ def block_indices(
     replicate concatenates ceil(n / L) blocks of L = min(block, n) consecutive frames,
     each starting uniformly at one of the n - L + 1 positions, cut to n; so every
     replicate keeps each sequence's size and never joins frames of two sequences.
+    ``block``: one length for every sequence, or one per sequence in test order.
     With ``block`` 1 and one sequence this is ``rng.integers(0, N, (resamples, N))``,
     the i.i.d. bootstrap, draw for draw. No queries give (resamples, 0) indices (and draw
     nothing): each replicate of nothing is empty too.
     """
-    if block < 1:
-        raise ValueError(f"block length must be >= 1, got {block}")
-    labels = np.asarray(sequences, dtype=object)
-    n_total = len(labels)
+    n_total = len(sequences)
     if n_total == 0:
         return np.zeros((resamples, 0), dtype=np.int64)
-    breaks = np.flatnonzero(labels[1:] != labels[:-1]) + 1
-    bounds = np.r_[0, breaks, n_total].astype(np.int64)
+    bounds = sequence_bounds(sequences)
+    lengths = [block] * (len(bounds) - 1) if np.isscalar(block) else [int(b) for b in block]
+    if len(lengths) != len(bounds) - 1:
+        raise ValueError(f"{len(lengths)} block lengths for {len(bounds) - 1} sequences")
+    if min(lengths) < 1:
+        raise ValueError(f"block length must be >= 1, got {min(lengths)}")
     parts = []
-    for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
+    for start, stop, wanted in zip(bounds[:-1], bounds[1:], lengths, strict=True):
         n = int(stop - start)
-        length = min(block, n)
+        length = min(wanted, n)
         count = -(-n // length)
         starts = rng.integers(0, n - length + 1, size=(resamples, count))
         if length > 1:
@@ -176,3 +190,49 @@ def two_sided_p_value(replicates: np.ndarray) -> float:
     below = int(np.count_nonzero(replicates <= 0.0))
     above = int(np.count_nonzero(replicates >= 0.0))
     return min(1.0, 2.0 * min(below, above) / count)
+
+
+def _autocovariances(x: np.ndarray, lags: int) -> np.ndarray:
+    """(lags + 1,) the biased sample autocovariances of ``x`` about its mean."""
+    centred = x - x.mean()
+    n = len(x)
+    return np.array([centred[: n - k] @ centred[k:] / n for k in range(lags + 1)])
+
+
+def _flat_top(t: np.ndarray) -> np.ndarray:
+    """The trapezoidal flat-top lag window of Politis & Romano (1995)."""
+    t = np.abs(t)
+    return np.where(t <= 0.5, 1.0, np.where(t <= 1.0, 2.0 * (1.0 - t), 0.0))
+
+
+def correlation_length(series: Sequence[np.ndarray]) -> float:
+    """G / g of a stationary series seen as several independent stretches, frames.
+
+    g = sum_k lambda(k / M) R(k) is the long-run variance and G = sum_k lambda(k / M)
+    |k| R(k), R the autocovariances pooled over the stretches (each about its own mean,
+    weighted by its length), lambda the flat-top window and M = 2 m, m the smallest lag
+    after which K_N = max(5, sqrt(log10 N)) autocorrelations in a row are below
+    2 sqrt(log10 N / N): the spectral estimates of Politis & White (2004, Econometric
+    Reviews 23:53; corrected by Patton, Politis & White 2009, 28:372). For an AR(1)
+    series of correlation r it is 2 r / (1 - r^2); 0 for an i.i.d. series, for a
+    constant one and for stretches too short to tell (fewer than 3 frames).
+    """
+    parts = [np.asarray(s, dtype=np.float64) for s in series if len(s)]
+    if not parts or min(len(s) for s in parts) < 3:
+        return 0.0
+    n_total = sum(len(s) for s in parts)
+    n_min = min(len(s) for s in parts)
+    k_n = max(5, math.ceil(math.sqrt(math.log10(n_total))))
+    m_max = math.ceil(math.sqrt(n_min)) + k_n
+    lags = min(n_min - 1, 2 * m_max + k_n)
+    pooled = sum(len(s) * _autocovariances(s, lags) for s in parts) / n_total
+    if not pooled[0] > 0:
+        return 0.0
+    rho = np.abs(pooled / pooled[0])
+    bound = 2.0 * math.sqrt(math.log10(n_total) / n_total)
+    m = next((m for m in range(lags - k_n + 1) if np.all(rho[m + 1 : m + 1 + k_n] < bound)), m_max)
+    window = min(2 * max(m, 1), m_max, lags)
+    k = np.arange(-window, window + 1)
+    weights = _flat_top(k / window) * pooled[np.abs(k)]
+    g, big_g = float(weights.sum()), float((weights * np.abs(k)).sum())
+    return big_g / g if g > 0 and big_g > 0 else 0.0

@@ -80,6 +80,20 @@ def _positive_int(text: str) -> int:
     return value
 
 
+AUTO_BLOCK = "auto"  # locbench.run_statistics.AUTO (the CLI imports no numeric module)
+
+
+def _block(text: str) -> int | str:
+    if text.strip().lower() == AUTO_BLOCK:
+        return AUTO_BLOCK
+    try:
+        return _positive_int(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected a positive number of frames or {AUTO_BLOCK}, got {text!r}"
+        ) from None
+
+
 def _add_threshold_option(parser: argparse.ArgumentParser, what: str) -> None:
     parser.add_argument(
         "--threshold",
@@ -95,10 +109,11 @@ def _add_threshold_option(parser: argparse.ArgumentParser, what: str) -> None:
 def _add_block_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--block",
-        type=_positive_int,
-        metavar="FRAMES",
+        type=_block,
+        metavar="FRAMES|auto",
         help="moving-block length of the paired bootstrap behind the tables' ≈ marks "
-        "(consecutive frames resampled together; default: the run folder's, else 10)",
+        "(consecutive frames resampled together; auto: chosen from the data per test walk "
+        "and comparison; default: the run folder's, else auto)",
     )
 
 

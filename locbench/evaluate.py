@@ -85,7 +85,7 @@ class EvaluateConfig:
     ground_truth: str = "dataset"
     gt_root: Path | None = None
     thresholds: tuple[tuple[float, float], ...] = ()
-    block: int | None = None
+    block: int | str | None = None
     reference: str | None = None
     overwrite: bool = False
     command: str = ""

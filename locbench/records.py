@@ -73,6 +73,11 @@ def _positive_int(value: Any) -> int:
     return value
 
 
+def _block(value: Any) -> int | str:
+    """A block option: a positive number of frames, or ``auto`` (chosen from the data)."""
+    return value if value == "auto" else _positive_int(value)
+
+
 def _seconds(value: Any) -> float | None:
     if value is None:
         return None
@@ -379,7 +384,8 @@ class RunManifest(_Record):
     Attributes:
         jobs: job folder names in matrix order.
         thresholds: extra recall thresholds, ``[metres, degrees]`` each (positive).
-        bootstrap_block: the ≈ rule's block length in frames (positive).
+        bootstrap_block: the ≈ rule's block length in frames (positive), or ``auto``:
+            chosen from the data per comparison.
         scored_on: scene -> what its jobs are scored on (``fingerprint``,
             ``ground_truth``, ``root``): one ground truth per table.
         extra: every other field, as written.
@@ -427,7 +433,7 @@ class RunManifest(_Record):
         "jobs": (_list_of(_str), False),
         "localizers": (_map_of(_object), False),
         "thresholds": (_list_of(_threshold), False),
-        "bootstrap_block": (_positive_int, False),
+        "bootstrap_block": (_block, False),
         "notes": (_list_of(_str), False),
         "ground_truth": (_map_of(_str), False),
         "ground_truth_files": (_map_of(_str), False),

@@ -72,11 +72,13 @@ from scipy.special import ndtri, stdtr, stdtrit
 
 from locbench.bootstrap import (
     block_indices,
+    correlation_length,
     percentile_interval,
     resample_counts,
     resampled_medians,
     resampled_seed_means,
     seed_indices,
+    sequence_bounds,
     two_sided_p_value,
 )
 from locbench.metrics import DEFAULT_THRESHOLDS, FAILED_ROTATION_DEG, recall_key
@@ -255,7 +257,13 @@ def _scene_major(rows: Sequence[Any], job_set: JobSet) -> list[Any]:
 # --- the paired bootstrap of a difference of medians ------------------------------------
 
 
-DEFAULT_BLOCK = 10  # frames per moving block (``--block``)
+AUTO = "auto"  # ``--block auto``: block lengths chosen from the data (:func:`choose_blocks`)
+DEFAULT_BLOCK: int | str = AUTO  # frames per moving block (``--block``), or AUTO
+Block = int | str  # a block option: frames, or AUTO
+BLOCKS_PER_LENGTH = 4  # a chosen block is this many correlation lengths
+SEGMENT_BLOCKS = 6  # a one-seed comparison's walk segments: at least this many blocks
+SEGMENT_MIN_FRAMES = 10  # ... and at least this many frames
+MIN_SEGMENTS = 3  # the fewest segments a comparison's walks are cut into
 RESAMPLES = 2000  # bootstrap replicates of every paired comparison
 LEVEL = 0.95  # coverage of the interval that decides ≈
 BOOTSTRAP_SEED = 0  # the replicates are reproducible from it
@@ -348,7 +356,10 @@ class PairedDifference:
         difference_m: the translation difference, metres (inf when only b's median is inf,
             -inf when only a's is, 0 when both are).
         low_m, high_m: its interval (:func:`decide`; possibly infinite ends).
-        level, block, resamples: how the intervals were made.
+        level, block, resamples: how the intervals were made (``block``: the option,
+            frames or :data:`AUTO`).
+        blocks: the block length of each test walk, frames (chosen from the data with
+            :data:`AUTO`; the Average: every scene's walks in order).
         rotation_difference_deg, rotation_low_deg, rotation_high_deg: the same for the
             median rotation errors, degrees.
         p_translation, p_rotation: two-sided bootstrap p-values of "no difference", from
@@ -361,7 +372,7 @@ class PairedDifference:
     low_m: float
     high_m: float
     level: float = LEVEL
-    block: int = DEFAULT_BLOCK
+    block: Block = DEFAULT_BLOCK
     resamples: int = RESAMPLES
     rotation_difference_deg: float = 0.0
     rotation_low_deg: float = 0.0
@@ -370,6 +381,7 @@ class PairedDifference:
     p_rotation: float = 1.0
     seeds_a: int = 1
     seeds_b: int = 1
+    blocks: tuple[int, ...] = ()
 
     @property
     def translation_separated(self) -> bool:
@@ -406,6 +418,13 @@ class Replicates:
             cell share (the test sample; nan when unknown, e.g. infinite replicates).
         seed_terms: per cell with two seeds or more and finite medians, (the unbiased
             variance of its mean over seeds, s^2 / S; its degrees of freedom, S - 1).
+        block_dof: the degrees of freedom of the query replicates' variance with blocks
+            chosen from the data and one seed a cell (about 1.5 per block drawn: the
+            moving-block variance's own spread, Künsch 1989); inf otherwise.
+        walk_terms: with blocks chosen from the data and one seed a cell, per scene (the
+            variance of the difference read off its walks' segments, :func:`_walk_term`;
+            its degrees of freedom, segments - 1); none otherwise.
+        blocks: the block length of each test walk, frames.
     """
 
     point: float
@@ -413,6 +432,9 @@ class Replicates:
     query_replicates: np.ndarray
     shared_variance: float
     seed_terms: tuple[tuple[float, int], ...]
+    block_dof: float = math.inf
+    walk_terms: tuple[tuple[float, int], ...] = ()
+    blocks: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -437,7 +459,7 @@ def _medians(errors: np.ndarray, idx: np.ndarray, counts: np.ndarray) -> np.ndar
 class _Resamples:
     """The draws and medians that the comparisons of one table share, made once.
 
-    Every comparison of a row draws from the same stream (:func:`_replicates`), so its
+    Every comparison of a row draws from the same stream (:func:`pair_replicates`), so its
     query draws are the same for every pair, and the row's best cell meets each
     contender under them: its medians are taken once, not once per contender. Only the
     latest draws are kept (an (R, N) array each); the medians are small. Keys hold the
@@ -449,7 +471,7 @@ class _Resamples:
 
     def draws(self, key: tuple, seeds: tuple[int, int]) -> tuple[np.ndarray, ...]:
         """(idx, counts, draws_a, draws_b) of ``key`` = (sequences, block, resamples,
-        stream), drawn in :func:`_replicates`' order."""
+        stream), drawn in :func:`pair_replicates`' order."""
         if self._latest is None or self._latest[0] != (key, seeds):
             sequences, block, resamples, seed = key
             rng = np.random.default_rng(list(seed))
@@ -506,6 +528,126 @@ def _shared_variance(med_a: np.ndarray, med_b: np.ndarray) -> float:
     return max(float(weights @ covariance @ weights), 0.0)
 
 
+# --- the block length chosen from the data -----------------------------------------------
+
+
+def _below_median(errors: np.ndarray) -> np.ndarray:
+    """(N,) per query, the share of a cell's seeds whose error is at or below that seed's
+    median ((S, N) errors; a failure's inf counts as above a finite median)."""
+    medians = np.median(errors, axis=1, keepdims=True)
+    return np.mean(errors <= medians, axis=0)
+
+
+def _median_differences(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) the series whose autocorrelation the difference of two cells' medians has:
+    per query, b's below-median indicator minus a's (the medians' linearization, each
+    cell's density at its median taken as equal)."""
+    return _below_median(b) - _below_median(a)
+
+
+def _walks(sequences: Sequence[str]) -> list[tuple[int, int]]:
+    bounds = sequence_bounds(sequences)
+    return [(int(x), int(y)) for x, y in zip(bounds[:-1], bounds[1:], strict=True)]
+
+
+def choose_blocks(a: QueryErrors, b: QueryErrors) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """Per test walk, the moving-block length of the comparison of ``b`` with ``a`` (the
+    same queries in the same order), and per metric (translation, rotation) the
+    correlation length of their paired differences, frames.
+
+    The correlation length G / g (:func:`locbench.bootstrap.correlation_length`, the
+    spectral estimates of Politis & White 2004 with the correction of Patton, Politis &
+    White 2009) is read off :func:`_median_differences` pooled over the walks; each walk's
+    block is :data:`BLOCKS_PER_LENGTH` times the larger of the two metrics', at least 1
+    frame and at most the walk. Why not their MSE-optimal length, (1.5 (G / g)^2 n)^(1/3):
+    it trades the bias of the bootstrap variance, about G / (g L) of it for blocks of L,
+    against its noise, and an interval needs the bias small: in the simulation
+    (``locbench bench statistics``) those lengths separated two equal one-seed cells of
+    3 walks of 67 frames at rho = 0.9 25% of the time. The bias left is corrected
+    (:func:`_from_medians`).
+    """
+    walks = _walks(a.sequences)
+    ratios = tuple(
+        correlation_length([d[x:y] for x, y in walks])
+        for d in (
+            _median_differences(a.errors, b.errors),
+            _median_differences(a.rotation_errors, b.rotation_errors),
+        )
+    )
+    length = max(ratios)
+    lengths = tuple(
+        int(min(y - x, max(1, math.ceil(BLOCKS_PER_LENGTH * length)))) for x, y in walks
+    )
+    return lengths, ratios
+
+
+def _segments(walks: Sequence[tuple[int, int]], blocks: Sequence[int]) -> list[tuple[int, int]]:
+    """The walks cut into consecutive segments of about :data:`SEGMENT_BLOCKS` blocks (at
+    least :data:`SEGMENT_MIN_FRAMES` frames), and into :data:`MIN_SEGMENTS` in all at
+    least where there are fewer walks."""
+    out: list[tuple[int, int]] = []
+    at_least = -(-MIN_SEGMENTS // len(walks)) if len(walks) < MIN_SEGMENTS else 1
+    for (x, y), block in zip(walks, blocks, strict=True):
+        n = y - x
+        count = min(n, max(at_least, n // max(SEGMENT_MIN_FRAMES, SEGMENT_BLOCKS * block)))
+        edges = np.linspace(x, y, count + 1).round().astype(int)
+        out.extend((int(p), int(q)) for p, q in zip(edges[:-1], edges[1:], strict=True))
+    return out
+
+
+def _walk_term(
+    a: np.ndarray, b: np.ndarray, segments: Sequence[tuple[int, int]]
+) -> tuple[tuple[float, int], ...]:
+    """((variance, segments - 1),) of the difference b - a of two one-seed cells' medians
+    ((1, N) errors each) read off their walks' segments: the variance of the per-segment
+    differences of medians over the number of segments. Segments far apart are nearly
+    independent where frames within a walk are not: this sees a correlation longer than
+    the walk's own estimate of it, at the segments' few degrees of freedom. None with
+    fewer than two segments or an infinite segment median."""
+    if len(segments) < 2:
+        return ()
+    per_segment = np.array(
+        [_difference(np.median(b[0, x:y]), np.median(a[0, x:y])) for x, y in segments]
+    )
+    if not np.all(np.isfinite(per_segment)):
+        return ()
+    return ((float(np.var(per_segment, ddof=1)) / len(segments), len(segments) - 1),)
+
+
+@dataclass(frozen=True)
+class _Floor:
+    """What a one-seed comparison with blocks chosen from the data adds to its replicates:
+    the bias correction of their spread, the block variance's degrees of freedom and the
+    walk term (:func:`_walk_term`)."""
+
+    widening: float
+    block_dof: float
+    walk_terms: tuple[tuple[float, int], ...]
+
+
+def _floor(
+    a: np.ndarray,
+    b: np.ndarray,
+    sequences: Sequence[str],
+    blocks: Sequence[int],
+    correlation: float,
+) -> _Floor:
+    """The :class:`_Floor` of one metric's comparison ((1, N) errors each).
+
+    The moving-block variance with blocks of L is short of the long-run one by about
+    G / (g L) (Künsch 1989; Lahiri 2003, *Resampling Methods for Dependent Data*, 3.3), so
+    the replicates' spread is widened by 1 / sqrt(1 - that), the bias averaged over the
+    walks by their frames (at most sqrt(10)); the variance of n / L blocks has about
+    1.5 n / L degrees of freedom."""
+    walks = _walks(sequences)
+    frames = sum(y - x for x, y in walks)
+    drawn = sum((y - x) / block for (x, y), block in zip(walks, blocks, strict=True))
+    short = correlation * drawn / frames
+    widening = 1.0 / math.sqrt(max(1.0 - short, 0.1))
+    segments = _segments(walks, blocks)
+    return _Floor(widening, max(1.5 * drawn - 1.0, 1.0), _walk_term(a, b, segments))
+
+
 def difference_replicates(
     a: np.ndarray, b: np.ndarray, idx: np.ndarray, draws_a: np.ndarray, draws_b: np.ndarray
 ) -> Replicates:
@@ -539,8 +681,12 @@ def _from_medians(
     med_b: np.ndarray,
     draws_a: np.ndarray,
     draws_b: np.ndarray,
+    floor: _Floor | None = None,
+    blocks: tuple[int, ...] = (),
 ) -> Replicates:
-    """:func:`difference_replicates` from the cells' (S, R) medians under the query draws."""
+    """:func:`difference_replicates` from the cells' (S, R) medians under the query draws;
+    with a ``floor`` (one seed a cell, blocks chosen from the data) the replicates' spread
+    about the point is widened by its bias correction and its terms are kept."""
     point_a, point_b = np.median(a, axis=1), np.median(b, axis=1)
     point = float(_difference(point_b.mean(), point_a.mean()))
     queries = _difference(med_b.mean(axis=0), med_a.mean(axis=0))
@@ -558,12 +704,26 @@ def _from_medians(
         replicates = _difference(
             resampled_seed_means(med_b, draws_b), resampled_seed_means(med_a, draws_a)
         )
+    if floor is None:
+        return Replicates(
+            point=point,
+            replicates=replicates,
+            query_replicates=queries,
+            shared_variance=shared,
+            seed_terms=_seed_term(point_a) + _seed_term(point_b),
+            blocks=blocks,
+        )
+    if math.isfinite(point) and np.all(np.isfinite(replicates)):
+        replicates = point + floor.widening * (replicates - point)
     return Replicates(
         point=point,
         replicates=replicates,
         query_replicates=queries,
         shared_variance=shared,
-        seed_terms=_seed_term(point_a) + _seed_term(point_b),
+        seed_terms=(),
+        block_dof=floor.block_dof,
+        walk_terms=floor.walk_terms,
+        blocks=blocks,
     )
 
 
@@ -586,7 +746,16 @@ def decide(found: Replicates, level: float = LEVEL) -> Decision:
     below Welch's, 2 T_df(-|point| / sqrt(V)): so p < 1 - level still implies that the
     interval excludes 0, and the small p-values that Holm's correction compares with
     alpha / m are not 0 merely because no replicate reached that far.
+
+    One seed a cell with blocks chosen from the data (:func:`choose_blocks`): the interval
+    is at least point ± the larger of t_df(q) sd (sd the replicates' standard deviation,
+    df their ``block_dof``) and t_df(q) sqrt(W) (W the walk terms' variance, df their
+    Welch-Satterthwaite degrees of freedom), and the p-value never below that t's.
     """
+    if not found.seed_terms and (found.walk_terms or math.isfinite(found.block_dof)):
+        floored = _decide_floored(found, level)
+        if floored is not None:
+            return floored
     terms = found.seed_terms
     seed_variance = sum(v for v, _ in terms)
     replicates = found.replicates
@@ -612,10 +781,41 @@ def decide(found: Replicates, level: float = LEVEL) -> Decision:
     return Decision(low, high, two_sided_p_value(replicates), dof, widening)
 
 
-def _replicates(
+def _decide_floored(found: Replicates, level: float) -> Decision | None:
+    """:func:`decide` of a one-seed comparison with blocks chosen from the data; None when
+    the point or a replicate is infinite (the percentile interval alone)."""
+    replicates = found.replicates
+    point = found.point
+    if not (math.isfinite(point) and np.all(np.isfinite(replicates))):
+        return None
+    q = (1 + level) / 2
+    spread = float(np.std(replicates))
+    options = [(float(stdtrit(found.block_dof, q)) * spread, found.block_dof, spread)]
+    if found.walk_terms:
+        variance = sum(v for v, _ in found.walk_terms)
+        if variance > 0:
+            dof = variance**2 / sum(v**2 / d for v, d in found.walk_terms)
+            options.append((float(stdtrit(dof, q)) * math.sqrt(variance), dof, variance**0.5))
+    half, dof, scale = max(options)
+    low, high = percentile_interval(replicates, level)
+    widening = 1.0
+    if (high - low) / 2 > 0 and half > (high - low) / 2:
+        widening = half / ((high - low) / 2)
+        replicates = point + widening * (replicates - point)
+        low, high = percentile_interval(replicates, level)
+    low, high = min(low, point - half), max(high, point + half)
+    p_value = two_sided_p_value(replicates)
+    if scale > 0:
+        p_value = max(p_value, 2 * float(stdtr(dof, -abs(point) / scale)))
+    elif point != 0:
+        p_value = 0.0
+    return Decision(low, high, p_value, dof, widening)
+
+
+def pair_replicates(
     a: QueryErrors,
     b: QueryErrors,
-    block: int,
+    block: Block,
     resamples: int,
     seed: Sequence[int],
     shared: _Resamples | None = None,
@@ -627,8 +827,14 @@ def _replicates(
     if b is None or not len(a.queries):
         return None
     shared = shared or _Resamples()
-    key = (a.sequences, block, resamples, tuple(seed))
+    if block == AUTO:
+        blocks, correlations = choose_blocks(a, b)
+    else:
+        blocks, correlations = (int(block),) * len(_walks(a.sequences)), ()
+    key = (a.sequences, blocks, resamples, tuple(seed))
     idx, counts, draws_a, draws_b = shared.draws(key, (len(a.seeds), len(b.seeds)))
+    one_seed = len(a.seeds) == len(b.seeds) == 1
+    pairs = ((a.errors, b.errors), (a.rotation_errors, b.rotation_errors))
     return tuple(
         _from_medians(
             x,
@@ -637,13 +843,17 @@ def _replicates(
             shared.medians(y, key, idx, counts),
             draws_a,
             draws_b,
+            _floor(x, y, a.sequences, blocks, correlation)
+            if one_seed and correlation is not None
+            else None,
+            blocks,
         )
-        for x, y in ((a.errors, b.errors), (a.rotation_errors, b.rotation_errors))
+        for (x, y), correlation in zip(pairs, correlations or (None, None), strict=True)
     )
 
 
 def _paired(
-    found: tuple[Replicates, Replicates], level: float, block: int, seeds: tuple[int, int]
+    found: tuple[Replicates, Replicates], level: float, block: Block, seeds: tuple[int, int]
 ) -> PairedDifference:
     translation, rotation = found
     t, r = decide(translation, level), decide(rotation, level)
@@ -661,6 +871,7 @@ def _paired(
         p_rotation=r.p_value,
         seeds_a=seeds[0],
         seeds_b=seeds[1],
+        blocks=translation.blocks,
     )
 
 
@@ -668,7 +879,7 @@ def paired_difference(
     a: QueryErrors,
     b: QueryErrors,
     *,
-    block: int = DEFAULT_BLOCK,
+    block: Block = DEFAULT_BLOCK,
     resamples: int = RESAMPLES,
     level: float = LEVEL,
     seed: int = BOOTSTRAP_SEED,
@@ -685,7 +896,7 @@ def paired_difference(
     cell, so the spread of the training runs enters too. Returns None when the two cells
     were not scored on the same queries.
     """
-    found = _replicates(a, b, block, resamples, (seed, 0), shared)
+    found = pair_replicates(a, b, block, resamples, (seed, 0), shared)
     if found is None:
         return None
     return _paired(found, level, block, (len(a.seeds), len(b.seeds)))
@@ -708,13 +919,16 @@ def _mean_over_scenes(found: Sequence[Replicates]) -> Replicates:
         shared_variance=sum(f.shared_variance for f in found) / scenes**2,
         # The mean over K scenes scales every variance by 1 / K^2; the df are unchanged.
         seed_terms=tuple((v / scenes**2, d) for f in found for v, d in f.seed_terms),
+        block_dof=min(f.block_dof for f in found),
+        walk_terms=tuple((v / scenes**2, d) for f in found for v, d in f.walk_terms),
+        blocks=tuple(b for f in found for b in f.blocks),
     )
 
 
 def average_paired_difference(
     pairs: Sequence[tuple[QueryErrors, QueryErrors]],
     *,
-    block: int = DEFAULT_BLOCK,
+    block: Block = DEFAULT_BLOCK,
     resamples: int = RESAMPLES,
     level: float = LEVEL,
     seed: int = BOOTSTRAP_SEED,
@@ -727,7 +941,7 @@ def average_paired_difference(
     ``shared``: as :func:`paired_difference`'s."""
     # Scene k draws from stream (seed, k): the scenes' resamples are independent.
     found = [
-        _replicates(a, b, block, resamples, (seed, k), shared) for k, (a, b) in enumerate(pairs)
+        pair_replicates(a, b, block, resamples, (seed, k), shared) for k, (a, b) in enumerate(pairs)
     ]
     if not found or any(f is None for f in found):
         return None
@@ -889,12 +1103,12 @@ def summarize(
     job_set: JobSet,
     errors: CellErrors | None = None,
     *,
-    block: int = DEFAULT_BLOCK,
+    block: Block = DEFAULT_BLOCK,
 ) -> Summary:
     """The paper table's cells (see the module docstring), marked by
     :func:`mark_within_noise` from the cells' per-query ``errors`` (without them, or
     when a contender's errors do not cover the seeds its cell averages, a row is not
-    marked); ``block``: the moving-block length in frames."""
+    marked); ``block``: the moving-block length in frames, or :data:`AUTO`."""
     n_seeds = max(len(job_set.seeds), 1)
     cells: list[Cell] = []
     usable: dict[tuple[str, str], QueryErrors] = {}
@@ -951,7 +1165,7 @@ def _contender(cell: Cell) -> bool:
 
 
 def mark_within_noise(
-    cells: Sequence[Cell], errors: CellErrors, *, block: int = DEFAULT_BLOCK
+    cells: Sequence[Cell], errors: CellErrors, *, block: Block = DEFAULT_BLOCK
 ) -> list[Cell]:
     """``cells`` with ``mark`` set per scene (and Average): ``best`` and ``within_noise``.
 

@@ -104,10 +104,13 @@ def read_metrics(run_dir: Path) -> pd.DataFrame:
     return load_run(run_dir).metrics
 
 
-def run_block(run: RunFiles) -> int:
-    """The moving-block length (frames) of the run's ≈ rule: ``run.json``'s
-    ``bootstrap_block`` (``--block``), else :data:`locbench.run_statistics.DEFAULT_BLOCK`."""
-    return int(run.manifest.get("bootstrap_block") or run_statistics.DEFAULT_BLOCK)
+def run_block(run: RunFiles) -> run_statistics.Block:
+    """The moving-block length (frames, or ``auto``: chosen from the data) of the run's ≈
+    rule: ``run.json``'s ``bootstrap_block`` (``--block``), else
+    :data:`locbench.run_statistics.DEFAULT_BLOCK` (a run folder written before it was
+    recorded)."""
+    block = run.manifest.get("bootstrap_block") or run_statistics.DEFAULT_BLOCK
+    return block if block == run_statistics.AUTO else int(block)
 
 
 class Predictions:

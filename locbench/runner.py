@@ -71,7 +71,7 @@ class RunConfig:
         overwrite: redo finished jobs and refit cached models.
         thresholds: extra recall thresholds (metres, degrees); empty keeps the run
             folder's.
-        block: moving-block length (frames) of the report's ≈ rule; None keeps the run
+        block: moving-block length (frames, or ``auto``) of the report's ≈ rule; None keeps the run
             folder's (default :data:`locbench.run_statistics.DEFAULT_BLOCK`).
         ground_truth: ``dataset`` (the dataset's own poses) or one of the dataset's
             ``ground_truths`` (e.g. 7-Scenes' ``sfm`` pseudo ground truth).
@@ -93,7 +93,7 @@ class RunConfig:
     workdir: Path = field(default_factory=store.default_cache_dir)
     overwrite: bool = False
     thresholds: tuple[tuple[float, float], ...] = ()
-    block: int | None = None
+    block: int | str | None = None
     ground_truth: str = "dataset"
     gt_root: Path | None = None
     reference: str | None = None

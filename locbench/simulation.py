@@ -26,6 +26,7 @@ module, written by ``locbench bench statistics --write-power-table``).
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -33,8 +34,16 @@ from pathlib import Path
 
 import numpy as np
 
-from locbench.bootstrap import block_indices, percentile_interval, seed_indices
-from locbench.run_statistics import DEFAULT_BLOCK, LEVEL, decide, difference_replicates, holm
+from locbench.bootstrap import percentile_interval
+from locbench.run_statistics import (
+    DEFAULT_BLOCK,
+    LEVEL,
+    Block,
+    QueryErrors,
+    decide,
+    holm,
+    pair_replicates,
+)
 
 POWER_TABLE = Path(__file__).with_name("power.csv")
 POWER_COLUMNS = ("ratio", "seeds", "power", "stderr", "tables")
@@ -51,7 +60,8 @@ class Conditions:
         shared: w, the part of the per-query log-error variance that all seeds and both
             cells share (the test sample).
         seed_sigma_m: sigma_s, the spread of the training runs' offsets.
-        block, resamples, level: the rule's moving-block length, replicates and level.
+        block, resamples, level: the rule's moving-block length (frames, or chosen from
+            the data: ``auto``), replicates and level.
     """
 
     sequences: int = 3
@@ -62,7 +72,7 @@ class Conditions:
     sigma: float = 0.8
     shared: float = 0.5
     seed_sigma_m: float = 1.0
-    block: int = DEFAULT_BLOCK
+    block: Block = DEFAULT_BLOCK
     resamples: int = 1000
     level: float = LEVEL
 
@@ -126,15 +136,24 @@ class Verdict:
     p_value: float
 
 
+def _cell(errors: np.ndarray, labels: tuple[str, ...]) -> QueryErrors:
+    """A simulated cell as the rule reads one (rotation errors 0: translation decides)."""
+    queries = tuple(f"q{i}" for i in range(len(labels)))
+    seeds = tuple(range(len(errors)))
+    return QueryErrors(queries, labels, seeds, errors, np.zeros_like(errors))
+
+
 def compare(
     conditions: Conditions, seeds: tuple[int, int], shift_m: float, rng: np.random.Generator
 ) -> Verdict:
-    """One simulated table's comparison of cell b against cell a by both rules."""
+    """One simulated table's comparison of cell b against cell a by the rules, the
+    replicates drawn as the tables draw them (:func:`locbench.run_statistics.pair_replicates`)
+    from a stream of ``rng``'s."""
     a, b, labels = simulate_pair(conditions, seeds, shift_m, rng)
-    idx = block_indices(labels, conditions.block, conditions.resamples, rng)
-    draws_a = seed_indices(seeds[0], conditions.resamples, rng)
-    draws_b = seed_indices(seeds[1], conditions.resamples, rng)
-    found = difference_replicates(a, b, idx, draws_a, draws_b)
+    stream = tuple(int(x) for x in rng.integers(0, 2**62, 2))
+    found, _ = pair_replicates(
+        _cell(a, labels), _cell(b, labels), conditions.block, conditions.resamples, stream
+    )
     low, high = percentile_interval(found.query_replicates, conditions.level)
     plain_low, plain_high = percentile_interval(found.replicates, conditions.level)
     decision = decide(found, conditions.level)
@@ -197,6 +216,52 @@ def power(conditions: Conditions, seeds: int, ratio: float, tables: int, seed: i
     shift = ratio * conditions.seed_sigma_m
     verdicts = _verdicts(conditions, seeds, shift, tables, seed, case)
     return Power(ratio, seeds, Rate.of([v.new for v in verdicts]))
+
+
+ONE_SEED_RHOS = (0.0, 0.5, 0.9, 0.97)  # frame-to-frame correlations of the one-seed grid
+ONE_SEED_FRAMES = (30, 67, 300)  # frames per test walk of the one-seed grid
+POWER_SDS = 2.0  # the one-seed power's difference, in query-noise standard deviations
+FORMER_BLOCK = 10  # the block length the rule used for every table before it chose one
+
+
+def query_noise_sd(conditions: Conditions, draws: int = 1000, seed: int = 0) -> float:
+    """The standard deviation, metres, of the difference of two one-seed cells' medians
+    of one distribution without training noise: the query noise a one-seed table sees."""
+    c = dataclasses.replace(conditions, seed_sigma_m=0.0)
+    differences = []
+    for k in range(draws):
+        a, b, _ = simulate_pair(c, (1, 1), 0.0, np.random.default_rng([seed, 4000, k]))
+        differences.append(float(np.median(b) - np.median(a)))
+    return float(np.std(differences, ddof=1))
+
+
+@dataclass(frozen=True)
+class OneSeed:
+    """One-seed cells without training noise at one (rho, frames): the rule's false
+    separation, that of moving blocks of :data:`FORMER_BLOCK` frames, and the rule's power
+    when cell b is worse by :data:`POWER_SDS` query-noise standard deviations."""
+
+    rho: float
+    frames: int
+    query_sd_m: float
+    false: Rate
+    false_former: Rate
+    power: Rate
+
+
+def one_seed(conditions: Conditions, tables: int, seed: int = 0) -> OneSeed:
+    """:class:`OneSeed` at ``conditions``' rho and frames (its sigma_s set to 0)."""
+    c = dataclasses.replace(conditions, seed_sigma_m=0.0)
+    former = dataclasses.replace(c, block=FORMER_BLOCK)
+    sd = query_noise_sd(c, draws=max(100, 2 * tables), seed=seed)
+    case = 5000 + int(round(c.rho * 100)) * 1000 + c.frames
+    rules = [
+        _verdicts(c, 1, 0.0, tables, seed, case),
+        _verdicts(former, 1, 0.0, tables, seed, case),
+        _verdicts(c, 1, POWER_SDS * sd, tables, seed, case + 1),
+    ]
+    false, false_former, power = (Rate.of([v.new for v in r]) for r in rules)
+    return OneSeed(c.rho, c.frames, sd, false, false_former, power)
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.signal import lfilter
 
 from locbench import bootstrap
 
@@ -39,3 +40,35 @@ def test_no_queries_give_empty_replicates_and_draw_nothing(sequences):
     idx = bootstrap.block_indices(sequences, 5, 7, rng)
     assert idx.shape == (7, 0) and idx.dtype == np.int64
     assert rng.integers(0, 1000) == np.random.default_rng(0).integers(0, 1000)
+
+
+def test_block_indices_take_one_length_per_sequence():
+    labels = ["a"] * 30 + ["b"] * 12
+    idx = bootstrap.block_indices(labels, (10, 3), 50, np.random.default_rng(0))
+    assert idx.shape == (50, 42)
+    assert np.all(idx[:, :30] < 30) and np.all(idx[:, 30:] >= 30)
+    # b's blocks of 3: frames 30-32, 33-35, ... each a run of consecutive frames
+    runs = idx[:, 30:].reshape(50, 4, 3)
+    assert np.all(np.diff(runs, axis=2) == 1)
+    with pytest.raises(ValueError, match="2 block lengths for 1 sequences"):
+        bootstrap.block_indices(["a"] * 5, (2, 2), 3, np.random.default_rng(0))
+
+
+def _ar1(r: float, n: int, rng: np.random.Generator) -> np.ndarray:
+    """A unit-variance AR(1) series of correlation r (its first 200 frames dropped)."""
+    return lfilter([np.sqrt(1 - r * r)], [1, -r], rng.standard_normal(n + 200))[200:]
+
+
+@pytest.mark.parametrize("r", [0.5, 0.8])
+def test_correlation_length_of_an_ar1_series_is_2r_over_1_minus_r2(r):
+    rng = np.random.default_rng(3)
+    found = bootstrap.correlation_length([_ar1(r, 20_000, rng) for _ in range(4)])
+    assert found == pytest.approx(2 * r / (1 - r * r), rel=0.25)
+
+
+def test_correlation_length_is_0_for_iid_constant_and_too_short_series():
+    rng = np.random.default_rng(4)
+    assert bootstrap.correlation_length([rng.standard_normal(5000)]) < 0.2
+    assert bootstrap.correlation_length([np.ones(100)]) == 0.0
+    assert bootstrap.correlation_length([np.arange(2.0)]) == 0.0
+    assert bootstrap.correlation_length([]) == 0.0

@@ -45,7 +45,7 @@ def test_three_seeds_spread_by_metres_are_not_separated_from_three_at_a():
     assert d.covers_seeds and (d.seeds_a, d.seeds_b) == (3, 3)
     # today's rule: the same query draws, the seeds' medians averaged as measured
     rng = np.random.default_rng([0, 0])
-    idx = block_indices(a.sequences, run_statistics.DEFAULT_BLOCK, 2000, rng)
+    idx = block_indices(a.sequences, 10, 2000, rng)  # the former default
     found = run_statistics.difference_replicates(
         a_errors, b_errors, idx, seed_indices(3, 2000, rng), seed_indices(3, 2000, rng)
     )
@@ -125,3 +125,41 @@ def test_p_values_with_few_seeds_are_never_below_welchs():
     b = cell(9.0 + spread + small_noise(rng, 3))
     d = run_statistics.paired_difference(a, b)
     assert d.translation_separated and 0.0 < d.p_translation < 0.05
+
+
+def test_blocks_chosen_from_the_data_grow_with_the_frames_correlation():
+    rng = np.random.default_rng(5)
+    iid = 1.0 + 0.01 * rng.standard_normal((2, 300))
+    drift = np.cumsum(0.002 * rng.standard_normal((2, 300)), axis=1)  # a random walk
+    flat = run_statistics.paired_difference(cell(iid[:1]), cell(iid[1:]))
+    slow = run_statistics.paired_difference(cell(1 + drift[:1]), cell(1 + drift[1:]))
+    assert flat.block == run_statistics.AUTO and len(flat.blocks) == 3
+    assert max(flat.blocks) <= 2 < min(slow.blocks)
+    fixed = run_statistics.paired_difference(cell(iid[:1]), cell(iid[1:]), block=10)
+    assert fixed.block == 10 and fixed.blocks == (10, 10, 10)
+
+
+def test_one_seed_frames_that_drift_get_the_walk_segments_floor_and_two_seeds_not():
+    """Frames that drift slowly (AR(1), r = 0.97: a walk holds few independent stretches):
+    with one seed a cell the rule's interval holds the replicates' own and is at least the
+    t interval of the spread between the walks' segments; with two seeds a cell the seeds
+    cover a seed's own query noise and no floor is added."""
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(6)
+    drift = lfilter([np.sqrt(1 - 0.97**2)], [1, -0.97], rng.standard_normal((4, 500)))
+    errors = 1.0 + 0.05 * drift[:, 200:]
+    a, b = cell(errors[:1]), cell(errors[1:2])
+    translation, _ = run_statistics.pair_replicates(a, b, run_statistics.AUTO, 2000, (0, 0))
+    assert translation.walk_terms and np.isfinite(translation.block_dof)
+    decision = run_statistics.decide(translation)
+    low, high = percentile_interval(translation.replicates, run_statistics.LEVEL)
+    assert decision.low <= low and high <= decision.high
+    ((variance, dof),) = translation.walk_terms
+    half = float(run_statistics.stdtrit(dof, 0.975)) * np.sqrt(variance)
+    assert decision.high - translation.point >= half - 1e-12
+    assert translation.point - decision.low >= half - 1e-12
+    two = run_statistics.pair_replicates(
+        cell(errors[:2]), cell(errors[2:]), run_statistics.AUTO, 2000, (0, 0)
+    )[0]
+    assert not two.walk_terms and not np.isfinite(two.block_dof) and two.seed_terms

@@ -38,7 +38,7 @@ def test_under_large_training_noise_todays_rule_separates_equal_cells_the_new_on
         np.sqrt(got.new.rate * (1 - got.new.rate) / 40)
     )
     one = simulation.false_separation(LARGE, 1, 20, seed=0)
-    assert one.today == one.new and one.new.rate > 0.5  # one seed cannot see sigma_s
+    assert one.today.rate > 0.5 and one.new.rate > 0.5  # one seed cannot see sigma_s
 
 
 def test_the_new_rule_still_finds_a_large_difference():
@@ -73,3 +73,16 @@ def test_the_committed_power_table_covers_the_benchmarks_grid():
     rows = simulation.read_power_table()
     assert {r.ratio for r in rows} >= {1.0, 2.0, 4.0} and all(r.power.n >= 500 for r in rows)
     assert simulation.seeds_for_power(1.0, 4.0) is not None
+
+
+def test_one_seed_at_rho_0_9_is_separated_at_most_at_the_target_rate():
+    """Two one-seed cells of one distribution, 3 walks of 67 frames at rho = 0.9, no
+    training noise: the rule (blocks chosen from the data) separates them at most 6% of
+    the time (here at most 6 of 60 tables, for Monte Carlo noise); the former fixed blocks
+    of 10 frames did about a quarter of the time."""
+    c = Conditions(rho=0.9, resamples=300)
+    found = simulation.one_seed(c, 60, seed=0)
+    assert found.false.rate <= 0.10, found
+    assert found.false_former.rate >= 0.15, found  # the case the rule is for
+    assert found.power.rate > found.false.rate  # it still sees a difference of 2 sd
+    assert found.query_sd_m > 0 and found.false.n == 60

@@ -6,7 +6,11 @@ each over ``--tables`` tables: the false separation rate of two cells of one
 distribution for 1, 3 and 5 seeds, today's rule (queries only) beside the hierarchical
 one, with sigma_s = 0 and large; the rule's power when the cells differ by 1, 2 and 4
 sigma_s and the fewest seeds reaching 80 %; and a seq-length-sized study's family-wise
-false-finding rate (16 null comparisons) without and with Holm's correction. ``--out
+false-finding rate (16 null comparisons) without and with Holm's correction; and for one
+seed without training noise, per frame correlation rho (0, 0.5, 0.9, 0.97) and walk
+length (30, 67, 300 frames), the rule's false separation beside that of the former fixed
+blocks of 10 frames, and its power for a difference of 2 query-noise standard deviations.
+``--out
 DIR`` writes ``statistics.csv`` (every rate) and ``statistics.png`` (the figure);
 ``--write-power-table`` rewrites the package's ``power.csv``
 (:func:`locbench.simulation.seeds_for_power` reads it).
@@ -23,7 +27,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from locbench import simulation
-from locbench.simulation import Conditions, FalseSeparation, FamilyRate, Power
+from locbench.simulation import Conditions, FalseSeparation, FamilyRate, OneSeed, Power
 
 SEEDS = (1, 3, 5)
 SIGMAS_M = (0.0, 1.0)  # sigma_s: none, and large against the per-query noise of the median
@@ -31,7 +35,7 @@ RATIOS = (1.0, 2.0, 4.0)
 POWER_SEEDS = (2, 3, 5, 8)
 FAMILY = 16  # seq-length: 2 localizers x 4 values of T x 2 windowings
 FAMILY_SEEDS = 3
-PARTS = ("false", "power", "family")
+PARTS = ("false", "power", "family", "one-seed")
 RULES = {"today": "today (queries)", "unwidened": "hierarchical, unwidened", "new": "the rule"}
 
 
@@ -44,6 +48,7 @@ class Results:
     power: tuple[Power, ...]
     family: FamilyRate | None
     seconds: float
+    one_seed: tuple[OneSeed, ...] = ()
 
 
 def measure(
@@ -83,7 +88,14 @@ def measure(
     if "family" in parts:
         rate = simulation.family_rate(conditions, FAMILY_SEEDS, family, tables, seed)
         note("family")
-    return Results(conditions, tuple(false), tuple(power), rate, time.perf_counter() - start)
+    single: list[OneSeed] = []
+    for frames in simulation.ONE_SEED_FRAMES if "one-seed" in parts else ():
+        for rho in simulation.ONE_SEED_RHOS:
+            c = dataclasses.replace(conditions, rho=rho, frames=frames)
+            single.append(simulation.one_seed(c, tables, seed))
+            note(f"one seed, {frames} frames, rho {rho}: {_pct(single[-1].false)}")
+    seconds = time.perf_counter() - start
+    return Results(conditions, tuple(false), tuple(power), rate, seconds, tuple(single))
 
 
 def _pct(rate: simulation.Rate) -> str:
@@ -97,10 +109,16 @@ def conditions_text(c: Conditions, tables: int) -> str:
         f"{c.frames} frames; per-query error {c.median_m} m + seed offset (normal, sigma_s) "
         f"+ {c.scale_m} m x log-normal(sigma {c.sigma}), AR(1) rho {c.rho} along each "
         f"sequence, {c.shared:.0%} of its log-variance shared by all seeds and both cells; "
-        f"moving blocks of {c.block} frames, {c.resamples} replicates, level {c.level}; "
+        f"{_blocks_text(c.block)}, {c.resamples} replicates, level {c.level}; "
         f"power and family at sigma_s {c.seed_sigma_m} m. Rates ± one Monte Carlo "
         "standard error."
     )
+
+
+def _blocks_text(block: int | str) -> str:
+    if block == simulation.FORMER_BLOCK or not isinstance(block, str):
+        return f"moving blocks of {block} frames"
+    return "moving blocks chosen from the data"
 
 
 def report(results: Results, tables: int) -> str:
@@ -117,6 +135,8 @@ def report(results: Results, tables: int) -> str:
             f"{fam.seeds} seeds each (a seq-length-sized study): without Holm "
             f"{_pct(fam.without_holm)}, with Holm {_pct(fam.with_holm)}"
         )
+    if results.one_seed:
+        lines += [""] + _one_seed_lines(results)
     if math.isfinite(results.seconds):
         lines.append(f"({results.seconds:.0f} s)")
     return "\n".join(lines)
@@ -134,6 +154,25 @@ def _false_lines(results: Results) -> list[str]:
             f"{_pct(f.unwidened):>24}  {_pct(f.new):>16}"
         )
     lines.append("")
+    return lines
+
+
+def _one_seed_lines(results: Results) -> list[str]:
+    c = results.conditions
+    lines = [
+        f"One seed, no training noise ({c.sequences} walks per cell): false separation "
+        "(at most 5 % wanted) by the rule and by the former blocks of "
+        f"{simulation.FORMER_BLOCK} frames, and the rule's power for a difference of "
+        f"{simulation.POWER_SDS:g} query-noise standard deviations (sd: of the difference "
+        "of the two cells' medians):",
+        f"  {'frames':>6} {'rho':>5} {'sd':>8}  {'the rule':>14}  "
+        f"{f'blocks of {simulation.FORMER_BLOCK}':>14}  {'power':>14}",
+    ]
+    for r in results.one_seed:
+        lines.append(
+            f"  {r.frames:>6} {r.rho:>5} {r.query_sd_m:>6.3f} m  {_pct(r.false):>14}  "
+            f"{_pct(r.false_former):>14}  {_pct(r.power):>14}"
+        )
     return lines
 
 
@@ -164,12 +203,21 @@ def write_csv(results: Results, path: Path) -> None:
     if fam is not None:
         rows.append(("family_wise", sigma, fam.seeds, 0.0, "new", fam.without_holm))
         rows.append(("family_wise", sigma, fam.seeds, 0.0, "new+holm", fam.with_holm))
+    rows = [(*row, "", "", "") for row in rows]
+    for r in results.one_seed:
+        where = (r.rho, r.frames, f"{r.query_sd_m:.6f}")
+        rows.append(("one_seed_false", 0.0, 1, 0.0, "new", r.false, *where))
+        rows.append(("one_seed_false", 0.0, 1, 0.0, "former", r.false_former, *where))
+        rows.append(("one_seed_power", 0.0, 1, simulation.POWER_SDS, "new", r.power, *where))
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["kind", "seed_sigma_m", "seeds", "ratio", "rule", "rate", "stderr", "n"])
-        for kind, s, n, ratio, rule, rate in rows:
+        writer.writerow(
+            ["kind", "seed_sigma_m", "seeds", "ratio", "rule", "rate", "stderr", "n"]
+            + ["rho", "frames", "query_sd_m"]
+        )
+        for kind, s, n, ratio, rule, rate, *where in rows:
             writer.writerow(
-                [kind, s, n, ratio, rule, f"{rate.rate:.4f}", f"{rate.stderr:.4f}", rate.n]
+                [kind, s, n, ratio, rule, f"{rate.rate:.4f}", f"{rate.stderr:.4f}", rate.n] + where
             )
 
 
@@ -183,7 +231,12 @@ def read_results(path: Path, conditions: Conditions) -> Results:
         rows = list(csv.DictReader(f))
     false: dict[tuple[float, int], dict[str, simulation.Rate]] = {}
     power, family = [], {}
+    single: dict[tuple[float, int, float], dict[str, simulation.Rate]] = {}
     for row in rows:
+        if row["kind"].startswith("one_seed_"):
+            where = (float(row["rho"]), int(row["frames"]), float(row["query_sd_m"]))
+            single.setdefault(where, {})[f"{row['kind']}:{row['rule']}"] = rate(row)
+            continue
         key = (float(row["seed_sigma_m"]), int(row["seeds"]))
         if row["kind"] == "false_separation":
             false.setdefault(key, {})[row["rule"]] = rate(row)
@@ -204,6 +257,17 @@ def read_results(path: Path, conditions: Conditions) -> Results:
         tuple(power),
         fam,
         math.nan,
+        tuple(
+            OneSeed(
+                rho,
+                frames,
+                sd,
+                r["one_seed_false:new"],
+                r["one_seed_false:former"],
+                r["one_seed_power:new"],
+            )
+            for (rho, frames, sd), r in single.items()
+        ),  # fmt: skip
     )
 
 

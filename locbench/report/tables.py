@@ -36,11 +36,13 @@ from locbench.metrics import threshold_text
 from locbench.report import literature
 from locbench.report.literature import Published
 from locbench.run_statistics import (
+    AUTO,
     AVERAGE,
     BEST,
     CELL_COLUMNS,
     DEFAULT_BLOCK,
     WITHIN_NOISE,
+    Block,
     Cell,
     DetailRow,
     Details,
@@ -387,14 +389,39 @@ def published_legend(
     return [*lines, ""]
 
 
-def paired_rule_sentence(block: int = DEFAULT_BLOCK) -> str:
+def chosen_blocks(summary: Summary | None) -> tuple[int, ...]:
+    """The block lengths (frames, ascending, each once) the table's comparisons used."""
+    if summary is None:
+        return ()
+    found = {b for c in summary.cells if c.difference is not None for b in c.difference.blocks}
+    return tuple(sorted(found))
+
+
+def blocks_phrase(block: Block, lengths: Sequence[int] = ()) -> str:
+    """How the ≈ rule's query bootstrap cut the test walks: ``block`` frames, or chosen
+    from the data (``lengths``: the lengths it chose)."""
+    if block != AUTO:
+        return f"in blocks of {block} consecutive frames within each test walk"
+    span = ""
+    if lengths:
+        low, high = min(lengths), max(lengths)
+        span = f"of {low} " if low == high else f"of {low}-{high} "
+    return (
+        f"in blocks {span}consecutive frames within each test walk, chosen from the data "
+        "(per walk and comparison: four times the correlation length of the paired "
+        "differences, Politis & White 2004; with one seed a cell the interval is also at "
+        "least the t interval of the spread between the walks' segments)"
+    )
+
+
+def paired_rule_sentence(block: Block = DEFAULT_BLOCK, lengths: Sequence[int] = ()) -> str:
     """The ≈ rule (:func:`locbench.run_statistics.mark_within_noise`) and what a mark
-    claims, in two sentences."""
+    claims, in two sentences; ``lengths``: the block lengths chosen with ``auto``."""
     return (
         "Bold: the row's lowest median translation error; ≈: a cell whose differences to "
         "the bold one, of the median translation and of the median rotation error, both "
         "have a paired bootstrap 95% interval that contains 0 (both cells resampled at the "
-        f"same queries, in blocks of {block} consecutive frames within each test walk, and "
+        f"same queries, {blocks_phrase(block, lengths)}, and "
         "each cell's seeds resampled; a cell's median is the mean of its per-seed medians; "
         "Average: the mean of the per-scene differences, only when every scene has a "
         "result), so the table cannot tell the two apart; failed cells and inf medians are "
@@ -451,7 +478,7 @@ def one_seed_note(cells: Sequence[Cell | DetailRow] = (), *, every: bool = False
 def table_caption(
     job_set: JobSet,
     ground_truth: Mapping[str, str] | None = None,
-    block: int = DEFAULT_BLOCK,
+    block: Block = DEFAULT_BLOCK,
     summary: Summary | None = None,
 ) -> str:
     """What the paper table's cells mean (the footnote under Markdown, the LaTeX caption).
@@ -460,7 +487,7 @@ def table_caption(
         job_set: the table's jobs.
         ground_truth: scene -> the ground truth that scored it, for scenes not scored
             with the dataset's own poses (``run.json``'s ``ground_truth``).
-        block: the moving-block length (frames) of the ≈ rule.
+        block: the moving-block length (frames, or ``auto``) of the ≈ rule.
         summary: the table's cells; with it, the caption names the compared cells that
             rest on one seed (:func:`one_seed_note`), without it a run of one seed says so.
     """
@@ -486,7 +513,7 @@ def table_caption(
             "[k/n seeds] marks cells where fewer seeds succeeded."
         )
     if len(job_set.localizers) > 1:
-        text += " " + paired_rule_sentence(block)
+        text += " " + paired_rule_sentence(block, chosen_blocks(summary))
         note = _seed_note(job_set, summary)
         text += f" {note}" if note else ""
     return text

@@ -91,7 +91,7 @@ class StudyContext:
     command: str = ""
     executor: Executor | None = None
     reference: str | None = None
-    block: int | None = None
+    block: int | str | None = None
     recorded: Mapping[str, Any] | None = None
 
 

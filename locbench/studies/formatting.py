@@ -77,7 +77,7 @@ def cell_texts(
     localizers: Sequence[str],
     seeds: Sequence[int],
     errors: run_statistics.CellErrors | None = None,
-    block: int = run_statistics.DEFAULT_BLOCK,
+    block: run_statistics.Block = run_statistics.DEFAULT_BLOCK,
 ) -> list[str]:
     """One table row's cells in the run tables' format (seeds, failures, localized
     fraction), one per localizer of ``scene``: the row's best in bold and ≈ marked as

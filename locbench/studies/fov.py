@@ -85,7 +85,7 @@ def world_table(
     seeds: Sequence[int],
     reference: str | None = None,
     errors: run_statistics.CellErrors | None = None,
-    block: int = run_statistics.DEFAULT_BLOCK,
+    block: run_statistics.Block = run_statistics.DEFAULT_BLOCK,
 ) -> tuple[run_statistics.Summary, pd.DataFrame, list[str]]:
     """The paper table of one world: cameras as rows (then Average), localizers as columns,
     ≈ marked by the paired rule from the cells' per-query ``errors``.

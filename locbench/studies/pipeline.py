@@ -220,7 +220,7 @@ class Redecided:
 def redecide(
     study_dir: Path,
     *,
-    block: int | None = None,
+    block: int | str | None = None,
     thresholds: Sequence[tuple[float, float]] | None = None,
 ) -> Redecided:
     """Decide a finished study again from the files it keeps, fitting nothing.

@@ -202,7 +202,7 @@ class Windows:
     runs: dict[str, Path]
     metrics: dict[str, dict[int, pd.DataFrame]]
     errors: dict[str, dict[int, run_statistics.CellErrors]]
-    blocks: dict[str, dict[int, int]]
+    blocks: dict[str, dict[int, int | str]]
 
     def run_dirs(self, windowing: str | None = None) -> dict[int, Path]:
         """T -> the run folder of ``windowing`` (default: the findings' one)."""

@@ -14,10 +14,14 @@ def test_a_tiny_run_prints_every_table_and_writes_the_csv_and_figure(tmp_path, c
     text = capsys.readouterr().out
     for heading in ("False separation", "Power of the new rule", "Family-wise", "AR(1) rho 0.9"):
         assert heading in text
+    assert "One seed, no training noise" in text and "blocks of 10" in text
     with open(out / "statistics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     kinds = {r["kind"] for r in rows}
-    assert kinds == {"false_separation", "power", "family_wise"}
+    assert kinds == {"false_separation", "power", "family_wise", "one_seed_false", "one_seed_power"}
+    single = [r for r in rows if r["kind"] == "one_seed_false"]
+    grid = {(float(r["rho"]), int(r["frames"])) for r in single}
+    assert grid == {(rho, n) for rho in (0.0, 0.5, 0.9, 0.97) for n in (30, 67, 300)}
     false = [r for r in rows if r["kind"] == "false_separation"]
     assert len(false) == 3 * len(statistics.SEEDS) * len(statistics.SIGMAS_M)
     assert all(r["n"] == "2" for r in rows)

@@ -68,7 +68,7 @@ def test_the_paired_rule_decides_separation(tmp_path):
     failed = write_variant(tmp_path / "failed", {"a": a[:1], "b": np.full((1, 40), np.inf)})
     assert alone(compare_cells(failed, ("a", "s"), ("b", "s"))).separated  # a failure is not noise
     assert not alone(compare_cells(failed, ("b", "s"), ("b", "s"))).separated
-    assert json.loads((run / "run.json").read_text())["bootstrap_block"] == 10
+    assert json.loads((run / "run.json").read_text())["bootstrap_block"] == "auto"
     assert brief_verdict(worse).startswith("+0.08 m, paired 95% interval [0.")
     assert "m (rotation +0.00°, [0.00, 0.00]°), separated (family-wise 5%" in brief_verdict(worse)
     p = same.comparison.p_translation

@@ -124,7 +124,9 @@ def test_edited_per_query_errors_change_the_verdict(miniature_study, tmp_path, c
     clone = committed_copy(miniature_study("delta"), tmp_path / "delta")
     baseline = _errors(clone / "runs" / "delta0", JOB)
     assert (baseline > 0).all() and baseline.notna().all()
-    for edit, word in ((baseline + 5.0, "raises"), (baseline * 0.5, "lowers")):
+    # shifts of every query: a scaled error would scale its walks' spread with it
+    lowered = baseline - 0.9 * baseline.min()
+    for edit, word in ((baseline + 5.0, "raises"), (lowered, "lowers")):
         _set_errors(clone / "runs" / "delta0.02", JOB, edit)
         code, out, err = call(capsys, "report", clone)
         assert code == 0, err
@@ -134,7 +136,7 @@ def test_edited_per_query_errors_change_the_verdict(miniature_study, tmp_path, c
         assert line[2:] in found and line[2:] in (clone / "README.md").read_text()
     table = pd.read_csv(clone / "table.csv")
     median = table.loc[table["delta"] == 0.02, "median_translation_m"].iloc[0]
-    assert median == pytest.approx(float((baseline * 0.5).median()))
+    assert median == pytest.approx(float(lowered.median()))
 
 
 def test_incomplete_data_is_a_one_line_error_and_changes_nothing(miniature_study, tmp_path, capsys):
