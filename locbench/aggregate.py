@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from locbench import __version__, evaluation, store
+from locbench.datasets.base import METRES
 from locbench.errors import ConfigError, LocbenchError
 from locbench.records import DamagedRecord, RunManifest
 from locbench.run_statistics import DEFAULT_BLOCK
@@ -200,7 +201,10 @@ def score_job(
         store.UnusableJob: the predictions file does not match the record.
     """
     frame = store.load_predictions(store.job_dir(run_dir, job_id), record, tx)
-    return evaluation.score(frame, thresholds, bootstrap_seed=int(record.get("seed", 0)))
+    metric = record.get("units", METRES) == METRES  # a job written before units: metres
+    return evaluation.score(
+        frame, thresholds, bootstrap_seed=int(record.get("seed", 0)), metric=metric
+    )
 
 
 def job_seconds(records: Sequence[Mapping[str, Any]]) -> float:
@@ -349,6 +353,9 @@ def _manifest(
             "ground_truth": per_scene("ground_truth"),
             "ground_truth_files": per_scene("ground_truth_file"),
             "dropped_frames": per_scene("dropped_frames"),
+            # scene -> m or u, and scene -> the scale its poses were multiplied by
+            "units": per_scene("units"),
+            "metres_per_unit": per_scene("metres_per_unit"),
             "unusable_jobs": [{"job_id": j, "reason": reason} for j, reason in unusable],
         }
     )

@@ -41,6 +41,7 @@ from locbench.jobs import (
     job_id,
     open_dataset,
     results_identity,
+    scale_key,
     scene_facts,
 )
 from locbench.records import JobRecord
@@ -311,6 +312,7 @@ def _score_jobs(
         parts = (scene.dataset, scene.name, scene.fingerprint(), job.file.name, job.file.sha256)
         if job.file.format != "hloc":  # (hloc's keys are those written before formats)
             parts += (job.file.format,)
+        parts += tuple(scale_key(scene))  # another scale is another score
         key = digest("results", *parts)
         previous = _previous(run_dir, job.job_id, tx)
         if previous and previous.get("key") == key and not config.overwrite:
@@ -319,7 +321,7 @@ def _score_jobs(
             with np.errstate(over="raise", invalid="raise"):
                 table = evaluation.results_table(scene, job.poses)
             _check_finite(table, path)
-            summary = evaluation.score(table, config.thresholds)
+            summary = evaluation.score(table, config.thresholds, metric=scene.metric)
         except (ValueError, ArithmeticError) as exc:
             raise LocbenchError(
                 f"{path}: a pose of scene {scene.name} cannot be scored ({exc}); "

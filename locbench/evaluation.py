@@ -72,6 +72,8 @@ def _table(
 ) -> pd.DataFrame:
     # The stored quaternion and t are what is scored: poses.txt re-read by
     # `locbench evaluate` gives the same pose, so the same errors, to the bit.
+    # Poses are stored in the scene's own units; only the errors are scaled to metres.
+    scale = float(scene.metres_per_unit)
     rows = []
     nan4, nan3 = [np.nan] * 4, [np.nan] * 3
     for sequence in scene.test:
@@ -86,7 +88,9 @@ def _table(
                 q, t = unit_quat(estimate[0]), np.asarray(estimate[1], dtype=np.float64)
                 est = Pose.from_quat_t(q, t)
                 c = est.centre
-            (t_err, r_err) = metrics.frame_errors([est], [gt])[0]
+            (t_err, r_err) = metrics.frame_errors(
+                [None if est is None else scaled(est, scale)], [scaled(gt, scale)]
+            )[0]
             row = {"sequence": sequence.name, "frame": frame.name, "localized": est is not None}
             row.update(zip(("qw", "qx", "qy", "qz"), q, strict=True))
             row.update(zip(("tx", "ty", "tz"), t, strict=True))
@@ -105,16 +109,29 @@ def _table(
     return pd.DataFrame(rows, columns=PREDICTION_COLUMNS)
 
 
+def scaled(pose: Pose, metres_per_unit: float) -> Pose:
+    """``pose`` with its translation multiplied by ``metres_per_unit`` (a scene's scale:
+    camera centres scale with it, rotations do not); the pose itself for a factor of 1,
+    so an unscaled scene's errors stay bit for bit what they were."""
+    if metres_per_unit == 1.0:
+        return pose
+    return Pose(pose.R, pose.t * metres_per_unit)
+
+
 def score(
     predictions: pd.DataFrame,
     thresholds: Sequence[tuple[float, float]] = (),
     bootstrap_seed: int = 0,
+    *,
+    metric: bool = True,
 ) -> dict[str, float]:
     """A job's summary (:func:`locbench.metrics.summarize`) from its predictions table.
 
     The per-frame errors are the table's own ``translation_error_m`` and
     ``rotation_error_deg`` (failures inf / 180), so every median equals
     ``np.median`` of those columns. Frame times enter only when every frame has one.
+    A job of a non-metric scene (``metric`` false: errors in model units) is recalled at
+    ``thresholds`` only, read in its units: the default ones are metres.
     """
     times = predictions["time_s"].to_numpy(dtype=np.float64)
     return metrics.summarize(
@@ -123,6 +140,7 @@ def score(
         times_s=times if len(times) and np.all(np.isfinite(times)) else None,
         thresholds=thresholds,
         bootstrap_seed=bootstrap_seed,
+        default_thresholds=metric,
     )
 
 

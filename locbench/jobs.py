@@ -37,6 +37,7 @@ import pandas as pd
 from locbench import __version__, evaluation, store
 from locbench.config import digest, thaw
 from locbench.datasets import Dataset, Scene, get_dataset
+from locbench.datasets.base import METRES
 from locbench.datasets.kapture import job_export
 from locbench.errors import ConfigError, DatasetError, FolderTaken, JobFailed, LocbenchError
 from locbench.localizer import Localizer, RunContext, check_predictions, load_localizer_class
@@ -237,7 +238,24 @@ def scene_facts(scene: Scene) -> dict[str, Any]:
     dropped = {split: list(names) for split, names in scene.dropped_frames.items() if names}
     if dropped:
         facts["dropped_frames"] = dropped
+    facts.update(scale_facts(scene))
     return facts
+
+
+def scale_facts(scene: Scene) -> dict[str, Any]:
+    """The units a scene's jobs are scored in, as job.json records them: ``units`` (``m``
+    or ``u``, model units) and ``metres_per_unit`` (the factor ground truth and estimates
+    were multiplied by)."""
+    return {"units": scene.units, "metres_per_unit": float(scene.metres_per_unit)}
+
+
+def scale_key(scene: Scene) -> list:
+    """The part of a job's key its scene's units make: empty for a metric scene taken as
+    it is (so keys written before scenes had units stay valid), else the units and scale,
+    so that a change of scale never reuses a job scored at another."""
+    if scene.metric and scene.metres_per_unit == 1.0:
+        return []
+    return [scene.units, float(scene.metres_per_unit)]
 
 
 def seed_everything(seed: int) -> None:
@@ -282,6 +300,7 @@ def job_key(scene: Scene, spec: JobSpec) -> str:
         spec.seed,
         __version__,
         [],
+        *scale_key(scene),
     )
 
 
@@ -392,7 +411,8 @@ def _reused_record(spec: JobSpec, key: str) -> dict | None:
     if finished is None:
         return None
     previous, frame = finished
-    summary = evaluation.score(frame, spec.thresholds, spec.seed)
+    metric = previous.get("units", METRES) == METRES
+    summary = evaluation.score(frame, spec.thresholds, spec.seed, metric=metric)
     return {**previous, "metrics": summary, "reused": True}
 
 
@@ -476,7 +496,9 @@ def _fit_and_localize(spec: JobSpec, scene: Scene, facts: dict[str, Any]) -> dic
         facts["runtime_info"] = localizer.runtime_info()
         return write_failure(spec, exc, facts)
     table = evaluation.predictions_table(scene, predictions, times_s)
-    summary = evaluation.score(table, spec.thresholds, bootstrap_seed=spec.seed)
+    summary = evaluation.score(
+        table, spec.thresholds, bootstrap_seed=spec.seed, metric=scene.metric
+    )
     facts.update(
         localize_s=localize_s,
         runtime_info=localizer.runtime_info(),

@@ -98,6 +98,7 @@ def summarize(
     times_s: np.ndarray | None = None,
     thresholds: Sequence[tuple[float, float]] = DEFAULT_THRESHOLDS,
     bootstrap_seed: int = 0,
+    default_thresholds: bool = True,
 ) -> dict[str, float]:
     """Per-job summary of frame errors.
 
@@ -106,8 +107,10 @@ def summarize(
         localized: (N,) bool, the localizer returned a pose.
         times_s: (N,) per-frame localization time in seconds, optional.
         thresholds: (metres, degrees) pairs for recall; the three standard ones
-            are always included.
+            are included unless ``default_thresholds`` is false.
         bootstrap_seed: seed of the bootstrap resampling.
+        default_thresholds: include :data:`DEFAULT_THRESHOLDS` (false for errors in
+            model units, to which metres mean nothing).
     """
     errors = np.asarray(errors, dtype=np.float64).reshape(-1, 2)
     localized = np.asarray(localized, dtype=bool)
@@ -136,7 +139,8 @@ def summarize(
             "median_rotation_ci_high_deg": r_high,
         }
     )
-    for t_max, r_max in dict.fromkeys([*DEFAULT_THRESHOLDS, *map(tuple, thresholds)]):
+    defaults = DEFAULT_THRESHOLDS if default_thresholds else ()
+    for t_max, r_max in dict.fromkeys([*defaults, *map(tuple, thresholds)]):
         out[recall_key(t_max, r_max)] = recall(t_all, r_all, t_max, r_max)
     if times_s is not None and len(times_s):
         times_ms = np.asarray(times_s, dtype=np.float64) * 1e3

@@ -136,6 +136,20 @@ def _threshold(value: Any) -> list:
     return value
 
 
+def _units(value: Any) -> str:
+    if value not in ("m", "u"):
+        raise ValueError("expected m (metres) or u (model units)")
+    return value
+
+
+def _scale(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError("expected a number")
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError("expected a positive finite number")
+    return value
+
+
 def _command(value: Any) -> str | list:
     if isinstance(value, list):
         return _list_of(_str)(value)
@@ -271,6 +285,9 @@ class JobRecord(_Record):
         runtime_info: the localizer's facts (a JSON object).
         conf: the resolved configuration; preset: the preset, or None.
         message: the failure's message ("" when done).
+        units: ``m`` (errors in metres) or ``u`` (model units: a non-metric scene);
+            metres_per_unit: the factor its poses were multiplied by before scoring.
+            Both absent in records written before scenes had units (metres).
         extra: every other field, as written.
     """
 
@@ -291,6 +308,8 @@ class JobRecord(_Record):
     conf: dict = _UNSET
     preset: str | None = _UNSET
     message: str = _UNSET
+    units: str = _UNSET
+    metres_per_unit: float = _UNSET
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     WHAT = "job record"
@@ -312,6 +331,8 @@ class JobRecord(_Record):
         "conf": (_object, False),
         "preset": (_opt_str, False),
         "message": (_str, False),
+        "units": (_units, False),
+        "metres_per_unit": (_scale, False),
     }
 
     @classmethod
@@ -382,6 +403,7 @@ class RunManifest(_Record):
         bootstrap_block: the ≈ rule's block length in frames (positive).
         scored_on: scene -> what its jobs are scored on (``fingerprint``,
             ``ground_truth``, ``root``): one ground truth per table.
+        units, metres_per_unit: scene -> ``m`` or ``u`` and its scale (its jobs').
         extra: every other field, as written.
     """
 
@@ -401,6 +423,8 @@ class RunManifest(_Record):
     ground_truth: Any = _UNSET
     ground_truth_files: Any = _UNSET
     dropped_frames: Any = _UNSET
+    units: Any = _UNSET
+    metres_per_unit: Any = _UNSET
     unusable_jobs: Any = _UNSET
     scored_on: Any = _UNSET
     preset: Any = _UNSET
@@ -432,6 +456,8 @@ class RunManifest(_Record):
         "ground_truth": (_map_of(_str), False),
         "ground_truth_files": (_map_of(_str), False),
         "dropped_frames": (_map_of(_map_of(_list_of(_str))), False),
+        "units": (_map_of(_units), False),
+        "metres_per_unit": (_map_of(_scale), False),
         "unusable_jobs": (_list_of(_object), False),
         "scored_on": (_map_of(_object), False),
         "preset": (_opt_str, False),

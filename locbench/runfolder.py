@@ -17,11 +17,12 @@ import numpy as np
 import pandas as pd
 
 from locbench import run_statistics, store
+from locbench.datasets.base import METRES
 from locbench.errors import LocbenchError
 from locbench.records import DamagedRecord, StudyManifest
 
 STUDY_FILE = "study.json"
-_TEXT_COLUMNS = ("dataset", "scene", "localizer", "status", "message")
+_TEXT_COLUMNS = ("dataset", "scene", "localizer", "status", "message", "units")
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,10 @@ def _normalize_metrics(frame: pd.DataFrame) -> pd.DataFrame:
             frame[column] = pd.to_numeric(frame[column], errors="coerce").astype(float)
     if "status" not in frame.columns:
         frame["status"] = "done"
+    # a metrics.csv written before scenes had units (or a job record without them) is metres
+    if "units" not in frame.columns:
+        frame["units"] = METRES
+    frame["units"] = frame["units"].replace("", METRES)
     return frame
 
 

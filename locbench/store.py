@@ -82,6 +82,7 @@ METRICS_COLUMNS = [
     "median_rotation_localized_deg",
     "mean_translation_m",
     "mean_rotation_deg",
+    "units",  # m, or u (model units: every length of the row is in the scene's units)
 ]
 
 
@@ -979,6 +980,7 @@ def metrics_table(records: Iterable[dict]) -> pd.DataFrame:
     for record in records:
         row = {k: record.get(k) for k in JOB_COLUMNS}
         row.update(record.get("metrics") or {})
+        row["units"] = record.get("units") or "m"  # a record written before units: metres
         row["fit_s"] = record.get("fit_s")
         row["localize_s"] = record.get("localize_s")
         row["message"] = record.get("message", "")

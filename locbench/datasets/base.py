@@ -27,6 +27,8 @@ from locbench.geometry import Pose
 Environment = Literal["outdoor", "indoor"]
 ENVIRONMENTS: tuple[str, ...] = ("outdoor", "indoor")
 
+METRES, MODEL_UNITS = "m", "u"  # a scene's length unit as tables print it
+
 
 def natural_key(text: str) -> list:
     """Sort key that orders ``seq2`` before ``seq10``."""
@@ -257,6 +259,11 @@ class Scene:
             left out (e.g. broken labels), recorded in the run manifest and report.
         ground_truth: which poses score the scene, when not the dataset's own (e.g.
             a pseudo ground truth file); empty for the dataset's own.
+        metric: whether its poses, once multiplied by ``metres_per_unit``, are in metres
+            (the built-in datasets are; a COLMAP or kapture scene only when its
+            ``locbench_scene.json`` says so). A non-metric scene is scored in model units.
+        metres_per_unit: the factor that takes the scene's lengths to metres; ground
+            truth and estimates are multiplied by it before scoring (1: as they are).
     """
 
     dataset: str
@@ -268,6 +275,13 @@ class Scene:
     extra: dict = field(default_factory=dict)
     dropped_frames: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     ground_truth: str = ""
+    metric: bool = True
+    metres_per_unit: float = 1.0
+
+    @property
+    def units(self) -> str:
+        """``m`` for a metric scene, ``u`` (model units) otherwise."""
+        return METRES if self.metric else MODEL_UNITS
 
     @property
     def train_frames(self) -> list[Frame]:

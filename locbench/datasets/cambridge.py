@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import json
 import logging
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -207,7 +209,47 @@ def read_scene_info(folder: Path) -> dict:
         raise DatasetError(
             f"{path}: environment {environment!r} is not one of {', '.join(ENVIRONMENTS)}"
         )
+    if "metric" in info and not isinstance(info["metric"], bool):
+        raise DatasetError(f"{path}: metric {info['metric']!r} is not true or false")
+    if "metres_per_unit" in info:
+        info["metres_per_unit"] = check_metres_per_unit(info["metres_per_unit"], str(path))
     return info
+
+
+def check_metres_per_unit(value: object, where: str) -> float:
+    """A scale factor (``metres_per_unit`` of a scene file, ``--metres-per-unit``): a
+    positive finite number; else a DatasetError naming ``where``."""
+    # bool is an int to Python, but `true` is no scale
+    number = value if isinstance(value, int | float) and not isinstance(value, bool) else None
+    if number is None or not (math.isfinite(number) and number > 0):
+        raise DatasetError(
+            f"{where}: metres_per_unit {value!r} is not a positive finite number "
+            "(the metres one unit of the scene's poses is)"
+        )
+    return float(number)
+
+
+def scene_units(info: Mapping, folder: Path) -> tuple[bool, float]:
+    """(metric, metres_per_unit) of a COLMAP or kapture scene from its checked
+    ``locbench_scene.json`` (:func:`read_scene_info`): metric only when the file says
+    ``"metric": true`` or gives a scale (a scaled scene is in metres once scaled)."""
+    scale = float(info.get("metres_per_unit", 1.0))
+    if info.get("metric") is False and "metres_per_unit" in info:
+        raise DatasetError(
+            f"{folder / SCENE_INFO_FILE}: metres_per_unit {scale:g} with metric false "
+            "(a scale takes the poses to metres: leave out one of them)"
+        )
+    return bool(info.get("metric", False)) or "metres_per_unit" in info, scale
+
+
+def check_metric_scene_info(info: Mapping, folder: Path, dataset: str) -> None:
+    """A built-in dataset's scenes are in metres: a scene file there that says otherwise
+    (``"metric": false``, a scale other than 1) is a DatasetError naming it."""
+    if info.get("metric") is False or info.get("metres_per_unit", 1.0) != 1.0:
+        raise DatasetError(
+            f"{folder / SCENE_INFO_FILE}: {dataset} scenes are in metres; metric and "
+            "metres_per_unit are for colmap and kapture scenes"
+        )
 
 
 def scene_mask(folder: Path) -> Path | None:
@@ -243,6 +285,7 @@ class CambridgeDataset(Dataset):
             known = ", ".join(self.scene_names(root)) or "none"
             raise DatasetError(f"unknown scene {scene!r} under {root} (found: {known})")
         info = read_scene_info(folder)
+        check_metric_scene_info(info, folder, self.name)
         splits = {split: read_split_file(folder / f) for split, f in SPLIT_FILES.items()}
         check_disjoint_splits(
             (splits["train"].path, splits["train"].lines),

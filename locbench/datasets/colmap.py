@@ -486,9 +486,10 @@ class ColmapDataset(Dataset):
         if scene not in self.scene_names(root):
             known = ", ".join(self.scene_names(root)) or "none"
             raise DatasetError(f"unknown scene {scene!r} under {root} (found: {known})")
-        from locbench.datasets.cambridge import read_scene_info, scene_mask
+        from locbench.datasets.cambridge import read_scene_info, scene_mask, scene_units
 
         info = read_scene_info(folder)  # the same optional locbench_scene.json
+        metric, metres_per_unit = scene_units(info, folder)
         model = read_model(find_model(folder))
         lists = {split: read_image_list(folder / f) for split, f in SPLIT_FILES.items()}
         check_disjoint_splits(
@@ -551,6 +552,8 @@ class ColmapDataset(Dataset):
             test=sequences["test"],
             environment=info.get("environment", self.environment),
             extra={**info, "colmap_model": str(model.path)},
+            metric=metric,
+            metres_per_unit=metres_per_unit,
             points_digest=file_sha256(model.file("points3D")),
         )
 

@@ -452,9 +452,10 @@ class KaptureDataset(Dataset):
             self.explain_unlisted_scene(root, scene)
             known = ", ".join(self.scene_names(root)) or "none"
             raise DatasetError(f"unknown scene {scene!r} under {root} (found: {known})")
-        from locbench.datasets.cambridge import read_scene_info, scene_mask
+        from locbench.datasets.cambridge import read_scene_info, scene_mask, scene_units
 
         info = read_scene_info(folder)  # the same optional locbench_scene.json
+        metric, metres_per_unit = scene_units(info, folder)
         kaptures = {"train": read_kapture(mapping), "test": read_kapture(test)}
         _check_disjoint(kaptures["train"], kaptures["test"])
         mask = scene_mask(folder)
@@ -467,6 +468,8 @@ class KaptureDataset(Dataset):
             test=sequences["test"],
             environment=info.get("environment", "outdoor"),
             extra={**info, "kapture_records": _record_keys(kaptures["test"])},
+            metric=metric,
+            metres_per_unit=metres_per_unit,
         )
 
     def explain_unlisted_scene(self, root: Path, scene: str) -> None:
