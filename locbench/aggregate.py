@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 
 from locbench import __version__, evaluation, store
-from locbench.datasets.base import METRES
 from locbench.errors import ConfigError, LocbenchError
+from locbench.metrics import METRES
 from locbench.records import DamagedRecord, RunManifest
 from locbench.run_statistics import DEFAULT_BLOCK
 

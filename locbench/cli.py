@@ -565,14 +565,20 @@ def cmd_datasets(args: argparse.Namespace) -> int:
             print(f"{name}: not available ({exc})")
             continue
         root = args.root or dataset.default_root()
+        notes: list[str] = []
         if root is None:
             scenes = "(give --root to list scenes)"
         else:
             try:
-                scenes = ", ".join(dataset.scene_names(Path(root))) or "(none found)"
+                found = dataset.scene_names(Path(root))
+                scenes = ", ".join(found) or "(none found)"
+                for scene in found:
+                    notes += dataset.scene_notes(Path(root), scene)
             except LocbenchError as exc:
                 scenes = f"({exc})"
         print(f"{name}: {dataset.description}\n  scenes: {scenes}")
+        for note in notes:
+            print(f"  {note}")
     return 0
 
 

@@ -37,10 +37,10 @@ import pandas as pd
 from locbench import __version__, evaluation, store
 from locbench.config import digest, thaw
 from locbench.datasets import Dataset, Scene, get_dataset
-from locbench.datasets.base import METRES
 from locbench.datasets.kapture import job_export
 from locbench.errors import ConfigError, DatasetError, FolderTaken, JobFailed, LocbenchError
 from locbench.localizer import Localizer, RunContext, check_predictions, load_localizer_class
+from locbench.metrics import METRES
 from locbench.records import JobRecord, job_id
 
 log = logging.getLogger(__name__)

@@ -18,6 +18,9 @@ from locbench.geometry import Pose, rotation_error_deg, translation_error_m
 
 FAILED_TRANSLATION_M = float("inf")
 FAILED_ROTATION_DEG = 180.0
+# A scene's length unit as tables print it: metres, or the units of a model whose
+# scale is unknown (an SfM reconstruction's).
+METRES, MODEL_UNITS = "m", "u"
 DEFAULT_THRESHOLDS: tuple[tuple[float, float], ...] = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
 
 

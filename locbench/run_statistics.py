@@ -79,7 +79,7 @@ from locbench.bootstrap import (
     seed_indices,
     two_sided_p_value,
 )
-from locbench.metrics import DEFAULT_THRESHOLDS, FAILED_ROTATION_DEG, recall_key
+from locbench.metrics import DEFAULT_THRESHOLDS, FAILED_ROTATION_DEG, METRES, recall_key
 
 AVERAGE = "Average"
 BEST, WITHIN_NOISE = "best", "within_noise"  # values of a cell's ``mark``
@@ -113,12 +113,14 @@ class Threshold:
         return (self.metres, self.degrees)
 
 
-def recall_thresholds(extra: Iterable[Sequence[float]] = ()) -> tuple[Threshold, ...]:
-    """The three default thresholds, then ``extra`` ((metres, degrees) pairs, e.g. a
-    run.json's ``thresholds``), each once."""
-    pairs = dict.fromkeys(
-        (float(t), float(r)) for t, r in [*DEFAULT_THRESHOLDS, *(tuple(p) for p in extra)]
-    )
+def recall_thresholds(
+    extra: Iterable[Sequence[float]] = (), *, defaults: bool = True
+) -> tuple[Threshold, ...]:
+    """The three default thresholds (unless ``defaults`` is false: a table of scenes in
+    model units, to which metres mean nothing), then ``extra`` ((metres, degrees) pairs,
+    e.g. a run.json's ``thresholds``), each once."""
+    given = [*(DEFAULT_THRESHOLDS if defaults else ()), *(tuple(p) for p in extra)]
+    pairs = dict.fromkeys((float(t), float(r)) for t, r in given)
     return tuple(Threshold(t, r) for t, r in pairs)
 
 
@@ -134,12 +136,38 @@ class JobSet:
         scenes: row order (the run's scene order).
         localizers: column order (the run's localizer order).
         seeds: the seeds every (scene, localizer) cell was meant to run.
+        units: (scene, ``m`` or ``u``) for the scenes whose jobs say; a scene not
+            listed is in metres.
     """
 
     dataset: str
     scenes: tuple[str, ...]
     localizers: tuple[str, ...]
     seeds: tuple[int, ...]
+    units: tuple[tuple[str, str], ...] = ()
+
+    def unit(self, scene: str) -> str:
+        """``m`` or ``u`` (model units) for a scene; the common unit for Average."""
+        if scene == AVERAGE:
+            return self.table_unit or METRES
+        return dict(self.units).get(scene, METRES)
+
+    @property
+    def table_unit(self) -> str | None:
+        """The unit every scene of the table is in, None when they differ (a table
+        mixing metres with model units, which no Average may pool)."""
+        found = {self.unit(scene) for scene in self.scenes} or {METRES}
+        return found.pop() if len(found) == 1 else None
+
+    @property
+    def any_metric(self) -> bool:
+        """Whether some scene is in metres (the default recall thresholds apply to it)."""
+        return not self.scenes or any(self.unit(s) == METRES for s in self.scenes)
+
+    @property
+    def rows(self) -> tuple[str, ...]:
+        """The table's rows: the scenes, then Average unless units differ."""
+        return (*self.scenes, AVERAGE) if self.table_unit else self.scenes
 
 
 def ordered_unique(*iterables: Iterable[Any]) -> list[Any]:
@@ -189,7 +217,19 @@ def job_sets(
         else:  # the manifest's scenes are a union over datasets: keep this dataset's
             rank = {scene: i for i, scene in enumerate(manifest_scenes)}
             scenes = sorted(ordered_unique(found), key=lambda s: rank.get(s, len(rank)))
-        sets.append(JobSet(str(dataset), tuple(scenes), tuple(localizers), tuple(seeds)))
+        units = {}
+        if "units" in rows.columns:
+            for scene, unit in zip(rows["scene"], rows["units"], strict=True):
+                units.setdefault(str(scene), str(unit or METRES))
+        sets.append(
+            JobSet(
+                str(dataset),
+                tuple(scenes),
+                tuple(localizers),
+                tuple(seeds),
+                tuple((scene, units[scene]) for scene in scenes if scene in units),
+            )
+        )
     return sets
 
 
@@ -789,6 +829,7 @@ class Cell(RowIdentity):
     localized_fraction: float
     difference: PairedDifference | None = None
     mark: str = ""
+    units: str = METRES
 
 
 # The flat files' columns (table.csv, details.csv) of a row's ``difference`` to its
@@ -919,9 +960,12 @@ def summarize(
                     median_rotation_deg=mean(done[_R]) if some else math.nan,
                     median_rotation_std_deg=std(done[_R]) if some else math.nan,
                     localized_fraction=mean(done[_FRACTION]) if some else math.nan,
+                    units=job_set.unit(scene),
                 )
             )
         cells.extend(scene_cells)
+        if not job_set.table_unit:  # metres and model units: no Average may pool them
+            continue
         with_values = [c for c in scene_cells if c.scenes_done]
         identity = _average_identity(job_set, localizer, n_seeds, scene_cells)
         # The spread of the Average is that of the per-seed averages, so each seed must
@@ -936,6 +980,7 @@ def summarize(
                 median_rotation_deg=mean(c.median_rotation_deg for c in with_values),
                 median_rotation_std_deg=std(a[1] for a in averages),
                 localized_fraction=mean(c.localized_fraction for c in with_values),
+                units=job_set.unit(AVERAGE),
             )
         )
     marked = mark_within_noise(_scene_major(cells, job_set), usable, block=block)
@@ -1054,6 +1099,7 @@ class DetailRow(RowIdentity):
     difference: PairedDifference | None = None
     mark: str = ""
     seed_medians: tuple[tuple[int, float, float], ...] = ()
+    units: str = METRES
 
 
 def seed_median_columns(seed: int) -> tuple[str, str]:
@@ -1101,9 +1147,14 @@ def details(
     summary: Summary | None = None,
 ) -> Details:
     """The wide table's numbers (see :class:`DetailRow`) with recall at ``thresholds``
-    (default: :func:`recall_thresholds`, the three defaults); ``summary``
+    (default: :func:`recall_thresholds`, the three defaults; none of them for a job set
+    whose scenes are all in model units); ``summary``
     (:func:`summarize` of the same job set) gives each row's difference to the best."""
-    thresholds = tuple(thresholds) if thresholds is not None else recall_thresholds()
+    if thresholds is None:
+        thresholds = recall_thresholds()
+    if not job_set.any_metric:  # metres mean nothing in model units
+        thresholds = [t for t in thresholds if t.pair() not in DEFAULT_THRESHOLDS]
+    thresholds = tuple(thresholds)
     columns = [*_VALUE_COLUMNS, *(t.key for t in thresholds), *_TIME_COLUMNS]
     n_seeds = max(len(job_set.seeds), 1)
     rows: list[DetailRow] = []
@@ -1119,7 +1170,12 @@ def details(
         compared = {"difference": cell.difference, "mark": cell.mark} if cell else {}
         per_seed = tuple((seed, *seed_medians[seed]) for seed in sorted(seed_medians))
         return DetailRow(
-            **identity.fields(), **plain, recall=recall, **compared, seed_medians=per_seed
+            **identity.fields(),
+            **plain,
+            recall=recall,
+            **compared,
+            seed_medians=per_seed,
+            units=job_set.unit(identity.scene),
         )
 
     for localizer in job_set.localizers:
@@ -1147,6 +1203,8 @@ def details(
             if identity.scenes_done:
                 with_values.append(values)
         rows.extend(scene_rows)
+        if not job_set.table_unit:  # metres and model units: no Average may pool them
+            continue
         identity = _average_identity(job_set, localizer, n_seeds, scene_rows)
         # A seed's Average only over every scene, as the paper table's spread is.
         averages = {

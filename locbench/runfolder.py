@@ -17,8 +17,8 @@ import numpy as np
 import pandas as pd
 
 from locbench import run_statistics, store
-from locbench.datasets.base import METRES
 from locbench.errors import LocbenchError
+from locbench.metrics import METRES
 from locbench.records import DamagedRecord, StudyManifest
 
 STUDY_FILE = "study.json"

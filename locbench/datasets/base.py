@@ -23,11 +23,10 @@ import numpy as np
 from locbench.cameras import Camera
 from locbench.errors import ConfigError, DatasetError
 from locbench.geometry import Pose
+from locbench.metrics import METRES, MODEL_UNITS
 
 Environment = Literal["outdoor", "indoor"]
 ENVIRONMENTS: tuple[str, ...] = ("outdoor", "indoor")
-
-METRES, MODEL_UNITS = "m", "u"  # a scene's length unit as tables print it
 
 
 def natural_key(text: str) -> list:
@@ -358,6 +357,11 @@ class Dataset(ABC):
     def default_scenes(self, found: list[str]) -> list[str]:
         """The scenes a comparison runs when ``--scenes`` is not given."""
         return found
+
+    def scene_notes(self, root: Path, scene: str) -> list[str]:
+        """What ``locbench datasets`` says of a scene beyond its name (e.g. that rig
+        offsets place its cameras), one line each; none by default."""
+        return []
 
     def explain_unlisted_scene(self, root: Path, scene: str) -> None:
         """Raise a DatasetError naming what the folder of ``scene``, which

@@ -440,6 +440,20 @@ class KaptureDataset(Dataset):
                 names.append(folder.name if query == QUERY else f"{folder.name}{SEPARATOR}{query}")
         return names
 
+    def scene_notes(self, root: Path, scene: str) -> list[str]:
+        """A scene whose kaptures hold a rig: its cameras' poses are the rig's composed
+        with ``rigs.txt``'s offsets (kapture's ``kapture_import_7scenes`` puts the colour
+        camera on a rig at the depth-to-colour offset, so its ground truth is not the
+        published ``.pose.txt``)."""
+        files = _rig_files(root, scene)
+        if not files:
+            return []
+        named = ", ".join(str(path) for path in files)
+        return [
+            f"{scene}: rig offsets apply (each camera's pose is its rig's composed with "
+            f"sensor_from_rig of {named})"
+        ]
+
     def default_scenes(self, found: list[str]) -> list[str]:
         # The query/ kaptures; others (query_night, a test set without poses) when named.
         plain = [name for name in found if SEPARATOR not in name]
@@ -485,6 +499,17 @@ class KaptureDataset(Dataset):
                     f"{path}: {file_problem(path)} (scene {scene!r} {role} on {part}, "
                     "a kapture that needs it)"
                 )
+
+
+def _rig_files(root: Path, scene: str) -> list[Path]:
+    """The ``rigs.txt`` files of a scene's two kaptures that place a camera on a rig."""
+    _, mapping, test = _scene_folders(root, scene)
+    found = []
+    for part in (mapping, test):
+        path = part / SENSORS_DIR / RIGS_FILE
+        if path.is_file() and read_rigs(path):
+            found.append(path)
+    return found
 
 
 def _scene_folders(root: Path, scene: str) -> tuple[Path, Path, Path]:

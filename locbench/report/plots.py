@@ -185,8 +185,10 @@ def trajectory_figure(
     view: TopView,
     *,
     columns: int = 3,
+    unit: str = "m",
 ) -> Figure:
-    """One panel per localizer: its estimate over the ground truth, in a shared top view.
+    """One panel per localizer: its estimate over the ground truth, in a shared top view;
+    ``unit``: the axes' length unit (``m``, or ``u``: model units).
 
     The view is framed on the ground truth (plus a margin); estimates outside it
     are clipped and counted in the panel's legend, so one wild estimate does not
@@ -231,8 +233,8 @@ def trajectory_figure(
         ax.set_ylim(low[1], high[1])
         ax.set_aspect("equal", adjustable="box")
         ax.set_title(estimate.label, fontsize=10)
-        ax.set_xlabel("principal axis 1 (m)", fontsize=8)
-        ax.set_ylabel("principal axis 2 (m)", fontsize=8)
+        ax.set_xlabel(f"principal axis 1 ({unit})", fontsize=8)
+        ax.set_ylabel(f"principal axis 2 ({unit})", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(True, lw=0.3, alpha=0.5)
         ax.legend(loc="best", fontsize=7, framealpha=0.8)
@@ -262,11 +264,13 @@ def error_cdf_figure(
     curves: Sequence[ErrorCurves],
     *,
     thresholds: Sequence[tuple[float, float]] = (),
+    unit: str = "m",
 ) -> Figure:
     """Translation and rotation error CDFs of every localizer of a scene, side by side.
 
     With several seeds each seed is one curve in the localizer's colour. Dotted
-    vertical lines mark the recall thresholds.
+    vertical lines mark the recall thresholds. ``unit``: the translation axis's length
+    unit (``m``, or ``u``: model units).
     """
     figure = Figure(figsize=(10, 4.2), dpi=DPI)
     FigureCanvasAgg(figure)
@@ -274,7 +278,7 @@ def error_cdf_figure(
         1, 2, gridspec_kw={"left": 0.07, "right": 0.98, "bottom": 0.12, "top": 0.88, "wspace": 0.22}
     )
     panels: Mapping[Axes, tuple[str, int]] = {
-        ax_t: ("translation error (m)", 0),
+        ax_t: (f"translation error ({unit})", 0),
         ax_r: ("rotation error (°)", 1),
     }
     for ax, which in ((ax_t, "translation_m"), (ax_r, "rotation_deg")):

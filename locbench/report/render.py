@@ -28,6 +28,7 @@ import numpy as np
 import pandas as pd
 
 from locbench import run_statistics, store
+from locbench.metrics import DEFAULT_THRESHOLDS, METRES
 from locbench.report import literature, plots, tables
 from locbench.report.readme import PlotLink, TableSection, readme_text
 from locbench.run_statistics import ordered_unique
@@ -199,6 +200,11 @@ def _scene_plots(
     section = f"{job_set.dataset} / {scene}"
     stem = f"{_slug(job_set.dataset)}_{_slug(scene)}"
     out = []
+    unit = job_set.unit(scene)
+    if unit != METRES:  # the default recalls are metres: not for a scene in model units
+        thresholds = [t for t in thresholds if tuple(t) not in DEFAULT_THRESHOLDS]
+    # Centres are stored in the scene's own units; a scaled scene is drawn in metres.
+    scale = float((run.manifest.get("metres_per_unit") or {}).get(scene, 1.0))
 
     curves = []
     for name, colour in dict.fromkeys((j[0], j[3]) for j in jobs):
@@ -209,7 +215,7 @@ def _scene_plots(
         translations = [np.where(f["localized"], f["translation_error_m"], np.inf) for f in frames]
         curves.append(plots.ErrorCurves(name, translations, rotations, colour))
     figure = plots.error_cdf_figure(
-        f"{section}: error CDFs over all queries", curves, thresholds=thresholds
+        f"{section}: error CDFs over all queries", curves, thresholds=thresholds, unit=unit
     )
     out.append(
         (
@@ -220,7 +226,7 @@ def _scene_plots(
 
     # Every job of a scene has the same test frames: the first one's ground truth serves.
     reference = jobs[0][4]
-    view = plots.top_view(prediction_centres(reference, "gt_"))
+    view = plots.top_view(scale * prediction_centres(reference, "gt_"))
     first_seed = {}
     for name, _, seed, colour, frame in jobs:
         first_seed.setdefault(name, (seed, colour, frame))
@@ -231,15 +237,16 @@ def _scene_plots(
         for name, (seed, colour, frame) in first_seed.items():
             rows = frame[frame["sequence"] == sequence].set_index("frame")
             rows = rows.reindex(truth["frame"])  # align by frame name; absent -> NaN
-            centres = prediction_centres(rows)
+            centres = scale * prediction_centres(rows)
             centres[~rows["localized"].fillna(False).to_numpy(dtype=bool)] = np.nan
             label = f"{name} (seed {seed})" if several_seeds else name
             estimates.append(plots.TrajectoryEstimate(label, centres, colour))
         figure = plots.trajectory_figure(
             f"{section} / {sequence}: top view, ground truth in grey",
-            prediction_centres(truth, "gt_"),
+            scale * prediction_centres(truth, "gt_"),
             estimates,
             view,
+            unit=unit,
         )
         caption = f"{section} / {sequence}: trajectories"
         path = f"{_PLOTS_DIR}/trajectory_{stem}_{_slug(sequence)}.png"

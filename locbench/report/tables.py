@@ -32,7 +32,7 @@ from collections.abc import Mapping, Sequence
 
 import pandas as pd
 
-from locbench.metrics import threshold_text
+from locbench.metrics import DEFAULT_THRESHOLDS, METRES, MODEL_UNITS, threshold_text
 from locbench.report import literature
 from locbench.report.literature import Published
 from locbench.run_statistics import (
@@ -127,6 +127,7 @@ def format_cell(cell: Cell, *, digits: int = 2) -> str:
     """One paper-table cell (a :class:`~locbench.run_statistics.Cell`).
 
     ``1.42m, 6.20°``; ``1.42m, 6.20° (97%)`` when not every query was localized;
+    ``1.42u, 6.20°`` for a scene in model units (:attr:`Cell.units`);
     ``1.42±0.05m, 6.20±0.30°`` across seeds; ``inf (12%)`` when the median
     itself is a failure; ``failed`` / ``—`` for a failed / missing job.
     Fewer successful seeds or scenes than planned are marked, e.g. ``[1/2 seeds]``.
@@ -140,7 +141,7 @@ def format_cell(cell: Cell, *, digits: int = 2) -> str:
     t, r = float(cell.median_translation_m), float(cell.median_rotation_deg)
     if math.isfinite(t):
         text = (
-            f"{_number(t, float(cell.median_translation_std_m), 'm', digits)}, "
+            f"{_number(t, float(cell.median_translation_std_m), cell.units, digits)}, "
             f"{_number(r, float(cell.median_rotation_std_deg), '°', digits)}"
         )
     else:  # more than half the queries failed: the rotation median is the 180° sentinel
@@ -216,7 +217,7 @@ def paper_table(
     """
     job_set = summary.job_set
     cells = {(c.scene, c.localizer): format_cell(c, digits=digits) for c in summary.cells}
-    index = [*job_set.scenes, AVERAGE]
+    index = list(job_set.rows)  # no Average row where metres meet model units
     data: dict[str, list[str]] = {
         localizer: [cells.get((scene, localizer), MISSING_CELL) for scene in index]
         for localizer in job_set.localizers
@@ -268,7 +269,7 @@ def published_columns(published: Sequence[Published], job_set: JobSet) -> dict[s
         elif math.isfinite(t):
             td, rd = (max(d) for d in zip(*(x.decimals() for x in records), strict=True))
             by_scene[AVERAGE] = f"{t:.{td}f}m, {r:.{rd}f}°"
-        columns[label] = [by_scene.get(scene, MISSING_CELL) for scene in [*job_set.scenes, AVERAGE]]
+        columns[label] = [by_scene.get(scene, MISSING_CELL) for scene in job_set.rows]
     return columns
 
 
@@ -467,12 +468,18 @@ def table_caption(
     text = (
         f"{job_set.dataset}: median translation and rotation error over all test queries "
         "of each scene (np.median: the mean of the two middle values for an even count; "
-        "a query that was not localized counts as inf m, 180°); in "
+        f"a query that was not localized counts as {failure_text(job_set)}, 180°); in "
         "parentheses the fraction of queries localized, rounded down, when below 100%. "
         "inf: more than half the queries were not localized; failed: the job failed; "
-        "—: no result. Average: the mean over scenes of each localizer's per-scene "
-        "medians (the paper's convention), not the median of all queries pooled."
+        "—: no result."
     )
+    if job_set.table_unit:
+        text += (
+            " Average: the mean over scenes of each localizer's per-scene "
+            "medians (the paper's convention), not the median of all queries pooled."
+        )
+    units = units_note(job_set)
+    text += f" {units}" if units else ""
     scored = {s: g for s, g in (ground_truth or {}).items() if s in job_set.scenes and g}
     for description in dict.fromkeys(scored.values()):
         scenes = ", ".join(s for s, g in scored.items() if g == description)
@@ -492,9 +499,44 @@ def table_caption(
     return text
 
 
-def recall_label(threshold: Threshold) -> str:
-    """``<0.25m, 2°``."""
-    return f"<{threshold_text(threshold.metres)}m, {threshold_text(threshold.degrees)}°"
+def failure_text(job_set: JobSet) -> str:
+    """What a query that was not localized counts as, in the table's length unit."""
+    unit = job_set.table_unit
+    return "inf m" if unit == METRES else "inf (model units)" if unit else "inf"
+
+
+def model_unit_scenes(job_set: JobSet) -> list[str]:
+    """The scenes of a table whose lengths are in model units."""
+    return [scene for scene in job_set.scenes if job_set.unit(scene) == MODEL_UNITS]
+
+
+def units_note(job_set: JobSet) -> str:
+    """The caption's sentence on lengths in model units ("" when every scene is metric):
+    which scenes, why, that the default recalls in metres are left out for them, and for a
+    table of both units why it has no Average row."""
+    scenes = model_unit_scenes(job_set)
+    if not scenes:
+        return ""
+    why = (
+        "their poses have no known scale (a COLMAP or kapture scene whose "
+        'locbench_scene.json gives neither "metric": true nor "metres_per_unit"), so '
+        "the default recall thresholds, which are metres, are left out for them and a "
+        "--threshold is read in their units"
+    )
+    if job_set.table_unit:
+        return f"Lengths are in model units (u): {why}."
+    return (
+        f"Lengths of {', '.join(scenes)} are in model units (u), the other scenes' in "
+        f"metres (m): {why}; there is no Average row, which would pool metres with model "
+        "units."
+    )
+
+
+def recall_label(threshold: Threshold, unit: str | None = METRES) -> str:
+    """``<0.25m, 2°``; ``<0.25u, 2°`` in model units, ``<0.25m|u, 2°`` for a table of
+    both (``unit`` None: each scene's own)."""
+    unit = unit or f"{METRES}|{MODEL_UNITS}"
+    return f"<{threshold_text(threshold.metres)}{unit}, {threshold_text(threshold.degrees)}°"
 
 
 def _format_ms(value: float) -> str:
@@ -503,10 +545,10 @@ def _format_ms(value: float) -> str:
     return f"{value:.0f}" if value >= 100 else f"{value:.1f}" if value >= 10 else f"{value:.2f}"
 
 
-def _pair(t: float, r: float, digits: int) -> str:
+def _pair(t: float, r: float, digits: int, unit: str = METRES) -> str:
     if not math.isfinite(t):
         return "inf" if not math.isnan(t) else MISSING_CELL
-    return f"{_number(t, math.nan, 'm', digits)}, {_number(r, math.nan, '°', digits)}"
+    return f"{_number(t, math.nan, unit, digits)}, {_number(r, math.nan, '°', digits)}"
 
 
 def _interval(row: DetailRow, digits: int) -> str:
@@ -518,9 +560,8 @@ def _interval(row: DetailRow, digits: int) -> str:
     def bound(value: float, unit: str) -> str:
         return _number(value, math.nan, unit, digits)
 
-    return (
-        f"[{bound(t_low, 'm')}, {bound(t_high, 'm')}], [{bound(r_low, '°')}, {bound(r_high, '°')}]"
-    )
+    m = row.units
+    return f"[{bound(t_low, m)}, {bound(t_high, m)}], [{bound(r_low, '°')}, {bound(r_high, '°')}]"
 
 
 DIFFERENCE_HEADER = "Difference to best (95% intervals)"
@@ -552,7 +593,8 @@ def format_difference(row: Cell | DetailRow, *, digits: int = 2) -> str:
     def bound(value: float, unit: str) -> str:
         return "-inf" if value == -math.inf else _number(value, math.nan, unit, digits)
 
-    t = f"{_signed(d.difference_m, 'm', digits)} [{bound(d.low_m, 'm')}, {bound(d.high_m, 'm')}]"
+    m = row.units
+    t = f"{_signed(d.difference_m, m, digits)} [{bound(d.low_m, m)}, {bound(d.high_m, m)}]"
     r = (
         f"{_signed(d.rotation_difference_deg, '°', digits)} "
         f"[{bound(d.rotation_low_deg, '°')}, {bound(d.rotation_high_deg, '°')}]"
@@ -570,7 +612,7 @@ def format_seed_medians(row: DetailRow, *, digits: int = 2) -> str:
         texts = [_number(m[k], math.nan, "", digits) for m in row.seed_medians]
         return ", ".join(texts) + unit
 
-    return f"{values(1, 'm')}; {values(2, '°')}"
+    return f"{values(1, row.units)}; {values(2, '°')}"
 
 
 def format_details(details: Details, *, digits: int = 2) -> pd.DataFrame:
@@ -579,6 +621,13 @@ def format_details(details: Details, *, digits: int = 2) -> pd.DataFrame:
     localizers, each seed's medians when it has several seeds."""
     multi_seed = bool(details.rows) and max(row.seeds for row in details.rows) > 1
     compared = len(details.job_set.localizers) > 1
+    unit = details.job_set.table_unit
+
+    def label_unit(threshold: Threshold) -> str | None:
+        # a table of both units recalls its model-unit scenes at the given thresholds only
+        default = unit is None and threshold.pair() in DEFAULT_THRESHOLDS
+        return METRES if default else unit
+
     out = []
     for row in details.rows:
         cells: dict[str, str] = {"Scene": row.scene, "Localizer": row.localizer}
@@ -589,7 +638,12 @@ def format_details(details: Details, *, digits: int = 2) -> pd.DataFrame:
             rest = ["Median (all)", "95% CI of median", "Median (localized)"]
             cells["Localized"] = first
             cells.update(dict.fromkeys(rest, MISSING_CELL))
-            cells.update({f"Recall {recall_label(t)}": MISSING_CELL for t in details.thresholds})
+            cells.update(
+                {
+                    f"Recall {recall_label(t, label_unit(t))}": MISSING_CELL
+                    for t in details.thresholds
+                }
+            )
             cells["Time (ms/frame)"] = MISSING_CELL
             if compared:
                 cells[DIFFERENCE_HEADER] = MISSING_CELL
@@ -601,13 +655,15 @@ def format_details(details: Details, *, digits: int = 2) -> pd.DataFrame:
         if row.scenes_done < row.scenes:
             localized += f" [{row.scenes_done}/{row.scenes} scenes]"
         cells["Localized"] = localized
-        cells["Median (all)"] = _pair(row.median_translation_m, row.median_rotation_deg, digits)
+        cells["Median (all)"] = _pair(
+            row.median_translation_m, row.median_rotation_deg, digits, row.units
+        )
         cells["95% CI of median"] = _interval(row, digits)
         cells["Median (localized)"] = _pair(
-            row.median_translation_localized_m, row.median_rotation_localized_deg, digits
+            row.median_translation_localized_m, row.median_rotation_localized_deg, digits, row.units
         )
         for threshold, value in row.recall:
-            cells[f"Recall {recall_label(threshold)}"] = (
+            cells[f"Recall {recall_label(threshold, label_unit(threshold))}"] = (
                 f"{100 * value:.1f}%" if math.isfinite(value) else MISSING_CELL
             )
         cells["Time (ms/frame)"] = _format_ms(float(row.median_time_ms))
@@ -627,9 +683,12 @@ def details_caption(job_set: JobSet, summary: Summary | None = None) -> str:
         "(rounded down); median error over all queries and its bootstrap 95% interval "
         "(translation; rotation); median over localized queries only; recall = fraction "
         "of all queries with both errors strictly below the thresholds (as hloc counts); "
-        "median localization time per frame. "
-        "Average rows: the mean over scenes of the per-scene values."
+        "median localization time per frame."
     )
+    if job_set.table_unit:
+        text += " Average rows: the mean over scenes of the per-scene values."
+    units = units_note(job_set)
+    text += f" {units}" if units else ""
     if len(job_set.seeds) > 1:
         text += (
             " Several seeds: every value is the mean over the successful seeds, except the "
