@@ -68,7 +68,7 @@ class Invocation:
     versions: Mapping[str, str] | None = None
     preset: str | None = None
     reference: str | None = None
-    scored_on: Mapping[str, Mapping[str, str]] = field(default_factory=dict)
+    scored_on: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
 
 @dataclass
@@ -127,17 +127,32 @@ def scoring_fingerprint(scene) -> str:
     return h.hexdigest()[:16]
 
 
-def scene_scored_on(scene, ground_truth: str, root: str) -> dict[str, str]:
+def scene_scored_on(scene, ground_truth: str, root: str) -> dict[str, Any]:
     """What a scene's jobs are scored on, as ``run.json``'s ``scored_on`` records it: the
     :func:`scoring_fingerprint` (it changes with the ground truth and with another root's
     scene of the same name), the ``ground_truth`` name (``--gt``), its ``description``
-    ("" for the dataset's own poses) and the ``root``."""
+    ("" for the dataset's own poses), the ``root``, and the ``units`` and
+    ``metres_per_unit`` its errors are in."""
     return {
         "fingerprint": scoring_fingerprint(scene),
         "ground_truth": ground_truth,
         "description": scene.ground_truth or "",
         "root": str(root),
+        "units": scene.units,
+        "metres_per_unit": float(scene.metres_per_unit),
     }
+
+
+def _scale_text(facts: Mapping[str, Any]) -> str:
+    units, scale = _scale_of(facts)
+    if units != METRES:
+        return "model units"
+    return "metres" if scale == 1.0 else f"metres ({scale:g} per unit of its poses)"
+
+
+def _scale_of(facts: Mapping[str, Any]) -> tuple[str, float]:
+    # a folder written before scenes had units was scored in metres, unscaled
+    return str(facts.get("units") or METRES), float(facts.get("metres_per_unit") or 1.0)
 
 
 def _scored_text(facts: Mapping[str, Any]) -> str:
@@ -148,7 +163,7 @@ def _scored_text(facts: Mapping[str, Any]) -> str:
     return f"{what} ({', '.join(known)})" if known else what
 
 
-def check_scored_on(run_dir: Path, scored_on: Mapping[str, Mapping[str, str]], options) -> None:
+def check_scored_on(run_dir: Path, scored_on: Mapping[str, Mapping[str, Any]], options) -> None:
     """One ground truth per table: every scene this command scores is scored on what the
     run folder's jobs of that scene were scored on (same ``--gt``, same scene content);
     else a LocbenchError naming the option. A folder written before ``scored_on`` was kept
@@ -174,6 +189,12 @@ def check_scored_on(run_dir: Path, scored_on: Mapping[str, Mapping[str, str]], o
                 f"option --gt {facts['ground_truth']}: the run folder {run_dir} scores "
                 f"{scene} on {_scored_text(old)}, not on {_scored_text(facts)}; one ground "
                 "truth per table: choose another --out"
+            )
+        if _scale_of(old) != _scale_of(facts):
+            raise ConfigError(
+                f"option --out {run_dir}: the run folder scores {scene} in {_scale_text(old)}, "
+                f"not in {_scale_text(facts)} (the scene's locbench_scene.json changed); one "
+                "scale per table: choose another --out"
             )
         if old.get("fingerprint", facts["fingerprint"]) != facts["fingerprint"]:
             root = Path(getattr(options, "root", None) or facts["root"])

@@ -355,10 +355,11 @@ def _write_job(run_dir: Path, scored: _Scored, tx: store.Transaction) -> None:
     exports = job_export(scene, scored.table)  # the poses as a kapture too
     store.write_job(store.job_dir(run_dir, job.job_id), scored.table, summary, record, tx, exports)
     log.info(
-        "%s %s: median %.3g m, %.3g°, localized %.0f%% (%d of %d queries in %s)",
+        "%s %s: median %.3g %s, %.3g°, localized %.0f%% (%d of %d queries in %s)",
         scene.name,
         file.name,
         summary["median_translation_m"],
+        scene.units,
         summary["median_rotation_deg"],
         100 * summary["localized_fraction"],
         summary["localized"],

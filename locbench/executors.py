@@ -127,7 +127,8 @@ class Progress:
         what = f"{record.get('scene')} {record.get('localizer')} seed {record.get('seed')}"
         if record.get("status") == "done" and metrics:
             result = (
-                f"median {metrics['median_translation_m']:.3g} m, "
+                # a job of a non-metric scene records its units: model units (u)
+                f"median {metrics['median_translation_m']:.3g} {record.get('units') or 'm'}, "
                 f"{metrics['median_rotation_deg']:.3g}°, "
                 f"localized {100 * metrics['localized_fraction']:.0f}%"
             )

@@ -199,7 +199,7 @@ class Runner:
         self.run_dir = Path(config.out)
         self.workdir = Path(config.workdir)
         # scene -> what its jobs are scored on (run.json's scored_on), filled by plan()
-        self.scored_on: dict[str, dict[str, str]] = {}
+        self.scored_on: dict[str, dict[str, Any]] = {}
 
     # -- the run -------------------------------------------------------------
 

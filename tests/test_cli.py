@@ -1,6 +1,7 @@
 """The `locbench` command run as a subprocess, as a user runs it."""
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -482,3 +483,93 @@ def test_report_on_a_run_folder_one_cannot_write_is_one_line(cambridge_scene, ca
         assert code == 2 and len(err) == 1, err
         assert f"{run_dir / store.LOCK_FILE}: not writable by this user" in err[0]
         assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
+
+
+# --- units: a table in model units never says metres --------------------------------------
+
+LENGTH_IN_METRES = re.compile(r"(\d|inf) ?m\b")  # 1.14m, 0.25 m, inf m; not "min" or "_m"
+
+
+def _colmap_project(tmp_path):
+    from colmapdata import write_colmap_project
+
+    from locbench.testing import tiny_scene
+
+    return write_colmap_project(tiny_scene(tmp_path / "Cambridge"), tmp_path / "c" / "Toy")
+
+
+def _compare_colmap(capsys, tmp_path, out):
+    from locbench import jobs
+
+    jobs._SCENE_MEMO.clear()  # scenes are memoized per process; these runs edit one
+    code, stdout, stderr = call(
+        capsys, "compare", "--dataset", "colmap", "--root", tmp_path / "c", "--localizers",
+        "mean-pose,retrieval", "--out", out, "--workdir", tmp_path / "cache",
+        *QUICK_RETRIEVAL_SET,
+    )  # fmt: skip
+    assert code == 0, stderr
+    return stdout + stderr
+
+
+def test_a_colmap_scene_without_a_scale_is_reported_in_model_units(tmp_path, capsys, caplog):
+    project = _colmap_project(tmp_path)
+    with caplog.at_level("INFO"):
+        console = _compare_colmap(capsys, tmp_path, tmp_path / "u")
+    console += caplog.text  # the progress lines
+    run_dir = tmp_path / "u"
+    texts = {
+        name: (run_dir / name).read_text()
+        for name in ("table.md", "table.tex", "details.md", "details.tex", "README.md")
+    }
+    texts["console"] = console
+    for name, text in texts.items():
+        assert not LENGTH_IN_METRES.search(text), (name, LENGTH_IN_METRES.search(text))
+        assert "<0.25" not in text and "<5" not in text, name  # no default recall columns
+    assert "| 1.14u, 7.93° |" in texts["table.md"] and "1.14u, 7.93°" in console
+    assert "model units" in texts["table.md"] and "model units" in texts["table.tex"]
+    assert "median 1.14 u" in console  # the progress line
+    for name in ("metrics.csv", "details.csv"):
+        frame = store.read_csv(run_dir / name)
+        assert not [c for c in frame.columns if c.startswith("recall_")], name
+    assert set(store.read_csv(run_dir / "metrics.csv")["units"]) == {"u"}
+    assert set(store.read_csv(run_dir / "table.csv")["units"]) == {"u"}
+    # a threshold the user gives is read in the scene's units
+    code, out, err = call(capsys, "report", run_dir, "--threshold", "2,10")
+    assert code == 0, err
+    assert "Recall <2u, 10°" in (run_dir / "details.md").read_text()
+    assert [c for c in store.read_csv(run_dir / "metrics.csv").columns if "recall" in c] == [
+        "recall_2m_10deg"  # metrics.csv keeps its column names; its units column says u
+    ]
+
+    # the same scene said to be metric: metres and the default recalls
+    (project / "locbench_scene.json").write_text('{"metric": true}')
+    console = _compare_colmap(capsys, tmp_path, tmp_path / "m")
+    table = (tmp_path / "m" / "table.md").read_text()
+    assert "1.14m, " in table and "1.14m, " in console and "model units" not in table
+    assert "Recall <0.25m, 2°" in (tmp_path / "m" / "details.md").read_text()
+    assert set(store.read_csv(tmp_path / "m" / "metrics.csv")["units"]) == {"m"}
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ('{"metres_per_unit": -1}', "metres_per_unit -1 is not a positive finite number"),
+        ('{"metres_per_unit": 0}', "metres_per_unit 0 is not a positive finite number"),
+        ('{"metres_per_unit": NaN}', "metres_per_unit nan is not a positive finite number"),
+        ('{"metres_per_unit": "a lot"}', "metres_per_unit 'a lot' is not a positive finite"),
+        ('{"metric": "yes"}', "metric 'yes' is not true or false"),
+    ],
+)
+def test_a_bad_scale_in_the_scene_file_is_a_one_line_error(tmp_path, content, message):
+    project = _colmap_project(tmp_path)
+    (project / "locbench_scene.json").write_text(content)
+    out = locbench(
+        "compare", "--dataset", "colmap", "--root", tmp_path / "c", "--localizers", "mean-pose",
+        "--out", tmp_path / "run", "--workdir", tmp_path / "cache",
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
+    assert lines[0].startswith(f"locbench: error: {project / 'locbench_scene.json'}: ")
+    assert message in lines[0]
+    assert not (tmp_path / "run").exists()

@@ -3,6 +3,7 @@ one constructor for both (locbench.records.JobRecord.new)."""
 
 import json
 import os
+from dataclasses import replace as dataclasses_replace
 
 from locbench import __version__
 from locbench.runner import RunConfig, run
@@ -10,7 +11,7 @@ from locbench.runner import RunConfig, run
 # every job record has these; a finished one also its fit's facts and when it finished
 COMMON = {"job_id", "dataset", "scene", "localizer", "seed", "spec", "preset", "conf",
           "identity", "device", "locbench_version", "fit_s", "localize_s", "status", "message",
-          "queries", "predictions_sha256"}  # fmt: skip
+          "queries", "predictions_sha256", "units", "metres_per_unit"}  # fmt: skip
 
 
 def _job_json(run_dir, record):
@@ -62,3 +63,60 @@ def test_capping_threads_after_numba_started_its_pool_lets_numba_compile_again()
     )
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["2", "1"]  # compiled, and the pool capped to the job's CPU
+
+
+def test_a_change_of_scale_redoes_the_job_and_is_recorded(tmp_path, capsys):
+    """A COLMAP scene's metres_per_unit is in the job's key and record: a finished job
+    scored at another scale is never reused, and a run folder keeps one scale per scene."""
+    from colmapdata import write_colmap_project
+    from runfolders import assert_one_error, call
+
+    from locbench import jobs
+    from locbench.runner import Runner
+    from locbench.testing import tiny_scene
+
+    project = write_colmap_project(tiny_scene(tmp_path / "Cambridge"), tmp_path / "c" / "Toy")
+    config = RunConfig(
+        dataset="colmap",
+        root=tmp_path / "c",
+        localizers=("mean-pose",),
+        out=tmp_path / "run",
+        workdir=tmp_path / "cache",
+        device="cpu",
+    )
+    jobs._SCENE_MEMO.clear()  # scenes are memoized per process; each run here edits one
+    (first,) = run(config).records
+    before = _job_json(config.out, first)
+    assert (before["units"], before["metres_per_unit"]) == ("u", 1.0)
+    manifest = json.loads((config.out / "run.json").read_text())
+    assert manifest["units"] == {"Toy": "u"} and manifest["metres_per_unit"] == {"Toy": 1.0}
+
+    (project / "locbench_scene.json").write_text('{"metres_per_unit": 4}')
+    jobs._SCENE_MEMO.clear()
+    # the run folder scored Toy in model units: a table never mixes scales
+    code, _, err = call(
+        capsys, "compare", "--dataset", "colmap", "--root", tmp_path / "c",
+        "--localizers", "mean-pose", "--out", config.out, "--workdir", tmp_path / "cache",
+    )  # fmt: skip
+    assert_one_error(code, err, f"option --out {config.out}", "model units", "one scale per")
+    # the job itself, asked directly, is redone rather than reused
+    jobs._SCENE_MEMO.clear()
+    (spec,) = Runner(config).plan()
+    assert jobs.finished_record(spec) is None
+    redone = jobs.execute(spec)
+    after = _job_json(config.out, redone)
+    assert "reused" not in redone and after["key"] != before["key"]
+    assert (after["units"], after["metres_per_unit"]) == ("m", 4.0)
+    assert redone["metrics"]["median_translation_m"] == 4 * first["metrics"]["median_translation_m"]
+    assert redone["metrics"]["median_rotation_deg"] == first["metrics"]["median_rotation_deg"]
+    assert jobs.finished_record(spec)["reused"]  # the same scale again: reused
+
+    jobs._SCENE_MEMO.clear()
+    scaled = run(dataclasses_replace(config, out=tmp_path / "scaled"))
+    manifest = json.loads((tmp_path / "scaled" / "run.json").read_text())
+    assert manifest["units"] == {"Toy": "m"} and manifest["metres_per_unit"] == {"Toy": 4.0}
+    assert manifest["scored_on"]["Toy"]["metres_per_unit"] == 4.0
+    assert (
+        scaled.records[0]["metrics"]["median_translation_m"]
+        == (redone["metrics"]["median_translation_m"])
+    )

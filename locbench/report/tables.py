@@ -518,7 +518,7 @@ def units_note(job_set: JobSet) -> str:
     if not scenes:
         return ""
     why = (
-        "their poses have no known scale (a COLMAP or kapture scene whose "
+        "those scenes' poses have no known scale (a COLMAP or kapture scene whose "
         'locbench_scene.json gives neither "metric": true nor "metres_per_unit"), so '
         "the default recall thresholds, which are metres, are left out for them and a "
         "--threshold is read in their units"

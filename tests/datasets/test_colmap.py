@@ -426,3 +426,56 @@ def test_an_images_txt_without_its_points_lines_is_an_error_naming_the_line(
     model.write_text("\n".join(line for line in lines if line) + "\n")
     with pytest.raises(DatasetError, match=rf"{model}:6: expected the POINTS2D line of the "):
         load(project)
+
+
+# --- units: a COLMAP model's scale is the user's to state --------------------------------
+
+
+def test_a_colmap_scene_is_metric_only_when_its_scene_file_says_so(tmp_path, cambridge_scene):
+    reference, project = toy(tmp_path, cambridge_scene)
+    assert reference.metric and reference.units == "m"  # a built-in dataset: metres
+    scene = load(project)
+    assert (scene.metric, scene.metres_per_unit, scene.units) == (False, 1.0, "u")
+    (project / "locbench_scene.json").write_text('{"metric": true}')
+    assert (load(project).metric, load(project).units) == (True, "m")
+    (project / "locbench_scene.json").write_text('{"metres_per_unit": 0.25}')
+    scaled = load(project)
+    assert (scaled.metric, scaled.metres_per_unit, scaled.units) == (True, 0.25, "m")
+    # the poses are the model's as they are: only their errors are scaled when scored
+    for a, b in zip(scaled.test_frames, scene.test_frames, strict=True):
+        np.testing.assert_array_equal(a.cam_from_world.t, b.cam_from_world.t)
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ('{"metres_per_unit": -2}', "metres_per_unit -2 is not a positive finite number"),
+        ('{"metres_per_unit": 0}', "metres_per_unit 0 is not a positive finite number"),
+        ('{"metres_per_unit": NaN}', "metres_per_unit nan is not a positive finite number"),
+        ('{"metres_per_unit": Infinity}', "metres_per_unit inf is not a positive finite"),
+        ('{"metres_per_unit": "2"}', "metres_per_unit '2' is not a positive finite number"),
+        ('{"metres_per_unit": true}', "metres_per_unit True is not a positive finite number"),
+        ('{"metric": "yes"}', "metric 'yes' is not true or false"),
+        ('{"metric": 1}', "metric 1 is not true or false"),
+        ('{"metric": false, "metres_per_unit": 2}', "metres_per_unit 2 with metric false"),
+    ],
+)
+def test_bad_units_in_the_scene_file_are_errors_naming_it(
+    tmp_path, cambridge_scene, content, message
+):
+    _, project = toy(tmp_path, cambridge_scene)
+    (project / "locbench_scene.json").write_text(content)
+    with pytest.raises(DatasetError) as info:
+        load(project)
+    assert str(info.value).startswith(f"{project / 'locbench_scene.json'}: ")
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_cambridge_scene_file_cannot_unmake_metres(cambridge_scene):
+    folder = cambridge_scene.root / cambridge_scene.scene
+    for content in ('{"metric": false}', '{"metres_per_unit": 2}'):
+        (folder / "locbench_scene.json").write_text(content)
+        with pytest.raises(DatasetError, match="cambridge scenes are in metres"):
+            get_dataset("cambridge").load_scene(cambridge_scene.root, cambridge_scene.scene)
+    (folder / "locbench_scene.json").write_text('{"metric": true, "metres_per_unit": 1}')
+    assert get_dataset("cambridge").load_scene(cambridge_scene.root, cambridge_scene.scene).metric
