@@ -139,3 +139,23 @@ def test_study_variants_are_run_folders_below_the_study(run_dir, tmp_path):
     write({"x": "../run"})
     with pytest.raises(DamagedRecord):
         read_study_variants(study)
+
+
+def test_a_run_folder_from_before_units_reads_as_metres(run_dir, capsys):
+    """Job records without ``units`` and a metrics.csv without its column, as written
+    before scenes had units: metres, the default recalls, and a report as before."""
+    from runfolders import call
+
+    path = run_dir / store.RUN_METRICS_FILE
+    old = pd.read_csv(path)
+    old.drop(columns="units").to_csv(path, index=False)
+    assert "units" not in pd.read_csv(path).columns
+    assert set(load_run(run_dir).metrics["units"]) == {"m"}
+    (js,) = run_statistics.job_sets(load_run(run_dir).metrics, load_run(run_dir).manifest)
+    assert js.table_unit == "m" and js.rows[-1] == run_statistics.AVERAGE
+    code, out, err = call(capsys, "report", run_dir)
+    assert code == 0, err
+    table = (run_dir / "table.md").read_text()
+    assert "m, 1.00°" in table and "model units" not in table
+    assert "Recall <0.25m, 2°" in (run_dir / "details.md").read_text()
+    assert set(pd.read_csv(path)["units"]) == {"m"}  # rewritten with the column

@@ -327,13 +327,15 @@ def test_a_newer_kapture_format_is_refused_naming_the_line(kapture_root):
         load(kapture_root)
 
 
-def test_a_rig_places_its_cameras_as_kaptures_rigs_remove_does(kapture_root):
+def test_a_rig_places_its_cameras_as_kaptures_rigs_remove_does(kapture_root, capsys):
     """Trajectories of a rig: each camera's pose is sensor_from_rig @ rig_from_world, the
-    same as kapture.rigs_remove gives."""
+    same as kapture.rigs_remove gives; `locbench datasets` says the rig offsets apply."""
     import kapture
     from kapture.io.csv import kapture_from_dir
 
     before = load(kapture_root)
+    code, listing, _ = call(capsys, "datasets", "--dataset", "kapture", "--root", kapture_root)
+    assert code == 0 and "scenes: Toy" in listing and "rig offsets" not in listing
     sensors = kapture_root / "Toy" / "query" / "sensors"
     cam_from_rig = Pose.from_quat_t(np.array([np.cos(0.2), np.sin(0.2), 0, 0]), [0.1, 0.0, -0.3])
     placement = ", ".join(repr(float(v)) for v in np.r_[cam_from_rig.quat, cam_from_rig.t])
@@ -365,6 +367,11 @@ def test_a_rig_places_its_cameras_as_kaptures_rigs_remove_does(kapture_root):
         np.testing.assert_allclose(
             poses[frame.name].cam_from_world.matrix(), frame.cam_from_world.matrix(), atol=1e-12
         )
+    code, listing, _ = call(capsys, "datasets", "--dataset", "kapture", "--root", kapture_root)
+    rig_lines = [line for line in listing.splitlines() if "rig offsets apply" in line]
+    assert code == 0 and len(rig_lines) == 1, listing  # one line per scene with a rig
+    assert rig_lines[0].strip().startswith("Toy: rig offsets apply")
+    assert str(sensors / "rigs.txt") in rig_lines[0]
 
 
 @pytest.mark.parametrize("rig_first", [False, True])
@@ -626,3 +633,17 @@ def test_unreadable_folders_are_one_error(tmp_path):
     assert "seq3/frame00001.png: image recorded at" in str(image.value)
     assert "cannot be read (Permission denied)" in str(image.value)
     assert "Toy/mapping: cannot be read (Permission denied)" in str(listing.value)
+
+
+def test_a_kapture_scene_is_metric_only_when_its_scene_file_says_so(kapture_root):
+    scene = load(kapture_root)
+    assert (scene.metric, scene.metres_per_unit, scene.units) == (False, 1.0, "u")
+    info = kapture_root / "Toy" / "locbench_scene.json"
+    info.write_text('{"environment": "indoor", "metres_per_unit": 2}')
+    scaled = load(kapture_root)
+    assert (scaled.metric, scaled.metres_per_unit, scaled.environment) == (True, 2.0, "indoor")
+    info.write_text('{"metric": true}')
+    assert load(kapture_root).units == "m"
+    info.write_text('{"metres_per_unit": -3}')
+    with pytest.raises(DatasetError, match=f"^{info}: metres_per_unit -3 is not a positive"):
+        load(kapture_root)

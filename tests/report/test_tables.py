@@ -437,3 +437,53 @@ def test_no_published_numbers_no_columns_and_a_one_line_note():
     assert list(table.columns) == ["Scene", "x"]
     note = tables.published_note("synthetic", js.scenes, published)
     assert "none are bundled for synthetic" in note and "\n" not in note
+
+
+# --- units ------------------------------------------------------------------------------
+
+
+def test_a_table_of_metres_and_model_units_has_no_average_and_says_why():
+    metrics = metrics_frame(
+        [
+            {"scene": "metric", "localizer": "x", "seed": 0, "units": "m",
+             "recall_0.25m_2deg": 0.5, "recall_1m_10deg": 0.75},
+            {"scene": "sfm", "localizer": "x", "seed": 0, "units": "u",
+             "median_translation_m": 3.0, "recall_1m_10deg": 0.25},
+        ]
+    )  # fmt: skip
+    (js,) = run_statistics.job_sets(metrics, {"scenes": ["metric", "sfm"]})
+    assert js.units == (("metric", "m"), ("sfm", "u")) and js.table_unit is None
+    summary = run_statistics.summarize(metrics, js)
+    assert [c.scene for c in summary.cells] == ["metric", "sfm"]  # no Average pools them
+    assert [c.units for c in summary.cells] == ["m", "u"]
+    table = tables.paper_table(summary).set_index("Scene")
+    assert list(table.index) == ["metric", "sfm"]
+    assert table.loc["metric", "x"] == "1.00m, 2.00°" and table.loc["sfm", "x"] == "3.00u, 2.00°"
+    caption = tables.table_caption(js, summary=summary)
+    assert "no Average row" in caption and "Lengths of sfm are in model units" in caption
+    assert "inf m" not in caption and "Average: the mean over scenes" not in caption
+    thresholds = run_statistics.recall_thresholds([(1.0, 10.0)])
+    details = run_statistics.details(metrics, js, thresholds, summary)
+    wide = tables.format_details(details).set_index("Scene")
+    assert list(wide.index) == ["metric", "sfm"]
+    # the default recall is the metric scene's alone; a given threshold is each scene's units
+    assert wide.loc["metric", "Recall <0.25m, 2°"] == "50.0%"
+    assert wide.loc["sfm", "Recall <0.25m, 2°"] == tables.MISSING_CELL
+    assert wide.loc["sfm", "Recall <1m|u, 10°"] == "25.0%"
+    assert wide.loc["sfm", "Median (all)"] == "3.00u, 2.00°"
+    assert "no Average row" in tables.details_caption(js, summary)
+
+
+def test_a_table_in_model_units_only_leaves_the_default_recalls_out():
+    metrics = metrics_frame(
+        [{"scene": s, "localizer": "x", "seed": 0, "units": "u"} for s in ("a", "b")]
+    )
+    (js,) = run_statistics.job_sets(metrics, {"scenes": ["a", "b"]})
+    assert js.table_unit == "u" and js.rows == ("a", "b", run_statistics.AVERAGE)
+    summary = run_statistics.summarize(metrics, js)
+    assert tables.paper_table(summary).set_index("Scene").loc["Average", "x"] == "1.00u, 2.00°"
+    details = run_statistics.details(metrics, js, run_statistics.recall_thresholds(), summary)
+    assert details.thresholds == ()
+    assert not [c for c in tables.format_details(details).columns if c.startswith("Recall")]
+    caption = tables.table_caption(js, summary=summary)
+    assert "inf (model units), 180°" in caption and "Lengths are in model units (u)" in caption
