@@ -102,6 +102,27 @@ def _add_block_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _metres_per_unit(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+    return value
+
+
+def _add_scale_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--metres-per-unit",
+        type=_metres_per_unit,
+        metavar="FACTOR",
+        help="the metres one unit of a colmap or kapture scene's poses is (overrides its "
+        "locbench_scene.json; ground truth and estimates are scaled before scoring); a "
+        "built-in dataset is in metres",
+    )
+
+
 def _add_dataset_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset", default=DEFAULT_DATASET, help="registered dataset name")
     parser.add_argument("--root", type=Path, help="folder holding the scene folders")
@@ -262,6 +283,7 @@ def _add_evaluate_parser(sub) -> None:
         help="run folder; an existing one gains the columns (default: runs/DATASET)",
     )
     _add_threshold_option(evaluate, "extra recall threshold")
+    _add_scale_option(evaluate)
     _add_block_option(evaluate)
     evaluate.add_argument("--reference", choices=REFERENCES, help="as for compare")
     evaluate.add_argument(
@@ -287,6 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
         "run directory (default: runs/DATASET)",
     )
     _add_threshold_option(compare, "extra recall threshold")
+    _add_scale_option(compare)
     _add_block_option(compare)
     compare.add_argument(
         "--reference",
@@ -377,6 +400,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         gt_root=args.gt_root,
         reference=args.reference,
         command=_command_line(),
+        metres_per_unit=args.metres_per_unit,
     )
     executor = _executor(args, config.out)
     _check_device(args.device, executor)
@@ -442,6 +466,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         command=_command_line(),
         format=args.format,
+        metres_per_unit=args.metres_per_unit,
     )
     with Transaction(config.out) as tx:  # the job folders and the report: all or nothing
         return _finish(evaluate(config, tx), tx)

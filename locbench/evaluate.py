@@ -43,6 +43,7 @@ from locbench.jobs import (
     results_identity,
     scale_key,
     scene_facts,
+    with_scale,
 )
 from locbench.records import JobRecord
 from locbench.results import RESULT_FORMATS, check_source, detect_format, results_reader
@@ -75,6 +76,8 @@ class EvaluateConfig:
         command: the command line, for the manifest.
         format: the results format of every file (a key of ``RESULT_FORMATS``); None:
             each file's own, by content (:func:`locbench.results.detect_format`).
+        metres_per_unit: ``--metres-per-unit``: the scale of every scene's poses (and the
+            files'), overriding its ``locbench_scene.json``, or None.
     """
 
     dataset: str
@@ -91,6 +94,7 @@ class EvaluateConfig:
     overwrite: bool = False
     command: str = ""
     format: str | None = None
+    metres_per_unit: float | None = None
 
 
 def _check_names(config: EvaluateConfig) -> None:
@@ -157,7 +161,8 @@ def evaluate(config: EvaluateConfig, tx: store.Transaction | None = None) -> Run
     tx.lock()  # the checks of the folder and the commit are one critical section
     check_dataset(run_dir, dataset.name)
     scenes = [
-        dataset.load_scene(root, name) for name in select_scenes(dataset, root, config.scenes)
+        with_scale(dataset, dataset.load_scene(root, name), config.metres_per_unit)
+        for name in select_scenes(dataset, root, config.scenes)
     ]
     files = _read_files(config, scenes)
     if config.scenes is None:  # the scenes the files speak of, in the dataset's order

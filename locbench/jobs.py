@@ -74,6 +74,7 @@ class JobSpec:
         overwrite: redo the job and refit its model.
         thresholds: extra recall thresholds for the score the job logs.
         identity: the localizer's identity (:func:`class_identity`), recorded in job.json.
+        metres_per_unit: ``--metres-per-unit`` (overrides the scene file's scale), or None.
     """
 
     job_id: str
@@ -95,6 +96,7 @@ class JobSpec:
     overwrite: bool = False
     thresholds: tuple[tuple[float, float], ...] = ()
     identity: str = ""
+    metres_per_unit: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The spec as plain JSON data (:meth:`from_json` reads it back)."""
@@ -310,19 +312,44 @@ _SCENE_MEMO: dict[tuple, Scene] = {}
 
 
 def load_scene(
-    dataset: str, root: str, scene: str, ground_truth: str = "dataset", gt_root: str | None = None
+    dataset: str,
+    root: str,
+    scene: str,
+    ground_truth: str = "dataset",
+    gt_root: str | None = None,
+    metres_per_unit: float | None = None,
 ) -> Scene:
-    """A scene as a job loads it (a synthetic one is rendered first if missing)."""
-    memo = (dataset, str(root), scene, ground_truth, gt_root)
+    """A scene as a job loads it (a synthetic one is rendered first if missing), at the
+    scale ``metres_per_unit`` when given (:func:`with_scale`)."""
+    memo = (dataset, str(root), scene, ground_truth, gt_root, metres_per_unit)
     if memo not in _SCENE_MEMO:
         _SCENE_MEMO.clear()
         loader = open_dataset(dataset, ground_truth, gt_root)
-        _SCENE_MEMO[memo] = loader.load_scene(Path(root), scene)
+        loaded = with_scale(loader, loader.load_scene(Path(root), scene), metres_per_unit)
+        _SCENE_MEMO[memo] = loaded
     return _SCENE_MEMO[memo]
 
 
+def with_scale(dataset: Dataset, scene: Scene, metres_per_unit: float | None) -> Scene:
+    """``scene`` at the scale ``--metres-per-unit`` gives (None: its own), which overrides
+    its ``locbench_scene.json``; a scaled scene is metric. A built-in dataset's scenes are
+    in metres: a factor other than 1 for them is a ConfigError naming the option."""
+    if metres_per_unit is None:
+        return scene
+    if not dataset.scale_from_user:
+        if metres_per_unit != 1.0:
+            raise ConfigError(
+                f"option --metres-per-unit {metres_per_unit:g}: {dataset.name} scenes are in "
+                "metres; the option is for colmap and kapture scenes"
+            )
+        return scene
+    return dataclasses.replace(scene, metric=True, metres_per_unit=float(metres_per_unit))
+
+
 def spec_scene(spec: JobSpec) -> Scene:
-    return load_scene(spec.dataset, spec.root, spec.scene, spec.ground_truth, spec.gt_root)
+    return load_scene(
+        spec.dataset, spec.root, spec.scene, spec.ground_truth, spec.gt_root, spec.metres_per_unit
+    )
 
 
 def reusable(spec: JobSpec, key: str) -> tuple[dict, pd.DataFrame] | None:

@@ -79,6 +79,8 @@ class RunConfig:
         reference: a bundled table of published numbers set beside the measured
             columns in the report (``paper``), or None.
         command: the command line, recorded in the manifest.
+        metres_per_unit: ``--metres-per-unit``: the scale of every scene's poses,
+            overriding its ``locbench_scene.json`` (colmap and kapture), or None.
     """
 
     dataset: str
@@ -98,6 +100,7 @@ class RunConfig:
     gt_root: Path | None = None
     reference: str | None = None
     command: str = ""
+    metres_per_unit: float | None = None
 
 
 @dataclass(frozen=True)
@@ -248,7 +251,14 @@ class Runner:
         for scene in self.scenes:
             # A bad split file or image is the user's to fix before any job runs (and a
             # synthetic scene is rendered once, here, not by racing workers).
-            loaded = load_scene(self.dataset.name, root, scene, self.config.ground_truth, gt_root)
+            loaded = load_scene(
+                self.dataset.name,
+                root,
+                scene,
+                self.config.ground_truth,
+                gt_root,
+                self.config.metres_per_unit,
+            )
             self.scored_on[scene] = scene_scored_on(loaded, self.config.ground_truth, root)
             for index, setup in enumerate(self.setups):
                 device = self.device
@@ -283,6 +293,7 @@ class Runner:
                             overwrite=self.config.overwrite,
                             thresholds=tuple(self.config.thresholds),
                             identity=class_identity(chosen.cls),
+                            metres_per_unit=self.config.metres_per_unit,
                         )
                     )
         return specs

@@ -1,5 +1,6 @@
 """The `locbench` command run as a subprocess, as a user runs it."""
 
+import json
 import os
 import re
 import subprocess
@@ -573,3 +574,33 @@ def test_a_bad_scale_in_the_scene_file_is_a_one_line_error(tmp_path, content, me
     assert lines[0].startswith(f"locbench: error: {project / 'locbench_scene.json'}: ")
     assert message in lines[0]
     assert not (tmp_path / "run").exists()
+
+
+def test_metres_per_unit_on_the_command_line_overrides_the_scene_file(tmp_path, capsys):
+    from locbench import jobs
+
+    project = _colmap_project(tmp_path)
+    (project / "locbench_scene.json").write_text('{"metric": true}')
+    medians = {}
+    for name, extra in (("file", ()), ("option", ("--metres-per-unit", "0.5"))):
+        jobs._SCENE_MEMO.clear()
+        code, _, err = call(
+            capsys, "compare", "--dataset", "colmap", "--root", tmp_path / "c", "--localizers",
+            "mean-pose", "--out", tmp_path / name, "--workdir", tmp_path / "cache", *extra,
+        )  # fmt: skip
+        assert code == 0, err
+        medians[name] = store.read_csv(tmp_path / name / "metrics.csv").iloc[0]
+    assert medians["option"]["median_translation_m"] == 0.5 * medians["file"]["median_translation_m"]
+    assert medians["option"]["units"] == "m"
+    manifest = json.loads((tmp_path / "option" / "run.json").read_text())
+    assert manifest["metres_per_unit"] == {"Toy": 0.5}
+    # a built-in dataset is in metres; a value that is no scale is refused by the parser
+    code, _, err = call(
+        capsys, "compare", "--dataset", "cambridge", "--root", tmp_path / "Cambridge",
+        "--localizers", "mean-pose", "--out", tmp_path / "cam", "--metres-per-unit", "2",
+    )  # fmt: skip
+    assert code == 2 and "option --metres-per-unit 2: cambridge scenes are in metres" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "cam").exists()
+    for bad in ("-1", "0", "nan", "a"):
+        code, _, err = call(capsys, "compare", "--metres-per-unit", bad)
+        assert code == 2 and "--metres-per-unit" in err, err

@@ -325,6 +325,11 @@ class Dataset(ABC):
     #: (``--gt NAME``): name -> what it is.
     ground_truths: ClassVar[dict[str, str]] = {}
 
+    #: Whether the scale of its scenes is the user's to state (``locbench_scene.json``'s
+    #: ``metric`` / ``metres_per_unit``, ``--metres-per-unit``): a COLMAP or kapture
+    #: scene's; a built-in dataset's scenes are in metres.
+    scale_from_user: ClassVar[bool] = False
+
     def default_root(self) -> Path | None:
         """Where the data lives when ``--root`` is not given (None: it must be given)."""
         return None

@@ -468,6 +468,7 @@ class ColmapDataset(Dataset):
 
     name = "colmap"
     description = "COLMAP projects: images/, a model in sparse/0 or sparse, train.txt / test.txt"
+    scale_from_user = True  # a model's scale is arbitrary unless the user says
     environment = "outdoor"
 
     def scene_names(self, root: Path) -> list[str]:

@@ -421,6 +421,7 @@ class KaptureDataset(Dataset):
 
     name = "kapture"
     description = "kapture scenes (mapping/ trains, query/ tests; NAME@KAPTURE: another query)"
+    scale_from_user = True  # a model's scale is arbitrary unless the user says
 
     def scene_names(self, root: Path) -> list[str]:
         root = Path(root)
