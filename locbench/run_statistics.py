@@ -113,14 +113,12 @@ class Threshold:
         return (self.metres, self.degrees)
 
 
-def recall_thresholds(
-    extra: Iterable[Sequence[float]] = (), *, defaults: bool = True
-) -> tuple[Threshold, ...]:
-    """The three default thresholds (unless ``defaults`` is false: a table of scenes in
-    model units, to which metres mean nothing), then ``extra`` ((metres, degrees) pairs,
-    e.g. a run.json's ``thresholds``), each once."""
-    given = [*(DEFAULT_THRESHOLDS if defaults else ()), *(tuple(p) for p in extra)]
-    pairs = dict.fromkeys((float(t), float(r)) for t, r in given)
+def recall_thresholds(extra: Iterable[Sequence[float]] = ()) -> tuple[Threshold, ...]:
+    """The three default thresholds, then ``extra`` ((metres, degrees) pairs, e.g. a
+    run.json's ``thresholds``), each once."""
+    pairs = dict.fromkeys(
+        (float(t), float(r)) for t, r in [*DEFAULT_THRESHOLDS, *(tuple(p) for p in extra)]
+    )
     return tuple(Threshold(t, r) for t, r in pairs)
 
 

@@ -590,7 +590,8 @@ def test_metres_per_unit_on_the_command_line_overrides_the_scene_file(tmp_path, 
         )  # fmt: skip
         assert code == 0, err
         medians[name] = store.read_csv(tmp_path / name / "metrics.csv").iloc[0]
-    assert medians["option"]["median_translation_m"] == 0.5 * medians["file"]["median_translation_m"]
+    half = 0.5 * medians["file"]["median_translation_m"]
+    assert medians["option"]["median_translation_m"] == half
     assert medians["option"]["units"] == "m"
     manifest = json.loads((tmp_path / "option" / "run.json").read_text())
     assert manifest["metres_per_unit"] == {"Toy": 0.5}

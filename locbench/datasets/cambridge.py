@@ -217,9 +217,8 @@ def read_scene_info(folder: Path) -> dict:
 
 
 def check_metres_per_unit(value: object, where: str) -> float:
-    """A scale factor (``metres_per_unit`` of a scene file, ``--metres-per-unit``): a
-    positive finite number; else a DatasetError naming ``where``."""
-    # bool is an int to Python, but `true` is no scale
+    """A scene file's ``metres_per_unit``: a positive finite number (JSON's ``true`` is
+    none); else a DatasetError naming ``where``, the file."""
     number = value if isinstance(value, int | float) and not isinstance(value, bool) else None
     if number is None or not (math.isfinite(number) and number > 0):
         raise DatasetError(

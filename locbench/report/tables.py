@@ -519,7 +519,8 @@ def units_note(job_set: JobSet) -> str:
         return ""
     why = (
         "those scenes' poses have no known scale (a COLMAP or kapture scene whose "
-        'locbench_scene.json gives neither "metric": true nor "metres_per_unit"), so '
+        'locbench_scene.json gives neither "metric": true nor "metres_per_unit", run '
+        "without --metres-per-unit), so "
         "the default recall thresholds, which are metres, are left out for them and a "
         "--threshold is read in their units"
     )
