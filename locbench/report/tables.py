@@ -304,6 +304,7 @@ def published_rows(published: Sequence[Published], job_set: JobSet) -> pd.DataFr
                     "median_translation_m": float(t),
                     "median_rotation_deg": float(r),
                     "mark": "",
+                    "units": METRES,  # published numbers are metres (literature.py converts)
                     "source": literature.SOURCES[source].citation,
                 }
             )
