@@ -117,6 +117,27 @@ def _add_block_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _metres_per_unit(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+    return value
+
+
+def _add_scale_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--metres-per-unit",
+        type=_metres_per_unit,
+        metavar="FACTOR",
+        help="the metres one unit of a colmap or kapture scene's poses is (overrides its "
+        "locbench_scene.json; ground truth and estimates are scaled before scoring); a "
+        "built-in dataset is in metres",
+    )
+
+
 def _add_dataset_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset", default=DEFAULT_DATASET, help="registered dataset name")
     parser.add_argument("--root", type=Path, help="folder holding the scene folders")
@@ -277,6 +298,7 @@ def _add_evaluate_parser(sub) -> None:
         help="run folder; an existing one gains the columns (default: runs/DATASET)",
     )
     _add_threshold_option(evaluate, "extra recall threshold")
+    _add_scale_option(evaluate)
     _add_block_option(evaluate)
     evaluate.add_argument("--reference", choices=REFERENCES, help="as for compare")
     evaluate.add_argument(
@@ -302,6 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
         "run directory (default: runs/DATASET)",
     )
     _add_threshold_option(compare, "extra recall threshold")
+    _add_scale_option(compare)
     _add_block_option(compare)
     compare.add_argument(
         "--reference",
@@ -392,6 +415,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         gt_root=args.gt_root,
         reference=args.reference,
         command=_command_line(),
+        metres_per_unit=args.metres_per_unit,
     )
     executor = _executor(args, config.out)
     _check_device(args.device, executor)
@@ -457,6 +481,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         command=_command_line(),
         format=args.format,
+        metres_per_unit=args.metres_per_unit,
     )
     with Transaction(config.out) as tx:  # the job folders and the report: all or nothing
         return _finish(evaluate(config, tx), tx)
@@ -580,14 +605,20 @@ def cmd_datasets(args: argparse.Namespace) -> int:
             print(f"{name}: not available ({exc})")
             continue
         root = args.root or dataset.default_root()
+        notes: list[str] = []
         if root is None:
             scenes = "(give --root to list scenes)"
         else:
             try:
-                scenes = ", ".join(dataset.scene_names(Path(root))) or "(none found)"
+                found = dataset.scene_names(Path(root))
+                scenes = ", ".join(found) or "(none found)"
+                for scene in found:
+                    notes += dataset.scene_notes(Path(root), scene)
             except LocbenchError as exc:
                 scenes = f"({exc})"
         print(f"{name}: {dataset.description}\n  scenes: {scenes}")
+        for note in notes:
+            print(f"  {note}")
     return 0
 
 

@@ -41,7 +41,9 @@ from locbench.jobs import (
     job_id,
     open_dataset,
     results_identity,
+    scale_key,
     scene_facts,
+    with_scale,
 )
 from locbench.records import JobRecord
 from locbench.results import RESULT_FORMATS, check_source, detect_format, results_reader
@@ -74,6 +76,8 @@ class EvaluateConfig:
         command: the command line, for the manifest.
         format: the results format of every file (a key of ``RESULT_FORMATS``); None:
             each file's own, by content (:func:`locbench.results.detect_format`).
+        metres_per_unit: ``--metres-per-unit``: the scale of every scene's poses (and the
+            files'), overriding its ``locbench_scene.json``, or None.
     """
 
     dataset: str
@@ -90,6 +94,7 @@ class EvaluateConfig:
     overwrite: bool = False
     command: str = ""
     format: str | None = None
+    metres_per_unit: float | None = None
 
 
 def _check_names(config: EvaluateConfig) -> None:
@@ -156,7 +161,8 @@ def evaluate(config: EvaluateConfig, tx: store.Transaction | None = None) -> Run
     tx.lock()  # the checks of the folder and the commit are one critical section
     check_dataset(run_dir, dataset.name)
     scenes = [
-        dataset.load_scene(root, name) for name in select_scenes(dataset, root, config.scenes)
+        with_scale(dataset, dataset.load_scene(root, name), config.metres_per_unit)
+        for name in select_scenes(dataset, root, config.scenes)
     ]
     files = _read_files(config, scenes)
     if config.scenes is None:  # the scenes the files speak of, in the dataset's order
@@ -311,6 +317,7 @@ def _score_jobs(
         parts = (scene.dataset, scene.name, scene.fingerprint(), job.file.name, job.file.sha256)
         if job.file.format != "hloc":  # (hloc's keys are those written before formats)
             parts += (job.file.format,)
+        parts += tuple(scale_key(scene))  # another scale is another score
         key = digest("results", *parts)
         previous = _previous(run_dir, job.job_id, tx)
         if previous and previous.get("key") == key and not config.overwrite:
@@ -319,7 +326,7 @@ def _score_jobs(
             with np.errstate(over="raise", invalid="raise"):
                 table = evaluation.results_table(scene, job.poses)
             _check_finite(table, path)
-            summary = evaluation.score(table, config.thresholds)
+            summary = evaluation.score(table, config.thresholds, metric=scene.metric)
         except (ValueError, ArithmeticError) as exc:
             raise LocbenchError(
                 f"{path}: a pose of scene {scene.name} cannot be scored ({exc}); "
@@ -353,10 +360,11 @@ def _write_job(run_dir: Path, scored: _Scored, tx: store.Transaction) -> None:
     exports = job_export(scene, scored.table)  # the poses as a kapture too
     store.write_job(store.job_dir(run_dir, job.job_id), scored.table, summary, record, tx, exports)
     log.info(
-        "%s %s: median %.3g m, %.3g°, localized %.0f%% (%d of %d queries in %s)",
+        "%s %s: median %.3g %s, %.3g°, localized %.0f%% (%d of %d queries in %s)",
         scene.name,
         file.name,
         summary["median_translation_m"],
+        scene.units,
         summary["median_rotation_deg"],
         100 * summary["localized_fraction"],
         summary["localized"],

@@ -40,6 +40,7 @@ from locbench.datasets import Dataset, Scene, get_dataset
 from locbench.datasets.kapture import job_export
 from locbench.errors import ConfigError, DatasetError, FolderTaken, JobFailed, LocbenchError
 from locbench.localizer import Localizer, RunContext, check_predictions, load_localizer_class
+from locbench.metrics import METRES
 from locbench.records import JobRecord, job_id
 
 log = logging.getLogger(__name__)
@@ -73,6 +74,7 @@ class JobSpec:
         overwrite: redo the job and refit its model.
         thresholds: extra recall thresholds for the score the job logs.
         identity: the localizer's identity (:func:`class_identity`), recorded in job.json.
+        metres_per_unit: ``--metres-per-unit`` (overrides the scene file's scale), or None.
     """
 
     job_id: str
@@ -94,6 +96,7 @@ class JobSpec:
     overwrite: bool = False
     thresholds: tuple[tuple[float, float], ...] = ()
     identity: str = ""
+    metres_per_unit: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The spec as plain JSON data (:meth:`from_json` reads it back)."""
@@ -237,7 +240,24 @@ def scene_facts(scene: Scene) -> dict[str, Any]:
     dropped = {split: list(names) for split, names in scene.dropped_frames.items() if names}
     if dropped:
         facts["dropped_frames"] = dropped
+    facts.update(scale_facts(scene))
     return facts
+
+
+def scale_facts(scene: Scene) -> dict[str, Any]:
+    """The units a scene's jobs are scored in, as job.json records them: ``units`` (``m``
+    or ``u``, model units) and ``metres_per_unit`` (the factor ground truth and estimates
+    were multiplied by)."""
+    return {"units": scene.units, "metres_per_unit": float(scene.metres_per_unit)}
+
+
+def scale_key(scene: Scene) -> list:
+    """The part of a job's key its scene's units make: empty for a metric scene taken as
+    it is (so keys written before scenes had units stay valid), else the units and scale,
+    so that a change of scale never reuses a job scored at another."""
+    if scene.metric and scene.metres_per_unit == 1.0:
+        return []
+    return [scene.units, float(scene.metres_per_unit)]
 
 
 def seed_everything(seed: int) -> None:
@@ -282,6 +302,7 @@ def job_key(scene: Scene, spec: JobSpec) -> str:
         spec.seed,
         __version__,
         [],
+        *scale_key(scene),
     )
 
 
@@ -291,19 +312,44 @@ _SCENE_MEMO: dict[tuple, Scene] = {}
 
 
 def load_scene(
-    dataset: str, root: str, scene: str, ground_truth: str = "dataset", gt_root: str | None = None
+    dataset: str,
+    root: str,
+    scene: str,
+    ground_truth: str = "dataset",
+    gt_root: str | None = None,
+    metres_per_unit: float | None = None,
 ) -> Scene:
-    """A scene as a job loads it (a synthetic one is rendered first if missing)."""
-    memo = (dataset, str(root), scene, ground_truth, gt_root)
+    """A scene as a job loads it (a synthetic one is rendered first if missing), at the
+    scale ``metres_per_unit`` when given (:func:`with_scale`)."""
+    memo = (dataset, str(root), scene, ground_truth, gt_root, metres_per_unit)
     if memo not in _SCENE_MEMO:
         _SCENE_MEMO.clear()
         loader = open_dataset(dataset, ground_truth, gt_root)
-        _SCENE_MEMO[memo] = loader.load_scene(Path(root), scene)
+        loaded = with_scale(loader, loader.load_scene(Path(root), scene), metres_per_unit)
+        _SCENE_MEMO[memo] = loaded
     return _SCENE_MEMO[memo]
 
 
+def with_scale(dataset: Dataset, scene: Scene, metres_per_unit: float | None) -> Scene:
+    """``scene`` at the scale ``--metres-per-unit`` gives (None: its own), which overrides
+    its ``locbench_scene.json``; a scaled scene is metric. A built-in dataset's scenes are
+    in metres: a factor other than 1 for them is a ConfigError naming the option."""
+    if metres_per_unit is None:
+        return scene
+    if not dataset.scale_from_user:
+        if metres_per_unit != 1.0:
+            raise ConfigError(
+                f"option --metres-per-unit {metres_per_unit:g}: {dataset.name} scenes are in "
+                "metres; the option is for colmap and kapture scenes"
+            )
+        return scene
+    return dataclasses.replace(scene, metric=True, metres_per_unit=float(metres_per_unit))
+
+
 def spec_scene(spec: JobSpec) -> Scene:
-    return load_scene(spec.dataset, spec.root, spec.scene, spec.ground_truth, spec.gt_root)
+    return load_scene(
+        spec.dataset, spec.root, spec.scene, spec.ground_truth, spec.gt_root, spec.metres_per_unit
+    )
 
 
 def reusable(spec: JobSpec, key: str) -> tuple[dict, pd.DataFrame] | None:
@@ -392,7 +438,8 @@ def _reused_record(spec: JobSpec, key: str) -> dict | None:
     if finished is None:
         return None
     previous, frame = finished
-    summary = evaluation.score(frame, spec.thresholds, spec.seed)
+    metric = previous.get("units", METRES) == METRES
+    summary = evaluation.score(frame, spec.thresholds, spec.seed, metric=metric)
     return {**previous, "metrics": summary, "reused": True}
 
 
@@ -476,7 +523,9 @@ def _fit_and_localize(spec: JobSpec, scene: Scene, facts: dict[str, Any]) -> dic
         facts["runtime_info"] = localizer.runtime_info()
         return write_failure(spec, exc, facts)
     table = evaluation.predictions_table(scene, predictions, times_s)
-    summary = evaluation.score(table, spec.thresholds, bootstrap_seed=spec.seed)
+    summary = evaluation.score(
+        table, spec.thresholds, bootstrap_seed=spec.seed, metric=scene.metric
+    )
     facts.update(
         localize_s=localize_s,
         runtime_info=localizer.runtime_info(),

@@ -23,6 +23,7 @@ import numpy as np
 from locbench.cameras import Camera
 from locbench.errors import ConfigError, DatasetError
 from locbench.geometry import Pose
+from locbench.metrics import METRES, MODEL_UNITS
 
 Environment = Literal["outdoor", "indoor"]
 ENVIRONMENTS: tuple[str, ...] = ("outdoor", "indoor")
@@ -257,6 +258,11 @@ class Scene:
             left out (e.g. broken labels), recorded in the run manifest and report.
         ground_truth: which poses score the scene, when not the dataset's own (e.g.
             a pseudo ground truth file); empty for the dataset's own.
+        metric: whether its poses, once multiplied by ``metres_per_unit``, are in metres
+            (the built-in datasets are; a COLMAP or kapture scene only when its
+            ``locbench_scene.json`` says so). A non-metric scene is scored in model units.
+        metres_per_unit: the factor that takes the scene's lengths to metres; ground
+            truth and estimates are multiplied by it before scoring (1: as they are).
     """
 
     dataset: str
@@ -268,6 +274,13 @@ class Scene:
     extra: dict = field(default_factory=dict)
     dropped_frames: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     ground_truth: str = ""
+    metric: bool = True
+    metres_per_unit: float = 1.0
+
+    @property
+    def units(self) -> str:
+        """``m`` for a metric scene, ``u`` (model units) otherwise."""
+        return METRES if self.metric else MODEL_UNITS
 
     @property
     def train_frames(self) -> list[Frame]:
@@ -312,6 +325,11 @@ class Dataset(ABC):
     #: (``--gt NAME``): name -> what it is.
     ground_truths: ClassVar[dict[str, str]] = {}
 
+    #: Whether the scale of its scenes is the user's to state (``locbench_scene.json``'s
+    #: ``metric`` / ``metres_per_unit``, ``--metres-per-unit``): a COLMAP or kapture
+    #: scene's; a built-in dataset's scenes are in metres.
+    scale_from_user: ClassVar[bool] = False
+
     def default_root(self) -> Path | None:
         """Where the data lives when ``--root`` is not given (None: it must be given)."""
         return None
@@ -344,6 +362,11 @@ class Dataset(ABC):
     def default_scenes(self, found: list[str]) -> list[str]:
         """The scenes a comparison runs when ``--scenes`` is not given."""
         return found
+
+    def scene_notes(self, root: Path, scene: str) -> list[str]:
+        """What ``locbench datasets`` says of a scene beyond its name (e.g. that rig
+        offsets place its cameras), one line each; none by default."""
+        return []
 
     def explain_unlisted_scene(self, root: Path, scene: str) -> None:
         """Raise a DatasetError naming what the folder of ``scene``, which

@@ -421,6 +421,7 @@ class KaptureDataset(Dataset):
 
     name = "kapture"
     description = "kapture scenes (mapping/ trains, query/ tests; NAME@KAPTURE: another query)"
+    scale_from_user = True  # a model's scale is arbitrary unless the user says
 
     def scene_names(self, root: Path) -> list[str]:
         root = Path(root)
@@ -440,6 +441,20 @@ class KaptureDataset(Dataset):
                 names.append(folder.name if query == QUERY else f"{folder.name}{SEPARATOR}{query}")
         return names
 
+    def scene_notes(self, root: Path, scene: str) -> list[str]:
+        """A scene whose kaptures hold a rig: its cameras' poses are the rig's composed
+        with ``rigs.txt``'s offsets (kapture's ``kapture_import_7scenes`` puts the colour
+        camera on a rig at the depth-to-colour offset, so its ground truth is not the
+        published ``.pose.txt``)."""
+        files = _rig_files(root, scene)
+        if not files:
+            return []
+        named = ", ".join(str(path) for path in files)
+        return [
+            f"{scene}: rig offsets apply (each camera's pose is its rig's composed with "
+            f"sensor_from_rig of {named})"
+        ]
+
     def default_scenes(self, found: list[str]) -> list[str]:
         # The query/ kaptures; others (query_night, a test set without poses) when named.
         plain = [name for name in found if SEPARATOR not in name]
@@ -452,9 +467,10 @@ class KaptureDataset(Dataset):
             self.explain_unlisted_scene(root, scene)
             known = ", ".join(self.scene_names(root)) or "none"
             raise DatasetError(f"unknown scene {scene!r} under {root} (found: {known})")
-        from locbench.datasets.cambridge import read_scene_info, scene_mask
+        from locbench.datasets.cambridge import read_scene_info, scene_mask, scene_units
 
         info = read_scene_info(folder)  # the same optional locbench_scene.json
+        metric, metres_per_unit = scene_units(info, folder)
         kaptures = {"train": read_kapture(mapping), "test": read_kapture(test)}
         _check_disjoint(kaptures["train"], kaptures["test"])
         mask = scene_mask(folder)
@@ -467,6 +483,8 @@ class KaptureDataset(Dataset):
             test=sequences["test"],
             environment=info.get("environment", "outdoor"),
             extra={**info, "kapture_records": _record_keys(kaptures["test"])},
+            metric=metric,
+            metres_per_unit=metres_per_unit,
         )
 
     def explain_unlisted_scene(self, root: Path, scene: str) -> None:
@@ -482,6 +500,17 @@ class KaptureDataset(Dataset):
                     f"{path}: {file_problem(path)} (scene {scene!r} {role} on {part}, "
                     "a kapture that needs it)"
                 )
+
+
+def _rig_files(root: Path, scene: str) -> list[Path]:
+    """The ``rigs.txt`` files of a scene's two kaptures that place a camera on a rig."""
+    _, mapping, test = _scene_folders(root, scene)
+    found = []
+    for part in (mapping, test):
+        path = part / SENSORS_DIR / RIGS_FILE
+        if path.is_file() and read_rigs(path):
+            found.append(path)
+    return found
 
 
 def _scene_folders(root: Path, scene: str) -> tuple[Path, Path, Path]:
