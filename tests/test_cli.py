@@ -11,7 +11,7 @@ import pytest
 from runfolders import call
 from testdata import QUICK_RETRIEVAL_SET
 
-from locbench import store
+from locbench import cli, run_statistics, store
 
 TESTS = Path(__file__).parent
 
@@ -605,3 +605,15 @@ def test_metres_per_unit_on_the_command_line_overrides_the_scene_file(tmp_path, 
     for bad in ("-1", "0", "nan", "a"):
         code, _, err = call(capsys, "compare", "--metres-per-unit", bad)
         assert code == 2 and "--metres-per-unit" in err, err
+
+
+@pytest.mark.parametrize("value", ["0", "x", "-3", "2.5"])
+def test_a_block_that_is_no_number_of_frames_nor_auto_is_refused(value, capsys, tmp_path):
+    assert cli.main(["report", str(tmp_path), "--block", value]) == 2
+    err = capsys.readouterr().err
+    assert "--block" in err and "or auto" in err and len(err.strip().splitlines()) == 1
+
+
+def test_block_auto_is_the_rules_own_word():
+    assert cli._block("auto") == cli._block("AUTO") == run_statistics.AUTO == cli.AUTO_BLOCK
+    assert cli._block("12") == 12 and run_statistics.DEFAULT_BLOCK == run_statistics.AUTO

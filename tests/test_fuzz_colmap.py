@@ -35,7 +35,7 @@ from test_fuzz import (
     encode,
     fresh_copy,
     mutate_image,
-    record,
+    record_fuzz_case,
     timed,
 )
 from testdata import write_cambridge_scene
@@ -190,7 +190,7 @@ def test_colmap_loader_keeps_the_contract(colmap_root):
         try:
             mutation = data.draw(colmap_mutation(root))
             outcome = check_load("colmap", "Toy", root, mutation, check_colmap_scene)
-            record("colmap loader", outcome)
+            record_fuzz_case("colmap loader", outcome)
             if "POINTS2D" in mutation.what:  # read as results, no image may be lost either
                 with pytest.raises(DatasetError, match=r"images\.txt:\d+: "):
                     read_colmap_results(root / MODEL)

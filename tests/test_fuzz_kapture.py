@@ -31,7 +31,7 @@ from test_fuzz import (
     encode,
     fresh_copy,
     mutate_image,
-    record,
+    record_fuzz_case,
     timed,
 )
 
@@ -176,7 +176,7 @@ def test_kapture_loader_keeps_the_contract(base_kapture):
         try:
             mutation = data.draw(kapture_mutation(root))
             outcome = check_load("kapture", "Toy", root, mutation, check_kapture_scene)
-            record("kapture loader", outcome)
+            record_fuzz_case("kapture loader", outcome)
         finally:
             shutil.rmtree(root.parent, ignore_errors=True)
 
