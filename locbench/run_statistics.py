@@ -24,8 +24,9 @@ hierarchical bootstrap (Saravanan, Berman & Sober 2020, "Application of the hier
 bootstrap to multi-level data in neuroscience", Neurons, Behavior, Data Analysis, and
 Theory 3(5); arXiv:2007.07797) over both sources of noise. Queries: every replicate
 draws one set of query indices in moving blocks of consecutive frames within each test
-sequence (``block`` frames, default :data:`DEFAULT_BLOCK`; Künsch 1989, Ann. Statist.
-17:1217) and applies it to both cells, both metrics and every seed, so the frames both
+sequence (Künsch 1989, Ann. Statist. 17:1217; ``block`` frames, or by default
+:data:`AUTO`: chosen from the data per walk and comparison, :func:`choose_blocks`) and
+applies it to both cells, both metrics and every seed, so the frames both
 cells find hard cancel and the correlation of consecutive frames is kept. Seeds: every
 replicate also draws each cell's seeds with replacement, independently per cell
 (training runs of two localizers are independent). Two small-sample corrections, both
@@ -43,10 +44,13 @@ simulation (500 tables, training noise large against the query noise) two equal 
 (``p_translation``, ``p_rotation``, for Holm's correction of a study's family of
 findings) are two-sided, read off the same widened replicates and never below Welch's t
 p-value. With one seed in a cell nothing can see its training noise: its interval is the
-query bootstrap alone, and :attr:`PairedDifference.covers_seeds` says so; and blocks of
-10 frames are short for frames correlated at rho = 0.9, whose one-seed cells the
-simulation separates 26% of the time without any training noise (several seeds cover
-that too: a seed's median holds its own query noise). The Average row averages the
+query bootstrap alone, and :attr:`PairedDifference.covers_seeds` says so. With blocks
+chosen from the data its spread is widened for the blocks' bias and its interval is at
+least the t intervals of that spread and of the spread between the walks' segments
+(:func:`_floor`, :func:`decide`): fixed blocks of 10 frames, short for frames correlated
+at rho = 0.9, separated two equal one-seed cells 26% of the time in the simulation
+without any training noise; several seeds cover that too (a seed's median holds its
+own query noise). The Average row averages the
 per-scene replicates (scenes drawn independently) and is made only when both cells have
 a result in every scene. Failed cells and inf medians never take part, and a row with a
 contender whose per-query errors are unknown is not marked. Why not the overlap of two

@@ -21,7 +21,7 @@ def reference_medians(errors: np.ndarray, idx: np.ndarray) -> np.ndarray:
 
 
 def reference_replicates(a: QueryErrors, b: QueryErrors, block, resamples, seed):
-    """The replaced run_statistics._replicates: its own draws, its own medians."""
+    """The replaced run_statistics.pair_replicates: its own draws, its own medians."""
     b = b.aligned_to(a.queries)
     rng = np.random.default_rng(list(seed))
     idx = bootstrap.block_indices(a.sequences, block, resamples, rng)
@@ -107,7 +107,7 @@ def test_shared_draws_and_medians_give_each_comparisons_own_numbers(n):
     # a row's comparisons (one stream), then another stream's (an Average's scene 1)
     for seed in ((0, 0), (0, 1)):
         for b in cells[1:]:
-            found = run_statistics._replicates(cells[0], b, 5, 200, seed, shared)
+            found = run_statistics.pair_replicates(cells[0], b, 5, 200, seed, shared)
             assert_same(found, reference_replicates(cells[0], b, 5, 200, seed))
     # a contender whose queries come in another order is aligned first, as before
     order = rng.permutation(n)
@@ -118,7 +118,7 @@ def test_shared_draws_and_medians_give_each_comparisons_own_numbers(n):
         errors=cells[1].errors[:, order],
         rotation_errors=cells[1].rotation_errors[:, order],
     )
-    found = run_statistics._replicates(cells[0], shuffled, 5, 200, (0, 0), shared)
+    found = run_statistics.pair_replicates(cells[0], shuffled, 5, 200, (0, 0), shared)
     assert_same(found, reference_replicates(cells[0], shuffled, 5, 200, (0, 0)))
 
 

@@ -30,7 +30,8 @@ def test_a_tiny_run_prints_every_table_and_writes_the_csv_and_figure(tmp_path, c
 
 def test_the_report_is_the_same_for_a_seed():
     c = Conditions(resamples=100)
-    grid = dict(seeds=(3,), sigmas_m=(1.0,), ratios=(4.0,), power_seeds=(3,), family=2)
+    grid = dict(seeds=(3,), sigmas_m=(1.0,), ratios=(4.0,), power_seeds=(3,), family=2,
+                parts=("false", "power", "family"))  # fmt: skip
     first = statistics.measure(c, 3, 7, **grid)
     again = statistics.measure(c, 3, 7, **grid)
     assert first.false_separation == again.false_separation and first.power == again.power
