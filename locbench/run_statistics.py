@@ -861,16 +861,21 @@ def pair_replicates(
     resamples: int,
     seed: Sequence[int],
     shared: _Resamples | None = None,
+    at_least: Sequence[int] = (),
 ) -> tuple[Replicates, Replicates] | None:
     """The (translation, rotation) replicates of b - a, one set of query and seed draws
     for both metrics (stream ``seed``; through ``shared`` when the comparisons of a table
-    share them); None when the two were not scored on the same queries."""
+    share them); None when the two were not scored on the same queries. With
+    :data:`AUTO`, ``at_least``: per walk, the shortest block (a row's longest choice, so
+    that its comparisons share one set of draws: :func:`row_blocks`)."""
     b = b.aligned_to(a.queries)
     if b is None or not len(a.queries):
         return None
     shared = shared or _Resamples()
     if block == AUTO:
         blocks, correlations = choose_blocks(a, b)
+        if at_least:
+            blocks = tuple(max(x, y) for x, y in zip(blocks, at_least, strict=True))
     else:
         blocks, correlations = (int(block),) * len(_walks(a.sequences)), ()
     key = (a.sequences, blocks, resamples, tuple(seed))
@@ -926,6 +931,7 @@ def paired_difference(
     level: float = LEVEL,
     seed: int = BOOTSTRAP_SEED,
     shared: _Resamples | None = None,
+    at_least: Sequence[int] = (),
 ) -> PairedDifference | None:
     """The paired hierarchical bootstrap of ``median(b) - median(a)`` on shared queries,
     translation and rotation (the rule: the module docstring); ``shared``: the draws and
@@ -938,7 +944,7 @@ def paired_difference(
     cell, so the spread of the training runs enters too. Returns None when the two cells
     were not scored on the same queries.
     """
-    found = pair_replicates(a, b, block, resamples, (seed, 0), shared)
+    found = pair_replicates(a, b, block, resamples, (seed, 0), shared, at_least)
     if found is None:
         return None
     return _paired(found, level, block, (len(a.seeds), len(b.seeds)))
@@ -975,15 +981,17 @@ def average_paired_difference(
     level: float = LEVEL,
     seed: int = BOOTSTRAP_SEED,
     shared: _Resamples | None = None,
+    at_least: Sequence[Sequence[int]] = (),
 ) -> PairedDifference | None:
     """The paired bootstrap of the Average row's differences: per replicate, the mean over
     scenes of each scene's ``median(b) - median(a)`` (scenes resampled independently, as
     their queries and seeds are). ``pairs``: one (a, b) per scene; None when a pair cannot
     be paired or there is none. ``seeds_a``, ``seeds_b``: the fewest over the scenes.
-    ``shared``: as :func:`paired_difference`'s."""
+    ``shared``, ``at_least`` (one per scene): as :func:`paired_difference`'s."""
     # Scene k draws from stream (seed, k): the scenes' resamples are independent.
     found = [
-        pair_replicates(a, b, block, resamples, (seed, k), shared) for k, (a, b) in enumerate(pairs)
+        pair_replicates(a, b, block, resamples, (seed, k), shared, at_least[k] if at_least else ())
+        for k, (a, b) in enumerate(pairs)
     ]
     if not found or any(f is None for f in found):
         return None
@@ -1203,12 +1211,49 @@ def summarize(
     return Summary(job_set, tuple(marked))
 
 
+def _row_at_least(
+    cells: Sequence[Cell],
+    row: str,
+    best: int,
+    contenders: Sequence[int],
+    scenes: Sequence[str],
+    errors: CellErrors,
+) -> dict[str, Any]:
+    """The blocks a row's comparisons share (:func:`row_blocks`): ``{row: lengths}``, or
+    for the Average ``{AVERAGE: [lengths of each scene]}``; empty where a contender's
+    errors are missing (the row is not marked then)."""
+    a = cells[best].localizer
+    others = [cells[i].localizer for i in contenders if i != best]
+    if row != AVERAGE:
+        pairs = [(errors.get((row, a)), errors.get((row, b))) for b in others]
+        if any(x is None or y is None for x, y in pairs):
+            return {}
+        return {row: row_blocks(pairs)}
+    per_scene = []
+    for scene in scenes:
+        pairs = [(errors.get((scene, a)), errors.get((scene, b))) for b in others]
+        if any(x is None or y is None for x, y in pairs):
+            return {}
+        per_scene.append(row_blocks(pairs))
+    return {AVERAGE: per_scene}
+
+
 def _contender(cell: Cell) -> bool:
     """A cell that can be best: a result (not failed or missing), a finite median, and for
     Average every scene."""
     if cell.status not in ("done", "partial") or not math.isfinite(cell.median_translation_m):
         return False
     return cell.scene != AVERAGE or cell.scenes_done == cell.scenes
+
+
+def row_blocks(pairs: Sequence[tuple[QueryErrors, QueryErrors]]) -> tuple[int, ...]:
+    """Per walk, the longest block :func:`choose_blocks` picks for any of ``pairs`` (a
+    row's best against each contender, the same queries): the row's comparisons then
+    share one set of query draws and the best cell's medians under them, and none is
+    cut finer than its own data ask."""
+    aligned = [(a, b.aligned_to(a.queries)) for a, b in pairs]
+    chosen = [choose_blocks(a, b)[0] for a, b in aligned if b is not None and len(a.queries)]
+    return tuple(max(lengths) for lengths in zip(*chosen, strict=True)) if chosen else ()
 
 
 def mark_within_noise(
@@ -1238,6 +1283,9 @@ def mark_within_noise(
             contenders,
             key=lambda i: (out[i].median_translation_m, out[i].median_rotation_deg, i),
         )
+        at_least = {}
+        if block == AUTO:
+            at_least = _row_at_least(out, row, best, contenders, scenes, errors)
         differences = {}
         for i in contenders:
             if i == best:
@@ -1249,11 +1297,17 @@ def mark_within_noise(
                 found = (
                     None
                     if missing
-                    else average_paired_difference(pairs, block=block, shared=shared)
+                    else average_paired_difference(
+                        pairs, block=block, shared=shared, at_least=at_least.get(AVERAGE, ())
+                    )
                 )
             elif (row, a) in errors and (row, b) in errors:
                 found = paired_difference(
-                    errors[(row, a)], errors[(row, b)], block=block, shared=shared
+                    errors[(row, a)],
+                    errors[(row, b)],
+                    block=block,
+                    shared=shared,
+                    at_least=at_least.get(row, ()),
                 )
             else:
                 found = None
