@@ -311,7 +311,17 @@ def _add_evaluate_parser(sub) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="locbench", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"locbench {__version__}")
-    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    # Progress goes to stderr, the table to stdout (`locbench compare ... > table.md`).
+    loudness = parser.add_mutually_exclusive_group()
+    loudness.add_argument(
+        "-q", "--quiet", action="store_true", help="errors only on stderr (the table on stdout)"
+    )
+    loudness.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="more progress on stderr: every epoch of a learner's fit, and the like",
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     compare = sub.add_parser("compare", help="run localizers on a dataset and report")
@@ -450,16 +460,23 @@ def _finish(result, tx) -> int:
     failed."""
     from locbench.report import render_and_format
 
-    rendered = render_and_format(result.run_dir, tx)
-    written, table = rendered.written, rendered.table
+    table = render_and_format(result.run_dir, tx).table
     tx.commit()
-    print(table)
-    readme = next((p for p in written if p.name == "README.md"), result.run_dir)
-    print(f"\nreport: {readme}")
+    _print_result(table, result.run_dir)
     if result.failed:
-        print(f"{len(result.failed)} job(s) failed; see {result.run_dir / 'metrics.csv'}")
+        log.error("%d job(s) failed; see %s", len(result.failed), result.run_dir / "metrics.csv")
         return 1
     return 0
+
+
+def _print_result(table: str, folder: Path) -> None:
+    """The end of compare, evaluate, study and report: the table alone on stdout (so that
+    ``> table.md`` keeps just the table; its caption is in the files) and, on stderr, the
+    one line naming the folder and its report page."""
+    from locbench.report import REPORT_PAGE
+
+    print(table, flush=True)
+    log.info("run folder %s; report: %s", folder, folder / REPORT_PAGE)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -515,9 +532,14 @@ def cmd_study(args: argparse.Namespace) -> int:
             "block": args.block,
         },
     )
-    print(readme.read_text(encoding="utf-8"))
-    print(f"report: {readme}")
+    _print_result(_study_table(readme.parent), readme.parent)
     return 0
+
+
+def _study_table(study_dir: Path) -> str:
+    """A study folder's table (its table.md); the README around it stays in the file."""
+    table = study_dir / "table.md"
+    return table.read_text(encoding="utf-8") if table.is_file() else ""
 
 
 def _check_writable(run_dir: Path) -> None:
@@ -546,11 +568,14 @@ def cmd_report(args: argparse.Namespace) -> int:
 
         _check_writable(args.run_dir)
         done = redecide(args.run_dir, block=args.block, thresholds=tuple(args.thresholds) or None)
-        print("\n".join(f"- {line}" for line in done.findings))
-        print(
-            f"\nre-decided the study from {done.variants} variant run folder(s) "
-            f"({done.jobs} jobs' per-query errors, nothing fitted): {done.readme}"
+        log.info(
+            "re-decided the study from %d variant run folder(s) (%d jobs' per-query errors, "
+            "nothing fitted); its findings are in %s",
+            done.variants,
+            done.jobs,
+            done.readme,
         )
+        _print_result(_study_table(args.run_dir), args.run_dir)
         return 0
     if not (args.run_dir / RUN_FILE).is_file():
         raise LocbenchError(f"{args.run_dir}: not a run directory (no {RUN_FILE})")
@@ -563,18 +588,17 @@ def cmd_report(args: argparse.Namespace) -> int:
             args.run_dir, thresholds=tuple(args.thresholds) or None, block=args.block, tx=tx
         )
         rendered = render_and_format(args.run_dir, tx)
-    written, table = rendered.written, rendered.table
-    print(table)
-    print(f"\nwrote {len(written)} files under {args.run_dir}")
+    _print_result(rendered.table, args.run_dir)
     from locbench.executors import detached_status
 
     unfinished = detached_status(args.run_dir)  # a detached Slurm run still running
     if unfinished:
-        print(unfinished)
+        log.warning("%s", unfinished)
     if result.unusable:
-        print(
-            f"{len(result.unusable)} job folder(s) unusable and left out: "
-            + "; ".join(reason for _, reason in result.unusable)
+        log.error(
+            "%d job folder(s) unusable and left out: %s",
+            len(result.unusable),
+            "; ".join(reason for _, reason in result.unusable),
         )
         return 1
     return 0
@@ -664,11 +688,10 @@ def main(argv: list[str] | None = None) -> int:
     # SIGTERM (kill, a batch scheduler's time limit) ends a run as Ctrl-C does.
     previous = _install_sigterm_handler()
     _RECEIVED.clear()
+    root_level = logging.getLogger().level  # -q lowers it: restored for in-process callers
     try:
         args = build_parser().parse_args(argv)
-        if args.quiet:
-            for name in OWN_LOGGERS:
-                logging.getLogger(name).setLevel(logging.WARNING)
+        _set_loudness(args)
         return COMMANDS[args.command](args)
     except LocbenchError as exc:
         print(f"locbench: error: {exc}", file=sys.stderr)
@@ -687,8 +710,19 @@ def main(argv: list[str] | None = None) -> int:
         terminated = isinstance(exc, _Terminated) or signal.SIGTERM in _RECEIVED
         return 128 + (signal.SIGTERM if terminated else signal.SIGINT)
     finally:
+        logging.getLogger().setLevel(root_level)
         if previous is not _NOT_INSTALLED:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
+def _set_loudness(args: argparse.Namespace) -> None:
+    """``-q``: errors only (ours and other libraries'); ``-v``: our DEBUG lines too (a
+    learner's every epoch); else our INFO lines (one per finished job and fit)."""
+    level = logging.ERROR if args.quiet else logging.DEBUG if args.verbose else logging.INFO
+    for name in OWN_LOGGERS:
+        logging.getLogger(name).setLevel(level)
+    if args.quiet:
+        logging.getLogger().setLevel(logging.ERROR)
 
 
 _NOT_INSTALLED = object()

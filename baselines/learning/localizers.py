@@ -527,7 +527,7 @@ class _LearningLocalizer(Localizer):
                 ),
             )
             start = time.perf_counter()
-            self._result = run_training(setup, Path(workdir) / "checkpoints", log=logger.info)
+            self._result = run_training(setup, Path(workdir) / "checkpoints", log=logger)
             self._fit_times["fit_training_s"] = time.perf_counter() - start
             self._frozen, self._network = frozen.cpu(), network.cpu()
             self._infer = None

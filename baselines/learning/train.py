@@ -8,10 +8,10 @@ into a fitting part and a held-back validation part (:func:`split_validation`).
 from __future__ import annotations
 
 import io
+import logging
 import math
 import os
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -26,7 +26,9 @@ from locbench.store import DamagedEntry, verify_entry, write_bytes, write_entry_
 from .data import epoch_windows, sampled_windows
 from .losses import pose_loss, quat_distance
 from .models import LstmHead, PoseNetwork
+from .progress import FitProgress
 
+logger = logging.getLogger(__name__)
 CHECKPOINT_SECONDS = 30.0  # the longest stretch of training an interruption can lose
 # Written after every checkpoint file: their sha256, under the training digest as its key.
 CHECKPOINT_MANIFEST = "locbench_checkpoints.json"
@@ -297,7 +299,7 @@ def _load(path: Path) -> dict | None:
 def train(
     setup: TrainSetup,
     checkpoint_dir: Path,
-    log: Callable[[str], None] | None = None,
+    log: logging.Logger | None = None,
 ) -> TrainResult:
     """Train ``setup.network`` in place and leave it at the selected epoch (``setup.select``).
 
@@ -306,17 +308,20 @@ def train(
     (network at the best validation score), each followed by the folder's manifest
     (:data:`CHECKPOINT_MANIFEST`, as a cache entry's). A ``last.pt`` with the same
     ``setup.digest`` whose files match the manifest is resumed; any other starts over,
-    in one line of ``log``; a finished run is not trained again.
+    in one line of ``log``; a finished run is not trained again. The epochs show as one
+    progress line (:class:`~.progress.FitProgress`, through ``log``; None: this module's
+    logger), every epoch a line of its own at DEBUG.
 
     Raises:
         NonFiniteLoss: a batch loss became NaN or infinite; the message names
             the epoch and the likely causes; ``last.pt`` stays at the last
             good epoch.
     """
-    log = log or (lambda _msg: None)
+    log = log or logger
     run = _prepare(setup, checkpoint_dir)
     resumed_from = _resume(run, log)
     start_epoch = resumed_from or 0
+    progress = FitProgress(setup.name, setup.epochs, start_epoch, log)
     run.saved_at, run.saved_epoch = time.monotonic(), start_epoch
     if resumed_from is None:
         run.best_path.unlink(missing_ok=True)  # an earlier run's: never sealed as this one's
@@ -327,10 +332,8 @@ def train(
         epoch += 1
         record = _end_epoch(run, epoch, _train_epoch(run, epoch, lengths))
         finished = run.result.stopped_early
-        log(
-            f"{setup.name}: epoch {epoch} loss {record['train_loss']:.4g}"
-            + (f" val {record['val_median_m']:.3g} m" if "val_median_m" in record else "")
-        )
+        progress.epoch(epoch, record["train_loss"], record.get("val_median_m"))
+    progress.close(run.result.stopped_early)
     run.result.epochs_run = run.result.selected_epoch = epoch
     _select(run)
     run.network.eval()
@@ -379,7 +382,7 @@ def _prepare(setup: TrainSetup, checkpoint_dir: Path) -> _Training:
     return _Training(setup, network, optimizer, rng, last_path, best_path)
 
 
-def _resume(run: _Training, log: Callable[[str], None]) -> int | None:
+def _resume(run: _Training, log: logging.Logger) -> int | None:
     """Restore ``run`` from a ``last.pt`` of the same configuration digest (network,
     optimizer, both random states, history, early-stopping state); returns its epoch,
     or None when there is none to resume. Checkpoints that do not match their manifest
@@ -391,7 +394,7 @@ def _resume(run: _Training, log: Callable[[str], None]) -> int | None:
     try:
         verify_entry(folder, CHECKPOINT_MANIFEST, extra_files=True, key=setup.digest)
     except DamagedEntry as exc:
-        log(f"{setup.name}: not resuming from {folder} ({exc}); training from epoch 0")
+        log.info("%s: not resuming from %s (%s); training from epoch 0", setup.name, folder, exc)
         return None
     state = _load(run.last_path)
     if state is None or state.get("digest") != setup.digest:
@@ -407,7 +410,7 @@ def _resume(run: _Training, log: Callable[[str], None]) -> int | None:
     # a run that stopped early stays stopped; one that ran out of epochs may get more
     result.stopped_early = state["stopped_early"]
     result.resumed_from = start_epoch
-    log(f"{setup.name}: resuming from epoch {start_epoch} ({run.last_path})")
+    log.info("%s: resuming from epoch %d (%s)", setup.name, start_epoch, run.last_path)
     return start_epoch
 
 

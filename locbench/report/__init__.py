@@ -10,6 +10,7 @@ numbers themselves (cells across seeds, noise intervals, marks) are
 
 from locbench.report.literature import REFERENCES, published
 from locbench.report.render import (
+    REPORT_PAGE,
     PaperTable,
     RunFiles,
     format_markdown_table,
@@ -31,6 +32,7 @@ from locbench.report.tables import (
 
 __all__ = [
     "REFERENCES",
+    "REPORT_PAGE",
     "PaperTable",
     "RunFiles",
     "format_cell",

@@ -43,6 +43,9 @@ from locbench.runfolder import (
 )
 
 _PLOTS_DIR = "plots"
+# The page a finished command points the user to; the one name to change when a results
+# page (index.html) takes its place.
+REPORT_PAGE = "README.md"
 TABLE_FILES = {
     "table.md": "the paper table (Markdown)",
     "table.tex": "the paper table (LaTeX, booktabs)",
@@ -149,18 +152,19 @@ def run_paper_table(
 
 
 def format_markdown_table(run_dir: Path, tx: store.Transaction | None = None) -> str:
-    """The paper table(s) of a run as Markdown with their footnotes, e.g. to print at the end."""
+    """The paper table(s) of a run as Markdown, each under its dataset's name: what a
+    command prints at the end. The captions (about 1,000 characters of method text) are
+    left to the files (table.md, table.tex, README.md), so the table stays in sight."""
     run = load_run(run_dir, tx)
     return "\n".join(
-        _printed(job_set, tables.to_markdown(paper.table), paper.footnote)
+        _printed(job_set, tables.to_markdown(run_paper_table(run, job_set).table))
         for job_set in run_job_sets(run)
-        for paper in (run_paper_table(run, job_set),)
     )
 
 
-def _printed(job_set: run_statistics.JobSet, markdown: str, footnote: str) -> str:
+def _printed(job_set: run_statistics.JobSet, markdown: str) -> str:
     """One job set's part of :func:`format_markdown_table`."""
-    return f"{job_set.dataset}\n\n{markdown}\n{footnote}\n"
+    return f"{job_set.dataset}\n\n{markdown}\n"
 
 
 def _slug(text: str) -> str:
@@ -316,7 +320,7 @@ def render_and_format(run_dir: Path, tx: store.Transaction | None = None) -> Ren
     printed = []
     for job_set in sets:
         paper = run_paper_table(run, job_set, predictions)
-        printed.append(_printed(job_set, tables.to_markdown(paper.table), paper.footnote))
+        printed.append(_printed(job_set, tables.to_markdown(paper.table)))
         details = run_statistics.details(run.metrics, job_set, run_thresholds(run), paper.cells)
         summaries.append(paper.summary)
         details_frames.append(details.to_frame())
@@ -363,7 +367,7 @@ def render_and_format(run_dir: Path, tx: store.Transaction | None = None) -> Ren
         files=TABLE_FILES,
         localizer_order=ordered_unique(*(js.localizers for js in sets)),
     )
-    write("README.md", readme)
+    write(REPORT_PAGE, readme)
     return Rendered(written, "\n".join(printed))
 
 
