@@ -464,7 +464,7 @@ def _finish(result, tx) -> int:
     tx.commit()
     _print_result(table, result.run_dir)
     if result.failed:
-        log.error("%d job(s) failed; see %s", len(result.failed), result.run_dir / "metrics.csv")
+        _print_error(f"{len(result.failed)} job(s) failed; see {result.run_dir / 'metrics.csv'}")
         return 1
     return 0
 
@@ -536,6 +536,12 @@ def cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_error(message: str) -> None:
+    """An outcome that makes the exit code 1, on stderr even with ``-q`` (as the errors
+    :func:`main` prints, not through logging, so that it is never filtered)."""
+    print(f"locbench: {message}", file=sys.stderr, flush=True)
+
+
 def _study_table(study_dir: Path) -> str:
     """A study folder's table (its table.md); the README around it stays in the file."""
     table = study_dir / "table.md"
@@ -595,10 +601,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     if unfinished:
         log.warning("%s", unfinished)
     if result.unusable:
-        log.error(
-            "%d job folder(s) unusable and left out: %s",
-            len(result.unusable),
-            "; ".join(reason for _, reason in result.unusable),
+        _print_error(
+            f"{len(result.unusable)} job folder(s) unusable and left out: "
+            + "; ".join(reason for _, reason in result.unusable)
         )
         return 1
     return 0

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 from runfolders import call
-from testdata import QUICK_RETRIEVAL_SET
+from testdata import QUICK_RETRIEVAL_SET, TINY_LEARNER_CONF
 
 from locbench import cli, run_statistics, store
 
@@ -61,7 +61,8 @@ def test_compare_writes_tables_and_report_reproduces_them(cambridge_scene, tmp_p
     ]
     out = locbench("compare", *common, "--localizers", "mean-pose,retrieval", "--out", run_dir)
     assert out.returncode == 0, out.stderr
-    assert "mean-pose" in out.stdout and "retrieval" in out.stdout and "report:" in out.stdout
+    assert "mean-pose" in out.stdout and "retrieval" in out.stdout
+    assert f"report: {run_dir / 'README.md'}" in out.stderr
     tables = {p.name: p.read_bytes() for p in run_dir.glob("table*")}
     assert {"table.md", "table.tex", "table.csv"} <= set(tables)
     metrics = store.read_csv(run_dir / "metrics.csv")
@@ -73,6 +74,63 @@ def test_compare_writes_tables_and_report_reproduces_them(cambridge_scene, tmp_p
     assert {p.name: p.read_bytes() for p in run_dir.glob("table*")} == tables
     rerun = locbench("compare", *common, "--localizers", "mean-pose,retrieval", "--out", run_dir)
     assert rerun.returncode == 0 and "reused" in rerun.stderr
+
+
+def test_compare_prints_the_table_on_stdout_and_progress_on_stderr(cambridge_scene, tmp_path):
+    """`locbench compare ... > table.md` keeps the table alone: its caption (the method
+    text) is in the run folder's files, the progress and the report's line on stderr."""
+    common = [
+        "compare", "--dataset", "cambridge", "--root", cambridge_scene.root,
+        "--localizers", "mean-pose,retrieval", "--workdir", tmp_path / "cache",
+        *QUICK_RETRIEVAL_SET,
+    ]  # fmt: skip
+    out = locbench(*common, "--out", tmp_path / "run")
+    assert out.returncode == 0, out.stderr
+    table = [line for line in out.stdout.splitlines() if line.strip()]
+    assert table[0] == "cambridge" and all(line.startswith("|") for line in table[1:])
+    assert [line.split("|")[1].strip() for line in table[3:]] == ["Toy", "Average"]
+    assert "paired bootstrap" in (tmp_path / "run" / "table.md").read_text()
+    assert "bootstrap" not in out.stdout and "median translation" not in out.stdout
+    progress = out.stderr.splitlines()
+    finished = [line for line in progress if "] Toy " in line]
+    assert len(finished) == 2 and all(line.startswith("locbench: [") for line in finished)
+    report = f"locbench: run folder {tmp_path / 'run'}; report: {tmp_path / 'run' / 'README.md'}"
+    assert progress[-1] == report and "paired bootstrap" not in out.stderr
+    # -q: errors only; the table stays on stdout
+    quiet = locbench("-q", *common, "--out", tmp_path / "quiet")
+    assert quiet.returncode == 0 and quiet.stderr == "", quiet.stderr
+    assert quiet.stdout == out.stdout
+    both = locbench("-q", "-v", *common, "--out", tmp_path / "x")
+    assert_one_line_error(both, "not allowed with argument -q/--quiet")
+
+
+# A learner's tiny fit (tests/testdata.py's TINY_LEARNER_CONF) as --set options.
+TINY_POSENET_SET = [
+    f"--set=posenet.{section}.{key}={value}"
+    for section, options in TINY_LEARNER_CONF.items()
+    if isinstance(options, dict)
+    for key, value in options.items()
+    if key != "epochs"
+] + ["--set=posenet.train.epochs=12"]
+
+
+def test_a_learner_fit_is_one_line_and_every_epoch_with_verbose(cambridge_scene, tmp_path):
+    """Off a terminal (here a pipe) a fit prints one line at its end, never one per
+    epoch; -v prints every epoch, as before."""
+    common = [
+        "compare", "--dataset", "cambridge", "--root", cambridge_scene.root,
+        "--localizers", "posenet", *TINY_POSENET_SET,
+    ]  # fmt: skip
+    per_epoch = re.compile(r"posenet: epoch \d+ loss ")
+    out = locbench(*common, "--out", tmp_path / "r", "--workdir", tmp_path / "c")
+    assert out.returncode == 0, out.stderr
+    assert not per_epoch.search(out.stderr), out.stderr
+    (fit,) = [line for line in out.stderr.splitlines() if "epochs, loss" in line]
+    assert fit.startswith("locbench: posenet: 12/12 epochs, loss "), fit
+    verbose = locbench("-v", *common, "--out", tmp_path / "v", "--workdir", tmp_path / "cv")
+    assert verbose.returncode == 0, verbose.stderr
+    assert len(per_epoch.findall(verbose.stderr)) == 12, verbose.stderr
+    assert verbose.stdout.splitlines()[:3] == out.stdout.splitlines()[:3]  # the same table
 
 
 @pytest.mark.parametrize(

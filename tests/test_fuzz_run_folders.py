@@ -212,7 +212,7 @@ def test_report_on_a_damaged_run_folder_is_one_line_or_a_correct_report(world, c
                 return
             assert code in (0, 1), (what, code, err)
             if code == 1:
-                assert "unusable and left out" in out.splitlines()[-1], (what, out)
+                assert "unusable and left out" in err.splitlines()[-1], (what, err)
             run_dir = study / "runs" / "a"
             metrics = store.read_csv(run_dir / "metrics.csv")
             for _, row in metrics.iterrows():
@@ -264,7 +264,7 @@ def test_report_names_a_job_whose_record_contradicts_its_folder(world, capsys):
                 (job / "job.json").write_text(json.dumps({**record, field: value}))
             code, out, err = call(capsys, "report", run_dir)
             assert "Traceback" not in err and code == 1, (damage, code, err)
-            last = out.splitlines()[-1]
+            last = err.splitlines()[-1]
             assert "unusable and left out" in last and str(job) in last, (damage, last)
             assert len(store.read_csv(run_dir / "metrics.csv")) == 0, damage
             assert sorted(p.name for p in parent.iterdir()) == ["neighbour.txt", "run"]

@@ -42,7 +42,7 @@ def test_a_damaged_job_record_is_one_line_and_the_job_left_out(
     _edit(job / "job.json", change)
     code, out, err = call(capsys, "report", run_dir)
     assert code == 1 and "Traceback" not in err
-    last = out.splitlines()[-1]
+    last = err.splitlines()[-1]
     assert f"{job / 'job.json'}: {message}" in last, last
 
 

@@ -434,8 +434,8 @@ def test_report_after_a_predictions_file_was_emptied_names_it(folder, capsys):
     (job / "predictions.csv").write_text("")
     code, out, err = call(capsys, "report", run_dir)
     assert code == 1 and "Traceback" not in err
-    assert "unusable and left out" in out.splitlines()[-1]
-    assert str(job / "predictions.csv") in out.splitlines()[-1]
+    assert "unusable and left out" in err.splitlines()[-1]
+    assert str(job / "predictions.csv") in err.splitlines()[-1]
     assert "unusable job left out" in (run_dir / "README.md").read_text()
 
 
@@ -460,7 +460,7 @@ def test_a_job_record_that_contradicts_its_folder_is_unusable_and_named(
     (job / "job.json").write_text(json.dumps({**record, field: value}))
     code, out, err = call(capsys, "report", run_dir)
     assert code == 1 and "Traceback" not in err, err
-    last = out.splitlines()[-1]
+    last = err.splitlines()[-1]
     assert "unusable and left out" in last and str(job / "job.json") in last, last
     assert f"{value!r}" in last or str(value) in last, last
     assert len(store.read_csv(run_dir / "metrics.csv")) == 0
@@ -474,7 +474,7 @@ def test_a_job_folder_replaced_by_a_file_is_unusable_and_named(folder, capsys):
     job.write_text("not a job folder\n")
     code, out, err = call(capsys, "report", run_dir)
     assert code == 1 and "Traceback" not in err, err
-    last = out.splitlines()[-1]
+    last = err.splitlines()[-1]
     assert "unusable and left out" in last and f"{job}: is not a folder" in last, last
 
 
@@ -519,7 +519,7 @@ def test_predictions_out_of_range_or_repeated_make_the_job_unusable(folder, caps
     _edit_predictions(job, edit)
     code, out, err = call(capsys, "report", run_dir)
     assert code == 1 and "Traceback" not in err, err
-    last = out.splitlines()[-1]
+    last = err.splitlines()[-1]
     assert "unusable and left out" in last and str(job / "predictions.csv") in last, last
     assert needle in last, last
     assert len(store.read_csv(run_dir / "metrics.csv")) == 0  # no "inf" cell

@@ -122,7 +122,9 @@ def test_markdown_table_matches_independent_medians(rendered_run):
 
     printed = format_markdown_table(rendered_run.run_dir)
     assert (rendered_run.run_dir / "table.md").read_text().split("\n\n")[0] in printed
-    assert "paper's convention" in printed
+    # the caption (method text) is the files' alone: the printed table stays in sight
+    assert "paper's convention" in (rendered_run.run_dir / "table.md").read_text()
+    assert "paper's convention" not in printed and "bootstrap" not in printed
     # what `locbench report` prints: the same text, from the tables it has just written
     assert render_and_format(rendered_run.run_dir).table == printed
 

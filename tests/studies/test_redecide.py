@@ -194,7 +194,9 @@ def test_cli_redecides_a_committed_study_in_a_fresh_process(miniature_study, tmp
         env=env,
     )
     assert done.returncode == 0, done.stderr
-    assert "re-decided the study from 3 variant run folder(s) (3 jobs'" in done.stdout
+    assert "re-decided the study from 3 variant run folder(s) (3 jobs'" in done.stderr
+    # stdout: the study's table alone (its README, findings included, stays in the file)
+    assert done.stdout.strip() == (clone / "table.md").read_text().strip()
     assert (clone / "README.md").read_bytes() == (study / "README.md").read_bytes()
     assert not (tmp_path / "empty-cache").exists()  # no scene, no model
 

@@ -286,10 +286,13 @@ def test_cli_runs_a_study_and_reuses_its_jobs(tmp_path, workdir, capsys):
                "--set", "deltas=[0.0, 0.02]"]  # fmt: skip
     first = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert first.returncode == 0, first.stderr
-    assert "# Study: temporal regularization weight" in first.stdout and "report:" in first.stdout
+    # stdout: the study's table alone; stderr: the progress and the line naming its report
+    assert first.stdout.strip() == (tmp_path / "delta" / "table.md").read_text().strip()
+    assert "# Study:" not in first.stdout
+    assert f"report: {tmp_path / 'delta' / 'README.md'}" in first.stderr
     again = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and "reused" in again.stderr
-    assert (tmp_path / "delta" / "README.md").read_text() in again.stdout
+    assert again.stdout == first.stdout
     table = tmp_path / "delta" / "runs" / "delta0" / "table.md"
     table.unlink()
     # `report` in this process (the two `study` runs start the interpreter)
