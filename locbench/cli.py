@@ -475,7 +475,8 @@ def _print_result(table: str, folder: Path) -> None:
     one line naming the folder and its report page."""
     from locbench.report import REPORT_PAGE
 
-    print(table, flush=True)
+    if table:
+        print(table.rstrip("\n"), flush=True)
     log.info("run folder %s; report: %s", folder, folder / REPORT_PAGE)
 
 
