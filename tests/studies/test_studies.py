@@ -8,6 +8,7 @@ reused by the next, as it is for users.
 from __future__ import annotations
 
 import json
+import logging
 import re
 import subprocess
 import sys
@@ -280,7 +281,7 @@ def test_cli_study_errors_are_one_line(tmp_path):
         assert needle in done.stderr and len(done.stderr.strip().splitlines()) == 1
 
 
-def test_cli_runs_a_study_and_reuses_its_jobs(tmp_path, workdir, capsys):
+def test_cli_runs_a_study_and_reuses_its_jobs(tmp_path, workdir, capsys, caplog):
     command = [sys.executable, "-m", "locbench", "study", "delta", "--preset", "miniature",
                "--out", str(tmp_path / "delta"), "--workdir", str(workdir),
                "--set", "deltas=[0.0, 0.02]"]  # fmt: skip
@@ -296,6 +297,8 @@ def test_cli_runs_a_study_and_reuses_its_jobs(tmp_path, workdir, capsys):
     table = tmp_path / "delta" / "runs" / "delta0" / "table.md"
     table.unlink()
     # `report` in this process (the two `study` runs start the interpreter)
-    code, out, _ = call(capsys, "report", tmp_path / "delta")
-    assert code == 0 and "2 variant run folder(s)" in out
+    with caplog.at_level(logging.INFO, logger="locbench"):
+        code, out, _ = call(capsys, "report", tmp_path / "delta")
+    assert code == 0 and "2 variant run folder(s)" in caplog.text  # on stderr
+    assert out == first.stdout  # the table alone
     assert table.is_file()
