@@ -229,13 +229,14 @@ def test_detached_slurm_run_then_report(slurm, cambridge_scene, tmp_path):
     report = [sys.executable, "-m", "locbench", "report", str(run_dir)]
     early = subprocess.run(report, capture_output=True, text=True, env=env, timeout=120)
     assert early.returncode == 0, early.stderr
-    assert "submitted Slurm job(s) have no result yet (" in early.stdout
+    # on stderr, with the progress: stdout holds the table alone
+    assert "submitted Slurm job(s) have no result yet (" in early.stderr
     release.touch()  # the held job may finish now
     deadline = time.time() + 120
     while len(_records(run_dir)) < 2 and time.time() < deadline:
         time.sleep(0.5)
     late = subprocess.run(report, capture_output=True, text=True, env=env, timeout=120)
-    assert late.returncode == 0 and "no result yet" not in late.stdout, late.stdout
+    assert late.returncode == 0 and "no result yet" not in late.stderr, late.stderr
     metrics = store.read_csv(run_dir / "metrics.csv")
     assert len(metrics) == 2 and set(metrics["status"]) == {"done"}
 
