@@ -171,6 +171,11 @@ def decide(
     found = pipeline.findings(measured)
     readme = pipeline.readme(measured, tables, found)
     facts = pipeline.facts(measured) if pipeline.facts is not None else {}
+    # the block option its variants were decided with (each run.json's), for study.json
+    from locbench.runfolder import load_run, run_block
+
+    blocks = list(dict.fromkeys(run_block(load_run(r.run_dir)) for r in results))
+    facts = {"bootstrap_block": blocks[0] if len(blocks) == 1 else blocks, **facts}
     return Decision(readme, tables, found, dict(facts))
 
 

@@ -180,6 +180,7 @@ def test_a_failed_redecision_leaves_the_folder_as_it_was(
         assert (
             json.loads((clone / "runs" / variant / "run.json").read_text())["bootstrap_block"] == 2
         )
+    assert json.loads((clone / "study.json").read_text())["bootstrap_block"] == 2
 
 
 def test_cli_redecides_a_committed_study_in_a_fresh_process(miniature_study, tmp_path):
