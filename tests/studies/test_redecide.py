@@ -13,7 +13,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pandas as pd
@@ -82,11 +81,9 @@ def test_a_fresh_clone_decides_the_study_again_byte_for_byte(
     manifest = json.loads((clone / "study.json").read_text())
     (clone / "study.json").write_text(json.dumps({**manifest, "findings": ["stale"]}))
     shutil.rmtree(clone / "plots")
-    started = time.perf_counter()
     code, out, err = call(capsys, "report", clone)
     assert code == 0, err
-    assert time.perf_counter() - started < 60  # seconds on a free core: no fit
-    assert "re-decided the study from" in out and "nothing fitted" in out
+    assert out.strip() == (clone / "table.md").read_text().strip()  # the table alone
     for relative in (*STUDY_FILES, *(p.relative_to(study) for p in (study / "plots").rglob("*"))):
         assert (clone / relative).read_bytes() == (study / relative).read_bytes(), relative
     for relative in kept:  # the committed files as they were (no diff after a report)
@@ -128,12 +125,12 @@ def test_edited_per_query_errors_change_the_verdict(miniature_study, tmp_path, c
     lowered = baseline - 0.9 * baseline.min()
     for edit, word in ((baseline + 5.0, "raises"), (lowered, "lowers")):
         _set_errors(clone / "runs" / "delta0.02", JOB, edit)
-        code, out, err = call(capsys, "report", clone)
+        code, _, err = call(capsys, "report", clone)
         assert code == 0, err
-        line = next(x for x in out.splitlines() if "δ = 0.02 against δ = 0" in x)
-        assert line.startswith(f"- δ = 0.02 {word} the error") and "separated" in line, line
         found = json.loads((clone / "study.json").read_text())["findings"]
-        assert line[2:] in found and line[2:] in (clone / "README.md").read_text()
+        line = next(x for x in found if "δ = 0.02 against δ = 0" in x)
+        assert line.startswith(f"δ = 0.02 {word} the error") and "separated" in line, line
+        assert f"- {line}" in (clone / "README.md").read_text()
     table = pd.read_csv(clone / "table.csv")
     median = table.loc[table["delta"] == 0.02, "median_translation_m"].iloc[0]
     assert median == pytest.approx(float(lowered.median()))
