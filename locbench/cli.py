@@ -694,7 +694,8 @@ def main(argv: list[str] | None = None) -> int:
     # SIGTERM (kill, a batch scheduler's time limit) ends a run as Ctrl-C does.
     previous = _install_sigterm_handler()
     _RECEIVED.clear()
-    root_level = logging.getLogger().level  # -q lowers it: restored for in-process callers
+    # -q and -v change these: restored for in-process callers (tests, a notebook)
+    levels = {name: logging.getLogger(name).level for name in ("", *OWN_LOGGERS)}
     try:
         args = build_parser().parse_args(argv)
         _set_loudness(args)
@@ -716,7 +717,8 @@ def main(argv: list[str] | None = None) -> int:
         terminated = isinstance(exc, _Terminated) or signal.SIGTERM in _RECEIVED
         return 128 + (signal.SIGTERM if terminated else signal.SIGINT)
     finally:
-        logging.getLogger().setLevel(root_level)
+        for name, level in levels.items():
+            logging.getLogger(name).setLevel(level)
         if previous is not _NOT_INSTALLED:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 

@@ -73,7 +73,7 @@ def test_report_names_an_unusable_job_and_compare_redoes_it(
     damage(job / "predictions.csv")
     out = locbench("report", tmp_path / "run")
     assert out.returncode == 1 and "Traceback" not in out.stderr
-    assert "cambridge__Toy__retrieval__seed0" in out.stderr and reason in out.stdout
+    assert "cambridge__Toy__retrieval__seed0" in out.stderr and reason in out.stderr
     metrics = store.read_csv(tmp_path / "run" / "metrics.csv")
     assert list(metrics["localizer"]) == ["mean-pose"]
     manifest = store.read_json(tmp_path / "run" / "run.json")

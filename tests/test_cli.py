@@ -675,3 +675,15 @@ def test_a_block_that_is_no_number_of_frames_nor_auto_is_refused(value, capsys, 
 def test_block_auto_is_the_rules_own_word():
     assert cli._block("auto") == cli._block("AUTO") == run_statistics.AUTO == cli.AUTO_BLOCK
     assert cli._block("12") == 12 and run_statistics.DEFAULT_BLOCK == run_statistics.AUTO
+
+
+def test_quiet_and_verbose_leave_the_loggers_as_they_were(tmp_path, capsys):
+    """-q lowers locbench's loggers to errors for its own command only: a caller in the
+    same process (a notebook, the next test) still sees warnings."""
+    import logging
+
+    for flag in ("-q", "-v"):
+        cli.main([flag, "report", str(tmp_path / "none")])
+        for name in ("", *cli.OWN_LOGGERS):
+            assert logging.getLogger(name).getEffectiveLevel() <= logging.WARNING, (flag, name)
+    capsys.readouterr()
