@@ -111,7 +111,7 @@ TINY_POSENET_SET = [
     if isinstance(options, dict)
     for key, value in options.items()
     if key != "epochs"
-] + ["--set=posenet.train.epochs=12"]
+] + ["--set=posenet.train.epochs=4"]
 
 
 def test_a_learner_fit_is_one_line_and_every_epoch_with_verbose(cambridge_scene, tmp_path):
@@ -126,10 +126,10 @@ def test_a_learner_fit_is_one_line_and_every_epoch_with_verbose(cambridge_scene,
     assert out.returncode == 0, out.stderr
     assert not per_epoch.search(out.stderr), out.stderr
     (fit,) = [line for line in out.stderr.splitlines() if "epochs, loss" in line]
-    assert fit.startswith("locbench: posenet: 12/12 epochs, loss "), fit
+    assert fit.startswith("locbench: posenet: 4/4 epochs, loss "), fit
     verbose = locbench("-v", *common, "--out", tmp_path / "v", "--workdir", tmp_path / "cv")
     assert verbose.returncode == 0, verbose.stderr
-    assert len(per_epoch.findall(verbose.stderr)) == 12, verbose.stderr
+    assert len(per_epoch.findall(verbose.stderr)) == 4, verbose.stderr
     assert verbose.stdout.splitlines()[:3] == out.stdout.splitlines()[:3]  # the same table
 
 
