@@ -9,6 +9,7 @@ study folder. Nothing here writes or formats.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -111,10 +112,15 @@ def read_metrics(run_dir: Path) -> pd.DataFrame:
 
 def run_block(run: RunFiles) -> run_statistics.Block:
     """The moving-block length (frames, or ``auto``: chosen from the data) of the run's ≈
-    rule: ``run.json``'s ``bootstrap_block`` (``--block``), else
+    rule: :func:`manifest_block` of its ``run.json``."""
+    return manifest_block(run.manifest)
+
+
+def manifest_block(manifest: Mapping[str, Any]) -> run_statistics.Block:
+    """A ``run.json``'s ``bootstrap_block`` (``--block``), else
     :data:`locbench.run_statistics.DEFAULT_BLOCK` (a run folder written before it was
     recorded)."""
-    block = run.manifest.get("bootstrap_block") or run_statistics.DEFAULT_BLOCK
+    block = manifest.get("bootstrap_block") or run_statistics.DEFAULT_BLOCK
     return block if block == run_statistics.AUTO else int(block)
 
 

@@ -172,9 +172,10 @@ def decide(
     readme = pipeline.readme(measured, tables, found)
     facts = pipeline.facts(measured) if pipeline.facts is not None else {}
     # the block option its variants were decided with (each run.json's), for study.json
-    from locbench.runfolder import load_run, run_block
+    from locbench.aggregate import read_manifest
+    from locbench.runfolder import manifest_block
 
-    blocks = list(dict.fromkeys(run_block(load_run(r.run_dir)) for r in results))
+    blocks = list(dict.fromkeys(manifest_block(read_manifest(r.run_dir)) for r in results))
     facts = {"bootstrap_block": blocks[0] if len(blocks) == 1 else blocks, **facts}
     return Decision(readme, tables, found, dict(facts))
 
