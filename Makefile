@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-cluster cluster-packages reports redecide format clean
+.PHONY: demo test test-cluster cluster-packages browser-packages reports redecide format clean
 
 # The demo needs the package alone; the tests also the dev tools, both executors'
 # engines and the kapture extra (about 25 s more to install on a fresh clone).
@@ -77,6 +77,14 @@ cluster-packages:
 	else \
 		echo "make cluster-packages: install Debian's $(PACKAGES) (apt-get, as root)" >&2; exit 1; \
 	fi
+
+# The results page's tests (tests/report/test_page_browser.py) drive Debian's Chromium
+# headless through Selenium and its chromedriver; `make test` skips them, saying why,
+# where the browser is not installed.
+BROWSER_PACKAGES := chromium chromium-driver
+
+browser-packages:
+	$(MAKE) cluster-packages PACKAGES="$(BROWSER_PACKAGES)"
 
 format: $(BIN)/.installed-dev
 	$(BIN)/ruff format .
