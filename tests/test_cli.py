@@ -114,23 +114,29 @@ TINY_POSENET_SET = [
 ] + ["--set=posenet.train.epochs=4"]
 
 
-def test_a_learner_fit_is_one_line_and_every_epoch_with_verbose(cambridge_scene, tmp_path):
-    """Off a terminal (here a pipe) a fit prints one line at its end, never one per
-    epoch; -v prints every epoch, as before."""
+def test_a_learner_fit_is_one_line_and_every_epoch_with_verbose(
+    cambridge_scene, tmp_path, capsys, caplog
+):
+    """Off a terminal a fit logs one line at its end, never one per epoch; -v logs every
+    epoch, as before. In this process (the log records, not the CLI's stderr handler,
+    which the subprocess tests read): a fit costs no torch import."""
     common = [
         "compare", "--dataset", "cambridge", "--root", cambridge_scene.root,
         "--localizers", "posenet", *TINY_POSENET_SET,
     ]  # fmt: skip
     per_epoch = re.compile(r"posenet: epoch \d+ loss ")
-    out = locbench(*common, "--out", tmp_path / "r", "--workdir", tmp_path / "c")
-    assert out.returncode == 0, out.stderr
-    assert not per_epoch.search(out.stderr), out.stderr
-    (fit,) = [line for line in out.stderr.splitlines() if "epochs, loss" in line]
-    assert fit.startswith("locbench: posenet: 4/4 epochs, loss "), fit
-    verbose = locbench("-v", *common, "--out", tmp_path / "v", "--workdir", tmp_path / "cv")
-    assert verbose.returncode == 0, verbose.stderr
-    assert len(per_epoch.findall(verbose.stderr)) == 4, verbose.stderr
-    assert verbose.stdout.splitlines()[:3] == out.stdout.splitlines()[:3]  # the same table
+    code, out, err = call(capsys, *common, "--out", tmp_path / "r", "--workdir", tmp_path / "c")
+    assert code == 0, err
+    assert not per_epoch.search(caplog.text), caplog.text
+    (fit,) = [r.getMessage() for r in caplog.records if "epochs, loss" in r.getMessage()]
+    assert fit.startswith("posenet: 4/4 epochs, loss "), fit
+    caplog.clear()
+    code, verbose_out, err = call(
+        capsys, "-v", *common, "--out", tmp_path / "v", "--workdir", tmp_path / "cv"
+    )
+    assert code == 0, err
+    assert len(per_epoch.findall(caplog.text)) == 4, caplog.text
+    assert verbose_out.splitlines()[:3] == out.splitlines()[:3]  # the same table
 
 
 @pytest.mark.parametrize(

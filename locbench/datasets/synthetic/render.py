@@ -407,7 +407,9 @@ class Renderer:
         boxes = geometry.boxes
         if extra is not None and len(extra):
             boxes = Boxes.concat(boxes, extra)
-        rotation = np.ascontiguousarray(cam_from_world.R, np.float64)
+        # A fresh writable copy: a frozen pose's read-only R would give the kernel a
+        # second signature, compiled (about 40 s) and cached again.
+        rotation = np.array(cam_from_world.R, np.float64, order="C")
         origin = np.ascontiguousarray(cam_from_world.centre, np.float64)
         # Boxes front to back by the distance to their nearest point; a ray stops
         # testing at the first box farther than its current hit.
