@@ -9,7 +9,6 @@ import argparse
 import logging
 import math
 import os
-import re
 import shlex
 import signal
 import sys
@@ -18,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from locbench import __version__, benchmarks
-from locbench.config import parse_assignments
+from locbench.config import OptionParser, parse_assignments
 from locbench.errors import ConfigError, LocbenchError
 from locbench.studies import PRESETS as STUDY_PRESETS
 from locbench.studies import STUDIES
@@ -35,22 +34,6 @@ OWN_LOGGERS = ("locbench", "baselines")  # the suite's modules log under their p
 DEFAULT_DATASET = "synthetic"
 GENERATORS = {"synthetic": "locbench.datasets.synthetic.cli"}
 REFERENCES = ("paper", "literature")  # bundled published numbers: locbench/report/literature.toml
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse whose usage errors are LocbenchErrors (one line, exit 2, no usage dump).
-
-    A value that starts with ``-`` and a digit (``--threshold -1,5``) is a value, not an
-    option (argparse's own rule covers only ``-1`` and ``-1.5``): no option of locbench
-    looks like a number, so the option's own check says what is wrong with it.
-    """
-
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self._negative_number_matcher = re.compile(r"^-\.?\d")
-
-    def error(self, message: str):
-        raise ConfigError(f"{self.prog}: {message}")
 
 
 def _csv(text: str) -> tuple[str, ...]:
@@ -309,7 +292,7 @@ def _add_evaluate_parser(sub) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="locbench", description=__doc__.splitlines()[0])
+    parser = OptionParser(prog="locbench", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"locbench {__version__}")
     # Progress goes to stderr, the table to stdout (`locbench compare ... > table.md`).
     loudness = parser.add_mutually_exclusive_group()
@@ -322,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="more progress on stderr: every epoch of a learner's fit, and the like",
     )
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OptionParser)
 
     compare = sub.add_parser("compare", help="run localizers on a dataset and report")
     _add_dataset_options(compare)
@@ -379,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     datasets.add_argument("--dataset", help="list only this registered dataset")
 
     generate = sub.add_parser("generate", help="write a dataset to disk")
-    gen_sub = generate.add_subparsers(dest="generator", required=True, parser_class=_Parser)
+    gen_sub = generate.add_subparsers(dest="generator", required=True, parser_class=OptionParser)
     for name, module in GENERATORS.items():
         gen_parser = gen_sub.add_parser(name, help=f"render a {name} scene")
         gen_parser.set_defaults(generator_module=module)

@@ -8,15 +8,34 @@ merge types it by its option's declared type, the type of its default.
 
 from __future__ import annotations
 
+import argparse
 import ast
 import hashlib
 import json
 import math
+import re
 from collections.abc import Iterable, Mapping, Sequence
 from types import MappingProxyType
 from typing import Any
 
 from locbench.errors import ConfigError
+
+
+class OptionParser(argparse.ArgumentParser):
+    """argparse whose usage errors are ConfigErrors (one line, exit 2, no usage dump).
+
+    A value that starts with ``-`` and a digit (``--threshold -1,5``) is a value, not an
+    option (argparse's own rule covers only ``-1`` and ``-1.5``): no option of locbench
+    looks like a number, so the option's own check says what is wrong with it. The CLI
+    and the benchmarks' own parsers share it, so no module below the CLI imports it.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
+
+    def error(self, message: str):
+        raise ConfigError(f"{self.prog}: {message}")
 
 
 def freeze(value: Any) -> Any:

@@ -55,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from locbench.config import OptionParser
 from locbench.datasets.synthetic.generator import SyntheticConfig
 from locbench.localizer import Localizer, Prediction
 from locbench.machine import run_child
@@ -524,9 +525,7 @@ def _parts(text: str) -> list[str]:
 
 
 def parser() -> argparse.ArgumentParser:
-    from locbench.cli import _Parser
-
-    p = _Parser(prog="locbench bench scale", description=__doc__.splitlines()[0])
+    p = OptionParser(prog="locbench bench scale", description=__doc__.splitlines()[0])
     p.add_argument("--parts", type=_parts, default=list(PARTS), help=f"of {', '.join(PARTS)}")
     p.add_argument("--scenes", type=_positive, default=7)
     p.add_argument("--queries", type=_positive, default=2000, help="test queries per scene")

@@ -44,3 +44,9 @@ def test_the_project_has_no_import_cycle_and_no_function_over_100_lines():
     assert found.cycles == []
     long = [where for length, where in found.functions if length > 100]
     assert [w for w in long if w.split()[-1] not in LONG_FUNCTIONS_ALLOWED] == []
+
+
+def test_no_module_below_the_cli_imports_it():
+    graph = _load_tool().measure(ROOT).graph
+    importers = {name for name, targets in graph.items() if "locbench.cli" in targets}
+    assert importers <= {"locbench.__main__"}
