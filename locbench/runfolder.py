@@ -136,17 +136,10 @@ class Predictions:
     def get(self, job_id: str) -> pd.DataFrame | None:
         """The job's ``predictions.csv`` (``sequence`` and ``frame`` as text), or None."""
         if job_id not in self._cache:
-            directory = store.job_dir(self._run.run_dir, job_id)
-            try:
-                frame = store.load_predictions(
-                    directory, self._records.get(job_id, {}), self._run.tx
-                )
-            except store.UnusableJob:
-                frame = None
-            if frame is not None:
-                frame["sequence"] = frame["sequence"].astype(str)
-                frame["frame"] = frame["frame"].astype(str)
-            self._cache[job_id] = frame
+            record = self._records.get(job_id, {})
+            self._cache[job_id] = read_job_predictions(
+                self._run.run_dir, job_id, record, self._run.tx
+            )
         return self._cache[job_id]
 
 
@@ -187,15 +180,35 @@ def run_query_errors(
     return out
 
 
-def read_job_predictions(run_dir: Path, job_id: str) -> pd.DataFrame | None:
-    """A job's ``predictions.csv`` (one row per test frame), or None if it has none or it
-    does not match its job.json (an unusable job)."""
+def read_job_predictions(
+    run_dir: Path,
+    job_id: str,
+    record: Mapping[str, Any] | None = None,
+    tx: store.Transaction | None = None,
+) -> pd.DataFrame | None:
+    """A job's ``predictions.csv`` (one row per test frame; ``sequence`` and ``frame`` as
+    text), or None if the job has not finished or its predictions do not match its
+    record (an unusable job: the run's report lists it with the store's reason).
+
+    ``record`` is the job's job.json when the caller has read it already (read from the
+    folder, through ``tx`` when given, otherwise).
+
+    Raises:
+        locbench.records.DamagedRecord: the job.json does not parse or holds a bad field
+            (one line naming the file): a damaged record is never read as "no predictions".
+    """
     directory = store.job_dir(run_dir, job_id)
+    if record is None:
+        record = store.read_job(directory, tx)
+        if record is None:
+            return None
     try:
-        record = store.read_job(directory)
-        return store.load_predictions(directory, record) if record is not None else None
-    except LocbenchError:
+        frame = store.load_predictions(directory, dict(record), tx)
+    except store.UnusableJob:
         return None
+    frame["sequence"] = frame["sequence"].astype(str)
+    frame["frame"] = frame["frame"].astype(str)
+    return frame
 
 
 def prediction_centres(frame: pd.DataFrame, prefix: str = "") -> np.ndarray:

@@ -111,6 +111,12 @@ def test_predictions_of_an_unusable_job_are_none(run_dir):
     assert Predictions(load_run(run_dir)).get(_job("b", 1))["frame"].tolist() == NAMES
 
 
+def test_a_damaged_job_record_is_an_error_not_missing_predictions(run_dir):
+    (store.job_dir(run_dir, _job("b", 0)) / "job.json").write_text("{not json")
+    with pytest.raises(DamagedRecord, match=r"jobs/.*b__seed0/job\.json"):
+        read_job_predictions(run_dir, _job("b", 0))
+
+
 def test_study_variants_are_run_folders_below_the_study(run_dir, tmp_path):
     study = tmp_path / "study"
     (study / "runs").mkdir(parents=True)
