@@ -18,7 +18,7 @@ reach (past a strongly distorted lens's image) gets a NaN ray, as pycolmap's
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, is_dataclass, replace
 from functools import cached_property
 from typing import ClassVar
 
@@ -28,6 +28,15 @@ from locbench.errors import DatasetError
 from locbench.textfile import iter_lines, parse_int, parse_numbers
 
 
+class _FieldsAfterSize:
+    """``param_names`` by default: the dataclass fields after ``width`` and ``height``, the
+    constructor's order (pycolmap's), so that a model names each parameter once."""
+
+    def __get__(self, camera: Camera | None, cls: type[Camera]) -> tuple[str, ...]:
+        # () while @dataclass builds the class itself (it reads every class attribute)
+        return tuple(f.name for f in fields(cls))[2:] if is_dataclass(cls) else ()
+
+
 @dataclass(frozen=True)
 class Camera(ABC):
     """An intrinsic camera model for images of ``width`` x ``height`` pixels."""
@@ -35,7 +44,7 @@ class Camera(ABC):
     width: int
     height: int
     model: ClassVar[str]  # pycolmap / COLMAP model name
-    param_names: ClassVar[tuple[str, ...]]
+    param_names: ClassVar[tuple[str, ...]] = _FieldsAfterSize()  # type: ignore[assignment]
 
     @property
     def params(self) -> np.ndarray:
@@ -116,16 +125,80 @@ def _split_z(points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return p[:, 0], p[:, 1], p[:, 2]
 
 
+def _perspective_depth(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(zs, valid)`` for points at depths ``z`` (N,): valid in front of the lens; ``zs`` is
+    ``z`` there and 1 elsewhere, so the division by it stays finite."""
+    valid = z > 1e-9
+    return np.where(valid, z, 1.0), valid
+
+
+def _fisheye_scale(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(scale, theta, valid)``, each (N,): ``(x, y) * scale`` is ``theta`` (radians off the
+    optical axis) along the ray's azimuth; valid for every ray but the one straight back."""
+    rho = np.hypot(x, y)
+    theta = np.arctan2(rho, z)
+    scale = np.where(
+        rho > 1e-12, theta / np.where(rho > 1e-12, rho, 1.0), 1.0 / np.maximum(z, 1e-12)
+    )
+    return scale, theta, (rho > 0) | (z > 0)
+
+
+def _normalized(uv: np.ndarray, focal: tuple[float, float], cx: float, cy: float):
+    """Pixels (N, 2) as normalized coordinates ``((u - cx) / fx, (v - cy) / fy)``, each (N,)."""
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    return (uv[:, 0] - cx) / focal[0], (uv[:, 1] - cy) / focal[1]
+
+
+def _unit_rays(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Unit rays (N, 3) through the points ``(x, y, 1)`` of the normalized plane."""
+    rays = np.stack([x, y, np.ones(len(x))], axis=1)
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+def _rays_from_theta(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Unit rays (N, 3) of theta-scaled coordinates ``(x, y) = theta * direction``: the ray
+    is ``(sin theta direction, cos theta)``, defined beyond 90° off axis."""
+    theta = np.hypot(x, y)
+    sin_over = np.where(theta > 1e-12, np.sin(theta) / np.where(theta > 1e-12, theta, 1.0), 1.0)
+    return np.stack([x * sin_over, y * sin_over, np.cos(theta)], axis=1)
+
+
 @dataclass(frozen=True)
-class PinholeCamera(Camera):
-    """Perspective projection ``u = fx x/z + cx`` (pycolmap ``PINHOLE``)."""
+class _FocalPair(Camera):
+    """Focal lengths and principal point in pixels, as COLMAP lists them first."""
 
     fx: float
     fy: float
     cx: float
     cy: float
+
+    @property
+    def focal(self) -> tuple[float, float]:
+        """(fx, fy) in pixels."""
+        return self.fx, self.fy
+
+
+@dataclass(frozen=True)
+class _SingleFocal(Camera):
+    """One focal length for both axes and the principal point, pixels."""
+
+    f: float
+    cx: float
+    cy: float
+
+    @property
+    def focal(self) -> tuple[float, float]:
+        """(f, f) in pixels."""
+        return self.f, self.f
+
+
+@dataclass(frozen=True)
+class PinholeCamera(_FocalPair):
+    """Perspective projection ``u = fx x/z + cx`` (pycolmap ``PINHOLE``)."""
+
     model: ClassVar[str] = "PINHOLE"
-    param_names: ClassVar[tuple[str, ...]] = ("fx", "fy", "cx", "cy")
 
     @classmethod
     def from_fov(cls, width: int, height: int, horizontal_fov_deg: float) -> PinholeCamera:
@@ -137,18 +210,12 @@ class PinholeCamera(Camera):
 
     def project(self, points_cam):
         x, y, z = _split_z(points_cam)
-        valid = z > 1e-9
-        zs = np.where(valid, z, 1.0)
+        zs, valid = _perspective_depth(z)
         uv = np.stack([self.fx * x / zs + self.cx, self.fy * y / zs + self.cy], axis=1)
         return uv, valid
 
     def unproject(self, uv):
-        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-        rays = np.stack(
-            [(uv[:, 0] - self.cx) / self.fx, (uv[:, 1] - self.cy) / self.fy, np.ones(len(uv))],
-            axis=1,
-        )
-        return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+        return _unit_rays(*_normalized(uv, self.focal, self.cx, self.cy))
 
     @property
     def horizontal_fov_deg(self) -> float:
@@ -158,19 +225,14 @@ class PinholeCamera(Camera):
 
 
 @dataclass(frozen=True)
-class EquidistantFisheyeCamera(Camera):
+class EquidistantFisheyeCamera(_FocalPair):
     """Equidistant fisheye ``r = f * theta`` (pycolmap ``FISHEYE``: fx, fy, cx, cy).
 
     ``theta`` is the angle between the ray and the optical axis, so rays up to
     and beyond 90° off axis are represented (a 180° lens needs that).
     """
 
-    fx: float
-    fy: float
-    cx: float
-    cy: float
     model: ClassVar[str] = "FISHEYE"
-    param_names: ClassVar[tuple[str, ...]] = ("fx", "fy", "cx", "cy")
 
     @classmethod
     def from_fov(
@@ -186,21 +248,12 @@ class EquidistantFisheyeCamera(Camera):
 
     def project(self, points_cam):
         x, y, z = _split_z(points_cam)
-        rho = np.hypot(x, y)
-        theta = np.arctan2(rho, z)
-        valid = (rho > 0) | (z > 0)
-        scale = np.where(
-            rho > 1e-12, theta / np.where(rho > 1e-12, rho, 1.0), 1.0 / np.maximum(z, 1e-12)
-        )
+        scale, _, valid = _fisheye_scale(x, y, z)
         uv = np.stack([self.fx * x * scale + self.cx, self.fy * y * scale + self.cy], axis=1)
         return uv, valid
 
     def unproject(self, uv):
-        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-        mx, my = (uv[:, 0] - self.cx) / self.fx, (uv[:, 1] - self.cy) / self.fy
-        theta = np.hypot(mx, my)
-        sin_over = np.where(theta > 1e-12, np.sin(theta) / np.where(theta > 1e-12, theta, 1.0), 1.0)
-        return np.stack([mx * sin_over, my * sin_over, np.cos(theta)], axis=1)
+        return _rays_from_theta(*_normalized(uv, self.focal, self.cx, self.cy))
 
     @property
     def horizontal_fov_deg(self) -> float:
@@ -337,11 +390,9 @@ class DistortedCamera(Camera):
     fisheye: ClassVar[bool] = False
 
     @property
+    @abstractmethod
     def focal(self) -> tuple[float, float]:
         """(fx, fy) in pixels (one shared ``f`` for the single-focal models)."""
-        if "f" in self.param_names:
-            return self.f, self.f  # type: ignore[attr-defined]
-        return self.fx, self.fy  # type: ignore[attr-defined]
 
     @abstractmethod
     def distortion(self) -> Distortion:
@@ -356,16 +407,11 @@ class DistortedCamera(Camera):
     def project(self, points_cam):
         x, y, z = _split_z(points_cam)
         if self.fisheye:
-            rho = np.hypot(x, y)
-            theta = np.arctan2(rho, z)
-            scale = np.where(
-                rho > 1e-12, theta / np.where(rho > 1e-12, rho, 1.0), 1.0 / np.maximum(z, 1e-12)
-            )
+            scale, theta, valid = _fisheye_scale(x, y, z)
             xn, yn = x * scale, y * scale
-            valid = ((rho > 0) | (z > 0)) & (theta <= self._limit)
+            valid &= theta <= self._limit
         else:
-            valid = z > 1e-9
-            zs = np.where(valid, z, 1.0)
+            zs, valid = _perspective_depth(z)
             xn, yn = x / zs, y / zs
             valid &= np.hypot(xn, yn) <= self._limit
         xd, yd = self.distortion().apply(xn, yn)
@@ -373,9 +419,7 @@ class DistortedCamera(Camera):
         return np.stack([fx * xd + cx, fy * yd + cy], axis=1), valid
 
     def unproject(self, uv):
-        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-        (fx, fy), cx, cy = self.focal, self.cx, self.cy  # type: ignore[attr-defined]
-        xd, yd = (uv[:, 0] - cx) / fx, (uv[:, 1] - cy) / fy
+        xd, yd = _normalized(uv, self.focal, self.cx, self.cy)  # type: ignore[attr-defined]
         # Pixels well past the farthest the lens reaches (radially) have no ray: skip
         # their Newton iterations, which would run to the cap for nothing. The 5%
         # margin leaves room for the tangential terms the radial bound ignores.
@@ -383,15 +427,8 @@ class DistortedCamera(Camera):
         with np.errstate(invalid="ignore"):
             skip = ~(np.hypot(xd, yd) <= 1.05 * reach + 1e-9)
         x, y, ok = self.distortion().undistort(xd, yd, skip=skip)
-        radius = np.hypot(x, y)
-        ok &= radius <= self._limit * (1 + 1e-9)
-        if self.fisheye:
-            # (x, y) = theta * direction: the ray is (sin theta direction, cos theta).
-            sin_over = np.where(radius > 1e-12, np.sin(radius) / np.maximum(radius, 1e-12), 1.0)
-            rays = np.stack([x * sin_over, y * sin_over, np.cos(radius)], axis=1)
-        else:
-            rays = np.stack([x, y, np.ones(len(uv))], axis=1)
-            rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        ok &= np.hypot(x, y) <= self._limit * (1 + 1e-9)
+        rays = _rays_from_theta(x, y) if self.fisheye else _unit_rays(x, y)
         rays[~ok] = np.nan
         return rays
 
@@ -401,87 +438,75 @@ class DistortedCamera(Camera):
 
         NaN when the model does not reach the image border.
         """
-        rays = self.unproject(np.array([[0.0, self.cy], [float(self.width), self.cy]]))  # type: ignore[attr-defined]
-        off_axis = np.arctan2(np.hypot(rays[:, 0], rays[:, 1]), rays[:, 2])
-        return float(np.degrees(off_axis.sum()))
+        return _fov_across_row(self, self.cy)  # type: ignore[attr-defined]
+
+
+def _fov_across_row(camera: Camera, row: float) -> float:
+    """Degrees between the rays of the left and the right image border at pixel ``row``
+    (their off-axis angles summed; NaN where the model has no ray there)."""
+    rays = camera.unproject(np.array([[0.0, row], [float(camera.width), row]]))
+    return float(np.degrees(np.arctan2(np.hypot(rays[:, 0], rays[:, 1]), rays[:, 2]).sum()))
 
 
 @dataclass(frozen=True)
-class SimpleRadialCamera(DistortedCamera):
+class _RadialTangential(_FocalPair):
+    """OpenCV's first four distortion terms (radial k1 k2, tangential p1 p2), which
+    FULL_OPENCV and THIN_PRISM_FISHEYE extend."""
+
+    k1: float
+    k2: float
+    p1: float
+    p2: float
+
+
+@dataclass(frozen=True)
+class SimpleRadialCamera(_SingleFocal, DistortedCamera):
     """Pinhole with one radial term ``d = 1 + k r^2`` (pycolmap ``SIMPLE_RADIAL``).
 
     Cambridge Landmarks' ``reconstruction.nvm`` gives focal and k1 per image.
     """
 
-    f: float
-    cx: float
-    cy: float
     k: float
     model: ClassVar[str] = "SIMPLE_RADIAL"
-    param_names: ClassVar[tuple[str, ...]] = ("f", "cx", "cy", "k")
 
     def distortion(self) -> Distortion:
         return Distortion(a=(self.k, 0.0, 0.0, 0.0))
 
 
 @dataclass(frozen=True)
-class RadialCamera(DistortedCamera):
+class RadialCamera(_SingleFocal, DistortedCamera):
     """Pinhole with two radial terms ``R = 1 + k1 r^2 + k2 r^4`` (COLMAP ``RADIAL``)."""
 
-    f: float
-    cx: float
-    cy: float
     k1: float
     k2: float
     model: ClassVar[str] = "RADIAL"
-    param_names: ClassVar[tuple[str, ...]] = ("f", "cx", "cy", "k1", "k2")
 
     def distortion(self) -> Distortion:
         return Distortion(a=(self.k1, self.k2, 0.0, 0.0))
 
 
 @dataclass(frozen=True)
-class OpenCVCamera(DistortedCamera):
+class OpenCVCamera(_RadialTangential, DistortedCamera):
     """OpenCV's radial-tangential model, k1 k2 p1 p2 (COLMAP ``OPENCV``)."""
 
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    k1: float
-    k2: float
-    p1: float
-    p2: float
     model: ClassVar[str] = "OPENCV"
-    param_names: ClassVar[tuple[str, ...]] = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2")
 
     def distortion(self) -> Distortion:
         return Distortion(a=(self.k1, self.k2, 0.0, 0.0), p1=self.p1, p2=self.p2)
 
 
 @dataclass(frozen=True)
-class FullOpenCVCamera(DistortedCamera):
+class FullOpenCVCamera(_RadialTangential, DistortedCamera):
     """OpenCV's rational model (COLMAP ``FULL_OPENCV``).
 
     ``R = (1 + k1 r^2 + k2 r^4 + k3 r^6) / (1 + k4 r^2 + k5 r^4 + k6 r^6)`` plus p1, p2.
     """
 
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    k1: float
-    k2: float
-    p1: float
-    p2: float
     k3: float
     k4: float
     k5: float
     k6: float
     model: ClassVar[str] = "FULL_OPENCV"
-    param_names: ClassVar[tuple[str, ...]] = (
-        "fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6",
-    )  # fmt: skip
 
     def distortion(self) -> Distortion:
         return Distortion(
@@ -491,23 +516,18 @@ class FullOpenCVCamera(DistortedCamera):
 
 
 @dataclass(frozen=True)
-class OpenCVFisheyeCamera(DistortedCamera):
+class OpenCVFisheyeCamera(_FocalPair, DistortedCamera):
     """OpenCV's fisheye model (COLMAP ``OPENCV_FISHEYE``).
 
     ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``, the
     pixel ``f theta_d`` from the principal point along the ray's azimuth.
     """
 
-    fx: float
-    fy: float
-    cx: float
-    cy: float
     k1: float
     k2: float
     k3: float
     k4: float
     model: ClassVar[str] = "OPENCV_FISHEYE"
-    param_names: ClassVar[tuple[str, ...]] = ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4")
     fisheye: ClassVar[bool] = True
 
     def distortion(self) -> Distortion:
@@ -515,15 +535,11 @@ class OpenCVFisheyeCamera(DistortedCamera):
 
 
 @dataclass(frozen=True)
-class SimpleRadialFisheyeCamera(DistortedCamera):
+class SimpleRadialFisheyeCamera(_SingleFocal, DistortedCamera):
     """Equidistant fisheye with ``theta_d = theta (1 + k theta^2)`` (``SIMPLE_RADIAL_FISHEYE``)."""
 
-    f: float
-    cx: float
-    cy: float
     k: float
     model: ClassVar[str] = "SIMPLE_RADIAL_FISHEYE"
-    param_names: ClassVar[tuple[str, ...]] = ("f", "cx", "cy", "k")
     fisheye: ClassVar[bool] = True
 
     def distortion(self) -> Distortion:
@@ -531,19 +547,15 @@ class SimpleRadialFisheyeCamera(DistortedCamera):
 
 
 @dataclass(frozen=True)
-class RadialFisheyeCamera(DistortedCamera):
+class RadialFisheyeCamera(_SingleFocal, DistortedCamera):
     """Equidistant fisheye, ``theta_d = theta (1 + k1 theta^2 + k2 theta^4)``.
 
     COLMAP ``RADIAL_FISHEYE``.
     """
 
-    f: float
-    cx: float
-    cy: float
     k1: float
     k2: float
     model: ClassVar[str] = "RADIAL_FISHEYE"
-    param_names: ClassVar[tuple[str, ...]] = ("f", "cx", "cy", "k1", "k2")
     fisheye: ClassVar[bool] = True
 
     def distortion(self) -> Distortion:
@@ -551,28 +563,17 @@ class RadialFisheyeCamera(DistortedCamera):
 
 
 @dataclass(frozen=True)
-class ThinPrismFisheyeCamera(DistortedCamera):
+class ThinPrismFisheyeCamera(_RadialTangential, DistortedCamera):
     """Fisheye with radial k1..k4, tangential p1 p2 and thin prism sx1 sy1.
 
     COLMAP ``THIN_PRISM_FISHEYE`` (the radial polynomial in ``theta``, as OPENCV_FISHEYE).
     """
 
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    k1: float
-    k2: float
-    p1: float
-    p2: float
     k3: float
     k4: float
     sx1: float
     sy1: float
     model: ClassVar[str] = "THIN_PRISM_FISHEYE"
-    param_names: ClassVar[tuple[str, ...]] = (
-        "fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "sx1", "sy1",
-    )  # fmt: skip
     fisheye: ClassVar[bool] = True
 
     def distortion(self) -> Distortion:
@@ -583,7 +584,7 @@ class ThinPrismFisheyeCamera(DistortedCamera):
 
 
 @dataclass(frozen=True)
-class FOVCamera(Camera):
+class FOVCamera(_FocalPair):
     """Devernay and Faugeras' field-of-view model (COLMAP ``FOV``: fx, fy, cx, cy, omega).
 
     The normalized radius ``r = |(x/z, y/z)|`` becomes ``r_d = atan(2 r tan(omega/2)) / omega``,
@@ -593,21 +594,15 @@ class FOVCamera(Camera):
     the inverse's, so pycolmap differs from them (by ~1e-3 px at omega = 0.005) there.
     """
 
-    fx: float
-    fy: float
-    cx: float
-    cy: float
     omega: float
     model: ClassVar[str] = "FOV"
-    param_names: ClassVar[tuple[str, ...]] = ("fx", "fy", "cx", "cy", "omega")
 
     def _tan_half(self) -> float:
         return float(np.tan(self.omega / 2))
 
     def project(self, points_cam):
         x, y, z = _split_z(points_cam)
-        valid = z > 1e-9
-        zs = np.where(valid, z, 1.0)
+        zs, valid = _perspective_depth(z)
         xn, yn = x / zs, y / zs
         r = np.hypot(xn, yn)
         if self.omega == 0:
@@ -624,8 +619,7 @@ class FOVCamera(Camera):
         return uv, valid
 
     def unproject(self, uv):
-        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-        xd, yd = (uv[:, 0] - self.cx) / self.fx, (uv[:, 1] - self.cy) / self.fy
+        xd, yd = _normalized(uv, self.focal, self.cx, self.cy)
         r_d = np.hypot(xd, yd)
         if self.omega == 0:
             factor, reached = np.ones_like(r_d), np.ones(len(r_d), bool)
@@ -638,15 +632,13 @@ class FOVCamera(Camera):
                 np.tan(np.where(reached, safe, 0.0) * self.omega) / (safe * 2 * self._tan_half()),
                 self.omega / (2 * self._tan_half()),
             )
-        rays = np.stack([xd * factor, yd * factor, np.ones(len(uv))], axis=1)
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        rays = _unit_rays(xd * factor, yd * factor)
         rays[~reached] = np.nan
         return rays
 
     @property
     def horizontal_fov_deg(self) -> float:
-        rays = self.unproject(np.array([[0.0, self.cy], [float(self.width), self.cy]]))
-        return float(np.degrees(np.arctan2(np.hypot(rays[:, 0], rays[:, 1]), rays[:, 2]).sum()))
+        return _fov_across_row(self, self.cy)
 
 
 CAMERA_MODELS: dict[str, type[Camera]] = {
