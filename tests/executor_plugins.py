@@ -24,6 +24,33 @@ class CpuSerialExecutor(SerialExecutor):
         return 0
 
 
+class ScriptedExecutor(CpuSerialExecutor):
+    """The tests' stand-in executor: notes every ``run`` call (``calls``: the (run folder,
+    job id) of its specs) and every ``with`` (``entered``); with ``fail``, it runs the jobs
+    of the first ``folders_first`` run folders of a call and then raises ``fail`` (a start
+    that fails before any job, or an interrupt after some)."""
+
+    name = "scripted"
+
+    def __init__(self, fail: BaseException | None = None, folders_first: int = 0):
+        self.fail, self.folders_first = fail, folders_first
+        self.calls: list[list[tuple[str, str]]] = []
+        self.entered = 0
+
+    def __enter__(self):
+        self.entered += 1
+        return self
+
+    def run(self, specs):
+        self.calls.append([(s.run_dir, s.job_id) for s in specs])
+        if self.fail is None:
+            return super().run(specs)
+        folders = list(dict.fromkeys(s.run_dir for s in specs))[: self.folders_first]
+        if folders:
+            super().run([s for s in specs if s.run_dir in folders])
+        raise self.fail
+
+
 class _Constant(Localizer):
     # trace_dir: where the plug-ins leave their traces (an option, so that it reaches
     # workers whose environment was fixed before the test started); seed k sleeps

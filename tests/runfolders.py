@@ -36,23 +36,6 @@ def copy_run(source: Path, target: Path) -> Path:
     return target
 
 
-def snapshot(folder: Path) -> dict[str, bytes | str]:
-    """Every entry below ``folder``: file bytes, a link's target, a folder's marker."""
-    folder = Path(folder)
-    if not folder.exists() and not folder.is_symlink():
-        return {}
-    out: dict[str, bytes | str] = {}
-    for path in sorted(folder.rglob("*")):
-        key = str(path.relative_to(folder))
-        if path.is_symlink():
-            out[key] = f"-> {path.readlink()}"
-        elif path.is_file():
-            out[key] = path.read_bytes()
-        else:
-            out[key] = "<dir>"
-    return out
-
-
 def call(capsys, *args) -> tuple[int, str, str]:
     """``locbench ARGS`` in this process: (exit code, stdout, stderr)."""
     capsys.readouterr()

@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import pytest
+from snapshots import snapshot
 from test_cli import TESTS, locbench
 from testdata import QUICK_RETRIEVAL
 
@@ -100,9 +101,9 @@ def test_a_truncated_metrics_csv_is_rebuilt_from_the_job_folders(cambridge_scene
 def test_rescoring_rewrites_only_scores(cambridge_scene, tmp_path):
     result = run(_config(cambridge_scene, tmp_path, ("mean-pose",)))
     job = store.job_dir(result.run_dir, result.records[0]["job_id"])
-    before = {str(p.relative_to(job)): p.read_bytes() for p in job.rglob("*") if p.is_file()}
+    before = snapshot(job)
     aggregated = aggregate(result.run_dir, thresholds=[(3.0, 30.0)])
     assert "recall_3m_30deg" in aggregated.records[0]["metrics"]
-    after = {str(p.relative_to(job)): p.read_bytes() for p in job.rglob("*") if p.is_file()}
+    after = snapshot(job)
     assert {k for k in before if before[k] != after[k]} == {"metrics.json"}
     assert aggregate(result.run_dir).manifest["thresholds"] == [[3.0, 30.0]]  # kept

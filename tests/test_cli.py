@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 from runfolders import call
+from snapshots import snapshot
 from testdata import QUICK_RETRIEVAL_SET, TINY_LEARNER_CONF
 
 from locbench import cli, run_statistics, store
@@ -530,7 +531,7 @@ def test_report_on_a_run_folder_one_cannot_write_is_one_line(cambridge_scene, ca
             "--localizers", "mean-pose", "--out", run_dir, "--workdir", folder / "cache",
         )  # fmt: skip
         assert code == 0
-        before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+        before = snapshot(run_dir)
         with unprivileged():
             code, err = in_process(capsys, "report", run_dir)
         assert code == 2 and len(err) == 1, err
@@ -541,7 +542,7 @@ def test_report_on_a_run_folder_one_cannot_write_is_one_line(cambridge_scene, ca
             code, err = in_process(capsys, "report", run_dir)
         assert code == 2 and len(err) == 1, err
         assert f"{run_dir / store.LOCK_FILE}: not writable by this user" in err[0]
-        assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
+        assert snapshot(run_dir) == before
 
 
 # --- units: a table in model units never says metres --------------------------------------

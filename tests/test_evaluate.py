@@ -7,6 +7,7 @@ import os
 import numpy as np
 import pytest
 from runfolders import assert_one_error, call
+from snapshots import snapshot
 from test_cli import locbench
 from testdata import QUICK_RETRIEVAL, write_cambridge_scene
 
@@ -141,10 +142,6 @@ def test_bare_file_names_are_accepted_when_unique(tmp_path):
     assert record["metrics"]["localized_fraction"] == 1.0
 
 
-def _snapshot(folder):
-    return {p: p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
 @pytest.mark.parametrize(
     "line, message",
     [
@@ -168,7 +165,7 @@ def test_a_bad_results_line_is_one_error_and_changes_nothing(
         capsys, "compare", *common, "--localizers", "mean-pose", "--workdir", tmp_path / "c"
     )
     assert code == 0, err
-    before = _snapshot(run_dir)
+    before = snapshot(run_dir)
     names = sorted(scene.test)
     first = scene.test[names[0]]
     path = tmp_path / "bad.txt"
@@ -179,7 +176,7 @@ def test_a_bad_results_line_is_one_error_and_changes_nothing(
     code, _, err = call(capsys, "evaluate", *common, "--predictions", path, "--name", "bad")
     error = assert_one_error(code, err, message.format(first=names[0]))
     assert error.startswith(f"locbench: error: {path}:2: ")
-    assert _snapshot(run_dir) == before
+    assert snapshot(run_dir) == before
 
 
 def test_cli_evaluate_adds_a_column_and_report_rescores_without_refitting(

@@ -13,7 +13,8 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from runfolders import assert_one_error, call, snapshot
+from runfolders import assert_one_error, call
+from snapshots import snapshot
 from test_cli import TESTS, assert_one_line_error, locbench, run_args
 from testdata import QUICK_RETRIEVAL
 

@@ -41,6 +41,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from snapshots import snapshot
 from testdata import (
     record_fuzz_case,
     timed_fuzz,
@@ -498,10 +499,6 @@ def test_seven_scenes_loader_keeps_the_contract(base_scenes):
             shutil.rmtree(root.parent, ignore_errors=True)
 
     case()
-
-
-def snapshot(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
 
 
 def test_cli_keeps_the_contract(base_scenes, tmp_path):

@@ -30,7 +30,8 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from runfolders import call, error_lines, make_run, snapshot
+from runfolders import call, error_lines, make_run
+from snapshots import snapshot
 
 from locbench import store
 from locbench.records import DamagedRecord, JobRecord, RunManifest, StudyManifest

@@ -7,7 +7,8 @@ import json
 from pathlib import Path
 
 import pytest
-from runfolders import assert_one_error, call, copy_run, make_run, snapshot
+from runfolders import assert_one_error, call, copy_run, make_run
+from snapshots import snapshot
 
 REPORTS = Path(__file__).parents[1] / "reports"
 

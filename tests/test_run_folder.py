@@ -12,15 +12,15 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from executor_plugins import CpuSerialExecutor
+from executor_plugins import ScriptedExecutor
 from runfolders import (
     assert_one_error,
     call,
     copy_run,
     make_run,
-    snapshot,
     write_results,
 )
+from snapshots import snapshot
 from testdata import write_cambridge_scene
 
 from locbench import store
@@ -350,15 +350,6 @@ def test_an_overflow_in_a_later_file_writes_nothing(folder, tmp_path, capsys):
     assert not (tmp_path / "new").exists()
 
 
-class _FailingStart(CpuSerialExecutor):
-    """An executor whose start fails as a missing ``srun`` does, before any job."""
-
-    name = "failing"
-
-    def run(self, specs):
-        raise ConfigError("option --executor slurm: Could not detect slurm (no srun)")
-
-
 def test_a_failed_executor_start_changes_no_run_folder(folder, tmp_path):
     fixture, run_dir = folder
     before = snapshot(run_dir)
@@ -367,7 +358,9 @@ def test_a_failed_executor_start_changes_no_run_folder(folder, tmp_path):
                            out=out, workdir=tmp_path / "cache", device="cpu",
                            command="locbench compare --executor slurm")  # fmt: skip
         with pytest.raises(ConfigError, match="srun"):
-            Runner(config).run(_FailingStart())
+            # a start that fails as a missing ``srun`` does, before any job
+            failing = ConfigError("option --executor slurm: Could not detect slurm (no srun)")
+            Runner(config).run(ScriptedExecutor(fail=failing))
     assert snapshot(run_dir) == before
     assert not (tmp_path / "fresh").exists()
 
@@ -376,7 +369,7 @@ _FULL_DISK = """
 import json, os, resource, signal, sys
 from pathlib import Path
 from locbench import cli
-from runfolders import snapshot
+from snapshots import snapshot
 
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG
 unlimited = resource.getrlimit(resource.RLIMIT_FSIZE)

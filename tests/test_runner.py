@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 import plugins
 import pytest
-from executor_plugins import CpuSerialExecutor
+from executor_plugins import ScriptedExecutor
 from scipy.spatial.transform import Rotation
 from testdata import write_cambridge_scene
 
@@ -333,25 +333,6 @@ def test_a_cached_model_that_is_a_file_is_refitted(cambridge_scene, tmp_path, ca
     store.verify_entry(model_dir, "locbench_model.json")
 
 
-class _Recording(CpuSerialExecutor):
-    """A serial executor that notes every call of ``run`` (or fails there)."""
-
-    name = "recording"
-
-    def __init__(self, fail: bool = False):
-        self.fail, self.calls, self.entered = fail, [], 0
-
-    def __enter__(self):
-        self.entered += 1
-        return self
-
-    def run(self, specs):
-        self.calls.append([(s.run_dir, s.job_id) for s in specs])
-        if self.fail:
-            raise KeyboardInterrupt
-        return super().run(specs)
-
-
 def _runners(cambridge_scene, tmp_path, names=("a", "b")):
     from locbench.runner import Runner
 
@@ -366,7 +347,12 @@ def _runners(cambridge_scene, tmp_path, names=("a", "b")):
 def test_every_executor_is_what_the_runner_asks_for(tmp_path):
     from locbench.executors import Executor, RayExecutor, SerialExecutor, SlurmExecutor
 
-    for executor in (SerialExecutor(), RayExecutor(), SlurmExecutor(folder=tmp_path), _Recording()):
+    for executor in (
+        SerialExecutor(),
+        RayExecutor(),
+        SlurmExecutor(folder=tmp_path),
+        ScriptedExecutor(),
+    ):
         assert isinstance(executor, Executor), executor
     assert not isinstance(object(), Executor)
 
@@ -375,7 +361,7 @@ def test_run_matrix_runs_every_runners_jobs_through_one_executor_call(cambridge_
     from locbench.runner import run_matrix
 
     runners = _runners(cambridge_scene, tmp_path)
-    executor = _Recording()
+    executor = ScriptedExecutor()
     matrix = run_matrix(runners, executor)
     assert executor.entered == 1 and len(executor.calls) == 1
     assert sorted(run_dir for run_dir, _ in executor.calls[0]) == [
@@ -395,7 +381,7 @@ def test_run_matrix_checks_every_folders_dataset_before_the_executor_starts(
 
     (tmp_path / "b").mkdir()
     store.write_json(tmp_path / "b" / "run.json", {"dataset": "7scenes"})
-    executor = _Recording()
+    executor = ScriptedExecutor()
     with pytest.raises(LocbenchError, match="holds a 7scenes run"):
         run_matrix(_runners(cambridge_scene, tmp_path), executor)
     assert executor.entered == 0 and not (tmp_path / "a").exists()
@@ -407,7 +393,7 @@ def test_after_a_failed_run_untouched_folders_are_left_as_they_were(cambridge_sc
     from locbench.runner import run_matrix
 
     with pytest.raises(KeyboardInterrupt):
-        run_matrix(_runners(cambridge_scene, tmp_path), _Recording(fail=True))
+        run_matrix(_runners(cambridge_scene, tmp_path), ScriptedExecutor(fail=KeyboardInterrupt()))
     for name in ("a", "b"):
         assert not (tmp_path / name).exists()
 

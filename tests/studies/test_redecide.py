@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from runfolders import assert_one_error, call, snapshot
+from runfolders import assert_one_error, call
+from snapshots import snapshot
 
 from locbench.studies import STUDIES
 

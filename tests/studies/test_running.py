@@ -3,7 +3,8 @@
 import time
 
 import pytest
-from executor_plugins import CpuSerialExecutor
+from executor_plugins import ScriptedExecutor
+from snapshots import snapshot
 
 from locbench import store
 from locbench.machine import resolve_device
@@ -24,21 +25,6 @@ def test_the_readme_header_names_the_device_study_json_records(tmp_path):
     context = StudyContext(out=tmp_path / "study", workdir=tmp_path / "cache", device="auto")
     header = readme_header("Study: probe", "A probe.", context, [])
     assert f"device {resolve_device('auto')};" in header and "device auto" not in header
-
-
-class _FailsAfterFirstFolder(CpuSerialExecutor):
-    """A serial executor that runs the first folder's jobs, then is interrupted."""
-
-    name = "fails-after-first-folder"
-
-    def run(self, specs):
-        first = [s for s in specs if s.run_dir == specs[0].run_dir]
-        super().run(first)
-        raise KeyboardInterrupt
-
-
-def _snapshot(folder):
-    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 def test_a_failed_study_leaves_the_variants_it_did_not_touch_as_they_were(
@@ -63,10 +49,12 @@ def test_a_failed_study_leaves_the_variants_it_did_not_touch_as_they_were(
         )
 
     run_variants(context, [runner("done")])  # an earlier study run finished this variant
-    done = _snapshot(context.out / "runs" / "done")
-    failing = StudyContext(**{**vars(context), "executor": _FailsAfterFirstFolder()})
+    done = snapshot(context.out / "runs" / "done")
+    failing = StudyContext(
+        **{**vars(context), "executor": ScriptedExecutor(fail=KeyboardInterrupt(), folders_first=1)}
+    )
     with pytest.raises(KeyboardInterrupt):
         run_variants(failing, [runner("touched"), runner("done"), runner("new")])
     assert (context.out / "runs" / "touched" / "run.json").is_file()  # its job is counted
-    assert _snapshot(context.out / "runs" / "done") == done
+    assert snapshot(context.out / "runs" / "done") == done
     assert not (context.out / "runs" / "new").exists()

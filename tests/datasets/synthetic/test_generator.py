@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from snapshots import snapshot
 
 from locbench.datasets.cambridge import CambridgeDataset
 from locbench.datasets.synthetic import (
@@ -212,10 +213,6 @@ def test_cli_writes_a_scene_and_rejects_bad_options(tmp_path, capsys):
         cli.run(bad_world)
 
 
-def _snapshot(folder):
-    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
 @pytest.mark.parametrize(
     "damage, needle",
     [
@@ -234,7 +231,7 @@ def test_a_damaged_scene_under_a_user_folder_is_an_error_and_left_as_it_is(
 
     folder = generate_scene(tmp_path / "indoor-perspective-90", "indoor", "perspective-90", TINY)
     damage(folder / "locbench_scene.json")
-    before = _snapshot(folder)
+    before = snapshot(folder)
     config = RunConfig(
         dataset="synthetic",
         root=tmp_path,
@@ -247,7 +244,7 @@ def test_a_damaged_scene_under_a_user_folder_is_an_error_and_left_as_it_is(
         run(config)  # the CLI prints it as one line, exit code 2
     message = str(error.value)
     assert "\n" not in message and str(folder) in message
-    assert _snapshot(folder) == before  # never rendered over
+    assert snapshot(folder) == before  # never rendered over
 
 
 def test_a_damaged_scene_in_the_cache_is_rendered_again_with_one_warning(
@@ -261,7 +258,7 @@ def test_a_damaged_scene_in_the_cache_is_rendered_again_with_one_warning(
     dataset = SyntheticDataset(TINY)
     dataset.load_scene(None, "indoor-perspective-90")
     folder = dataset.default_root() / "indoor-perspective-90"
-    clean = _snapshot(folder)
+    clean = snapshot(folder)
     for damage in ("[1, 2]", "{"):
         (folder / "locbench_scene.json").write_text(damage)
         caplog.clear()
@@ -271,10 +268,10 @@ def test_a_damaged_scene_in_the_cache_is_rendered_again_with_one_warning(
         assert "locbench_scene.json" in warning and "rendering it again" in warning
         assert [len(s) for s in scene.test] == [TINY.test_frames]
         store.verify_entry(folder)
-        again = _snapshot(folder)
+        again = snapshot(folder)
         # the same scene, but for the render time its description notes
-        assert {k: v for k, v in again.items() if k.suffix == ".png"} == {
-            k: v for k, v in clean.items() if k.suffix == ".png"
+        assert {k: v for k, v in again.items() if k.endswith(".png")} == {
+            k: v for k, v in clean.items() if k.endswith(".png")
         }
     store.remove_entry(folder)
     folder.write_text("a file where the scene belongs")
