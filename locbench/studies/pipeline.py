@@ -32,6 +32,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import ModuleType
 from typing import Any, Generic, TypeVar
 
 from matplotlib.figure import Figure
@@ -112,6 +113,11 @@ class Pipeline(Generic[Measured]):
     readme: Callable[[Measured, Tables, list[str]], str]
     facts: Callable[[Measured], Mapping[str, Any]] | None = None
 
+    def plan(self, conf: Mapping[str, Any]) -> Variants:
+        """``check`` then ``variants``: what a study with ``conf`` runs (or ran)."""
+        self.check(conf)
+        return self.variants(conf)
+
 
 def run_variants(
     context: StudyContext, plan: Variants, scene_conf: Mapping[str, Any]
@@ -157,6 +163,12 @@ class Decision:
         """The fields of ``study.json`` that the decision writes."""
         return {"findings": list(self.findings), **self.facts}
 
+    @property
+    def files(self) -> dict[str, Any]:
+        """The study folder's own files, as :mod:`locbench.studies.output` writes them
+        (``readme``, ``tables``, ``plots``)."""
+        return {"readme": self.readme, "tables": self.tables.files, "plots": self.tables.plots}
+
 
 def decide(
     pipeline: Pipeline[Any],
@@ -188,22 +200,13 @@ def run(name: str, pipeline: Pipeline[Any], conf: Mapping[str, Any], context: St
             its ``scene`` holds the generator options of every variant's scenes.
     """
     started = time.time()
-    pipeline.check(conf)
-    plan = pipeline.variants(conf)
+    plan = pipeline.plan(conf)
     results = run_variants(context, plan, conf["scene"])
     decided = decide(pipeline, conf, context, results)
     return output.write_study(
-        context,
-        name,
-        conf,
-        started=started,
-        readme=decided.readme,
-        tables=decided.tables.files,
-        plots=decided.tables.plots,
-        results=results,
-        variants=plan.folders,
-        extra=decided.extra,
-    )
+        context, name, conf, started=started, results=results, variants=plan.folders,
+        extra=decided.extra, **decided.files,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -251,63 +254,81 @@ def redecide(
             predictions missing or not matching): one line naming what is missing.
         DamagedRecord: ``study.json`` or a record does not parse.
     """
-    from locbench.aggregate import aggregate
-    from locbench.report import render_report
     from locbench.runfolder import read_study_variants
-    from locbench.studies import load_study
 
     study_dir = Path(study_dir)
     with store.Transaction(study_dir) as tx:  # the study's lock from here to the commit
         if not tx.is_file(study_dir / output.STUDY_FILE):  # (takes the study's lock)
             raise LocbenchError(f"{study_dir}: not a study folder (no {output.STUDY_FILE})")
         recorded, _ = read_study_variants(study_dir)  # each inside the study, a run folder
-        path = study_dir / output.STUDY_FILE
-        try:
-            study = load_study(str(recorded.study))
-        except LocbenchError as exc:
-            raise LocbenchError(f"{path}: {exc}") from None
-        conf = recorded.extra.get("conf")
-        if not isinstance(conf, Mapping) or set(conf) != set(study.default_conf):
-            raise DamagedRecord(
-                f"{path}: conf: not the {study.name} study's options "
-                f"({', '.join(sorted(study.default_conf))})"
-            )
-        conf = freeze(conf)
-        study.steps.check(conf)
-        plan = study.steps.variants(conf)
+        study, conf = recorded_conf(study_dir, recorded)
+        plan = study.steps.plan(conf)
         context = recorded_context(study_dir, recorded)
         check_complete(study_dir, recorded, plan, context.seeds)
         # The steps read the variant folders from disk, not through a transaction: they
         # read re-scored copies, which this transaction then moves in with the study files.
         with tempfile.TemporaryDirectory(prefix="locbench-redecide-") as scratch:
-            results = []
-            for variant in plan.variants:
-                copy = Path(scratch) / "runs" / variant.label
-                _copy_variant(study_dir / "runs" / variant.label, copy)
-                found = aggregate(copy, thresholds=thresholds, block=block)
-                if found.unusable:  # check_complete read them: changed since
-                    raise LocbenchError(f"{study_dir}: {found.unusable[0][1]}")
-                render_report(copy)
-                scored = {r["job_id"]: r for r in found.records}
-                planned = planned_jobs(variant, context.seeds)
-                results.append(RunResult(copy, [scored[j] for j in planned if j in scored]))
+            runs = [(study_dir / "runs" / v.label, Path(scratch) / "runs" / v.label, v)
+                    for v in plan.variants]  # fmt: skip
+            results = [
+                _rescored(run_dir, copy, planned_jobs(variant, context.seeds), thresholds, block)
+                for run_dir, copy, variant in runs
+            ]
             decided = decide(study.steps, conf, context, results)
-            for variant, result in zip(plan.variants, results, strict=True):
-                _stage_variant(tx, result.run_dir, study_dir / "runs" / variant.label)
-            output.write_study_files(
-                tx,
-                study_dir,
-                readme=decided.readme,
-                tables=decided.tables.files,
-                plots=decided.tables.plots,
-                manifest=output.redecided_manifest(recorded, decided.extra),
-            )
+            for run_dir, copy, _ in runs:
+                _stage_variant(tx, copy, run_dir)
+            manifest = output.redecided_manifest(recorded, decided.extra)
+            output.write_study_files(tx, study_dir, manifest=manifest, **decided.files)
     return Redecided(
         study_dir / "README.md",
         decided.findings,
         len(plan.variants),
         sum(len(r.records) for r in results),
     )
+
+
+def recorded_conf(study_dir: Path, recorded: StudyManifest) -> tuple[ModuleType, Mapping[str, Any]]:
+    """The study module and frozen configuration that a study's ``study.json`` records.
+
+    Raises:
+        LocbenchError: it names an unknown study.
+        DamagedRecord: its ``conf`` is not that study's options.
+    """
+    from locbench.studies import load_study
+
+    path = Path(study_dir) / output.STUDY_FILE
+    try:
+        study = load_study(str(recorded.study))
+    except LocbenchError as exc:
+        raise LocbenchError(f"{path}: {exc}") from None
+    conf = recorded.extra.get("conf")
+    if not isinstance(conf, Mapping) or set(conf) != set(study.default_conf):
+        raise DamagedRecord(
+            f"{path}: conf: not the {study.name} study's options "
+            f"({', '.join(sorted(study.default_conf))})"
+        )
+    return study, freeze(conf)
+
+
+def _rescored(
+    run_dir: Path,
+    copy: Path,
+    job_ids: Sequence[str],
+    thresholds: Sequence[tuple[float, float]] | None,
+    block: int | str | None,
+) -> RunResult:
+    """A variant's folder ``run_dir`` copied to ``copy``, re-scored from its predictions and
+    its report rendered there; its result as the study command makes it
+    (:func:`running.variant_result`)."""
+    from locbench.aggregate import aggregate
+    from locbench.report import render_report
+
+    _copy_variant(run_dir, copy)
+    found = aggregate(copy, thresholds=thresholds, block=block)
+    if found.unusable:  # check_complete read them: changed since
+        raise LocbenchError(f"{run_dir.parent.parent}: {found.unusable[0][1]}")
+    render_report(copy)
+    return running.variant_result(copy, found.records, job_ids)
 
 
 def recorded_context(study_dir: Path, recorded: StudyManifest) -> StudyContext:

@@ -69,9 +69,17 @@ def run_variants(context: StudyContext, runners: Sequence[Runner]) -> list[RunRe
     matrix = run_matrix(runners, context.executor)
     results = []
     for runner, found in zip(runners, matrix.folders, strict=True):
-        scored = {r["job_id"]: r for r in found.records}
-        records = [scored[j] for j in runner.job_ids() if j in scored]
-        results.append(RunResult(runner.run_dir, records))
+        results.append(variant_result(runner.run_dir, found.records, runner.job_ids()))
     for result in results:
         render_report(result.run_dir)
     return results
+
+
+def variant_result(
+    run_dir: Path, records: Sequence[Mapping[str, Any]], job_ids: Sequence[str]
+) -> RunResult:
+    """A variant's result: its folder's ``records`` (job.json records, aggregated) of the
+    jobs it planned (``job_ids``, matrix order), in that order; what the later steps read,
+    after the study's jobs and when the study is decided again."""
+    scored = {r["job_id"]: r for r in records}
+    return RunResult(run_dir, [scored[j] for j in job_ids if j in scored])
