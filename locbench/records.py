@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import json
 import math
+import types
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path, PurePosixPath
-from typing import Any
+from typing import Annotated, Any, TypeVar, Union, get_args, get_origin, get_type_hints
 
 from locbench import __version__
 from locbench.config import digest, thaw
@@ -49,10 +50,6 @@ def _str(value: Any) -> str:
     if not isinstance(value, str):
         raise ValueError("expected a string")
     return value
-
-
-def _opt_str(value: Any) -> str | None:
-    return None if value is None else _str(value)
 
 
 def _int(value: Any) -> int:
@@ -98,10 +95,6 @@ def _object(value: Any) -> dict:
     if not isinstance(value, dict):
         raise ValueError("expected a JSON object")
     return value
-
-
-def _opt_object(value: Any) -> dict | None:
-    return None if value is None else _object(value)
 
 
 def _list_of(check: Callable[[Any], Any]) -> Callable[[Any], list]:
@@ -178,6 +171,50 @@ def variant_path(value: Any) -> str:
     return text
 
 
+# -- checks from declared types -----------------------------------------------------------
+
+# A field's check comes from its type: str, int, bool, a JSON object (``dict[str, Any]``),
+# ``list[T]``, ``dict[str, T]``, ``T | None``; a narrower value (a range, a set of words)
+# names its check with ``Annotated[T, check]``.
+_PLAIN: dict[Any, Callable[[Any], Any]] = {str: _str, int: _int, bool: _bool}
+
+
+def _optional(check: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    return lambda value: None if value is None else check(value)
+
+
+def _checker(hint: Any) -> Callable[[Any], Any]:
+    """The check of a record field declared as ``hint`` (see above)."""
+    origin, args = get_origin(hint), get_args(hint)
+    if origin is Annotated:
+        return args[1]
+    if origin in (Union, types.UnionType):
+        (inner, *more) = [a for a in args if a is not type(None)]
+        if more or len(args) != 2:
+            raise TypeError(f"{hint}: a union other than T | None needs Annotated[..., check]")
+        return _optional(_checker(inner))
+    if origin is list:
+        return _list_of(_checker(args[0]))
+    if origin in (dict, Mapping):
+        return _object if args[1] is Any else _map_of(_checker(args[1]))
+    return _PLAIN[hint]
+
+
+R = TypeVar("R", bound=type)
+
+
+def _checked_by_type(cls: R) -> R:
+    """Give a record dataclass its ``CHECKS`` (name -> (check, required)) from its fields'
+    types; a field without a default is required."""
+    hints = get_type_hints(cls, include_extras=True)
+    cls.CHECKS = {
+        f.name: (_checker(hints[f.name]), f.default is MISSING)
+        for f in fields(cls)
+        if f.name != "extra"
+    }
+    return cls
+
+
 # -- the records -------------------------------------------------------------------------
 
 
@@ -207,6 +244,7 @@ def _shown(value: Any) -> str:
 
 
 class _Record:
+    # name -> (check, required), from the fields' types (:func:`_checked_by_type`)
     CHECKS: dict[str, tuple[Callable[[Any], Any], bool]] = {}
     WHAT = "record"
 
@@ -271,6 +309,7 @@ def job_id(dataset: str, scene: str, localizer: str, seed: int) -> str:
     return f"{dataset}__{scene}__{safe}__seed{seed}"
 
 
+@_checked_by_type
 @dataclass(frozen=True)
 class JobRecord(_Record):
     """``jobs/<job_id>/job.json``: one finished (``done``) or ``failed`` job.
@@ -300,45 +339,24 @@ class JobRecord(_Record):
     scene: str
     localizer: str
     seed: int
-    status: str
+    status: Annotated[str, _status]
     job_id: str = _UNSET
     spec: str = _UNSET
     identity: str = _UNSET
     key: str = _UNSET
-    queries: int = _UNSET
+    queries: Annotated[int, _non_negative_int] = _UNSET
     predictions_sha256: str = _UNSET
-    fit_s: float | None = _UNSET
-    localize_s: float | None = _UNSET
-    runtime_info: dict = _UNSET
-    conf: dict = _UNSET
+    fit_s: Annotated[float | None, _seconds] = _UNSET
+    localize_s: Annotated[float | None, _seconds] = _UNSET
+    runtime_info: dict[str, Any] = _UNSET
+    conf: dict[str, Any] = _UNSET
     preset: str | None = _UNSET
     message: str = _UNSET
-    units: str = _UNSET
-    metres_per_unit: float = _UNSET
+    units: Annotated[str, _units] = _UNSET
+    metres_per_unit: Annotated[float, _scale] = _UNSET
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     WHAT = "job record"
-    CHECKS = {
-        "dataset": (_str, True),
-        "scene": (_str, True),
-        "localizer": (_str, True),
-        "seed": (_int, True),
-        "status": (_status, True),
-        "job_id": (_str, False),
-        "spec": (_str, False),
-        "identity": (_str, False),
-        "key": (_str, False),
-        "queries": (_non_negative_int, False),
-        "predictions_sha256": (_str, False),
-        "fit_s": (_seconds, False),
-        "localize_s": (_seconds, False),
-        "runtime_info": (_object, False),
-        "conf": (_object, False),
-        "preset": (_opt_str, False),
-        "message": (_str, False),
-        "units": (_units, False),
-        "metres_per_unit": (_scale, False),
-    }
 
     @classmethod
     def new(
@@ -397,6 +415,7 @@ class JobRecord(_Record):
         )
 
 
+@_checked_by_type
 @dataclass(frozen=True)
 class RunManifest(_Record):
     """``run.json``: what a run folder holds (every field optional: a run made through the
@@ -413,72 +432,42 @@ class RunManifest(_Record):
         extra: every other field, as written.
     """
 
-    dataset: Any = _UNSET
-    root: Any = _UNSET
-    command: Any = _UNSET
-    history: Any = _UNSET
-    created: Any = _UNSET
-    updated: Any = _UNSET
-    scenes: Any = _UNSET
-    seeds: Any = _UNSET
-    jobs: Any = _UNSET
-    localizers: Any = _UNSET
-    thresholds: Any = _UNSET
-    bootstrap_block: Any = _UNSET
-    notes: Any = _UNSET
-    ground_truth: Any = _UNSET
-    ground_truth_files: Any = _UNSET
-    dropped_frames: Any = _UNSET
-    units: Any = _UNSET
-    metres_per_unit: Any = _UNSET
-    unusable_jobs: Any = _UNSET
-    scored_on: Any = _UNSET
-    preset: Any = _UNSET
-    device: Any = _UNSET
-    reference: Any = _UNSET
-    machine: Any = _UNSET
-    versions: Any = _UNSET
-    wall_s: Any = _UNSET
-    job_s: Any = _UNSET
-    finished: Any = _UNSET
-    locbench_version: Any = _UNSET
+    dataset: str = _UNSET
+    root: str = _UNSET
+    command: Annotated[str | list[str], _command] = _UNSET
+    history: list[dict[str, Any]] = _UNSET
+    created: str = _UNSET
+    updated: str = _UNSET
+    scenes: list[str] = _UNSET
+    seeds: list[int] = _UNSET
+    jobs: list[str] = _UNSET
+    localizers: dict[str, dict[str, Any]] = _UNSET
+    thresholds: list[Annotated[list[float], _threshold]] = _UNSET
+    bootstrap_block: Annotated[int | str, _block] = _UNSET
+    notes: list[str] = _UNSET
+    ground_truth: dict[str, str] = _UNSET
+    ground_truth_files: dict[str, str] = _UNSET
+    dropped_frames: dict[str, dict[str, list[str]]] = _UNSET
+    units: dict[str, Annotated[str, _units]] = _UNSET
+    metres_per_unit: dict[str, Annotated[float, _scale]] = _UNSET
+    unusable_jobs: list[dict[str, Any]] = _UNSET
+    scored_on: dict[str, dict[str, Any]] = _UNSET
+    preset: str | None = _UNSET
+    device: str | None = _UNSET
+    reference: str | None = _UNSET
+    machine: dict[str, Any] | None = _UNSET
+    versions: dict[str, Any] | None = _UNSET
+    wall_s: Annotated[float | None, _seconds] = _UNSET
+    job_s: Annotated[float | None, _seconds] = _UNSET
+    finished: bool = _UNSET
+    locbench_version: str = _UNSET
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     WHAT = "run manifest"
-    CHECKS = {
-        "dataset": (_str, False),
-        "root": (_str, False),
-        "command": (_command, False),
-        "history": (_list_of(_object), False),
-        "created": (_str, False),
-        "updated": (_str, False),
-        "scenes": (_list_of(_str), False),
-        "seeds": (_list_of(_int), False),
-        "jobs": (_list_of(_str), False),
-        "localizers": (_map_of(_object), False),
-        "thresholds": (_list_of(_threshold), False),
-        "bootstrap_block": (_block, False),
-        "notes": (_list_of(_str), False),
-        "ground_truth": (_map_of(_str), False),
-        "ground_truth_files": (_map_of(_str), False),
-        "dropped_frames": (_map_of(_map_of(_list_of(_str))), False),
-        "units": (_map_of(_units), False),
-        "metres_per_unit": (_map_of(_scale), False),
-        "unusable_jobs": (_list_of(_object), False),
-        "scored_on": (_map_of(_object), False),
-        "preset": (_opt_str, False),
-        "device": (_opt_str, False),
-        "reference": (_opt_str, False),
-        "machine": (_opt_object, False),
-        "versions": (_opt_object, False),
-        "wall_s": (_seconds, False),
-        "job_s": (_seconds, False),
-        "finished": (_bool, False),
-        "locbench_version": (_str, False),
-    }
 
 
-@dataclass(frozen=True)
+@_checked_by_type
+@dataclass(frozen=True, kw_only=True)  # keyword-only: the required variants come second
 class StudyManifest(_Record):
     """``study.json``: a study folder.
 
@@ -489,18 +478,11 @@ class StudyManifest(_Record):
         extra: every other field, as written.
     """
 
-    study: Any = _UNSET
-    variants: Any = _UNSET
-    command: Any = _UNSET
-    seeds: Any = _UNSET
-    failed_jobs: Any = _UNSET
+    study: str = _UNSET
+    variants: dict[str, Annotated[str, variant_path]]
+    command: Annotated[str | list[str], _command] = _UNSET
+    seeds: list[int] = _UNSET
+    failed_jobs: list[str] = _UNSET
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     WHAT = "study manifest"
-    CHECKS = {
-        "study": (_str, False),
-        "variants": (_map_of(variant_path), True),
-        "command": (_command, False),
-        "seeds": (_list_of(_int), False),
-        "failed_jobs": (_list_of(_str), False),
-    }

@@ -151,3 +151,17 @@ def test_non_finite_values_are_restored_from_their_strings():
     assert restored["a"][:2] == [float("inf"), float("-inf")]
     assert restored["a"][2]["b"] != restored["a"][2]["b"]  # nan
     assert restored["c"] == "text" and restored["d"] == 1
+
+
+def test_every_record_field_is_typed_and_its_check_comes_from_the_type():
+    from dataclasses import fields
+    from typing import Any, get_type_hints
+
+    from locbench.records import JobRecord, RunManifest, StudyManifest
+
+    for cls in (JobRecord, RunManifest, StudyManifest):
+        hints = get_type_hints(cls)
+        assert set(cls.CHECKS) == {f.name for f in fields(cls)} - {"extra"}
+        assert [name for name in cls.CHECKS if hints[name] is Any] == [], cls.__name__
+    assert StudyManifest.CHECKS["variants"][1] and not StudyManifest.CHECKS["study"][1]
+    assert RunManifest.CHECKS["thresholds"][0]([[1.0, 30.0]]) == [[1.0, 30.0]]
