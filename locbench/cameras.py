@@ -145,7 +145,9 @@ def _fisheye_scale(
     return scale, theta, (rho > 0) | (z > 0)
 
 
-def _normalized(uv: np.ndarray, focal: tuple[float, float], cx: float, cy: float):
+def _normalized(
+    uv: np.ndarray, focal: tuple[float, float], cx: float, cy: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (N, 2) as normalized coordinates ``((u - cx) / fx, (v - cy) / fy)``, each (N,)."""
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
     return (uv[:, 0] - cx) / focal[0], (uv[:, 1] - cy) / focal[1]
