@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-cluster cluster-packages browser-packages reports redecide format clean
+.PHONY: demo test docs docs-serve test-cluster cluster-packages browser-packages reports redecide format clean
 
 # The demo needs the package alone; the tests also the dev tools, both executors'
 # engines and the kapture extra (about 25 s more to install on a fresh clone).
@@ -29,7 +29,8 @@ demo: $(BIN)/.installed
 
 # Every committed reference report (reports/README.md), from the code as it is: jobs are
 # keyed by the package version, so a release recomputes them; an interrupted run resumes.
-# Then the README's reference table is copied from reports/compare/table.md.
+# Then the README's reference table (between its markers) is copied from
+# reports/compare/table.md.
 reports: $(BIN)/.installed
 	$(BIN)/locbench compare --out reports/compare
 	$(BIN)/locbench compare --seeds 3 --localizers posenet,bayesian-posenet,lstm,lstm-reg,mean-pose,retrieval --out reports/compare-seeds3
@@ -53,7 +54,27 @@ redecide: $(BIN)/.installed
 test: $(BIN)/.installed-dev
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(MAKE) docs-check
 	$(BIN)/python -m pytest -q
+
+# The documentation site (mkdocs.yml, docs/): `make docs` builds it into site/ (open
+# site/index.html from disk), `make docs-serve` serves it with live reload. `make test`
+# builds it strictly into build/ (a broken link, anchor or image, or a page left out
+# of the nav, fails): its log is shown only then, as mkdocs' --quiet would also hide
+# the warnings from --strict's count. NO_MKDOCS_2_WARNING: no end-of-life banner.
+MKDOCS := NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs
+
+docs: $(BIN)/.installed-dev
+	$(MKDOCS) build --strict
+
+docs-serve: $(BIN)/.installed-dev
+	$(MKDOCS) serve
+
+.PHONY: docs-check
+docs-check: $(BIN)/.installed-dev
+	@mkdir -p build
+	@$(MKDOCS) build --strict --site-dir build/docs-check 2>build/docs-check.log \
+		|| { cat build/docs-check.log; exit 1; }
 
 # The cluster tests (tests/test_cluster.py) start a real one-node Slurm cluster and a
 # two-node Ray cluster on loopback (tests/clusters.py) and stop them afterwards. `make

@@ -4,62 +4,10 @@ From the metrics table (``metrics.csv``: one row per job) this module computes w
 the tables, studies and plots show, as typed values: :func:`summarize` (the paper
 table's cells, a :class:`Summary`) and :func:`details` (the wide table's rows).
 :mod:`locbench.report.tables` formats them; nothing here imports :mod:`locbench.report`.
-
-Per (scene, localizer) cell: the mean over the job's successful seeds of the medians
-over all queries (failures count as inf m / 180°), their sample standard deviation
-across seeds (nan with one seed), and the mean localized fraction. ``Average``: the
-mean over scenes of those per-scene values (the paper's convention, not a median
-over all queries pooled); its standard deviation is that of the per-seed averages,
-given only when every scene has every seed.
-
-Within-noise marking (:func:`mark_within_noise`). Per row (scene or Average) the
-localizer with the lowest median translation error is marked best, and every other
-localizer is marked within noise (≈) when the 95% intervals of both its translation and
-its rotation differences to the best contain 0 (:func:`paired_difference`).
-
-The rule (one place; :func:`paired_difference`, :func:`difference_replicates`,
-:func:`decide`). A cell's score is the mean over its seeds of the per-seed medians over
-all queries (failures inf m / 180°). The interval of a difference b - a is a paired
-hierarchical bootstrap (Saravanan, Berman & Sober 2020, "Application of the hierarchical
-bootstrap to multi-level data in neuroscience", Neurons, Behavior, Data Analysis, and
-Theory 3(5); arXiv:2007.07797) over both sources of noise. Queries: every replicate
-draws one set of query indices in moving blocks of consecutive frames within each test
-sequence (Künsch 1989, Ann. Statist. 17:1217; ``block`` frames, or by default
-:data:`AUTO`: chosen from the data per walk and comparison, :func:`choose_blocks`) and
-applies it to both cells, both metrics and every seed, so the frames both
-cells find hard cancel and the correlation of consecutive frames is kept. Seeds: every
-replicate also draws each cell's seeds with replacement, independently per cell
-(training runs of two localizers are independent). Two small-sample corrections, both
-checked by simulation (:mod:`locbench.simulation`, ``locbench bench statistics``): (1) a
-seed's median already holds its own query noise, so the query level keeps only the
-variance the seeds of a cell share (the test sample) and the seed level, rescaled by
-sqrt(S / (S - 1)), gives the rest, s^2 / S (the two-stage estimator: Cochran 1977,
-*Sampling Techniques*, ch. 10-11; Davison & Hinkley 1997, *Bootstrap Methods and their
-Application*, 3.8); (2) with 3 or 5 seeds s^2 is itself uncertain, so the interval is
-widened to at least Welch's t interval at the Welch-Satterthwaite degrees of freedom
-(Welch 1947, Biometrika 34:28; Satterthwaite 1946, Biometrics Bulletin 2:110). In the
-simulation (500 tables, training noise large against the query noise) two equal cells of
-3 seeds each are separated 2.8% of the time (5 seeds: 3.2%); without (2) 11% (8.4%), and
-92% (89%) by the former rule that took the seeds' medians as measured. The p-values
-(``p_translation``, ``p_rotation``, for Holm's correction of a study's family of
-findings) are two-sided, read off the same widened replicates and never below Welch's t
-p-value. With one seed in a cell nothing can see its training noise: its interval is the
-query bootstrap alone, and :attr:`PairedDifference.covers_seeds` says so. With blocks
-chosen from the data its spread is widened for the blocks' bias and its interval is at
-least the t intervals of that spread and of the spread between the walks' segments
-(:func:`_floor`, :func:`decide`): fixed blocks of 10 frames, short for frames correlated
-at rho = 0.9, separated two equal one-seed cells 26% of the time in the simulation
-without any training noise; several seeds cover that too (a seed's median holds its
-own query noise). The Average row averages the
-per-scene replicates (scenes drawn independently) and is made only when both cells have
-a result in every scene. Failed cells and inf medians never take part, and a row with a
-contender whose per-query errors are unknown is not marked. Why not the overlap of two
-cells' intervals: it marks real differences as noise (the overlap of two 95% intervals
-is a far stricter test than 5%), ignores that both cells are scored on the same queries,
-and an i.i.d. bootstrap ignores that consecutive frames are correlated.
-
-Recall thresholds are data (:class:`Threshold`): the three defaults plus those a run
-records in ``run.json`` (:func:`recall_thresholds`).
+The paired rule (:func:`paired_difference`, :func:`difference_replicates`,
+:func:`decide`, :func:`mark_within_noise`, :func:`choose_blocks`) and its references:
+docs/methods/paired-rule.md. Recall thresholds are data (:class:`Threshold`,
+:func:`recall_thresholds`).
 """
 
 from __future__ import annotations

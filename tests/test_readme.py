@@ -14,15 +14,23 @@ from locbench.datasets import get_dataset
 from locbench.localizer import load_localizer_class
 
 README = Path(__file__).parents[1] / "README.md"
+# The site's page of the whole contract repeats the README's example and contract lines.
+DOCS_PAGE = Path(__file__).parents[1] / "docs" / "writing-a-localizer.md"
 
 
-def readme_examples() -> list[str]:
-    section = README.read_text().split("## Writing a localizer", 1)[1].split("\n## ", 1)[0]
+def readme_examples(path: Path = README) -> list[str]:
+    section = path.read_text().split("# Writing a localizer", 1)[1].split("\n## ", 1)[0]
     return re.findall(r"```python\n(.*?)```", section, re.S)
 
 
 def readme_example() -> str:
     return readme_examples()[0]
+
+
+def test_the_docs_page_shows_the_readme_example_as_it_is():
+    """The example and the contract lines are tested here once: the docs page's copies
+    must be the README's, byte for byte, so the two never drift apart."""
+    assert readme_examples(DOCS_PAGE)[:2] == readme_examples()[:2]
 
 
 def test_example_passes_the_contract_kit(tmp_path):

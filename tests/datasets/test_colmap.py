@@ -369,12 +369,14 @@ def test_a_model_with_frames_takes_its_poses_from_them_and_names_their_lines(
         load(project)
 
 
-def test_the_readme_commands_work_as_printed(tmp_path, cambridge_scene, capsys, monkeypatch):
-    """The README's "Your own scene" COLMAP commands, run in a folder holding scenes/myscene."""
+def test_the_docs_colmap_commands_work_as_printed(tmp_path, cambridge_scene, capsys, monkeypatch):
+    """The docs' "COLMAP model" commands (docs/datasets.md), run in a folder holding
+    scenes/myscene."""
     import shlex
     from pathlib import Path
 
-    section = (Path(__file__).parents[2] / "README.md").read_text().split("#### COLMAP model")[1]
+    page = Path(__file__).parents[2] / "docs" / "datasets.md"
+    section = page.read_text().split("### COLMAP model")[1]
     block = section.split("```sh\n", 1)[1].split("```", 1)[0]
     commands = [shlex.split(line.split("#")[0]) for line in block.splitlines() if line.strip()]
     assert [c[:2] for c in commands] == [["locbench", "datasets"], ["locbench", "compare"]]

@@ -26,7 +26,7 @@ from locbench.studies import STUDIES, load_study, run_study
 from locbench.studies.configuration import options_for, resolve_conf
 from locbench.studies.delta import jitter_m
 
-README = Path(__file__).parents[2] / "README.md"
+STUDIES_PAGE = Path(__file__).parents[2] / "docs" / "studies.md"
 
 
 def test_delta_sweep(miniature_study):
@@ -170,10 +170,10 @@ def test_study_options_are_checked():
     assert set(STUDIES) == {"fov", "seq-length", "occlusion", "delta"}
 
 
-def test_the_readmes_set_examples_are_accepted_as_written():
-    """Each ``--set`` of the README's Studies section, as a user types it (bare words in
+def test_the_docs_set_examples_are_accepted_as_written():
+    """Each ``--set`` of the docs' Studies page, as a user types it (bare words in
     a list too), configures the studies that declare its option, or its localizer."""
-    section = README.read_text().split("\n## Studies", 1)[1].split("\n## ", 1)[0]
+    section = STUDIES_PAGE.read_text()
     found = dict(re.findall(r"`--set ([\w.-]+)=([^` ]+)", section))
     expected = {"cameras": ["fisheye-180"], "windows": [2, 10], "lstm.train.epochs": 30,
                 "scene.width": 640}  # fmt: skip
