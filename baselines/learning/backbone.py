@@ -1,25 +1,10 @@
 """GoogLeNet (torchvision) up to pool5: images (N, 3, H, W) -> features (N, 1024).
 
-torchvision's GoogLeNet is not Caffe's GoogLeNet that the paper used: it has
-batch normalization after every convolution and 3x3 in place of the 5x5
-branch convolutions. Parameter counts and speeds differ accordingly; say so
-wherever numbers are compared with the paper's.
-
-Weights (``backbone.weights``), loaded the way torchvision users get them:
-
-- unset (the default): torchvision's ``GoogLeNet_Weights.IMAGENET1K_V1`` through
-  torchvision's own weights API (``weights.get_state_dict(progress=True)``, i.e.
-  ``torch.hub.load_state_dict_from_url``): from the torch hub cache when the file
-  is there, else downloaded into it with torchvision's progress bar. When they
-  cannot be had (offline: the server is not reachable within ``CONNECT_TIMEOUT_S``,
-  or ``LOCBENCH_OFFLINE=1``) the network starts from random initialization, one
-  warning line says so, and :func:`load_backbone`'s description (the run's
-  ``run.json`` and report) too.
-- ``imagenet`` (the learners' ``paper`` preset): the same, but weights that cannot be
-  had are a one-line error saying where to put them (:func:`how_to_get_weights`),
-  raised before any job runs (:func:`weights_problem`).
-- ``random``: torchvision's random initialization, without trying.
-- a path: a state-dict file of torchvision's GoogLeNet.
+torchvision's GoogLeNet is not Caffe's GoogLeNet that the paper used (batch norm, 3x3 in
+place of 5x5 convolutions): say so wherever numbers are compared with the paper's.
+Weights (``backbone.weights``: unset, ``imagenet``, ``random`` or a path) are loaded by
+:func:`load_backbone`, checked before any job by :func:`weights_problem`; what each
+value does: docs/methods/baselines.md, "The learners".
 """
 
 from __future__ import annotations

@@ -1,25 +1,11 @@
 """PoseNet, Bayesian PoseNet, LSTM and LSTM-Reg behind the Localizer interface.
 
-All four share one pipeline: frames resized and cropped (random crops for
-training, the centre crop for testing), a GoogLeNet trunk (torchvision's ImageNet
-weights from the hub cache or downloaded, else random initialization: see
-:mod:`.backbone`), a head, the paper's loss, Adam.
-They differ in the head (per-frame FC vs LSTM over T frames), the temporal
-term δ, and Bayesian PoseNet's Monte Carlo dropout at test time.
-
-Presets: ``paper`` (224 crops, the paper's hyperparameters; ``default_conf``
-equals it but for ``backbone.weights``: the preset requires the ImageNet weights,
-``imagenet``, and stops with a one-line error before any job when they cannot be
-had, as a random-init run is not the paper's) and ``quick`` (CPU-friendly: 112
-crops, a frozen lower backbone whose features are computed once and cached, a
-smaller LSTM, fewer epochs, a cosine learning-rate decay that ends with the final
-epoch's network; for the LSTMs also 7 windows per batch and centres regressed
-z-scored per axis, ``head.centre_scale = axis``; ImageNet weights when they can
-be had, else random initialization with a warning). ``head.centre_scale``,
-``train.lr_schedule = cosine`` and ``train.select = last`` are options that are
-not in the paper. :meth:`default_preset` tells the runner which one to pick for
-a device: ``quick`` on a machine without a GPU, ``paper`` with one (so a GPU
-machine without the weights is told to use ``--preset quick`` or to place them).
+All four share one pipeline (frames resized and cropped, a GoogLeNet trunk from
+:mod:`.backbone`, a head, the paper's loss, Adam) and differ in the head (per-frame FC
+or an LSTM over T frames), the temporal term δ and Bayesian PoseNet's Monte Carlo
+dropout at test time. Presets ``paper`` and ``quick``, :meth:`default_preset` picking
+one per device: docs/methods/baselines.md ("The learners", "The paper preset against
+the paper", "The quick preset").
 """
 
 from __future__ import annotations
@@ -154,7 +140,8 @@ _COMMON_CONF: dict[str, Any] = {
 }
 
 # The CPU preset, sized on the synthetic default (300 training / 100 test frames) on a
-# 2-core CPU; why it ends with the last epoch of a cosine decay: README, "The quick preset".
+# 2-core CPU; why it ends with the last epoch of a cosine decay: docs/methods/baselines.md,
+# "The quick preset".
 # All four learners get the same treatment of what is not their method's difference:
 # inputs, frozen stages, centres z-scored per axis, epochs, schedule, precision.
 _QUICK: dict[str, Any] = {
@@ -987,7 +974,7 @@ class LstmLocalizer(_LearningLocalizer):
 
     # Over the learners' quick preset: 7 windows of 3 frames per batch (about PoseNet's 20
     # images, as many Adam steps per epoch) and an LSTM a quarter of the paper preset's, as
-    # PoseNet's FC is (README, "The quick preset").
+    # PoseNet's FC is (docs/methods/baselines.md, "The quick preset").
     presets = {"quick": {"head": {"hidden": 256}, "train": {"batch_size": 7}}}
 
 

@@ -1,23 +1,8 @@
 """DenseVLAD global image descriptors (Torii et al., CVPR 2015), without learned weights.
 
-Pipeline for one image:
-
-1. grey, resized so that its longer side is ``image_size`` pixels;
-2. OpenCV SIFT descriptors computed (not detected) on a regular grid of upright
-   keypoints, one grid per spatial bin size (the "scales"); keypoints whose
-   descriptor support touches an invalid pixel of the frame's mask, and
-   patches without texture, are dropped;
-3. RootSIFT (L1 normalization, element-wise square root; Arandjelović and
-   Zisserman 2012);
-4. VLAD over a k-means vocabulary fitted on descriptors sampled from training
-   images only (Jégou et al. 2010): per word, the sum of residuals to the
-   centre; intra-normalization (each word's block to unit L2, Arandjelović
-   and Zisserman 2013), signed square root, global L2 normalization;
-5. optionally PCA-whitening fitted on the training images' VLAD vectors,
-   followed by L2 normalization again.
-
-Two descriptors are compared by their dot product (cosine similarity).
-Everything here is numpy + OpenCV and deterministic given the ``rng`` passed in.
+The pipeline, its steps and their references: docs/methods/baselines.md, "retrieval".
+Two descriptors are compared by their dot product (cosine similarity); numpy + OpenCV,
+deterministic given the ``rng`` passed in.
 """
 
 from __future__ import annotations

@@ -1,18 +1,10 @@
 """SIFT keypoints and descriptors, for the map and for queries alike.
 
 One SIFT implementation serves the whole pipeline (map and queries must agree), chosen
-by ``backend``:
-
-- ``opencv`` (default): OpenCV's SIFT (``cv2.SIFT_create``), its descriptors converted
-  to RootSIFT (L1 normalization, square root) and quantized as COLMAP quantizes them.
-  It upsamples the image once, as COLMAP's ``first_octave = -1`` does; on the default
-  scene it found nearly as many keypoints (1,200 a frame against 1,370) in about a
-  third of COLMAP's time.
-- ``pycolmap``: ``pycolmap.FeatureExtractor`` (COLMAP's CPU SIFT, VLFeat's).
-
-Descriptors are RootSIFT unit vectors stored as uint8 (COLMAP's database format).
-Keypoints are in COLMAP pixel coordinates (the centre of the top-left pixel is
-(0.5, 0.5)), the convention of :mod:`locbench.cameras`.
+by ``backend``: ``opencv`` (default; RootSIFT, quantized as COLMAP does) or ``pycolmap``
+(COLMAP's CPU SIFT): docs/methods/baselines.md, "sfm-sift". Descriptors are RootSIFT
+unit vectors stored as uint8; keypoints are in COLMAP pixel coordinates (the centre of
+the top-left pixel is (0.5, 0.5)), the convention of :mod:`locbench.cameras`.
 """
 
 from __future__ import annotations

@@ -116,7 +116,7 @@ class SfmSiftLocalizer(Localizer):
         "ransac_max_error_px": 4.0,  # reprojection error of an inlier
         "ransac_max_trials": 10000,
         # p3p: the Cauchy loss scale of the final refinement on the inliers (pycolmap's
-        # default is 1 px; 0.25 px: see the README's structure part)
+        # default is 1 px; 0.25 px: see docs/benchmarks.md)
         "refine_loss_scale_px": 0.25,
         "dlt_refine": True,  # non-linear refinement after the DLT RANSAC
         "min_inliers": 12,  # the acceptance gate

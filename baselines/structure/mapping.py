@@ -1,36 +1,11 @@
 """The reference model: image pairs, matching, verification, and pycolmap SfM.
 
-Two ways to obtain 3D points from the training images (DESIGN.md, "Structure-based
-baseline"):
-
-- ``triangulate`` (default): the training poses are known, so pycolmap only
-  triangulates tracks (COLMAP's point triangulator, as hloc does for Cambridge and
-  7-Scenes, run step by step so that a large map's bundle adjustment goes in chunks of
-  points: :func:`_triangulate_known_poses`); camera poses stay fixed.
-- ``incremental``: pycolmap's incremental SfM from the images alone, then a robust
-  Sim3 (LO-RANSAC on camera centres) into the frame of the training poses, as the
-  paper registered its VisualSFM model to the ground truth. The alignment residual
-  is reported.
-- ``given`` (only when asked for): the 3D points of the scene's own COLMAP model
-  (``--dataset colmap``), seen in the training images through the localizer's own
-  keypoints (:func:`given_model`). That model saw the test images as well, so its
-  points are better than the training images alone could give: a run that uses it
-  says so in its configuration.
-
-Pairs are chosen for scale, not exhaustively: each image is paired with the next
-``sequential_pairs`` frames of its sequence and with its ``spatial_pairs`` nearest
-training cameras (by centre distance, among cameras whose optical axes differ by
-less than ``spatial_max_angle_deg``). Descriptor matching is numpy (COLMAP's rule:
-angle between RootSIFT vectors, ratio test, cross-check; pycolmap's CPU matcher costs
-~150 ms per pair here against ~3 ms for one BLAS product). Geometric verification uses
-the known training poses (``verification = known_poses``, the epipolar error of each
-match, as hloc's triangulation does; ~30x faster than a RANSAC per pair) or pycolmap's
-two-view geometry estimation (``two_view``, always for ``incremental``).
-
-Features and verified matches live in the fit's COLMAP database on disk
-(:mod:`baselines.structure.database`), not in memory: matching reads each image back
-when a pair needs it (the last ``MATCH_CACHE_IMAGES`` images' unit descriptors kept)
-and writes each verified pair as it is found; pycolmap reads the same file.
+Three ways to obtain 3D points from the training images (``mapping``): ``triangulate``
+(default, the training poses held: :func:`_triangulate_known_poses`), ``incremental``
+(SfM, then a Sim3 into the training poses' frame) and ``given`` (the scene's own COLMAP
+model: :func:`given_model`). Features and verified matches live in the fit's COLMAP
+database on disk (:mod:`baselines.structure.database`). The method, pairs and
+verification: docs/methods/baselines.md, "sfm-sift".
 """
 
 from __future__ import annotations
@@ -77,7 +52,7 @@ MAPPING_DEFAULTS: Mapping[str, Any] = {
     # triangulate: pycolmap's rounds of bundle adjustment (points only: the poses are
     # known), filtering and retriangulation after the first triangulation. pycolmap's
     # default is 5; one round halves the reconstruction time and the queries' errors
-    # did not change on the four benchmark scenes (README, structure part).
+    # did not change on the four benchmark scenes (docs/benchmarks.md).
     "triangulation_refinements": 1,
     "sim3_max_error_m": 0.5,  # incremental: camera-centre inlier threshold of the Sim3
 }

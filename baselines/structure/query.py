@@ -1,17 +1,8 @@
 """Query side: prioritized 2D-3D search, RANSAC pose, and the 12-inlier gate.
 
-Sattler et al. (ICCV 2011), "Fast image-based localization using direct 2D-to-3D
-matching": each query descriptor is assigned to a visual word; features are
-searched in ascending order of their word's cost (the number of map descriptors in
-it), linearly within the word; a match passes a ratio test (0.7) against the
-nearest descriptor of a *different* 3D point; a 3D point keeps only its closest
-query feature; the search stops at N_t = 100 correspondences (the ``paper``
-preset; the default is 300, which is more accurate at nearly the same cost). The pose
-comes from RANSAC: pycolmap's LO-RANSAC with P3P and non-linear refinement (default,
-with a Cauchy loss of 0.25 px rather than pycolmap's 1 px), or the
-paper's 6-point DLT (numpy, on bearing vectors, so it also works for rays beyond
-90° off axis, scored by reprojection error in pixels as ACG-Localizer scores it). A
-query is localized only with at least ``min_inliers`` inliers.
+Sattler et al. (ICCV 2011)'s direct 2D-to-3D matching, then pycolmap's LO-RANSAC with
+P3P (default) or the paper's 6-point DLT; a query is localized only with at least
+``min_inliers`` inliers. The method in full: docs/methods/baselines.md, "sfm-sift".
 """
 
 from __future__ import annotations

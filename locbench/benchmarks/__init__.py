@@ -6,7 +6,7 @@ module has a ``main(argv) -> int`` that parses its own options and prints its fi
 - ``executors``: one CPU-bound job matrix, serial against Ray;
 - ``learning``: the learners' training and inference time per frame (``--fit``: whole fits);
 - ``peers``: sfm-sift beside hloc's SIFT pipeline on the same scenes (hloc installed
-  from its repository: README, "Benchmarks"; without it, one line and exit code 2);
+  from its repository: docs/benchmarks.md; without it, one line and exit code 2);
 - ``render``: the synthetic renderer's throughput, SIFT counts, one scene's generation;
 - ``scale``: the suite at real dataset sizes, time and peak memory per part (``--parts``:
   ``report``, ``locbench report`` on 7 scenes x 2,000 queries x 7 localizers x 3 seeds;

@@ -20,7 +20,7 @@ evaluate`` on the same results file; a disagreement is reported. One Markdown ta
 scene: median errors, recalls, localized fraction, map points, mapping and per-query
 time, peak memory, threads (CPU time / wall). ``--json`` also writes the rows.
 
-hloc is not on the package index: README, "Benchmarks", says how to install it.
+hloc is not on the package index: docs/benchmarks.md says how to install it.
 """
 
 from __future__ import annotations
