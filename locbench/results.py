@@ -1,20 +1,12 @@
 """Pose files in the format of hloc and the long-term visual localization benchmark,
 and the one door through which every results format enters ``locbench evaluate``.
 
-One line per image: ``name qw qx qy qz tx ty tz``, the ``cam_from_world`` pose
-(``x_cam = R(q) x_world + t``, quaternion w first), optionally followed by extra
-numeric columns (the pseudo ground truth of Brachmann et al. adds the focal length
-``f``; a results file's trailing columns, such as the two error columns of the DSAC*
-estimates Brachmann et al. publish, are ignored, as their own reader ignores them).
-Blank lines and lines starting with ``#`` are skipped. Lines and numbers are read as
-every input is (:mod:`locbench.textfile`): UTF-8 with or without a byte-order mark,
-``\\n`` or ``\\r\\n`` line ends, and the file is streamed. This one reader serves
-``locbench evaluate``, the ``poses.txt`` every job exports, and the 7-Scenes
-pseudo ground truth, so all three give the same error for the same mistake.
-
-Results in other formats (:data:`RESULT_FORMATS`: a kapture ``trajectories.txt``, a
-COLMAP model of localized queries) are read by their own modules, imported only when
+One line per image, ``name qw qx qy qz tx ty tz`` (``cam_from_world``), read as every
+input is (:mod:`locbench.textfile`): :func:`iter_pose_file` serves ``locbench
+evaluate``, the ``poses.txt`` every job exports and the 7-Scenes pseudo ground truth.
+Other formats (:data:`RESULT_FORMATS`) are read by their own modules, imported only when
 asked for (:func:`results_reader`); :func:`detect_format` tells them apart by content.
+The format's rules: docs/scoring.md.
 """
 
 from __future__ import annotations

@@ -1,26 +1,11 @@
 """The paired rule checked by simulation: simulated tables whose truth is known. Pure numpy.
 
-A simulated cell's per-query translation errors, seed s, query i of sequence k:
-
-    e[s, i] = mu + shift + o_s + m * exp(sigma * z[s, i]),   o_s ~ Normal(0, sigma_s)
-
-``o_s`` is the seed's training noise (one offset per trained model), ``m exp(sigma z)``
-the per-query error, a log-normal marginal (heavy right tail: a few frames far off).
-``z = sqrt(w) h + sqrt(1 - w) u`` has unit variance, ``h`` shared by every seed of both
-cells (the same hard frames: the test sample) and ``u`` a seed's own; both are AR(1)
-along each test sequence (rho = 0.9: a localizer off at frame t is off at t + 1),
-started from the stationary law, and the sequences are independent. Two cells have the
-same distribution when ``shift`` is 0. Every table draws from its own stream
-``numpy.random.default_rng([seed, case, table])``: the numbers are the same for a seed.
-
-Each comparison is decided by :func:`locbench.run_statistics.difference_replicates` and
-:func:`~locbench.run_statistics.decide` (the rule of the tables and studies) and, side by
-side, by today's rule (the percentile interval of the query-only replicates, seeds'
-medians averaged, nothing widened). Rates are fractions of tables with their Monte Carlo
-standard error sqrt(p (1 - p) / n).
-
+Simulates pairs of cells (per-seed offsets, log-normal per-query errors correlated
+along each sequence) and decides each comparison by
+:func:`locbench.run_statistics.decide`, beside the queries-only rule.
 :func:`seeds_for_power` reads the committed power table (``power.csv`` beside this
-module, written by ``locbench bench statistics --write-power-table``).
+module, written by ``locbench bench statistics --write-power-table``). The model and
+the rates: docs/methods/paired-rule.md, "The paired rule, checked by simulation".
 """
 
 from __future__ import annotations

@@ -1,32 +1,11 @@
-"""Results on disk: atomic writes, per-job files, the run manifest.
+"""Results on disk: atomic writes, per-job files, the run manifest, verified cache entries.
 
-Layout of a run directory::
-
-    run.json                  manifest: configuration, versions, machine, timings, jobs
-    metrics.csv               one row per job (columns: METRICS_COLUMNS first)
-    jobs/<job_id>/predictions.csv   the job's artifact: one row per test frame
-                                    (PREDICTION_COLUMNS), errors included
-    jobs/<job_id>/poses.txt         the localized poses, ``name qw qx qy qz tx ty tz``
-                                    (locbench.results), for other tools
-    jobs/<job_id>/kapture/sensors/  the same poses as a kapture (sensors.txt,
-                                    records_camera.txt, trajectories.txt;
-                                    locbench.datasets.kapture.kapture_export)
-    jobs/<job_id>/metrics.json      the job's score (locbench.metrics.summarize), rewritten
-                                    whenever the run is re-scored
-    jobs/<job_id>/job.json          written last: the job is complete iff it exists; it
-                                    holds the predictions' row count and sha256
-
-Cache entries (fitted models, a learner's features, rendered scenes) are folders whose
-manifest, written last, holds the sha256 and size of every file, the key it was written
-for and a digest of itself (:func:`write_entry_manifest`); :func:`verify_entry` checks one
-before it is trusted.
-
-Every file is written to a temporary name and renamed into place, so an
-interrupted run never leaves a half-written file that a later run trusts; files and
-folders get the mode an ordinary ``open()`` / ``mkdir()`` gives (0o666 / 0o777 minus
-the umask), not ``mkstemp``'s 0o600. A command's aggregate files, report and evaluated
-job folders go through a :class:`Transaction`: staged inside the folder, moved in at
-the end (``run.json`` last), nothing written outside the folder (:func:`check_inside`).
+Every file is written to a temporary name and renamed into place; a command's
+aggregate files, report and evaluated job folders go through a :class:`Transaction`
+(staged inside the folder, moved in at the end, ``run.json`` last; nothing outside the
+folder: :func:`check_inside`). A cache entry's manifest is written by
+:func:`write_entry_manifest` and checked by :func:`verify_entry`. The run folder's
+layout and guarantees: docs/run-folders.md.
 """
 
 from __future__ import annotations

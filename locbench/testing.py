@@ -8,17 +8,9 @@
         localizer = MyLocalizer
         bad_values = ({"size": 0},)   # configurations validate_conf must reject
 
-pytest then checks what every localizer promises (:class:`locbench.Localizer`): one
-:class:`~locbench.localizer.Prediction` per frame, in order, a failure as
-``Prediction.failure()`` and never a non-finite pose; the same predictions for the
-same seed; the same predictions after :meth:`~locbench.Localizer.save` and
-:meth:`~locbench.Localizer.load`; an unknown option and each of ``bad_values``
-rejected as a :class:`~locbench.errors.ConfigError` naming the option; a training
-set of one frame (fitted, or refused with a message) and a test sequence of one
-frame. It needs pytest and no data: :func:`tiny_scene` writes a small Cambridge-format scene
-(textured images; the test images are noisy copies of training images) and loads it
-as a user's run would. A class whose method needs another scene overrides the
-``scene`` fixture; one whose fit is slow states a small ``conf``.
+:class:`LocalizerContract` checks what every localizer promises (:class:`locbench.Localizer`)
+on :func:`tiny_scene`, a small generated scene; what it checks and how to adapt it:
+docs/writing-a-localizer.md.
 """
 
 from __future__ import annotations

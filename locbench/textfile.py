@@ -1,30 +1,10 @@
 """Text inputs, read one way everywhere: lines as the file has them, numbers read once.
 
-Every text file locbench reads (split files, pose files, results files, pseudo ground
-truth, intrinsics, camera lists) goes through :func:`iter_lines` and its numeric
-fields through :func:`parse_number`, so the same mistake gives the same one-line
-error, naming the file and the line, whichever reader meets it.
-
-- Lines end at ``\\n`` (a ``\\r`` before it is dropped), and nowhere else: Python's
-  ``str.splitlines`` also breaks at ``\\x0b``, ``\\x0c``, ``\\x1c``-``\\x1e``, ``\\x85``,
-  ``\\u2028`` and ``\\u2029``, which would make line numbers disagree with
-  ``sed -n Np`` and turn half a comment into a data line. Fields within a line are
-  still split by ``str.split()`` (any whitespace).
-- UTF-8, with or without a byte-order mark; anything else is an error naming the line.
-- Files are streamed: memory holds one line, and the first bad line is reported as
-  soon as it is read, however large the file. A line is at most ``MAX_LINE_BYTES``
-  (16 MiB) long: a file without line ends (``/dev/zero``'s copy, a binary blob) is
-  refused at its cap, not buffered until memory is gone. A NUL byte is refused too: no
-  text input has one, and an image name that holds one could not be opened.
-- Only regular files are read: a pipe (``/dev/stdin``, ``<(...)``), a FIFO or a device
-  is refused before any byte is read (every reader reads its file more than once, and a
-  pipe gives its bytes only once; a FIFO without a writer would block ``open`` for
-  ever). The file is opened non-blocking, so that check itself never waits.
-- A number is a decimal or scientific ASCII literal as ``float`` reads it, without
-  ``_`` digit separators (``1_0`` is not 10), finite, and at most ``MAX_ABS`` = 1e12
-  in magnitude: no real scene, focal length or calibration coefficient comes near it,
-  and it keeps every later computation finite (its square, 1e24, and sums of millions
-  of squares are far from the float maximum ~1.8e308; 1e200 squared is not).
+Every text file locbench reads goes through :func:`iter_lines` and its numeric fields
+through :func:`parse_number`, so the same mistake gives the same one-line error, naming
+the file and the line, whichever reader meets it. The rules (line ends, encoding,
+streaming, ``MAX_LINE_BYTES``, regular files only, ``MAX_ABS``) and why: docs/datasets.md,
+"Text files".
 """
 
 from __future__ import annotations

@@ -1,21 +1,10 @@
 """Benchmark (not a test): the results reader on big files, time and peak memory.
 
-``python -m locbench.benchmarks.inputs write DIR`` writes the inputs:
-
-- ``DIR/Cambridge/Toy``: a small Cambridge-format scene (60 test queries);
-- ``DIR/bad.txt``: a results file of ``--size-mb`` MB whose line ``--error-line``
-  names no test query (the lines before it are valid, the ones after it are
-  well-formed lines of other names), for
-  ``/usr/bin/time -v locbench evaluate --dataset cambridge --root DIR/Cambridge
-  --predictions DIR/bad.txt --name bad --out DIR/run``;
-- ``DIR/valid.txt``: one valid line for each of ``--queries`` test queries.
-
-``python -m locbench.benchmarks.inputs valid DIR`` builds a scene of ``--queries`` test
-frames in memory (as a loader does: Frame, Pose and camera per image, no image files)
-and reads ``DIR/valid.txt`` through the streaming reader and the matcher
-(:func:`locbench.results.iter_pose_file`, :func:`locbench.evaluation.match_results`),
-printing the seconds and the peak resident memory before and after the reading. Run
-each in a fresh process on a quiet machine.
+``python -m locbench.benchmarks.inputs write DIR`` writes a toy scene and big results
+files; ``python -m locbench.benchmarks.inputs valid DIR`` reads the valid one through
+:func:`locbench.results.iter_pose_file` and :func:`locbench.evaluation.match_results`
+and prints the time and peak memory. Run each in a fresh process on a quiet machine;
+the inputs in full: docs/benchmarks.md.
 """
 
 from __future__ import annotations

@@ -1,24 +1,11 @@
 """Speed of the learning localizers on this machine (a benchmark, not a test).
 
-For each model: training and inference milliseconds per frame, and the
-parameter count, next to the paper's figures (13.8 M parameters, 9.5 ms/frame
-inference, 16.99 ms/frame training on a Tesla K80, Caffe GoogLeNet). Plain
-torchvision GoogLeNet in eager mode is timed in the same run on the same
-input; the ratio locbench / plain must not exceed 1 (locbench folds the
-BatchNorms into the convolutions for inference).
-
-Both time tensor -> pose (image decoding is left out of both). torchvision's
-GoogLeNet is not Caffe's (batch norm, 3x3 in place of 5x5): the paper's
-numbers are for another network on another machine.
-
-Usage: ``python -m locbench.benchmarks.learning [--size 224] [--batch 8] [--iters 5]``
-(``locbench bench learning`` forwards the same options).
-
-``--fit`` also times what a run does: on the synthetic default scene (rendered
-into the dataset cache when missing), with each learner's default CPU preset, the
-frozen trunk's one pass over the training frames that all learners share (the
-feature cache), then every learner's fit from that cache, and its localization of
-the test frames. Those are whole fits: minutes on a 2-core CPU.
+Training and inference milliseconds per frame and the parameter count, next to the
+paper's figures and to plain torchvision GoogLeNet timed in the same run; ``--fit``
+also times whole fits on the default synthetic scene. Usage: ``python -m
+locbench.benchmarks.learning [--size 224] [--batch 8] [--iters 5] [--fit]``
+(``locbench bench learning`` forwards the same options). What it measures and why:
+docs/benchmarks.md.
 """
 
 from __future__ import annotations

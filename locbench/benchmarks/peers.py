@@ -1,26 +1,11 @@
 """Benchmark of ``sfm-sift`` beside hloc's SIFT pipeline on the same synthetic scenes.
 
-``locbench bench peers`` (or ``python -m locbench.benchmarks.peers``) renders the
-requested scenes as ``locbench bench structure`` does (by default the default scene,
-its two fisheye variants and the indoor perspective scene), then runs on each, every
-pipeline in its own child process (its peak memory and CPU time are its own):
-
-- ``sfm-sift`` with its defaults (``locbench.benchmarks.structure.run_scene``; the
-  suite's 12-inlier gate: a query with fewer inliers is not localized);
-- hloc's SIFT pipeline, with hloc's own functions, as its Cambridge pipeline runs:
-  ``extract_features`` (``sift``: pycolmap's RootSIFT), mapping pairs from the known
-  training poses (``pairs_from_poses``, 20 per image), ``match_features``
-  (``NN-ratio``), ``triangulation.main`` from a reference model of the ground-truth
-  training poses, query pairs from an image-only retrieval (normalized grayscale
-  thumbnails as global descriptors, ``pairs_from_retrieval``, top 20), ``localize_sfm``.
-
-Both pipelines' poses are scored by hloc's own ``evaluate``
-(``hloc/pipelines/Cambridge/utils.py``) and, as the cross-check, by ``locbench
-evaluate`` on the same results file; a disagreement is reported. One Markdown table per
-scene: median errors, recalls, localized fraction, map points, mapping and per-query
-time, peak memory, threads (CPU time / wall). ``--json`` also writes the rows.
-
-hloc is not on the package index: docs/benchmarks.md says how to install it.
+``locbench bench peers`` (or ``python -m locbench.benchmarks.peers``) renders the scenes
+as ``locbench bench structure`` does and runs ``sfm-sift`` and hloc's SIFT pipeline on
+each, every pipeline in a child process of its own; both pipelines' poses are scored by
+hloc's ``evaluate`` and by ``locbench evaluate``, and one Markdown table per scene
+compares them (``--json`` also writes the rows). The pipelines, how to install hloc and
+the figures: docs/benchmarks.md, "sfm-sift beside hloc's SIFT pipeline".
 """
 
 from __future__ import annotations

@@ -1,42 +1,11 @@
 """Benchmark (not a test): the suite at real dataset sizes, time and peak memory per part.
 
-``locbench bench scale --parts report`` measures ``locbench report RUN`` on a run of
-``--scenes`` scenes x ``--queries`` test queries x ``--localizers`` localizers x
-``--seeds`` seeds (default 7 x 2,000 x 7 x 3: 7-Scenes' size, every table, plot and
-paired bootstrap of the report). Its input is built honestly, once, and cached under
-``--workdir``:
-
-- the scenes: Cambridge-layout folders (``dataset_train.txt`` / ``dataset_test.txt``,
-  a COLMAP ``cameras.txt``) whose ground truth is a walk through a courtyard. The
-  loader reads every listed image's header, so each frame is a hard link to one 64x48
-  placeholder PNG (nothing is rendered: the report reads poses, never pixels);
-- the results: one hloc file (``name qw qx qy qz tx ty tz``, camera-from-world) per
-  localizer and seed, with a localizer's own error scale, a seed's own offset, errors
-  correlated along each sequence (a heavy right tail) and a few queries missing
-  (failures);
-- the run: ``locbench compare`` with :class:`Replay` plug-ins, each answering a scene's
-  queries from its localizer's file for the job's seed. ``locbench evaluate`` would be
-  the natural front end, but it writes seed 0 only (one column per results file): the
-  runner's seeds are the suite's one way to give a localizer several seeds, and the
-  replayed poses are scored exactly as ``evaluate`` scores them.
-
-``--parts sfm-sift,retrieval,posenet,lstm`` fit and evaluate each localizer on the
-generated indoor scenes of ``--sizes`` training images (default 300, 1,000, 4,000: the
-issue's walks, 4 of N/4 frames spaced 50/N m, one test walk of ``--test-frames``,
-640x480, no anti-aliasing), each with ``locbench compare`` in a fresh process and an
-empty model cache, as a user's run does. A row gives the fit's time (per training
-image too; sfm-sift's split into SIFT, matching + verification, triangulation +
-bundle adjustment and vocabulary), the localization time per query, the median errors
-(failures count) and the run's peak memory. ``--full`` adds sfm-sift on a 1920x1080
-outdoor scene of 1,500 training images (Cambridge's GreatCourt's size). The learners
-train ``--learner-epochs`` epochs (default: their ``quick`` preset's 50): their memory
-does not grow with epochs (the frozen trunk's features are on disk, memory-mapped).
-
-Each part runs in a child process, so its peak memory (``resource.getrusage`` of the
-child, ``ru_maxrss``) is its own: ``ru_maxrss`` also carries the resident memory this
-process had when it forked the child, so this driver stays small (it builds its inputs,
-the scenes too, in child processes) and the figure is the child's. A part is an entry
-of :data:`PARTS`: a function of the options returning :class:`Row` s.
+``locbench bench scale --parts report`` measures ``locbench report`` on a run of 7 scenes
+x 2,000 queries x 7 localizers x 3 seeds (built once under ``--workdir``);
+``--parts sfm-sift,retrieval,posenet,lstm`` fit and score each localizer on generated
+scenes of ``--sizes`` training images, each part in a child process of its own. A part
+is an entry of :data:`PARTS`: a function of the options returning :class:`Row` s. How
+the inputs are built and what a row holds: docs/benchmarks.md, "At real dataset sizes".
 """
 
 from __future__ import annotations

@@ -1,19 +1,11 @@
 """``locbench bench statistics``: the paired rule checked on simulated tables.
 
-Simulates pairs of cells whose truth is known (:mod:`locbench.simulation`: per-seed
-offsets sigma_s, AR(1) frames with rho = 0.9, log-normal per-query errors) and prints,
-each over ``--tables`` tables: the false separation rate of two cells of one
-distribution for 1, 3 and 5 seeds, today's rule (queries only) beside the hierarchical
-one, with sigma_s = 0 and large; the rule's power when the cells differ by 1, 2 and 4
-sigma_s and the fewest seeds reaching 80 %; and a seq-length-sized study's family-wise
-false-finding rate (16 null comparisons) without and with Holm's correction; and for one
-seed without training noise, per frame correlation rho (0, 0.5, 0.9, 0.97) and walk
-length (30, 67, 300 frames), the rule's false separation beside that of the former fixed
-blocks of 10 frames, and its power for a difference of 2 query-noise standard deviations.
-``--out
-DIR`` writes ``statistics.csv`` (every rate) and ``statistics.png`` (the figure);
-``--write-power-table`` rewrites the package's ``power.csv``
-(:func:`locbench.simulation.seeds_for_power` reads it).
+Simulates pairs of cells whose truth is known (:mod:`locbench.simulation`) and prints,
+each over ``--tables`` tables, false separation rates, power and the family-wise rate
+with and without Holm's correction; ``--out DIR`` writes ``statistics.csv`` and
+``statistics.png``, ``--write-power-table`` rewrites the package's ``power.csv``
+(:func:`locbench.simulation.seeds_for_power` reads it). Every case:
+docs/methods/paired-rule.md, "The paired rule, checked by simulation".
 """
 
 from __future__ import annotations

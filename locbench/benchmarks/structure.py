@@ -1,19 +1,10 @@
 """Benchmark of ``sfm-sift`` on the synthetic scenes: accuracy, mapping and query time.
 
 ``locbench bench structure`` (or ``python -m locbench.benchmarks.structure``) renders the
-requested synthetic scenes (cached under ``--data``; by default the default scene,
-300 training and 100 test frames at 640x480), maps each from its training walks,
-localizes every test frame, and prints two Markdown tables, one row per scene:
-
-- accuracy and mapping: localized fraction, median errors, mapping time split into
-  SIFT, matching + verification, triangulation and vocabulary, 3D points and words;
-- per-query time (medians over the test frames): SIFT (image loading included),
-  search + RANSAC, their total, OpenCV's SIFT (``cv2.SIFT_create()`` defaults,
-  detection and description only) on the same frame in the same run, and the median
-  per-frame ratio of the total to it.
-
-The process's numeric thread pools are capped to the localizer's declared CPUs, as a
-job's are. ``--json`` also writes the rows.
+requested synthetic scenes, maps each from its training walks, localizes every test
+frame and prints two Markdown tables, one row per scene (accuracy and mapping time;
+per-query time beside OpenCV's SIFT); ``--json`` also writes the rows.
+:func:`run_scene` is one scene's measurement. The columns: docs/benchmarks.md.
 """
 
 from __future__ import annotations

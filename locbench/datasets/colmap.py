@@ -1,34 +1,10 @@
 """A scene in COLMAP's project layout: images, a COLMAP model, and train / test lists.
 
-A scene folder::
-
-    images/                 the images; names below are relative to this folder
-    sparse/0/ or sparse/    a COLMAP model: cameras, images, points3D (.bin or .txt);
-                            COLMAP 3.12+ adds rigs and frames, and the poses are then the
-                            frames' (images.txt's are ignored, as COLMAP ignores them)
-    train.txt, test.txt     one image name per line (``#`` comments, blank lines skipped);
-                            hloc's query lists ``name MODEL WIDTH HEIGHT PARAMS...`` are
-                            accepted: the intrinsics on the line are checked, the model's
-                            camera is used (a warning says when they differ)
-    locbench_scene.json     optional, as for Cambridge: ``{"environment": "indoor"}``
-    mask.png                optional valid-pixel mask shared by every image
-
-The ground truth is the model's ``cam_from_world`` of each listed image (COLMAP's
-convention is locbench's: ``x_cam = R x_world + t``, quaternion w first). The model
-reads with pycolmap; a text model's ``cameras.txt`` and ``images.txt`` are first read
-with :mod:`locbench.textfile`, so that a bad number is an error naming its line (pycolmap
-reports only a failed check). Sequences, for the learners, are the images' folders in
-natural order, or one sequence ``images`` when the names carry no folder. A frame's
-name is the list's (relative to ``images/``, as COLMAP and hloc name images).
-
-Cameras: one per model camera (several may be used, of several sizes, as COLMAP's
-mapper gives each image size a camera); each image's size, read from its header, must
-be its camera's. The learners resize every frame to one shape (the first training
-frame's), so an image of another aspect ratio is stretched; a ``mask.png``, shared by
-every image, needs images of one size.
-
-:func:`read_colmap_results` reads a COLMAP model of localized queries as a results
-file for ``locbench evaluate``.
+The scene folder (``images/``, ``sparse/0/`` or ``sparse/``, ``train.txt``, ``test.txt``,
+optional ``locbench_scene.json`` and ``mask.png``), its ground truth, cameras and
+sequences: docs/datasets.md, "COLMAP model". The model reads with pycolmap, a text
+model's files first through :mod:`locbench.textfile`. :func:`read_colmap_results` reads
+a COLMAP model of localized queries as a results file for ``locbench evaluate``.
 """
 
 from __future__ import annotations

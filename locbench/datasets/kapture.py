@@ -1,44 +1,10 @@
 """kapture (NAVER LABS Europe) scenes, results files and the kapture export of a job.
 
-A scene folder holds two kaptures, as kapture-localization distributes its datasets
-(7-Scenes, Cambridge, Aachen Day-Night, Gangnam Station, ...)::
-
-    <scene>/mapping/sensors/sensors.txt          the training images (kapture 1.x)
-    <scene>/mapping/sensors/records_camera.txt
-    <scene>/mapping/sensors/trajectories.txt
-    <scene>/mapping/sensors/rigs.txt             optional
-    <scene>/mapping/sensors/records_data/...     the images
-    <scene>/query/sensors/...                    the test images, the same files
-
-``--scenes NAME`` tests on ``NAME/query``; another query kapture beside ``mapping/``
-(``query_day``, ``test``, ...) is the scene ``NAME@KAPTURE`` (``--scenes
-aachen@query_night``), so its jobs and report rows are its own.
-
-Files (kapture's CSV): ``#`` lines and blank lines are skipped, fields are separated by
-commas and stripped, as kapture's ``table_from_file`` reads them; the lines are read
-with :mod:`locbench.textfile`, so an error names the file and the line.
-
-- ``sensors.txt``: ``sensor_id, name, sensor_type, [params]+``; a camera is
-  ``id, name, camera, MODEL, width, height, params...`` with COLMAP's model names
-  (:func:`locbench.cameras.camera_from_colmap`). Other sensor types are ignored.
-- ``records_camera.txt``: ``timestamp, sensor_id, image_path`` (path relative to
-  ``sensors/records_data``); the image path is the frame's name.
-- ``trajectories.txt``: ``timestamp, device_id, qw, qx, qy, qz, tx, ty, tz``, the
-  ``device_from_world`` transform (kapture's ``PoseTransform`` of a trajectory maps
-  world points into the device: ``x_dev = R(q) x_world + t``), which for a camera is
-  locbench's ``cam_from_world``. A device may be a rig of ``rigs.txt`` (``rig_id,
-  sensor_id, qw, qx, qy, qz, tx, ty, tz``: ``sensor_from_rig``); then a camera's pose is
-  ``sensor_from_rig @ rig_from_world``, as kapture's ``rigs_remove`` composes it. A
-  camera posed both by its own line and through a rig (or by two rigs) at one timestamp
-  is an error naming both lines: neither pose may silently win.
-
-Sequences are the cameras: each camera's records in timestamp order. Every record needs
-a pose; one without is a DatasetError naming it.
-
-The loader builds kapture's own objects (:mod:`kapture`'s sensors, records and
-trajectories) from the lines it checked, so the ``kapture`` package is needed to load a
-scene (``pip install 'locbench[kapture]'``); the results reader and the job export are
-plain text and need it not.
+A scene folder holds two kaptures, ``mapping/`` (training) and ``query/`` (test; another
+query kapture beside them is the scene ``NAME@KAPTURE``); the files' fields, the pose
+and rig conventions and the rules: docs/datasets.md, "kapture". Loading a scene needs
+the ``kapture`` package (``pip install 'locbench[kapture]'``); the results reader and
+the job export (:func:`kapture_export`) are plain text and need it not.
 """
 
 from __future__ import annotations

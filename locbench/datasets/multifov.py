@@ -1,31 +1,10 @@
 """The Multi-FoV dataset (Zhang, Rebecq, Forster, Scaramuzza, ICRA 2016) as it is published.
 
-Six scenes, two worlds (``urban``: a city canyon, 2500 frames; ``vfr``: a room, 200
-frames) seen through three lenses: ``rpg_urban_pinhole``, ``rpg_urban_fisheye``,
-``rpg_urban_cata``, ``rpg_vfr_pinhole``, ``rpg_vfr_fisheye``, ``rpg_vfr_cata``. Each
-ships as two archives, ``<scene>_info.tar.gz`` and ``<scene>_data.tar.gz``; either
-both are unpacked into one folder ``<scene>/`` (merged layout) or each into its own
-folder, ``<scene>_info/info/...`` beside ``<scene>_data/data/...`` (as they
-unpack); both layouts give one scene named ``<scene>``::
-
-    data/img/img0001_0.png ...        frames, 1-based
-    info/groundtruth.txt              ``id tx ty tz qx qy qz qw`` per frame: the camera-to-world
-                                      pose (position, then the scalar-last quaternion)
-    info/images.txt                   ``id seconds path`` per frame, ``path`` relative to
-                                      ``data/`` (``img/img0001_0.png``); used for the image
-                                      list when present, else ``data/img/img%04d_0.png``
-    info/intrinsics.txt               pinhole: ``K = [[f, 0, cx], [0, f, cy], [0, 0, 1]]``;
-                                      fisheye and catadioptric: the OCamCalib line of
-                                      zhangzichao/omni_cam, ``width height a0 a1 a2 a3 a4
-                                      cx cy c d e`` and up to 12 coefficients of the
-                                      inverse polynomial (projection), which only bound
-                                      the valid pixels here (:func:`valid_pixels`)
-
-The camera frame is taken as x right, y down, z forward, as everywhere in locbench.
-The dataset is one long trajectory with no train/test split; locbench splits it
-into blocks of consecutive frames (``block_frames``, default 100; shorter when
-the scene has fewer than four blocks' worth) and holds out every fourth block
-for testing, so test frames are never interleaved with training frames.
+Six scenes, ``rpg_{urban,vfr}_{pinhole,fisheye,cata}``, each from its two archives
+(``<scene>_info`` and ``<scene>_data``, merged or side by side); the pinhole ``K`` or the
+OCamCalib calibration of ``info/intrinsics.txt`` (:func:`valid_pixels` bounds the
+image circle), and the split into held-out blocks of ``block_frames`` frames: the
+layout and its rules are in docs/datasets.md, "Multi-FoV".
 """
 
 from __future__ import annotations

@@ -2,34 +2,11 @@
 
 The numbers and their sources are data: ``literature.toml`` beside this module (its
 header says how to add some); this module reads it into typed records and looks them
-up. Every number there was copied from a source that was actually read when it was
-bundled, and each record keeps the cell as the source printed it, the table or file it
-was read in and the ground truth the source scored against. Nothing is derived or
-filled in; a (scene, method) without a number read in a stored source is absent and
-shows as ``—``.
-
-References (``REFERENCES``):
-
-- ``paper``: Tables 1-4 of "FishNet: A Camera Localizer using Deep Recurrent
-  Networks" (Chen, Agethen, Wu, Hsu, Chen), read in its LaTeX source: Cambridge
-  Landmarks, 7-Scenes, the synthetic Urban Canyon and Indoor renders; 2D-3D
-  matching, PoseNet, Bayesian PoseNet, LSTM, LSTM-Reg and the Average rows.
-- ``literature``: the paper's tables plus the original publications' own
-  per-scene numbers where a stored copy could be read (see ``SOURCES``; most are
-  second-hand, through a README that quotes them, and say so), and Active Search
-  and SuperPoint+SuperGlue as hloc reports them.
-
-Where sources disagree both are bundled: FishNet's Table 1 gives PoseNet on
-King's College 5.92°, the PoseNet numbers quoted from Kendall et al. give 5.40°;
-2D-3D matching on 7-Scenes is 0.11 m on Chess in FishNet's Table 2 (Sattler's
-2011 code on VisualSFM models), 0.04 m for Active Search as a notes list quotes
-Sattler et al. (TPAMI 2017) and 0.03 m in hloc's README (its own run on the SIFT
-models it distributes). ``MISSING`` lists what could not be found.
-
-Published numbers are context, not a target: the learned baselines here use
-torchvision's GoogLeNet (batch norm, 3x3 convolutions in place of 5x5), not the
-Caffe GoogLeNet of the published PoseNet-family numbers, and the synthetic worlds
-of :mod:`locbench.datasets.synthetic` are not the paper's renders.
+up. ``REFERENCES`` names the references (``paper``: the FishNet paper's Tables 1-4;
+``literature``: those plus the original publications' and hloc's numbers),
+``SOURCES`` where each number was read, ``MISSING`` what could not be found. What is
+bundled, the sources' disagreements and why published numbers are context, not a
+target: docs/reference-results.md.
 """
 
 from __future__ import annotations

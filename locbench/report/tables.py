@@ -1,27 +1,12 @@
 """Tables in the paper's layout, from the metrics DataFrame (``metrics.csv``). No I/O.
 
-The paper table has one row per scene plus an ``Average`` row and one column per
-localizer; a cell is the median translation and rotation error over all test
-queries of the scene (failures count as inf m / 180°), with the localized
-fraction beside it when it is below 100%. With several seeds a cell is the mean
-± standard deviation across seeds of the per-seed medians.
-
-The numbers come from :mod:`locbench.run_statistics` (cells across seeds and scenes,
-paired differences to the row's best, within-noise marks, recall thresholds as data);
-this module only formats them. The row's best cell is bold and a cell within its noise
-is marked ``≈`` (the rule: :func:`locbench.run_statistics.mark_within_noise`, a paired
-bootstrap of the translation and the rotation difference: ≈ when both intervals contain
-0). Marks are per cell and claim no finding; the captions say so, and say when a
-compared cell has one seed (its interval then leaves training noise out).
-
-Published numbers (``compare --reference paper|literature``,
-:mod:`locbench.report.literature`) are set next to their measured twin, headed
-``<method> (published: <source>)``. Columns come in the order given by
-``--localizers``, else in the paper's (:func:`column_order`).
-
-The numeric tables (CSV) are :meth:`locbench.run_statistics.Summary.to_frame` and
-:meth:`locbench.run_statistics.Details.to_frame`; the formatted ones (Markdown / LaTeX) are
-:func:`paper_table` and :func:`format_details`.
+The numbers come from :mod:`locbench.run_statistics`; this module only formats them:
+:func:`paper_table` and :func:`format_details` (Markdown / LaTeX), in the column order
+of :func:`column_order`, with published numbers (:mod:`locbench.report.literature`)
+beside their measured twin. The numeric tables (CSV) are
+:meth:`locbench.run_statistics.Summary.to_frame` and
+:meth:`locbench.run_statistics.Details.to_frame`. What a cell and a mark mean:
+docs/methods/metrics.md, "The tables".
 """
 
 from __future__ import annotations

@@ -1,19 +1,9 @@
 """The study folder: its tables, plots, README and ``study.json``, written all or nothing.
 
-::
-
-    <out>/study.json          study, preset, configuration, variants, versions
-    <out>/README.md           the study's tables and plots, and how to regenerate them
-    <out>/table.md|.tex|.csv  the study's table(s)
-    <out>/plots/*.png
-    <out>/runs/<variant>/     a full run folder (``locbench report`` works on it)
-
-What a study's verdicts rest on is kept with it: each variant's ``run.json``,
-``metrics.csv`` and every job's ``job.json`` and ``predictions.csv`` (the per-query
-errors, poses and the localizers' per-frame notes). The repository commits those and
-ignores the rest of ``runs/`` (each variant's README, tables, plots and exports, derived
-from them), so ``locbench report <out>`` re-decides a committed study
-(:func:`locbench.studies.pipeline.redecide`).
+A study folder holds ``study.json``, ``README.md``, ``table.md|.tex|.csv``, ``plots/``
+and one run folder per variant under ``runs/``, of which the files a verdict rests on
+are committed so that ``locbench report <out>`` re-decides the study
+(:func:`locbench.studies.pipeline.redecide`). The layout: docs/studies.md.
 """
 
 from __future__ import annotations

@@ -1,26 +1,10 @@
 """The one driver of every study: its declared steps run in order.
 
-A study module declares ``name``, ``description``, ``default_conf`` and ``presets``
-(plain data, see :mod:`locbench.studies.configuration`) and its steps as a
-:class:`Pipeline`::
-
-    check(conf)                           the options the frozen merge cannot check
-    variants(conf) -> Variants            what to run: one run folder per variant
-    (run)                                 every variant's jobs as one matrix
-                                          (:mod:`locbench.studies.running`)
-    measure(conf, context, results) -> M  what the variant folders hold, read once
-    tables(M) -> Tables                   the study's tables and plots
-    findings(M) -> [line]                 what the paired rule separates, in words
-    readme(M, tables, findings) -> text   the study's README
-    facts(M) -> {key: value}              more for ``study.json`` (optional)
-    (write)                               the study folder (:mod:`locbench.studies.output`)
-
-Each variant is a complete run folder ``<out>/runs/<label>`` (finished jobs are reused,
-so an interrupted study resumes); the tables are written from those folders' files.
-The steps from ``measure`` on are :func:`decide`, shared by the study command
-(:func:`run`, after its jobs) and by :func:`redecide` (``locbench report STUDY``), which
-re-aggregates the variants' recorded per-query errors and decides the study again
-without fitting, localizing or rendering a scene.
+A study module declares ``name``, ``description``, ``default_conf``, ``presets`` and its
+steps as a :class:`Pipeline` (check, variants, measure, tables, findings, readme,
+facts). :func:`run` runs the variants' jobs, then :func:`decide`; :func:`redecide`
+(``locbench report STUDY``) decides a study again from its recorded per-query errors,
+fitting nothing. The steps in full: docs/studies.md, "How a study is built".
 """
 
 from __future__ import annotations

@@ -1,20 +1,10 @@
 """A ray caster for worlds of axis-aligned boxes, planes and a sky.
 
-Every pixel is sampled ``s x s`` times (supersampled anti-aliasing); every
-sample is one ray through the camera model (:meth:`Camera.unproject`, pixel
-centres at +0.5 as COLMAP has them), so the geometry is exact for any lens,
-including a 180° equidistant fisheye. Hits are found analytically (slab test
-for boxes, plane equations for the ground and ceiling); colour comes from a
-mip-mapped texture atlas fetched trilinearly, lit by an ambient term and a
-directional light.
-
-This module holds the data: the rays of a camera tile by tile (16 x 16
-pixels, :class:`RayLayout`, computed once per camera), the boxes, the atlas.
-The per-frame work is one compiled loop over the tiles
-(:func:`locbench.datasets.synthetic.kernels.render_tiles`, numba): four planes
-through the camera centre bound each tile's rays, so a tile slab-tests only the
-boxes not entirely outside them, front to back, and a ray stops at the first
-box farther than its current hit.
+This module holds the data: the rays of a camera tile by tile (:class:`RayLayout`,
+computed once per camera), the boxes, the texture atlas; the per-frame work is one
+compiled loop over the tiles (:func:`locbench.datasets.synthetic.kernels.render_tiles`,
+numba). How it samples, shades and culls: docs/datasets.md, "The built-in synthetic
+world".
 """
 
 from __future__ import annotations
