@@ -1,18 +1,9 @@
 """Camera models: project, unproject, and their pycolmap equivalents.
 
-Pixel coordinates follow COLMAP: the centre of the top-left pixel is (0.5, 0.5),
-x to the right, y down. Camera frame: x right, y down, z forward (optical axis).
-Every model is pure numpy; :meth:`Camera.to_pycolmap` builds the pycolmap
-camera with the same parameters, named as pycolmap names the model.
-
-COLMAP's models (``src/colmap/sensor/models.h``), by :func:`camera_from_colmap`:
-PINHOLE (and SIMPLE_PINHOLE, as fx = fy), SIMPLE_RADIAL, RADIAL, OPENCV,
-FULL_OPENCV, FOV, FISHEYE (and SIMPLE_FISHEYE), OPENCV_FISHEYE,
-SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE, THIN_PRISM_FISHEYE; loaders may register
-more (the Multi-FoV loader's OCAMCALIB). A distorted model's ``unproject`` solves
-the distortion by Newton's method, as COLMAP does; a pixel that the model does not
-reach (past a strongly distorted lens's image) gets a NaN ray, as pycolmap's
-``cam_from_img`` returns NaN.
+Pure numpy models of COLMAP's cameras, built from COLMAP's model names by
+:func:`camera_from_colmap`; :meth:`Camera.to_pycolmap` builds the pycolmap camera with
+the same parameters. The pixel and camera-frame conventions and the list of models:
+docs/methods/metrics.md, "Conventions".
 """
 
 from __future__ import annotations

@@ -1,15 +1,9 @@
 """Where jobs run: in this process, as Ray tasks, or as Slurm job arrays (submitit).
 
 An executor runs a list of :class:`~locbench.jobs.JobSpec` through
-:func:`locbench.jobs.execute` and returns the records it got back; the run
-folder's aggregate files are written afterwards from the job folders alone
-(:mod:`locbench.aggregate`), so a job that finished before a Ctrl-C, a crash or a
-``--detach`` is never lost. No scheduling happens here beyond what the engines
-do: Ray places tasks by their ``num_cpus`` / ``num_gpus`` and retries tasks whose
-worker died; Slurm runs one array per resource class. A job whose folder already
-holds its result is not submitted again. No wait is without an end: a Slurm job
-that left the queue without a result, or outlived its time limit, is recorded
-failed.
+:func:`locbench.jobs.execute` and returns the records it got back; the aggregate files
+are written afterwards from the job folders alone (:mod:`locbench.aggregate`). What each
+engine does, retries and time limits: docs/clusters.md.
 """
 
 from __future__ import annotations

@@ -1,18 +1,9 @@
 """A job as data: :class:`JobSpec` says everything one job needs, :func:`execute` runs it.
 
-A spec is plain JSON (dataset, root, scene, ground truth, localizer spec and
-resolved configuration, preset, seed, device, CPUs and GPUs, run and cache
-folders), so any engine can ship it to any worker: this process, a Ray task, a
-Slurm array element. :func:`execute` loads the scene, builds the localizer, fits
-it or loads the cached model (first writer wins under a file lock, the others
-wait and reuse; a model whose files do not match its marker's sha256, or that does
-not load, is removed and refitted after one warning), localizes the test sequences
-and writes the job's folder under the job's lock; it relies on nothing another job
-left in the process. Any
-exception a plug-in raises becomes that job's failed record, with the traceback
-in the job folder's ``log.txt``; only Ctrl-C, a DatasetError (an image or file of
-the scene that cannot be read: the user's to fix) and a full disk (``store.DiskFull``:
-the job's folder is written all at once, so an earlier result stays) propagate.
+A spec is plain JSON, so any engine can ship it to any worker (this process, a Ray
+task, a Slurm array element); :func:`execute` fits or loads the model, localizes the
+test sequences and writes the job's folder. What it shares, and which errors fail the
+job rather than the run: docs/clusters.md.
 """
 
 from __future__ import annotations

@@ -1,16 +1,10 @@
 """The watchdog of a run's local Ray instance: when the process that started the
 instance is gone, however it ended (``kill -9`` included), the instance goes too.
 
-:class:`locbench.executors.RayExecutor` starts this file as a script (standard library
-only, so it starts in milliseconds and holds little memory) in a session of its own,
-with its stdin the read end of a pipe whose write end only the driver holds. End of
-file on stdin means the driver closed it or died: every process of the instance is
-then killed and its folder removed. Ray's own fate sharing does not cover this: its
-``gcs_server`` and ``raylet`` die with the driver, but the raylet's agents
-(``ray::DashboardAgent``, ``ray::RuntimeEnvAgent``, stuck reporting the raylet's death
-to the dead GCS) outlive it by minutes, and nothing removes the folder.
-
-Usage: ``python -I reaper.py FOLDER DRIVER_PID`` (``FOLDER``: the instance's ``_temp_dir``).
+Usage: ``python -I reaper.py FOLDER DRIVER_PID`` (``FOLDER``: the instance's ``_temp_dir``),
+started by :class:`locbench.executors.RayExecutor` with its stdin a pipe from the
+driver; end of file there ends the instance. Why Ray's own fate sharing does not
+suffice: docs/clusters.md.
 """
 
 from __future__ import annotations

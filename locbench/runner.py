@@ -1,18 +1,11 @@
 """A comparison: options checked, the job matrix planned, executed, aggregated.
 
-:class:`Runner` resolves a :class:`RunConfig` before any work (dataset, scenes,
-localizers and their configurations; a bad value is an error naming the option),
-:meth:`Runner.plan` turns it into one :class:`~locbench.jobs.JobSpec` per
-(scene, localizer, seed), an executor (:mod:`locbench.executors`) runs them
-through :func:`locbench.jobs.execute`, and :func:`locbench.aggregate.aggregate`
-writes the run folder's ``metrics.csv`` and ``run.json`` from the job folders.
-:func:`run_matrix` is that path for any number of runners at once (a comparison is
-one, a study's variants are several) through one executor.
-Fitted models are cached under ``<workdir>/models`` by a key derived from the
-scene's content fingerprint, the localizer, the part of its configuration the fit
-depends on (:meth:`~locbench.localizer.Localizer.fit_conf`), the seed and the package
-version; finished jobs (keyed by the whole configuration) are skipped on the next run
-with the same key, so an interrupted run loses at most the jobs in flight.
+:class:`Runner` resolves a :class:`RunConfig` before any work (a bad value is an error
+naming the option), :meth:`Runner.plan` turns it into one :class:`~locbench.jobs.JobSpec`
+per (scene, localizer, seed), an executor (:mod:`locbench.executors`) runs them and
+:func:`locbench.aggregate.aggregate` writes ``metrics.csv`` and ``run.json``.
+:func:`run_matrix` is that path for several runners at once (a study's variants). The
+model cache and job reuse: docs/run-folders.md.
 """
 
 from __future__ import annotations

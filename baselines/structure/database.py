@@ -1,20 +1,10 @@
 """The training images' features and verified matches on disk, in a COLMAP database.
 
-The map is built image by image and pair by pair: each image's SIFT features are
-written to the database as soon as they are extracted, matching reads them back per
-image, and each verified pair's matches are written as they are found, so a fit's
-memory does not grow with the features of every training image. pycolmap's
-triangulation and incremental mapping read the same file (hloc's HDF5 files would
-need copying into one). Measured on 500 images of 933 features (shared machine):
-writing 1.2 ms and reading 0.2 ms an image against 4.6 and 6.0 ms for h5py, the same
-136 kB an image on disk.
-
-Where it is kept: the fit's work folder. The features are written under a name that
-ends in ``.partial`` and renamed when the last image is in, so a file under the final
-name holds every image; an interrupted extraction leaves only a partial file, which
-the next fit removes and writes again. The name carries a digest of the images and
-the feature options (:func:`features_key`), so a later fit in the same work folder
-reuses complete features, and its matching starts again from no matches.
+Each image's features are written as soon as they are extracted and each verified
+pair's matches as they are found, so a fit's memory does not grow with the training
+set; pycolmap's triangulation reads the same file. Complete features are kept under a
+name carrying :func:`features_key` (written as ``.partial`` first) and reused by a
+later fit. Why a COLMAP database and the figures: docs/methods/baselines.md, "Mapping".
 """
 
 from __future__ import annotations

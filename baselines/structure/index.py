@@ -1,15 +1,9 @@
 """The map index: 3D points, their track descriptors, and a visual vocabulary.
 
-Every 3D point keeps the SIFT descriptors of all its observations (Sattler et al.,
-ICCV 2011). A k-means vocabulary fitted on those descriptors assigns each one to a
-visual word; descriptors are stored sorted by word, so a word's descriptors are
-one contiguous slice (an inverted file) and a word's *cost* is its slice length.
-
-The vocabulary is a two-level k-means tree (``branches`` x ``branches`` leaves):
-fitting and assignment cost O(branches) distances per descriptor instead of
-O(words), so 10k words stay affordable on a CPU. Assignment descends the tree,
-an approximate nearest word, as the paper's FLANN assignment was approximate; map
-and queries use the same rule, which is what the search needs.
+Every 3D point keeps the descriptors of all its observations, stored sorted by visual
+word (an inverted file: a word's cost is its slice length); the vocabulary is a
+two-level k-means tree. The design and its reference (Sattler et al., ICCV 2011):
+docs/methods/baselines.md, "Mapping".
 """
 
 from __future__ import annotations

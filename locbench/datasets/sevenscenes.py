@@ -1,16 +1,9 @@
 """Microsoft 7-Scenes (Shotton et al. 2013) in its on-disk format.
 
-``{scene}/seq-XX/frame-XXXXXX.color.png`` with ``.pose.txt`` (4x4 camera-to-world,
-metres) beside it; ``TrainSplit.txt`` / ``TestSplit.txt`` list ``sequenceN``
-meaning ``seq-0N``. RGB intrinsics: focal 525 px, principal point (320, 240).
-Depth (``.depth.png``) is not registered to colour and is not used here.
-
-A run may score with a pseudo ground truth in place of the dataset's poses
-(Brachmann et al., "On the limits of pseudo ground truth in visual camera
-re-localisation", ICCV 2021): ``--gt sfm|dslam --gt-root DIR`` reads
-``DIR/{sfm,dslam}/7scenes/<scene>_{train,test}.txt`` (``DIR`` may also be the folder
-above ``pgt/``), one line per image ``rgb_file qw qx qy qz tx ty tz f``
-(world-to-camera, ``f`` the focal length re-estimated for that image, at 640x480).
+``{scene}/seq-XX/frame-XXXXXX.color.png`` with its ``.pose.txt`` beside it, and
+``TrainSplit.txt`` / ``TestSplit.txt``; ``--gt sfm|dslam --gt-root DIR`` scores with
+the pseudo ground truth of Brachmann et al. (ICCV 2021) instead. The layout, the
+intrinsics and the pseudo ground truth's files: docs/datasets.md.
 """
 
 from __future__ import annotations

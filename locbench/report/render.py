@@ -1,17 +1,9 @@
 """Render a run folder's report from its saved files alone.
 
-Reads ``run.json``, ``metrics.csv`` and ``jobs/<job>/{job.json,predictions.csv}``
-(through :mod:`locbench.runfolder`) and writes into the run folder::
-
-    table.md / table.tex / table.csv        the paper table (CSV: numbers, not strings)
-    details.md / details.tex / details.csv  the wide table (recall, time, intervals)
-    plots/errors_<dataset>_<scene>.png      translation and rotation error CDFs
-    plots/trajectory_<dataset>_<scene>_<sequence>.png   top views per test sequence
-    README.md                               all of the above, with notes and configuration
-
-The same saved files always give byte-identical outputs. Everything is written through
-a :class:`locbench.store.Transaction`: all or nothing, and never through a link out of
-the folder.
+Reads ``run.json``, ``metrics.csv`` and the job folders (through
+:mod:`locbench.runfolder`) and writes the tables, plots and ``README.md`` through a
+:class:`locbench.store.Transaction`; the same saved files always give byte-identical
+outputs. The files it writes: docs/run-folders.md, "The layout".
 """
 
 from __future__ import annotations

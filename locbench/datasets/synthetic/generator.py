@@ -1,18 +1,8 @@
 """Render one synthetic scene to disk in the Cambridge Landmarks layout.
 
-Output folder (``<world>-<camera>``)::
-
-    dataset_train.txt, dataset_test.txt   Cambridge split files (centre + w-first quaternion)
-    seqN/frameXXXXX.png                   frames, 1-based, training sequences first
-    cameras.txt                           COLMAP cameras file (PINHOLE or FISHEYE)
-    mask.png                              valid pixels 255 (the fisheye image circle)
-    locbench_scene.json                   environment, world, camera, seed, config,
-                                          generator version, occluded frames, fill colour
-    locbench_manifest.json                written last: sha256 and size of every file
-                                          (locbench.store.write_entry_manifest)
-
-The scene is rendered into a hidden sibling folder and renamed into place at
-the end, so an interrupted generation never looks complete.
+The scene is rendered into a hidden sibling folder and renamed into place at the end,
+so an interrupted generation never looks complete. The folder's files:
+docs/datasets.md, "The built-in synthetic world".
 """
 
 from __future__ import annotations

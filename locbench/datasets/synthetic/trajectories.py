@@ -1,16 +1,9 @@
 """Walks through a world: camera poses of training and test sequences.
 
-Every walk follows the world's free-space path (the street, the corridor and
-its room loops) over the same stretch, but walks differ the way separate
-Cambridge Landmarks recordings do: training walks keep to their own lanes and
-alternate direction; test walks take the lanes between them, walk the other
-way first, at a different and more uneven pace, with stronger head motion
-(yaw, pitch, roll and bob). A test frame is therefore never a training frame
-re-sampled.
-
-Orientation: the camera looks along the walking direction, turned by the
-head's yaw about the world z axis, then pitched (positive up) and rolled. The
-camera frame is x right, y down, z forward, and poses are ``cam_from_world``.
+Every walk follows the world's free-space path; test walks differ from training walks
+as separate Cambridge recordings do, so a test frame is never a training frame
+re-sampled. Poses are ``cam_from_world``. How the walks differ, and the head's
+orientation: docs/datasets.md, "The built-in synthetic world".
 """
 
 from __future__ import annotations
