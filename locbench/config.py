@@ -35,7 +35,10 @@ class OptionParser(argparse.ArgumentParser):
         self._negative_number_matcher = re.compile(r"^-\.?\d")
 
     def error(self, message: str):
-        raise ConfigError(f"{self.prog}: {message}")
+        # The CLI prints "locbench: error: ..." itself: name the subcommand, not again
+        # the program ("locbench: error: compare: argument --block: ...").
+        command = self.prog.removeprefix("locbench").strip()
+        raise ConfigError(f"{command}: {message}" if command else message)
 
 
 def freeze(value: Any) -> Any:
