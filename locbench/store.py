@@ -37,6 +37,7 @@ import io
 import json
 import math
 import os
+import re
 import secrets
 import shutil
 import zipfile
@@ -534,6 +535,19 @@ def read_predictions(path: Path) -> pd.DataFrame:
 
 def job_dir(run_dir: Path, job_id: str) -> Path:
     return Path(run_dir) / "jobs" / job_id
+
+
+THUMBNAILS_DIR = "frames"
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", str(text)).strip("-.") or "x"
+
+
+def thumbnail_path(dataset: str, scene: str, index: int) -> str:
+    """Where a scene's test frame ``index`` (its row in predictions.csv) keeps its
+    thumbnail, relative to the run folder (POSIX): one per scene, shared by its jobs."""
+    return f"{THUMBNAILS_DIR}/{_slug(dataset)}/{_slug(scene)}/{int(index):04d}.jpg"
 
 
 def job_ids_on_disk(run_dir: Path, tx: Transaction | None = None) -> list[str]:

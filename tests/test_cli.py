@@ -62,7 +62,7 @@ def test_compare_writes_tables_and_report_reproduces_them(cambridge_scene, tmp_p
     out = locbench("compare", *common, "--localizers", "mean-pose,retrieval", "--out", run_dir)
     assert out.returncode == 0, out.stderr
     assert "mean-pose" in out.stdout and "retrieval" in out.stdout
-    assert f"report: {run_dir / 'README.md'}" in out.stderr
+    assert f"report: {run_dir / 'index.html'}" in out.stderr
     tables = {p.name: p.read_bytes() for p in run_dir.glob("table*")}
     assert {"table.md", "table.tex", "table.csv"} <= set(tables)
     metrics = store.read_csv(run_dir / "metrics.csv")
@@ -94,7 +94,7 @@ def test_compare_prints_the_table_on_stdout_and_progress_on_stderr(cambridge_sce
     progress = out.stderr.splitlines()
     finished = [line for line in progress if "] Toy " in line]
     assert len(finished) == 2 and all(line.startswith("locbench: [") for line in finished)
-    report = f"locbench: run folder {tmp_path / 'run'}; report: {tmp_path / 'run' / 'README.md'}"
+    report = f"locbench: run folder {tmp_path / 'run'}; report: {tmp_path / 'run' / 'index.html'}"
     assert progress[-1] == report and "paired bootstrap" not in out.stderr
     # -q: errors only; the table stays on stdout
     quiet = locbench("-q", *common, "--out", tmp_path / "quiet")

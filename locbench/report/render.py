@@ -8,6 +8,9 @@ Reads ``run.json``, ``metrics.csv`` and ``jobs/<job>/{job.json,predictions.csv}`
     plots/errors_<dataset>_<scene>.png      translation and rotation error CDFs
     plots/trajectory_<dataset>_<scene>_<sequence>.png   top views per test sequence
     README.md                               all of the above, with notes and configuration
+    index.html                              the results page (locbench.report.page): the
+                                            paper table, a sortable jobs table, the plots,
+                                            error CDFs and a frame browser per job
 
 The same saved files always give byte-identical outputs. Everything is written through
 a :class:`locbench.store.Transaction`: all or nothing, and never through a link out of
@@ -29,7 +32,7 @@ import pandas as pd
 
 from locbench import run_statistics, store
 from locbench.metrics import DEFAULT_THRESHOLDS, METRES
-from locbench.report import literature, plots, tables
+from locbench.report import literature, page, plots, tables
 from locbench.report.readme import PlotLink, TableSection, readme_text
 from locbench.run_statistics import ordered_unique
 from locbench.runfolder import (
@@ -43,9 +46,9 @@ from locbench.runfolder import (
 )
 
 _PLOTS_DIR = "plots"
-# The page a finished command points the user to; the one name to change when a results
-# page (index.html) takes its place.
-REPORT_PAGE = "README.md"
+# The page a finished command points the user to (a study folder has one too).
+REPORT_PAGE = "index.html"
+README_PAGE = "README.md"
 TABLE_FILES = {
     "table.md": "the paper table (Markdown)",
     "table.tex": "the paper table (LaTeX, booktabs)",
@@ -318,11 +321,13 @@ def render_and_format(run_dir: Path, tx: store.Transaction | None = None) -> Ren
     )
     predictions = Predictions(run)
     printed = []
+    paper_tables: list[tuple[pd.DataFrame, str, tuple[str, ...]]] = []
     for job_set in sets:
         paper = run_paper_table(run, job_set, predictions)
         printed.append(_printed(job_set, tables.to_markdown(paper.table)))
         details = run_statistics.details(run.metrics, job_set, run_thresholds(run), paper.cells)
         summaries.append(paper.summary)
+        paper_tables.append((paper.table, paper.footnote, paper.legend))
         details_frames.append(details.to_frame())
         wide = tables.format_details(details)
         wide_caption = tables.details_caption(job_set, paper.cells)
@@ -367,8 +372,107 @@ def render_and_format(run_dir: Path, tx: store.Transaction | None = None) -> Ren
         files=TABLE_FILES,
         localizer_order=ordered_unique(*(js.localizers for js in sets)),
     )
-    write(REPORT_PAGE, readme)
+    write(README_PAGE, readme)
+    title = readme.split("\n", 1)[0].lstrip("# ").strip()
+    html_sections = [
+        page.PaperSection(
+            s.title,
+            _html_table(table),
+            _SHORT_CAPTION,
+            "\n\n".join([footnote, *legend]),
+        )
+        for s, (table, footnote, legend) in zip(sections, paper_tables, strict=True)
+    ]
+    results_page = page.RunPage(
+        title,
+        tuple(html_sections),
+        jobs_table(run.metrics),
+        tuple(page.Plot(link.section, link.caption, link.path) for link in links),
+        tuple(_page_jobs(run, sets, predictions, tx)),
+    )
+    write(REPORT_PAGE, page.run_page_html(results_page))
     return Rendered(written, "\n".join(printed))
+
+
+_SHORT_CAPTION = (
+    "Median translation and rotation error over all test queries (a query not localized "
+    "counts as inf, 180°); bold: the row's lowest median translation error; ≈: within noise "
+    "of the bold cell."
+)
+
+
+def _html_table(table: pd.DataFrame) -> page.HtmlTable:
+    """A formatted table (cells are text) for the page."""
+    rows = tuple(tuple(str(v) for v in row) for row in table.itertuples(index=False))
+    return page.HtmlTable(tuple(str(c) for c in table.columns), rows)
+
+
+def jobs_table(metrics: pd.DataFrame) -> page.HtmlTable:
+    """metrics.csv as the page's jobs table: every row and column in file order; numbers
+    as :func:`locbench.report.page.number` shows them, each cell keeping its full value
+    as its sort key."""
+    columns = tuple(str(c) for c in metrics.columns)
+    rows, values = [], []
+    for record in metrics.itertuples(index=False):
+        cells, keys = [], []
+        for value in record:
+            if isinstance(value, str):
+                cells.append(value)
+                keys.append(None)
+            else:
+                number = float(value)
+                cells.append(page.number(number))
+                keys.append(repr(number) if np.isfinite(number) else page.number(number) or "nan")
+        rows.append(tuple(cells))
+        values.append(tuple(keys))
+    return page.HtmlTable(columns, tuple(rows), tuple(values))
+
+
+def _page_jobs(
+    run: RunFiles,
+    sets: Sequence[run_statistics.JobSet],
+    predictions: Predictions,
+    tx: store.Transaction,
+) -> list[page.JobFrames]:
+    """Every finished job's frames for the CDFs and the frame browser, in table order."""
+    out = []
+    for job_set in sets:
+        several_seeds = len(job_set.seeds) > 1
+        for scene in job_set.scenes:
+            unit = job_set.unit(scene)
+            thumbs: list[str] | None = None  # a scene's jobs share its test frames
+            for name, job_id, seed, colour in _scene_jobs(run, job_set, scene):
+                frame = predictions.get(job_id)
+                if frame is None:
+                    continue
+                localized = frame["localized"].to_numpy(dtype=bool)
+                names = tuple(frame["frame"].astype(str))
+                if thumbs is None or len(thumbs) != len(names):
+                    paths = [
+                        store.thumbnail_path(job_set.dataset, scene, i) for i in range(len(names))
+                    ]
+                    thumbs = [p if tx.is_file(run.run_dir / p) else "" for p in paths]
+                out.append(
+                    page.JobFrames(
+                        job_id=job_id,
+                        label=f"{name} (seed {seed})" if several_seeds else name,
+                        section=f"{job_set.dataset} / {scene}",
+                        localizer=name,
+                        colour=colour,
+                        unit=unit,
+                        names=names,
+                        translation=np.where(
+                            localized, frame["translation_error_m"].to_numpy(float), np.inf
+                        ),
+                        rotation=np.where(
+                            localized, frame["rotation_error_deg"].to_numpy(float), np.inf
+                        ),
+                        gt_centre=prediction_centres(frame, "gt_"),
+                        est_centre=np.where(localized[:, None], prediction_centres(frame), np.nan),
+                        thumbnails=tuple(thumbs),
+                    )
+                )
+    return out
 
 
 def _csv(frame: pd.DataFrame) -> str:

@@ -4,6 +4,7 @@
 
     <out>/study.json          study, preset, configuration, variants, versions
     <out>/README.md           the study's tables and plots, and how to regenerate them
+    <out>/index.html          the same as a page, linking each variant's own index.html
     <out>/table.md|.tex|.csv  the study's table(s)
     <out>/plots/*.png
     <out>/runs/<variant>/     a full run folder (``locbench report`` works on it)
@@ -29,7 +30,9 @@ from locbench.aggregate import job_seconds as runner_job_seconds
 from locbench.config import thaw
 from locbench.machine import machine_info, package_versions, resolve_device
 from locbench.records import StudyManifest
+from locbench.report import page
 from locbench.report.plots import figure_png
+from locbench.report.render import REPORT_PAGE
 from locbench.runfolder import STUDY_FILE
 from locbench.runner import RunResult
 from locbench.studies.configuration import StudyContext
@@ -75,15 +78,33 @@ def write_study_files(
     plots: Mapping[str, Any],
     manifest: Mapping[str, Any],
 ) -> None:
-    """Stage the study folder's own files in ``tx``: tables, ``plots/*.png``, README.md and
-    ``study.json`` (``manifest``, checked as a :class:`StudyManifest` first)."""
+    """Stage the study folder's own files in ``tx``: tables, ``plots/*.png``, README.md,
+    index.html and ``study.json`` (``manifest``, checked as a :class:`StudyManifest` first)."""
     checked = StudyManifest.from_json(store.json_safe(dict(manifest)), Path(out) / STUDY_FILE)
     for relative, text in tables.items():
         tx.write_text(out / relative, text)
     for relative, figure in plots.items():
         tx.write_bytes(out / PLOTS_DIR / relative, figure_png(figure))
     tx.write_text(out / "README.md", readme)
+    tx.write_text(out / REPORT_PAGE, study_page_text(readme, tables, plots, checked.variants))
     tx.write_json(out / STUDY_FILE, checked.to_json())
+
+
+def study_page_text(
+    readme: str, tables: Mapping[str, str], plots: Mapping[str, Any], variants: Mapping[str, str]
+) -> str:
+    """The study folder's index.html: its table.md, its plots and a relative link to every
+    variant's page (``<variant folder>/index.html``)."""
+    title = readme.split("\n", 1)[0].lstrip("# ").strip() or "locbench study"
+    return page.study_page_html(
+        page.StudyPage(
+            title,
+            tables.get("table.md", ""),
+            tuple(page.Plot("", name, f"{PLOTS_DIR}/{name}") for name in plots),
+            tuple((label, f"{folder}/{REPORT_PAGE}") for label, folder in variants.items()),
+            readme,
+        )
+    )
 
 
 def redecided_manifest(recorded: StudyManifest, extra: Mapping[str, Any]) -> dict[str, Any]:
