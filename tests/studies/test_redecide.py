@@ -23,7 +23,7 @@ from locbench.studies import STUDIES
 
 REPOSITORY = Path(__file__).resolve().parents[2]
 # The study's own files, which the re-decision writes again.
-STUDY_FILES = ("README.md", "study.json", "table.md", "table.tex", "table.csv")
+STUDY_FILES = ("README.md", "study.json", "table.md", "table.tex", "table.csv", "index.html")
 
 
 def committed_copy(study: Path, target: Path) -> Path:
@@ -90,9 +90,8 @@ def test_a_fresh_clone_decides_the_study_again_byte_for_byte(
         assert (clone / relative).read_bytes() == (study / relative).read_bytes(), relative
     # each variant's own report rendered again, from the same files
     variant = next(iter(json.loads((study / "study.json").read_text())["variants"].values()))
-    assert (clone / variant / "README.md").read_bytes() == (
-        study / variant / "README.md"
-    ).read_bytes()
+    for page in ("README.md", "index.html"):
+        assert (clone / variant / page).read_bytes() == (study / variant / page).read_bytes()
 
 
 def _set_errors(run_dir: Path, job: str, errors: pd.Series) -> None:
