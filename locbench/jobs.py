@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from locbench import __version__, evaluation, store
+from locbench import __version__, evaluation, store, thumbnails
 from locbench.config import digest, thaw
 from locbench.datasets import Dataset, Scene, get_dataset
 from locbench.datasets.kapture import job_export
@@ -419,6 +419,9 @@ def _execute_locked(spec: JobSpec) -> dict:
     facts: dict[str, Any] = {}  # what the job found so far, kept in a failure's record too
     try:
         scene = spec_scene(spec)
+        # The page's frame browser shows them; here, where the scene is loaded (the report
+        # stage renders no scene).
+        thumbnails.ensure_scene_thumbnails(Path(spec.run_dir), spec.dataset, scene)
         key = job_key(scene, spec)
         done = _reused_record(spec, key)
         if done is not None:
