@@ -244,17 +244,17 @@ def cdf_svg(jobs: Sequence[JobFrames], which: str, axis_label: str) -> str:
             x = x_of(value)
             if math.isfinite(value):
                 steps.append(f"{x:.1f},{y_of(rank / n):.1f} {x:.1f},{y:.1f}")
-            shown = number(value) if math.isfinite(value) else "failed"
+            # (no <title> per point: the frame browser names it; the page stays small)
+            failed = "" if math.isfinite(value) else ' class="failed"'
             points.append(
-                f'<circle cx="{x:.1f}" cy="{y:.1f}" r="3" class="pt" fill="{_e(job.colour)}" '
-                f'data-job="{_e(job.job_id)}" data-frame="{int(index)}">'
-                f"<title>{_e(job.label)}: {_e(job.names[index])}, {shown}</title></circle>"
+                f'<circle cx="{x:.1f}" cy="{y:.1f}" r="3"{failed} '
+                f'data-job="{_e(job.job_id)}" data-frame="{int(index)}"/>'
             )
         parts.append(
             f'<polyline points="{" ".join(steps)}" fill="none" stroke="{_e(job.colour)}" '
             'stroke-width="1.3"/>'
         )
-        parts.append(f'<g class="pts">{"".join(points)}</g>')
+        parts.append(f'<g class="pts" fill="{_e(job.colour)}">{"".join(points)}</g>')
     parts.append("</svg>")
     return "\n".join(parts)
 
@@ -322,7 +322,8 @@ details p,details pre{max-width:1000px}pre{white-space:pre-wrap;font-size:12px}
 .cdfs{display:flex;flex-wrap:wrap;gap:10px}
 svg.cdf{background:#fff}svg .frame{fill:none;stroke:#888}svg .grid{stroke:#e5e5e5}
 svg .failband{fill:#fbeaea}svg .tick{font-size:10px;fill:#555}svg .label{font-size:11px}
-svg .pt{cursor:pointer;fill-opacity:.75}svg .pt:hover{stroke:#000;stroke-width:1.5}
+svg .pts circle{cursor:pointer;fill-opacity:.75}
+svg .pts circle:hover{stroke:#000;stroke-width:1.5}
 .legend .key{margin-right:14px;white-space:nowrap}
 .legend i{display:inline-block;width:12px;height:12px;margin-right:4px;vertical-align:-1px}
 #browser{display:flex;gap:18px;flex-wrap:wrap;align-items:flex-start}
@@ -393,7 +394,7 @@ _JS = r"""
     job.frames.forEach(function (f, i) {
       var tr = document.createElement("tr");
       tr.setAttribute("data-frame", String(i));
-      [String(i), f[0], fmt(f[1]), fmt(f[2])].forEach(function (text, c) {
+      [String(i + 1), f[0], fmt(f[1]), fmt(f[2])].forEach(function (text, c) {
         var td = document.createElement("td");
         td.textContent = text;
         if (c > 1 && text === "failed") td.className = "fail";
@@ -440,7 +441,7 @@ _JS = r"""
   document.getElementById("fb-next").addEventListener("click", function () {
     show(current.job, current.frame + 1);
   });
-  document.querySelectorAll("svg .pt").forEach(function (pt) {
+  document.querySelectorAll("svg .pts circle").forEach(function (pt) {
     pt.addEventListener("click", function () {
       show(pt.getAttribute("data-job"), parseInt(pt.getAttribute("data-frame"), 10));
       document.getElementById("frames").scrollIntoView();

@@ -116,6 +116,8 @@ def test_every_frame_is_in_the_page_failures_included(rendered_run):
     points = [(c["data-job"], c["data-frame"]) for c in parsed.circles]
     assert len(points) == 2 * sum(len(j["frames"]) for j in frames.values())
     assert set(points) == {(j, str(i)) for j, v in frames.items() for i in range(len(v["frames"]))}
+    failures = sum(int((~ok).sum()) for _, _, ok in done.values())
+    assert failures and sum(c.get("class") == "failed" for c in parsed.circles) == 2 * failures
 
 
 def test_links_are_relative_and_nothing_is_fetched(rendered_run):

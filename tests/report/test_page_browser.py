@@ -132,8 +132,8 @@ def _clickable_point(driver, failed: bool):
     return driver.execute_script(
         """
         const failed = arguments[0];
-        for (const pt of document.querySelectorAll('svg .pt')) {
-          const inBand = pt.querySelector('title').textContent.endsWith(', failed');
+        for (const pt of document.querySelectorAll('svg .pts circle')) {
+          const inBand = pt.classList.contains('failed');
           if (inBand !== failed) continue;
           pt.scrollIntoView({block: 'center'});
           const box = pt.getBoundingClientRect();
