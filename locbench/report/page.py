@@ -333,7 +333,7 @@ svg .pts circle:hover{stroke:#000;stroke-width:1.5}
 display:flex;align-items:center;justify-content:center;font-size:12px}
 #fb-list{max-height:420px;overflow-y:auto}
 #fb-list tr{cursor:pointer}#fb-list tr.current{background:#fff3bf}
-.fail{color:#b42318;font-weight:600}
+.fail{color:#b42318;font-weight:600}[hidden]{display:none!important}
 """
 
 _JS = r"""

@@ -279,7 +279,7 @@ class Rendered:
 
 
 def render_report(run_dir: Path, tx: store.Transaction | None = None) -> list[Path]:
-    """Write every table, plot and the README.md of a run into its folder.
+    """Write every table, plot, the README.md and index.html of a run into its folder.
 
     Args:
         run_dir: the run folder.
