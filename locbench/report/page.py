@@ -29,6 +29,7 @@ CSP = (
 )
 
 _SVG_W, _SVG_H = 460, 250
+MAX_POINTS = 300  # clickable points per CDF curve at most
 _MARGIN = {"left": 46, "right": 52, "top": 12, "bottom": 34}  # right: the "failed" band
 
 
@@ -181,7 +182,8 @@ def _tick_label(value: float) -> str:
 def cdf_svg(jobs: Sequence[JobFrames], which: str, axis_label: str) -> str:
     """An error CDF over all queries as inline SVG: one step curve per job, one point per
     frame (``data-job``, ``data-frame``: its row in the job's test frames) that opens the
-    frame browser. x: log scale; an error of 0 sits at the left end; a failed frame
+    frame browser (for a long test set every ``ceil(N / MAX_POINTS)``-th rank and every
+    failure). x: log scale; an error of 0 sits at the left end; a failed frame
     (inf) sits in the "failed" band at the right, at its rank, never dropped.
 
     Args:
@@ -238,12 +240,18 @@ def cdf_svg(jobs: Sequence[JobFrames], which: str, axis_label: str) -> str:
         order = np.argsort(errors, kind="stable")
         steps = [f"{left},{y_of(0):.1f}"]
         points = []
+        # A long test set (7-Scenes: 2,000 frames a scene) draws every stride-th rank as a
+        # point (the last and every failure too), so the page stays a few MB; the curve
+        # keeps every frame.
+        stride = max(1, math.ceil(n / MAX_POINTS))
         for rank, index in enumerate(order):
             value = float(errors[index])
             y = y_of((rank + 1) / n)
             x = x_of(value)
             if math.isfinite(value):
                 steps.append(f"{x:.1f},{y_of(rank / n):.1f} {x:.1f},{y:.1f}")
+            if math.isfinite(value) and rank % stride and rank != n - 1:
+                continue  # (a failed frame is always a point)
             # (no <title> per point: the frame browser names it; the page stays small)
             failed = "" if math.isfinite(value) else ' class="failed"'
             points.append(

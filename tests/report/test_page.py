@@ -186,3 +186,15 @@ def test_a_study_page_links_every_variant(tmp_path: Path):
     (table,) = parsed.tables.values()
     assert table == (["δ", "a | b"], [["0", "1.0m"]]) and "<strong>1.0m</strong>" in text
     assert not re.search(r"https?://", text)
+
+
+def test_a_long_test_set_draws_fewer_points_and_every_failure():
+    errors = [*np.linspace(0.1, 10.0, 1990), *[np.inf] * 10]
+    svg = page.cdf_svg([_job("long", errors)], "translation", "t")
+    frames = [int(f) for f in re.findall(r'data-frame="(\d+)"', svg)]
+    assert len(frames) <= page.MAX_POINTS + 10 + 1 and 0 in frames
+    assert set(range(1990, 2000)) <= set(frames)  # the failures, each one
+    assert svg.count('class="failed"') == 10
+    # the curve itself keeps every finite frame (two corners per step)
+    (points,) = re.findall(r'<polyline points="([^"]+)"', svg)
+    assert len(points.split()) == 1 + 2 * 1990
