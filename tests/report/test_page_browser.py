@@ -11,11 +11,15 @@ import math
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
+from locbench import store
+from locbench.report import render_report
 from locbench.report.render import REPORT_PAGE
 from locbench.studies.output import study_page_text
+from locbench.thumbnails import thumbnail_jpeg
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
@@ -150,6 +154,13 @@ def test_a_study_page_links_every_variant(driver, rendered_run, tmp_path):
     variants = {"first": "runs/first", "second": "runs/second"}
     for folder in variants.values():
         shutil.copytree(rendered_run.run_dir, study / folder)
+    # the second variant has one thumbnail: its first scene's first frame
+    second = study / variants["second"]
+    scene = rendered_run.scenes[0]
+    thumbnail = second / store.thumbnail_path(rendered_run.dataset, scene, 0)
+    thumbnail.parent.mkdir(parents=True)
+    thumbnail.write_bytes(thumbnail_jpeg(np.full((48, 64, 3), (200, 40, 40), np.uint8)))
+    render_report(second)
     table = "| variant | x |\n|:--|:--|\n| first | 1 |\n"
     text = study_page_text("# Study: two variants\n", {"table.md": table}, {}, variants)
     (study / REPORT_PAGE).write_text(text)
@@ -164,3 +175,12 @@ def test_a_study_page_links_every_variant(driver, rendered_run, tmp_path):
     links[1].click()
     assert driver.current_url == (study / "runs/second" / REPORT_PAGE).resolve().as_uri()
     assert driver.title.startswith("locbench run")
+    # the frame browser opens on the first job's first frame: its thumbnail, loaded, and
+    # no placeholder; the next frame has none: the placeholder alone
+    image, placeholder = (driver.find_element(By.ID, i) for i in ("fb-thumb", "fb-nothumb"))
+    assert scene in driver.find_element(By.ID, "fb-label").text
+    assert image.is_displayed() and not placeholder.is_displayed()
+    assert driver.execute_script("return arguments[0].naturalWidth", image) == 120
+    driver.find_element(By.ID, "fb-next").click()
+    assert placeholder.is_displayed() and not image.is_displayed()
+    assert _errors(driver) == []
