@@ -52,14 +52,22 @@ def ensure_scene_thumbnails(run_dir: Path, dataset: str, scene: Scene) -> int:
     missing = [(f, path) for f, path in zip(frames, paths, strict=True) if not path.is_file()]
     if not missing:
         return 0
-    written = 0
+    written, unreadable = 0, []
     with store.Transaction(run_dir) as tx:  # all at once; same bytes from any job
         for frame, path in missing:
             try:
                 data = thumbnail_jpeg(frame.load_image())
             except (LocbenchError, ValueError, OSError) as exc:
-                log.warning("no thumbnail for %s: %s", frame.name, exc)
+                unreadable.append(f"{frame.name}: {exc}")
                 continue
             tx.write_bytes(path, data)
             written += 1
+    if unreadable:  # one line for the scene, not one per frame
+        log.warning(
+            "%s: no thumbnail for %d of %d test frames (first: %s)",
+            scene.name,
+            len(unreadable),
+            len(frames),
+            unreadable[0],
+        )
     return written

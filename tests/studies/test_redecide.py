@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -90,8 +91,15 @@ def test_a_fresh_clone_decides_the_study_again_byte_for_byte(
         assert (clone / relative).read_bytes() == (study / relative).read_bytes(), relative
     # each variant's own report rendered again, from the same files
     variant = next(iter(json.loads((study / "study.json").read_text())["variants"].values()))
-    for page in ("README.md", "index.html"):
-        assert (clone / variant / page).read_bytes() == (study / variant / page).read_bytes()
+    assert (clone / variant / "README.md").read_bytes() == (
+        study / variant / "README.md"
+    ).read_bytes()
+    # its page too, but for the thumbnails: the study's jobs wrote them (frames/), a clone
+    # has none (derived files, not committed) and shows placeholders
+    assert any(p.suffix == ".jpg" for p in (study / variant / "frames").rglob("*"))
+    assert not (clone / variant / "frames").exists()
+    without = re.sub(r'"frames/[^"]*\.jpg"', '""', (study / variant / "index.html").read_text())
+    assert (clone / variant / "index.html").read_text() == without
 
 
 def _set_errors(run_dir: Path, job: str, errors: pd.Series) -> None:
