@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -24,7 +25,7 @@ from locbench.studies import STUDIES
 
 REPOSITORY = Path(__file__).resolve().parents[2]
 # The study's own files, which the re-decision writes again.
-STUDY_FILES = ("README.md", "study.json", "table.md", "table.tex", "table.csv")
+STUDY_FILES = ("README.md", "study.json", "table.md", "table.tex", "table.csv", "index.html")
 
 
 def committed_copy(study: Path, target: Path) -> Path:
@@ -94,6 +95,12 @@ def test_a_fresh_clone_decides_the_study_again_byte_for_byte(
     assert (clone / variant / "README.md").read_bytes() == (
         study / variant / "README.md"
     ).read_bytes()
+    # its page too, but for the thumbnails: the study's jobs wrote them (frames/), a clone
+    # has none (derived files, not committed) and shows placeholders
+    assert any(p.suffix == ".jpg" for p in (study / variant / "frames").rglob("*"))
+    assert not (clone / variant / "frames").exists()
+    without = re.sub(r'"frames/[^"]*\.jpg"', '""', (study / variant / "index.html").read_text())
+    assert (clone / variant / "index.html").read_text() == without
 
 
 def _set_errors(run_dir: Path, job: str, errors: pd.Series) -> None:
