@@ -413,7 +413,7 @@ _JS = r"""
     });
     slider.max = String(job.frames.length - 1);
   }
-  function show(jobId, frame) {
+  function show(jobId, frame, quiet) {
     if (jobId !== current.job || !list.rows.length) {
       current.job = jobId;
       select.value = jobId;
@@ -439,7 +439,8 @@ _JS = r"""
       tr.className = i === frame ? "current" : "";
     });
     var row = list.rows[frame];
-    if (row && row.scrollIntoView) row.scrollIntoView({block: "nearest"});
+    // Not on the page's first show: opening the page starts at its top.
+    if (!quiet && row && row.scrollIntoView) row.scrollIntoView({block: "nearest"});
   }
   select.addEventListener("change", function () { show(select.value, 0); });
   slider.addEventListener("input", function () { show(current.job, parseInt(slider.value, 10)); });
@@ -455,7 +456,7 @@ _JS = r"""
       document.getElementById("frames").scrollIntoView();
     });
   });
-  show(current.job, 0);
+  show(current.job, 0, true);
 })();
 """
 
