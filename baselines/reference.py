@@ -17,7 +17,7 @@ import numpy as np
 from locbench.datasets.base import Sequence
 from locbench.errors import JobFailed, LocbenchError
 from locbench.geometry import Pose, mean_pose
-from locbench.localizer import Localizer, Prediction, RunContext
+from locbench.localizer import Localizer, Prediction, RunContext, canonical_frames
 from locbench.store import read_json, write_json
 
 MODEL_FILE = "mean_pose.json"
@@ -34,7 +34,9 @@ class MeanPoseLocalizer(Localizer):
         self.train_frames = 0
 
     def fit(self, train: tuple[Sequence, ...], workdir: Path) -> None:
-        poses = [frame.cam_from_world for sequence in train for frame in sequence]
+        # A float sum depends on its order: in the canonical one, the same frames listed
+        # in any order or grouping give the same mean to the bit.
+        poses = [frame.cam_from_world for frame in canonical_frames(train)]
         if not poses:
             raise JobFailed("mean-pose: the scene has no training frames")
         self.cam_from_world = mean_pose(poses)

@@ -10,18 +10,18 @@ from __future__ import annotations
 
 import inspect
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from importlib import import_module
 from importlib.metadata import entry_points
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from types import MappingProxyType
 from typing import Any, ClassVar
 
 import numpy as np
 
 from locbench.config import canonical_json, drop, freeze, merge, reset
-from locbench.datasets.base import Environment, Scene, Sequence
+from locbench.datasets.base import Environment, Frame, Scene, Sequence, natural_key
 from locbench.errors import ConfigError, LocbenchError
 from locbench.geometry import Pose
 
@@ -273,6 +273,34 @@ class Localizer(ABC):
         ``{"backbone_weights": "random initialization (no ImageNet weights found)"}``).
         """
         return {}
+
+
+def frame_folder(name: str) -> str:
+    """The folder part of a frame name (``seq1`` for ``seq1/frame00001.png``; ``""`` for
+    a name without one): the sequence a name places its frame in, whatever grouping
+    the loader gave it."""
+    parent = str(PurePosixPath(name).parent)
+    return "" if parent == "." else parent
+
+
+def canonical_key(frame: Frame) -> tuple:
+    """Sort key of the canonical training order: folder, then name, both in natural order
+    (``seq2`` before ``seq10``), then the raw name (``a01`` and ``a1`` tie naturally)."""
+    return (natural_key(frame_folder(frame.name)), natural_key(frame.name), frame.name)
+
+
+def canonical_frames(train: Iterable[Sequence]) -> list[Frame]:
+    """The training frames in one canonical order, whatever order and grouping they came in.
+
+    The same frames listed as a Cambridge split, a COLMAP project or a kapture (one camera
+    or a rig of several) arrive in different orders and sequences; a fit that walks its
+    frames in this order instead (pairs, samples, seeding, numbering, ties) fits one
+    model from all of them. The key is the name alone (:func:`canonical_key`): names are
+    unique in a scene, and the grouping is not a fact of the frames. For a Cambridge or
+    COLMAP scene of sequence folders it is the loader's own order. A localizer whose
+    method takes sequences as its input (a recurrent learner) keeps the given ones.
+    """
+    return sorted((frame for sequence in train for frame in sequence), key=canonical_key)
 
 
 def _merge_presets(

@@ -193,12 +193,16 @@ class LocalizerContract:
         bad_values: configurations (over ``conf``) that :meth:`Localizer.validate_conf`
             must reject; each test names the option it gets wrong.
         atol: tolerance of the determinism and save/load comparisons (0: identical).
+        order_independent: whether the fit must not depend on the order and grouping of
+            the training frames (:func:`locbench.localizer.canonical_frames`); False for
+            a method whose input is the sequences themselves (a recurrent learner).
     """
 
     localizer: ClassVar[type[Localizer]]
     conf: ClassVar[dict[str, Any]] = {}
     bad_values: ClassVar[tuple[dict[str, Any], ...]] = ()
     atol: ClassVar[float] = 0.0
+    order_independent: ClassVar[bool] = True
 
     @pytest.fixture(scope="class")
     @classmethod
@@ -229,6 +233,34 @@ class LocalizerContract:
         for sequence in scene.test:
             assert_same_predictions(
                 fitted.localize(sequence), again.localize(sequence), self.atol, "refit, same seed"
+            )
+
+    @pytest.fixture(scope="class")
+    @classmethod
+    def fitted_shuffled(cls, scene, tmp_path_factory) -> Localizer:
+        """Fitted on the scene's training frames shuffled and regrouped into other
+        sequences, as another format may list the same images."""
+        if not cls.order_independent:
+            pytest.skip("the training sequences are the method's input")
+        from dataclasses import replace
+
+        frames = [frame for sequence in scene.train for frame in sequence]
+        shuffled = [frames[i] for i in np.random.default_rng(1).permutation(len(frames))]
+        cut = max(1, len(shuffled) // 3)
+        regrouped = (
+            Sequence("first", tuple(shuffled[:cut])),
+            Sequence("second", tuple(shuffled[cut:])),
+        )
+        workdir = tmp_path_factory.mktemp("contract-fit-shuffled")
+        return fit(cls.localizer, replace(scene, train=regrouped), workdir, cls.conf)
+
+    def test_the_order_and_grouping_of_training_frames_do_not_matter(
+        self, fitted_shuffled, fitted, scene
+    ):
+        # fitted_shuffled first: a method that opts out is skipped before it is fitted.
+        for sequence in scene.test:
+            assert_same_predictions(
+                fitted.localize(sequence), fitted_shuffled.localize(sequence), self.atol, "shuffled"
             )
 
     def test_save_and_load_give_the_same_predictions(self, fitted, scene, tmp_path):

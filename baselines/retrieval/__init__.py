@@ -23,7 +23,7 @@ from baselines.retrieval.densevlad import DESCRIPTOR_DEFAULTS, SIFT_DIM, DenseVl
 from locbench.datasets.base import Frame, Sequence
 from locbench.errors import DatasetError, JobFailed, LocbenchError
 from locbench.geometry import Pose, project_to_rotation
-from locbench.localizer import Localizer, Prediction, RunContext
+from locbench.localizer import Localizer, Prediction, RunContext, canonical_frames
 from locbench.store import check_model_shapes, read_model, write_model
 
 __all__ = ["RetrievalLocalizer", "weighted_mean_pose"]
@@ -114,7 +114,9 @@ class RetrievalLocalizer(Localizer):
         return self.descriptor.local_descriptors(*self._pixels(frame))
 
     def fit(self, train: tuple[Sequence, ...], workdir: Path) -> None:
-        frames = [frame for sequence in train for frame in sequence]
+        # The canonical order fixes the seeded vocabulary sample, the database's rows and
+        # so which of equally similar training images a query retrieves.
+        frames = canonical_frames(train)
         if not frames:
             raise JobFailed("retrieval: the scene has no training frames")
         rng = np.random.default_rng(self.context.seed)
@@ -199,7 +201,8 @@ class RetrievalLocalizer(Localizer):
                 )
                 continue
             similarity = matmul_bt(self.database, vector[None, :])[:, 0]
-            # Stable sort: equal similarities resolve to the earlier training frame.
+            # Stable sort: equal similarities resolve to the earlier training frame in the
+            # canonical order (by name), whatever order the scene listed them in.
             best = np.argsort(-similarity, kind="stable")[:k]
             if k == 1:
                 cam_from_world = self.cam_from_world[best[0]]

@@ -38,7 +38,13 @@ from baselines.structure.query import (
 from locbench.cameras import Camera
 from locbench.datasets.base import Frame, Scene, Sequence
 from locbench.errors import JobFailed, LocbenchError
-from locbench.localizer import Localizer, Prediction, Resources
+from locbench.localizer import (
+    Localizer,
+    Prediction,
+    Resources,
+    canonical_frames,
+    frame_folder,
+)
 from locbench.store import read_model, write_model
 
 log = logging.getLogger(__name__)
@@ -238,7 +244,9 @@ class SfmSiftLocalizer(Localizer):
             self._fit(train, workdir)
 
     def _fit(self, train: tuple[Sequence, ...], workdir: Path) -> None:
-        frames = [frame for sequence in train for frame in sequence]
+        # One order for any listing of the same frames: the database's image ids, the
+        # pairs, the triangulation and the vocabulary's seeded sample all follow it.
+        frames = canonical_frames(train)
         if len(frames) < 2:
             raise JobFailed(f"sfm-sift: {len(frames)} training frames; mapping needs at least 2")
         names = [frame.name for frame in frames]
@@ -255,7 +263,7 @@ class SfmSiftLocalizer(Localizer):
         features = self._feature_store(frames, Path(workdir))
         features_s = time.perf_counter() - start
         try:
-            model = self._model(train, frames, features, given, Path(workdir))
+            model = self._model(frames, features, given, Path(workdir))
             model_s = time.perf_counter() - start - features_s
             descriptors = observed_descriptors(features, model.obs_image, model.obs_keypoint)
         finally:
@@ -295,17 +303,21 @@ class SfmSiftLocalizer(Localizer):
 
     def _model(
         self,
-        train: tuple[Sequence, ...],
         frames: list[Frame],
         features: FeatureStore,
         given: Path | None,
         workdir: Path,
     ):
-        """The SparseModel: the given COLMAP model's points, or pycolmap's map."""
+        """The SparseModel of the frames (in canonical order): the given COLMAP model's
+        points, or pycolmap's map."""
         names = [frame.name for frame in frames]
         if given is not None:
             return given_model(names, features, given)
-        sequence_ids = np.concatenate([np.full(len(s), i) for i, s in enumerate(train)])
+        # Sequential pairs join neighbours of one folder in name order, not of one loaded
+        # Sequence: a kapture rig and a flat listing of the same images group them
+        # differently, and their maps must not differ.
+        folders = [frame_folder(name) for name in names]
+        sequence_ids = np.unique(folders, return_inverse=True)[1].reshape(-1)
         return build_model(
             names,
             sequence_ids,

@@ -28,6 +28,9 @@ class TestPoseNetContract(LocalizerContract):
     conf = SHORT
     bad_values = BAD
     atol = 1e-6
+    # Training windows, batches and the held-back validation sequences are drawn from
+    # the sequences as given: their order and grouping are the learners' input.
+    order_independent = False
 
 
 class TestBayesianPoseNetContract(TestPoseNetContract):
