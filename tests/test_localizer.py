@@ -1,8 +1,14 @@
+from pathlib import Path
+
+import numpy as np
 import pytest
 
 from locbench import Localizer
+from locbench.cameras import PinholeCamera
+from locbench.datasets.base import Frame, Sequence
 from locbench.errors import ConfigError, LocbenchError
-from locbench.localizer import list_localizers, load_localizer_class
+from locbench.geometry import Pose
+from locbench.localizer import canonical_frames, list_localizers, load_localizer_class
 
 
 def test_builtin_localizers_are_entry_points():
@@ -143,3 +149,21 @@ def test_a_plugin_whose_import_raises_anything_is_one_line(tmp_path, monkeypatch
         load_localizer_class("raising_plugin:Thing")
     with pytest.raises(LocbenchError, match=r"'syntax_plugin:Thing': cannot import \(SyntaxError"):
         load_localizer_class("syntax_plugin:Thing")
+
+
+def test_canonical_frames_order_by_folder_then_name_whatever_the_grouping():
+    camera, pose = PinholeCamera.from_fov(8, 6, 60.0), Pose(np.eye(3), np.zeros(3))
+    names = ["seq10/f1.png", "seq2/f10.png", "seq2/f2.png", "top.png", "seq2/f02.png"]
+    frames = {n: Frame(n, Path("/nonexistent") / n, pose, camera) for n in names}
+    expected = ["top.png", "seq2/f02.png", "seq2/f2.png", "seq2/f10.png", "seq10/f1.png"]
+    for grouping in (
+        (Sequence("all", tuple(frames[n] for n in names)),),
+        (
+            Sequence("b", (frames["seq2/f2.png"], frames["top.png"])),
+            Sequence(
+                "a",
+                tuple(frames[n] for n in reversed(names) if n not in ("seq2/f2.png", "top.png")),
+            ),
+        ),
+    ):
+        assert [f.name for f in canonical_frames(grouping)] == expected
