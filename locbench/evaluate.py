@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from locbench import evaluation, store
+from locbench import evaluation, store, thumbnails
 from locbench.aggregate import (
     Invocation,
     aggregate,
@@ -174,6 +174,8 @@ def evaluate(config: EvaluateConfig, tx: store.Transaction | None = None) -> Run
     }
     check_scored_on(run_dir, scored_on, config)
     jobs = _plan_jobs(config, run_dir, files, scenes)
+    for scene in scenes:  # the page's frame browser; committed with the jobs or not at all
+        thumbnails.ensure_scene_thumbnails(run_dir, dataset.name, scene, tx)
     for scored in _score_jobs(config, run_dir, jobs, tx):
         _write_job(run_dir, scored, tx)
     invocation = Invocation(

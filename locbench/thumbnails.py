@@ -39,29 +39,36 @@ def thumbnail_jpeg(rgb: np.ndarray, width: int = WIDTH, quality: int = QUALITY) 
     return data.tobytes()
 
 
-def ensure_scene_thumbnails(run_dir: Path, dataset: str, scene: Scene) -> int:
+def ensure_scene_thumbnails(
+    run_dir: Path, dataset: str, scene: Scene, tx: store.Transaction | None = None
+) -> int:
     """Write the thumbnails of ``scene``'s test frames that the run folder lacks
     (``dataset``: the name its jobs record, as the report reads it from metrics.csv).
 
     A frame whose image cannot be read gets none (the page shows a placeholder): a
-    thumbnail never fails a job. Returns how many were written.
+    thumbnail never fails a job. ``tx``: the command's transaction (``evaluate``: its
+    thumbnails commit with its jobs, or not at all); None: one of its own. Returns how
+    many were written.
     """
     run_dir = Path(run_dir)
     frames = [frame for sequence in scene.test for frame in sequence]  # predictions.csv order
     paths = [run_dir / store.thumbnail_path(dataset, scene.name, i) for i in range(len(frames))]
-    missing = [(f, path) for f, path in zip(frames, paths, strict=True) if not path.is_file()]
+    present = tx.is_file if tx is not None else Path.is_file
+    missing = [(f, path) for f, path in zip(frames, paths, strict=True) if not present(path)]
     if not missing:
         return 0
+    if tx is None:
+        with store.Transaction(run_dir) as own:  # all at once; same bytes from any job
+            return ensure_scene_thumbnails(run_dir, dataset, scene, own)
     written, unreadable = 0, []
-    with store.Transaction(run_dir) as tx:  # all at once; same bytes from any job
-        for frame, path in missing:
-            try:
-                data = thumbnail_jpeg(frame.load_image())
-            except (LocbenchError, ValueError, OSError) as exc:
-                unreadable.append(f"{frame.name}: {exc}")
-                continue
-            tx.write_bytes(path, data)
-            written += 1
+    for frame, path in missing:
+        try:
+            data = thumbnail_jpeg(frame.load_image())
+        except (LocbenchError, ValueError, OSError) as exc:
+            unreadable.append(f"{frame.name}: {exc}")
+            continue
+        tx.write_bytes(path, data)
+        written += 1
     if unreadable:  # one line for the scene, not one per frame
         log.warning(
             "%s: no thumbnail for %d of %d test frames (first: %s)",

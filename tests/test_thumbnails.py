@@ -46,3 +46,26 @@ def test_a_thumbnail_is_small_and_the_same_bytes_each_time():
     assert data == thumbnail_jpeg(image.copy()) and data[:2] == b"\xff\xd8"
     decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     assert decoded.shape == (90, WIDTH, 3)
+
+
+def test_evaluate_writes_the_thumbnails_of_the_scenes_it_scores(cambridge_scene, tmp_path):
+    """``locbench evaluate`` loads the scene to score a results file: its page gets
+    thumbnails too, committed with its jobs."""
+    from runfolders import write_results
+
+    from locbench.evaluate import EvaluateConfig, evaluate
+
+    results = write_results(tmp_path / "results.txt", dict(cambridge_scene.test))
+    config = EvaluateConfig(
+        dataset="cambridge",
+        root=cambridge_scene.root,
+        predictions=(results,),
+        names=("oracle",),
+        out=tmp_path / "run",
+    )
+    (record,) = evaluate(config).records
+    paths = [
+        tmp_path / "run" / store.thumbnail_path("cambridge", record["scene"], i)
+        for i in range(record["queries"])
+    ]
+    assert paths and all(path.is_file() for path in paths)
