@@ -48,7 +48,7 @@ def test_example_passes_the_contract_kit(tmp_path):
         timeout=300,
     )
     assert out.returncode == 0, out.stdout + out.stderr
-    assert "7 passed" in out.stdout, out.stdout  # every check ran; none was skipped
+    assert "8 passed" in out.stdout, out.stdout  # every check ran; none was skipped
 
 
 def test_example_runs_by_dotted_path(cambridge_scene, tmp_path, monkeypatch):

@@ -290,7 +290,7 @@ def test_cli_runs_a_study_and_reuses_its_jobs(tmp_path, workdir, capsys, caplog)
     # stdout: the study's table alone; stderr: the progress and the line naming its report
     assert first.stdout.strip() == (tmp_path / "delta" / "table.md").read_text().strip()
     assert "# Study:" not in first.stdout
-    assert f"report: {tmp_path / 'delta' / 'README.md'}" in first.stderr
+    assert f"report: {tmp_path / 'delta' / 'index.html'}" in first.stderr
     again = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and "reused" in again.stderr
     assert again.stdout == first.stdout
