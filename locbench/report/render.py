@@ -311,13 +311,15 @@ def render_and_format(run_dir: Path, tx: store.Transaction | None = None) -> Ren
     )
     predictions = Predictions(run)
     printed = []
-    paper_tables: list[tuple[pd.DataFrame, str, tuple[str, ...]]] = []
+    paper_tables: list[tuple[pd.DataFrame, str, str, tuple[str, ...]]] = []
     for job_set in sets:
         paper = run_paper_table(run, job_set, predictions)
         printed.append(_printed(job_set, tables.to_markdown(paper.table)))
         details = run_statistics.details(run.metrics, job_set, run_thresholds(run), paper.cells)
         summaries.append(paper.summary)
-        paper_tables.append((paper.table, paper.footnote, paper.legend))
+        paper_tables.append(
+            (paper.table, tables.short_caption(job_set), paper.footnote, paper.legend)
+        )
         details_frames.append(details.to_frame())
         wide = tables.format_details(details)
         wide_caption = tables.details_caption(job_set, paper.cells)
@@ -368,10 +370,10 @@ def render_and_format(run_dir: Path, tx: store.Transaction | None = None) -> Ren
         page.PaperSection(
             s.title,
             _html_table(table),
-            _SHORT_CAPTION,
+            short,
             "\n\n".join([footnote, *legend]),
         )
-        for s, (table, footnote, legend) in zip(sections, paper_tables, strict=True)
+        for s, (table, short, footnote, legend) in zip(sections, paper_tables, strict=True)
     ]
     results_page = page.RunPage(
         title,
@@ -382,13 +384,6 @@ def render_and_format(run_dir: Path, tx: store.Transaction | None = None) -> Ren
     )
     write(REPORT_PAGE, page.run_page_html(results_page))
     return Rendered(written, "\n".join(printed))
-
-
-_SHORT_CAPTION = (
-    "Median translation and rotation error over all test queries (a query not localized "
-    "counts as inf, 180°); bold: the row's lowest median translation error; ≈: within noise "
-    "of the bold cell."
-)
 
 
 def _html_table(table: pd.DataFrame) -> page.HtmlTable:

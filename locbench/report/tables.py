@@ -512,6 +512,20 @@ def table_caption(
     return text
 
 
+def short_caption(job_set: JobSet) -> str:
+    """The paper table's caption in one sentence, for the results page (the full
+    :func:`table_caption` one click away): only what the table shows."""
+    text = (
+        "Median translation and rotation error over all test queries (a query not "
+        f"localized counts as {failure_text(job_set)}, 180°)"
+    )
+    if len(job_set.seeds) > 1:
+        text += f"; mean ± standard deviation over {len(job_set.seeds)} seeds"
+    if len(job_set.localizers) > 1:
+        text += "; bold: the row's lowest median translation error; ≈: within noise of it"
+    return text + "."
+
+
 def failure_text(job_set: JobSet) -> str:
     """What a query that was not localized counts as, in the table's length unit."""
     unit = job_set.table_unit

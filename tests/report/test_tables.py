@@ -487,3 +487,12 @@ def test_a_table_in_model_units_only_leaves_the_default_recalls_out():
     assert not [c for c in tables.format_details(details).columns if c.startswith("Recall")]
     caption = tables.table_caption(js, summary=summary)
     assert "inf (model units), 180°" in caption and "Lengths are in model units (u)" in caption
+
+
+def test_the_short_caption_says_only_what_the_table_shows():
+    one = tables.short_caption(run_statistics.JobSet("toy", ("a",), ("x",), (0,)))
+    assert "seeds" not in one and "bold" not in one and "inf m, 180°" in one
+    many = tables.short_caption(run_statistics.JobSet("toy", ("a",), ("x", "y"), (0, 1, 2)))
+    assert "mean ± standard deviation over 3 seeds" in many and "bold:" in many
+    units = run_statistics.JobSet("toy", ("a",), ("x",), (0,), units=(("a", "u"),))
+    assert "inf (model units)" in tables.short_caption(units)
