@@ -4,7 +4,8 @@
 as ``locbench bench structure`` does and runs ``sfm-sift`` and hloc's SIFT pipeline on
 each, every pipeline in a child process of its own; both pipelines' poses are scored by
 hloc's ``evaluate`` and by ``locbench evaluate``, and one Markdown table per scene
-compares them (``--json`` also writes the rows). The pipelines, how to install hloc and
+compares them (``--json`` also writes the rows); ``--panel tuning|test`` runs a panel's
+scenes (:mod:`locbench.benchmarks.panels`). The pipelines, how to install hloc and
 the figures: docs/benchmarks.md, "sfm-sift beside hloc's SIFT pipeline".
 """
 
@@ -29,7 +30,14 @@ from typing import Any
 
 import numpy as np
 
-from locbench.benchmarks.structure import CAMERAS, WORLDS, add_scene_options, scene_dir
+from locbench.benchmarks.structure import (
+    CAMERAS,
+    WORLDS,
+    add_panel_option,
+    add_scene_options,
+    panel_scenes,
+    scene_dir,
+)
 from locbench.datasets.synthetic.cli import config_from_args
 from locbench.errors import LocbenchError
 from locbench.machine import peak_memory_mb, run_child
@@ -527,19 +535,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cameras", nargs="+", choices=CAMERAS)
     parser.add_argument("--pipelines", nargs="+", default=list(PIPELINES), choices=PIPELINES)
     add_scene_options(parser)
+    add_panel_option(parser)
     parser.add_argument("--json", type=Path, help="also write the rows to this file")
     args = parser.parse_args(argv)
+    scenes = panel_scenes(parser, argv, args)  # before hloc is looked for: a usage error
     if "hloc" in args.pipelines and (missing := hloc_missing()) is not None:
         raise LocbenchError(missing)
-    config = config_from_args(args)
+    if scenes is None:
+        config = config_from_args(args)
+        scenes = [(w, c, config) for w, c in scenes_from_args(args.worlds, args.cameras)]
+    # the run seed: --seed's without a panel, as before (a panel fixes its scenes' seeds)
+    seed = 0 if args.panel else args.seed
     rows: list[dict[str, Any]] = []
     tables = []
-    for world, camera in scenes_from_args(args.worlds, args.cameras):
+    for world, camera, config in scenes:
         start = time.perf_counter()
         folder = scene_dir(args.data, world, camera, config)
         print(f"# {world} / {camera}: scene ready in {time.perf_counter() - start:.0f} s",
               file=sys.stderr, flush=True)  # fmt: skip
-        scene_rows = [measure(p, folder, {}, args.seed) for p in args.pipelines]
+        scene_rows = [{**measure(p, folder, {}, seed), "panel": args.panel}
+                      for p in args.pipelines]  # fmt: skip
         rows += scene_rows
         tables.append(markdown(folder.name, scene_rows))
         print(tables[-1], file=sys.stderr, flush=True)

@@ -4,7 +4,9 @@
 requested synthetic scenes, maps each from its training walks, localizes every test
 frame and prints two Markdown tables, one row per scene (accuracy and mapping time;
 per-query time beside OpenCV's SIFT); ``--json`` also writes the rows.
-:func:`run_scene` is one scene's measurement. The columns: docs/benchmarks.md.
+``--panel tuning|test`` runs a panel's scenes (:mod:`locbench.benchmarks.panels`) in place
+of ``--worlds``, ``--cameras`` and the scene options. :func:`run_scene` is one scene's
+measurement. The columns: docs/benchmarks.md.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from locbench.benchmarks.panels import PANELS, panel
 from locbench.config import parse_assignments
 from locbench.datasets.synthetic.cli import config_from_args
 from locbench.datasets.synthetic.generator import SyntheticConfig, ensure_scene
@@ -30,6 +33,7 @@ CAMERAS = ("perspective-90", "fisheye-130", "fisheye-180")
 DEFAULT_WORLDS = ("urban-canyon",)  # the default scene; the others on request
 DEFAULT_CAMERAS = ("perspective-90",)
 SCENE = SyntheticConfig()  # the default scene's options
+RECALLS = ((0.02, 2.0), (0.01, 1.0))  # (metres, degrees): bench peers' two recalls
 # the map's figures a row copies from the fitted localizer's runtime_info
 MAP_FIGURES = (
     "points3D",
@@ -108,6 +112,7 @@ def run_scene(
     row.update({key: info[key] for key in MAP_FIGURES if key in info})
     anchor = cv2.SIFT_create()  # the issue's reference: OpenCV's defaults
     translation, rotation, times, poses = [], [], [], []
+    queries: list[dict[str, Any]] = []  # per query: inliers, correspondences, features
     for sequence in scene.test:
         for frame, prediction in zip(sequence, localizer.localize(sequence), strict=True):
             grey = cv2.cvtColor(frame.load_image(), cv2.COLOR_RGB2GRAY)
@@ -120,6 +125,9 @@ def run_scene(
                     for k in ("time_features_s", "time_matching_s", "time_ransac_s")
                 ]
                 + [opencv_s]
+            )
+            queries.append(
+                {k: prediction.info.get(k) for k in ("inliers", "correspondences", "features")}
             )
             if prediction.localized:
                 poses.append((frame.name, prediction.cam_from_world))
@@ -135,6 +143,9 @@ def run_scene(
             format_pose_lines((name, pose.quat, pose.t) for name, pose in poses), encoding="utf-8"
         )
     row.update(query_figures(np.array(translation), np.array(rotation), np.array(times)))
+    for query, t, r in zip(queries, translation, rotation, strict=True):
+        query.update(translation_m=t if np.isfinite(t) else None, rotation_deg=r)
+    row["queries"] = queries  # for --json (why it fails where it does); not in the tables
     return row
 
 
@@ -147,10 +158,16 @@ def query_figures(
         translation: (N,) metres, inf where not localized; rotation: (N,) degrees.
         times: (N, 4) seconds per query: SIFT, matching, RANSAC, OpenCV's SIFT.
     """
+    from locbench.metrics import recall
+
     total = times[:, :3].sum(1)
     localized = np.isfinite(translation)
     return dict(
         localized_fraction=float(localized.mean()),
+        **{
+            f"recall_{round(100 * m)}cm_{round(d)}deg": recall(translation, rotation, m, d)
+            for m, d in RECALLS
+        },
         median_translation_m=float(np.median(translation)),
         median_rotation_deg=float(np.median(rotation)),
         median_translation_localized_m=float(np.median(translation[localized]))
@@ -171,8 +188,9 @@ def markdown(rows: list[dict[str, Any]]) -> str:
     """Two Markdown tables: accuracy and mapping, then per-query time."""
     accuracy = [
         "| scene | preset | train/test | localized | median t (cm) | median R (°) "
+        "| recall (2 cm, 2°) / (1 cm, 1°) "
         "| mapping (s) | SIFT / match / triangulate / vocabulary (s) | 3D points | words |",
-        "|" + "---|" * 10,
+        "|" + "---|" * 11,
     ]
     speed = [
         "| scene | preset | SIFT (ms) | search + RANSAC (ms) | search (ms) | RANSAC (ms) "
@@ -193,10 +211,13 @@ def markdown(rows: list[dict[str, Any]]) -> str:
                 "fit_vocabulary_s",
             )
         )
+        recalls = " / ".join(
+            f"{100 * r[k]:.0f}%" if k in r else "-" for k in ("recall_2cm_2deg", "recall_1cm_1deg")
+        )
         accuracy.append(
             f"{name}| {r['train']}/{r['test']} | {100 * r['localized_fraction']:.1f}% "
             f"| {100 * r['median_translation_m']:.2f} | {r['median_rotation_deg']:.3f} "
-            f"| {r['mapping_s']:.1f} | {split} | {r.get('points3D', 0)} "
+            f"| {recalls} | {r['mapping_s']:.1f} | {split} | {r.get('points3D', 0)} "
             f"| {r.get('vocabulary_words', 0)} |"
         )
         speed.append(
@@ -230,12 +251,60 @@ def add_scene_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+# The options a panel fixes: giving one beside --panel is an error, not a silent override.
+PANEL_FIXES = (
+    "worlds",
+    "cameras",
+    "width",
+    "height",
+    "train_sequences",
+    "train_frames",
+    "test_sequences",
+    "test_frames",
+    "seed",
+)
+_UNSET = object()
+
+
+def add_panel_option(parser: argparse.ArgumentParser) -> None:
+    """``--panel NAME``: a panel's scenes in place of the world, camera and scene options."""
+    parser.add_argument(
+        "--panel",
+        choices=sorted(PANELS),
+        help="the scenes of a panel (tuning: defaults are chosen on it; test: they are "
+        "reported on it) in place of --worlds, --cameras and the scene options",
+    )
+
+
+def panel_scenes(
+    parser: argparse.ArgumentParser, argv: list[str] | None, args: argparse.Namespace
+) -> list[tuple[str, str, SyntheticConfig]] | None:
+    """(world, camera, options) of every scene of ``args.panel``, None without
+    ``--panel``; a LocbenchError when ``argv`` also gives an option the panel fixes.
+
+    ``argv`` is parsed again with every fixed option's default unset, so that an option
+    given with its default value is refused too.
+    """
+    if args.panel is None:
+        return None
+    parser.set_defaults(**{dest: _UNSET for dest in PANEL_FIXES})
+    probe = parser.parse_args(argv)
+    given = [dest for dest in PANEL_FIXES if getattr(probe, dest, _UNSET) is not _UNSET]
+    if given:
+        flags = ", ".join("--" + dest.replace("_", "-") for dest in given)
+        raise LocbenchError(
+            f"option --panel: cannot be combined with {flags} (the panel's scenes fix them)"
+        )
+    return [(s.world, s.camera, s.config()) for s in panel(args.panel)]
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point; returns the exit status."""
     parser = argparse.ArgumentParser(prog="locbench bench structure", description=__doc__)
     parser.add_argument("--worlds", nargs="+", default=list(DEFAULT_WORLDS), choices=WORLDS)
     parser.add_argument("--cameras", nargs="+", default=list(DEFAULT_CAMERAS), choices=CAMERAS)
     add_scene_options(parser)
+    add_panel_option(parser)
     parser.add_argument(
         "--set",
         action="append",
@@ -250,24 +319,26 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--json", type=Path, help="also write the rows to this file")
     args = parser.parse_args(argv)
-    config = config_from_args(args)
+    scenes = panel_scenes(parser, argv, args)
+    if scenes is None:
+        config = config_from_args(args)
+        scenes = [(w, c, config) for w in args.worlds for c in args.cameras]
     conf = parse_assignments(args.set)
     rows = []
-    for world in args.worlds:
-        for camera in args.cameras:
-            start = time.perf_counter()
-            folder = scene_dir(args.data, world, camera, config)
-            print(
-                f"# {world} / {camera}: scene ready in {time.perf_counter() - start:.0f} s",
-                file=sys.stderr,
-                flush=True,
-            )
-            rows.append(run_scene(folder, conf, args.seed, args.preset))
-            print(markdown(rows[-1:]), file=sys.stderr, flush=True)
+    for world, camera, config in scenes:
+        start = time.perf_counter()
+        folder = scene_dir(args.data, world, camera, config)
+        render_s = time.perf_counter() - start
+        print(f"# {world} / {camera}: scene ready in {render_s:.0f} s", file=sys.stderr, flush=True)
+        # the run seed: --seed's without a panel, as before (a panel fixes its scenes' seeds)
+        row = run_scene(folder, conf, SCENE.seed if args.panel else args.seed, args.preset)
+        rows.append({**row, "panel": args.panel, "width": config.width,
+                     "height": config.height, "scene_ready_s": render_s})  # fmt: skip
+        print(markdown(rows[-1:]), file=sys.stderr, flush=True)
+        if args.json:  # after every scene: an interrupted run keeps the scenes it ran
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
     print(markdown(rows))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
     return 0 if all("failed" not in r for r in rows) else 1
 
 

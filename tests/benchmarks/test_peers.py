@@ -1,6 +1,7 @@
 """``locbench bench peers``: without hloc, its pure parts, and (hloc installed) one run of
 hloc's pipeline on a tiny scene. CI has no hloc: the last test skips there."""
 
+import json
 import os
 import subprocess
 import sys
@@ -169,6 +170,28 @@ def test_the_default_scenes_and_the_options():
         ("urban-canyon", "fisheye-130"),
         ("urban-canyon", "fisheye-180"),
     ]
+
+
+def test_a_panel_runs_its_scenes_with_their_own_options(monkeypatch, tmp_path):
+    from locbench.benchmarks.panels import panel
+
+    seen = []
+
+    def scene_dir(data, world, camera, config):
+        seen.append((data, world, camera, config))
+        return tmp_path / f"{world}-{camera}"
+
+    def measure(pipeline, folder, conf, seed):
+        return {"pipeline": pipeline, "scene": folder.name, "seed": seed, "failed": "x"}
+
+    monkeypatch.setattr(peers, "scene_dir", scene_dir)
+    monkeypatch.setattr(peers, "measure", measure)
+    out = tmp_path / "rows.json"
+    argv = ["--panel", "test", "--pipelines", "sfm-sift", "--data", str(tmp_path), "--json"]
+    assert peers.main([*argv, str(out)]) == 1  # the recorded rows are failures
+    assert seen == [(tmp_path, s.world, s.camera, s.config()) for s in panel("test")]
+    rows = json.loads(out.read_text(encoding="utf-8"))
+    assert [(r["panel"], r["seed"]) for r in rows] == [("test", 0)] * len(panel("test"))
 
 
 def _row(pipeline: str, **extra) -> dict:

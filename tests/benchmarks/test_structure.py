@@ -4,6 +4,7 @@ not tested)."""
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from locbench import store
@@ -13,7 +14,7 @@ from locbench.datasets.synthetic import SyntheticConfig
 from locbench.errors import LocbenchError
 
 
-def test_markdown_prints_the_mapping_split_and_the_ratio_to_opencv_sift():
+def test_markdown_prints_the_recalls_the_mapping_split_and_the_ratio_to_opencv_sift():
     row = {
         "scene": "s",
         "preset": None,
@@ -22,6 +23,8 @@ def test_markdown_prints_the_mapping_split_and_the_ratio_to_opencv_sift():
         "localized_fraction": 1.0,
         "median_translation_m": 0.0062,
         "median_rotation_deg": 0.024,
+        "recall_2cm_2deg": 0.99,
+        "recall_1cm_1deg": 0.874,
         "mapping_s": 71.8,
         "fit_features_s": 40.7,
         "fit_matching_s": 17.6,
@@ -39,9 +42,10 @@ def test_markdown_prints_the_mapping_split_and_the_ratio_to_opencv_sift():
     }
     failed = {"scene": "f", "preset": "paper", "train": 4, "test": 2, "failed": "no pairs"}
     accuracy, speed = markdown([row, failed]).split("\n\n")
-    assert "| s | default | 300/100 | 100.0% | 0.62 | 0.024 | 71.8 | 40.7 / 17.6 / 8.8 / 3.7 |" in (
-        accuracy
-    )
+    assert (
+        "| s | default | 300/100 | 100.0% | 0.62 | 0.024 | 99% / 87% | 71.8 "
+        "| 40.7 / 17.6 / 8.8 / 3.7 |"
+    ) in accuracy
     assert "| f | paper | 4/2 | failed: no pairs |" in accuracy
     assert speed.splitlines()[-1] == "| s | default | 90.0 | 8.0 | 6.5 | 1.5 | 98.0 | 60.0 | 1.63 |"
 
@@ -124,3 +128,20 @@ def test_scene_dir_renders_once_and_renders_a_damaged_scene_again(tmp_path):
     assert structure.scene_dir(tmp_path, "indoor", "perspective-90", TINY) == folder
     store.verify_entry(folder)  # rendered again: the files match the manifest
     assert frame.read_bytes() != b"damaged"
+
+
+def test_a_panel_runs_its_scenes_with_their_own_options(calls, tmp_path):
+    from locbench.benchmarks.panels import panel
+
+    structure.main(["--panel", "tuning", "--data", str(tmp_path), "--preset", "paper"])
+    expected = [(tmp_path, s.world, s.camera, s.config()) for s in panel("tuning")]
+    assert calls["scene"] == expected
+    assert {run[2:] for run in calls["run"]} == {(0, "paper")}  # the run seed: the default
+
+
+def test_query_figures_give_the_recalls_failures_included():
+    translation = np.array([0.005, 0.015, 0.015, np.inf])
+    rotation = np.array([0.5, 0.5, 1.5, 180.0])
+    figures = structure.query_figures(translation, rotation, np.full((4, 4), 0.01))
+    assert figures["recall_2cm_2deg"] == 0.75
+    assert figures["recall_1cm_1deg"] == 0.25
