@@ -570,5 +570,6 @@ if __name__ == "__main__":
         sys.exit(child_main(sys.argv[2:]))
     try:
         sys.exit(main())
-    except LocbenchError as exc:  # a mistake in the options, or hloc missing: one line
-        sys.exit(f"locbench: error: {exc}")
+    except LocbenchError as exc:  # bad options, or hloc missing: one line, exit code 2 as
+        print(f"locbench: error: {exc}", file=sys.stderr)  # in `locbench bench`
+        sys.exit(2)

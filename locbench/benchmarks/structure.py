@@ -282,8 +282,9 @@ def panel_scenes(
     """(world, camera, options) of every scene of ``args.panel``, None without
     ``--panel``; a LocbenchError when ``argv`` also gives an option the panel fixes.
 
-    ``argv`` is parsed again with every fixed option's default unset, so that an option
-    given with its default value is refused too.
+    ``argv`` is parsed again with every fixed option's default unset (``parser``'s
+    defaults stay so: call it once, after parsing), so that an option given with its
+    default value is refused too.
     """
     if args.panel is None:
         return None
@@ -345,5 +346,6 @@ def main(argv: list[str] | None = None) -> int:
 if __name__ == "__main__":
     try:
         sys.exit(main())
-    except LocbenchError as exc:  # a mistake in the options: one line, as before
-        sys.exit(f"locbench: error: {exc}")
+    except LocbenchError as exc:  # a mistake in the options: one line, exit code 2 as
+        print(f"locbench: error: {exc}", file=sys.stderr)  # in `locbench bench`
+        sys.exit(2)

@@ -3,6 +3,8 @@ renders by default, and covering both worlds, the three lenses and the sizes (no
 rendered here)."""
 
 import ast
+import runpy
+import sys
 from pathlib import Path
 
 import pytest
@@ -133,3 +135,17 @@ def test_panel_with_a_scene_option_is_a_one_line_error_with_exit_code_2(
     assert err == [f"locbench: error: option --panel: cannot be combined with {flags} "
                    "(the panel's scenes fix them)"]  # fmt: skip
     assert not data.exists()  # nothing rendered
+
+
+# runpy warns that the module is imported already (by this file): it runs afresh anyway
+@pytest.mark.filterwarnings("ignore:.*found in sys.modules:RuntimeWarning")
+@pytest.mark.parametrize("bench", ["structure", "peers"])
+def test_as_a_module_the_error_is_one_line_with_exit_code_2(bench, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", [bench, "--panel", "tuning", "--worlds", "indoor"])
+    with pytest.raises(SystemExit) as stop:
+        runpy.run_module(f"locbench.benchmarks.{bench}", run_name="__main__")
+    assert stop.value.code == 2
+    assert capsys.readouterr().err == (
+        "locbench: error: option --panel: cannot be combined with --worlds "
+        "(the panel's scenes fix them)\n"
+    )
