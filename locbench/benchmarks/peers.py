@@ -32,6 +32,7 @@ import numpy as np
 
 from locbench.benchmarks.structure import (
     CAMERAS,
+    RECALLS,
     WORLDS,
     add_panel_option,
     add_scene_options,
@@ -58,7 +59,6 @@ INSTALL_HINT = (
 MAPPING_PAIRS = 20  # pairs_from_poses: the nearest training images per training image
 RETRIEVED = 20  # query pairs: the top retrieved training images per query
 THUMBNAIL_WIDTH = 32  # pixels; the height keeps the aspect ratio
-RECALLS = ((0.02, 2.0), (0.01, 1.0))  # (metres, degrees), the table's two recalls
 # hloc's evaluate prints median errors with 3 decimals (metres, degrees) and recalls
 # with 2 (percent): the cross-check compares to that precision.
 HLOC_PRINT_TOLERANCE = {"median_translation_m": 5e-4, "median_rotation_deg": 5e-4, "recall": 5e-5}
