@@ -63,10 +63,12 @@ from .train import (
     TrainSetup,
     autocast,
     channels_last,
+    native_bf16,
     predict_features_with_gates,
     save_file,
     set_threads,
     split_validation,
+    uses_bf16,
     validation_used,
 )
 from .train import train as run_training
@@ -451,6 +453,14 @@ class _LearningLocalizer(Localizer):
             raise JobFailed(f"{self.name}: {len(frames)} training frame(s); training needs 2")
         device = self._device()
         conf = self.conf
+        if self._precision == "bf16" and not native_bf16(device):
+            logger.warning(
+                "%s: precision bf16 asked for, but this %s has no native bfloat16 "
+                "(AVX512-BF16 or AMX on a CPU): float32 instead, several times faster "
+                "than emulated bfloat16 (run.json's runtime_info says which ran)",
+                self.name,
+                "GPU" if device == "cuda" else "CPU",
+            )
         with _threads(self._thread_count(conf)), torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.context.seed)
             start = time.perf_counter()
@@ -832,7 +842,10 @@ class _LearningLocalizer(Localizer):
         self._infer = None
 
     def runtime_info(self) -> dict[str, Any]:
-        info: dict[str, Any] = {"device": self.context.device}
+        device = self.context.device
+        info: dict[str, Any] = {"device": device}
+        # What ran: a bf16 request falls back to float32 where bfloat16 is not native.
+        info["precision"] = "bf16" if uses_bf16(device, self._precision) else "fp32"
         if self._backbone is not None:
             info["backbone_weights"] = self._backbone.description
         else:

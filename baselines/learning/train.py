@@ -145,15 +145,27 @@ def split_validation(
 PRECISIONS = ("auto", "fp32", "bf16")
 
 
-def uses_bf16(device: str, precision: str) -> bool:
-    """Whether the networks run under bfloat16 autocast: ``bf16``, or ``auto`` on cuda.
+def native_bf16(device: str) -> bool:
+    """Whether ``device`` computes bfloat16 natively: a GPU that supports it, or a CPU
+    with AVX512-BF16 or AMX (oneDNN's check). Elsewhere bfloat16 is emulated: about 10x
+    slower than float32 for the GoogLeNet trunk on a 2-core AVX2 EPYC."""
+    if device == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
 
-    On a CPU with native bfloat16 (AVX512-BF16, AMX) this about halves the cost of a
-    training step of the convolutional trunk; elsewhere it is emulated, and slower.
+
+def uses_bf16(device: str, precision: str) -> bool:
+    """Whether the networks run under bfloat16 autocast: ``bf16``, or ``auto`` on cuda,
+    and only where the device computes it natively (:func:`native_bf16`; float32
+    elsewhere, and the fit's ``runtime_info`` says which ran).
+
+    On a CPU with native bfloat16 this about halves the cost of a training step of the
+    convolutional trunk.
     """
     if precision not in PRECISIONS:
         raise ValueError(f"unknown precision {precision!r}")
-    return precision == "bf16" or (precision == "auto" and device == "cuda")
+    wanted = precision == "bf16" or (precision == "auto" and device == "cuda")
+    return wanted and native_bf16(device)
 
 
 def autocast(device: str, precision: str = "auto"):

@@ -215,7 +215,11 @@ def test_a_model_saved_by_posenet_serves_bayesian_posenet(tiny_scene, tmp_path, 
 
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
-def test_precisions_train_and_predict(precision, tiny_scene, tmp_path, tiny_conf):
+def test_precisions_train_and_predict(precision, tiny_scene, tmp_path, tiny_conf, monkeypatch):
+    from baselines.learning import train
+
+    # The bfloat16 path, also where this CPU would only emulate it.
+    monkeypatch.setattr(train, "native_bf16", lambda device: True)
     extra = {"precision": precision, "train": {"epochs": 2}}
     loc = _fit(LstmLocalizer, tiny_scene, tmp_path / precision, tiny_conf, extra)
     predictions = loc.localize(tiny_scene.test[0])
@@ -225,9 +229,11 @@ def test_precisions_train_and_predict(precision, tiny_scene, tmp_path, tiny_conf
         PoseNetLocalizer.validate_conf(bad)
 
 
-def test_autocast_follows_the_precision():
+def test_autocast_follows_the_precision(monkeypatch):
+    from baselines.learning import train
     from baselines.learning.train import autocast, channels_last, uses_bf16
 
+    monkeypatch.setattr(train, "native_bf16", lambda device: True)
     assert uses_bf16("cuda", "auto") and not uses_bf16("cpu", "auto")
     assert uses_bf16("cpu", "bf16") and not uses_bf16("cuda", "fp32")
     with autocast("cpu", "bf16"):
@@ -239,6 +245,25 @@ def test_autocast_follows_the_precision():
     assert channels_last("cpu", "bf16") and not channels_last("cpu", "fp32")
     with pytest.raises(ValueError, match="unknown precision"):
         uses_bf16("cpu", "fp16")
+
+
+def test_bf16_falls_back_to_float32_where_it_is_not_native(monkeypatch, tiny_scene, tiny_conf):
+    """Emulated bfloat16 is about 10x slower than float32 on an AVX2 CPU: a bf16 request
+    there runs float32, says so, and runtime_info records what ran."""
+    from baselines.learning import localizers, train
+    from baselines.learning.train import autocast, channels_last, uses_bf16
+
+    monkeypatch.setattr(train, "native_bf16", lambda device: False)
+    monkeypatch.setattr(localizers, "native_bf16", lambda device: False)
+    assert not uses_bf16("cpu", "bf16") and not uses_bf16("cuda", "auto")
+    assert not channels_last("cpu", "bf16")
+    with autocast("cpu", "bf16"):
+        assert not torch.is_autocast_enabled("cpu")
+    conf = merge(PoseNetLocalizer.resolve_conf(tiny_conf), {"precision": "bf16"})
+    loc = PoseNetLocalizer(conf, RunContext())
+    assert loc.runtime_info()["precision"] == "fp32"
+    monkeypatch.setattr(train, "native_bf16", lambda device: True)
+    assert loc.runtime_info()["precision"] == "bf16"
 
 
 def test_environment_sets_the_regressor_init(tiny_scene, tiny_conf):
