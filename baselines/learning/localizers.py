@@ -74,6 +74,7 @@ from .train import (
 from .train import train as run_training
 
 logger = logging.getLogger(__name__)
+_WARNED_BF16: list[str] = []  # non-empty once this process has warned of it
 
 # Regressor init σ of the position weights by environment (the paper's values).
 POSITION_SIGMA = {"outdoor": 0.5, "indoor": 0.1}
@@ -453,12 +454,12 @@ class _LearningLocalizer(Localizer):
             raise JobFailed(f"{self.name}: {len(frames)} training frame(s); training needs 2")
         device = self._device()
         conf = self.conf
-        if self._precision == "bf16" and not native_bf16(device):
+        if self._precision == "bf16" and not native_bf16(device) and not _WARNED_BF16:
+            _WARNED_BF16.append(device)  # once a process: every learner of a run would say it
             logger.warning(
-                "%s: precision bf16 asked for, but this %s has no native bfloat16 "
-                "(AVX512-BF16 or AMX on a CPU): float32 instead, several times faster "
+                "precision bf16 asked for, but this %s has no native bfloat16 (a CPU "
+                "needs AVX512-BF16 or AMX): the learners run float32, several times faster "
                 "than emulated bfloat16 (run.json's runtime_info says which ran)",
-                self.name,
                 "GPU" if device == "cuda" else "CPU",
             )
         with _threads(self._thread_count(conf)), torch.random.fork_rng(devices=[]):

@@ -299,7 +299,15 @@ class SfmSiftLocalizer(Localizer):
             "fit_s": time.perf_counter() - start,
         }
         self.fit_info["vocabulary"] = self._vocabulary_note(words, len(descriptors))
-        log.info("sfm-sift map: %s", self.fit_info)
+        info = self.fit_info
+        log.info(
+            "sfm-sift: %s of %d training images registered, %s points, in %.1f s",
+            info.get("registered_images", "?"),
+            info["train_images"],
+            info.get("points3D", "?"),
+            info["fit_s"],
+        )
+        log.debug("sfm-sift map: %s", info)  # every figure, with -v; also in run.json
 
     def _model(
         self,
