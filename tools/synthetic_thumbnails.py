@@ -19,7 +19,6 @@ import numpy as np
 
 from locbench import store
 from locbench.datasets.synthetic import generator
-from locbench.datasets.synthetic.render import Renderer, image_circle_deg
 from locbench.errors import LocbenchError
 from locbench.runfolder import Predictions, load_run
 from locbench.thumbnails import thumbnail_jpeg
@@ -37,9 +36,7 @@ def scene_thumbnails(run_dir: Path, scene: str, truth) -> int:
     config = generator.SyntheticConfig()
     lens = generator.parse_camera(camera, config.width, config.height)
     planned = generator.plan_scene(world, config)
-    circle = image_circle_deg(lens)
-    renderer = Renderer(planned.world.geometry, lens, config.supersample, circle)
-    fill = generator.mean_fill_colour(planned, lens) if circle is not None else (0.0, 0.0, 0.0)
+    renderer, fill = generator.scene_renderer(planned, lens, config)
     names = list(truth["frame"])
     centres = truth[["gt_cx", "gt_cy", "gt_cz"]].to_numpy(dtype=np.float64)
     poses = []

@@ -37,6 +37,7 @@ from locbench.benchmarks.structure import (
     add_panel_option,
     add_scene_options,
     panel_scenes,
+    recall_key,
     scene_dir,
 )
 from locbench.datasets.synthetic.cli import config_from_args
@@ -201,11 +202,6 @@ def parse_hloc_evaluation(text: str) -> dict[str, float]:
     for cm, deg, percent in _HLOC_RECALL.findall(text):
         out[f"recall_{cm}cm_{deg}deg"] = float(percent) / 100
     return out
-
-
-def recall_key(metres: float, degrees: float) -> str:
-    """``recall_2cm_2deg`` for (0.02, 2.0)."""
-    return f"recall_{round(100 * metres)}cm_{round(degrees)}deg"
 
 
 def disagreements(hloc: dict[str, float], ours: dict[str, float]) -> list[str]:

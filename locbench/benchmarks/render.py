@@ -24,6 +24,7 @@ from locbench.datasets.synthetic.generator import (
     generate_scene,
     parse_camera,
     plan_scene,
+    scene_renderer,
 )
 from locbench.datasets.synthetic.render import Renderer, image_circle_deg
 from locbench.datasets.synthetic.world import WORLDS
@@ -76,13 +77,7 @@ def save_frames(folder: Path, size: tuple[int, int] = (320, 240)) -> list[Path]:
         pose = planned.train[0][len(planned.train[0]) // 3]
         for camera in CAMERAS:
             lens = parse_camera(camera, config.width, config.height)
-            circle = image_circle_deg(lens)
-            renderer = Renderer(planned.world.geometry, lens, config.supersample, circle)
-            fill = (0.0, 0.0, 0.0)
-            if circle is not None:
-                from locbench.datasets.synthetic.generator import mean_fill_colour
-
-                fill = mean_fill_colour(planned, lens)
+            renderer, fill = scene_renderer(planned, lens, config)
             image = renderer.render(pose, planned.world.lighting_train).finish(fill)
             small = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
             path = folder / f"{world}-{camera}.png"

@@ -34,6 +34,13 @@ DEFAULT_WORLDS = ("urban-canyon",)  # the default scene; the others on request
 DEFAULT_CAMERAS = ("perspective-90",)
 SCENE = SyntheticConfig()  # the default scene's options
 RECALLS = ((0.02, 2.0), (0.01, 1.0))  # (metres, degrees): bench peers' two recalls
+
+
+def recall_key(metres: float, degrees: float) -> str:
+    """``recall_2cm_2deg`` for (0.02, 2.0)."""
+    return f"recall_{round(100 * metres)}cm_{round(degrees)}deg"
+
+
 # the map's figures a row copies from the fitted localizer's runtime_info
 MAP_FIGURES = (
     "points3D",
@@ -164,10 +171,7 @@ def query_figures(
     localized = np.isfinite(translation)
     return dict(
         localized_fraction=float(localized.mean()),
-        **{
-            f"recall_{round(100 * m)}cm_{round(d)}deg": recall(translation, rotation, m, d)
-            for m, d in RECALLS
-        },
+        **{recall_key(m, d): recall(translation, rotation, m, d) for m, d in RECALLS},
         median_translation_m=float(np.median(translation)),
         median_rotation_deg=float(np.median(rotation)),
         median_translation_localized_m=float(np.median(translation[localized]))
@@ -211,9 +215,8 @@ def markdown(rows: list[dict[str, Any]]) -> str:
                 "fit_vocabulary_s",
             )
         )
-        recalls = " / ".join(
-            f"{100 * r[k]:.0f}%" if k in r else "-" for k in ("recall_2cm_2deg", "recall_1cm_1deg")
-        )
+        keys = (recall_key(m, d) for m, d in RECALLS)
+        recalls = " / ".join(f"{100 * r[k]:.0f}%" if k in r else "-" for k in keys)
         accuracy.append(
             f"{name}| {r['train']}/{r['test']} | {100 * r['localized_fraction']:.1f}% "
             f"| {100 * r['median_translation_m']:.2f} | {r['median_rotation_deg']:.3f} "

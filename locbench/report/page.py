@@ -530,7 +530,7 @@ def run_page_html(page: RunPage) -> str:
     for section in page.sections:
         if len(page.sections) > 1:
             body.append(f"<h3>{_e(section.title)}</h3>")
-        body.append(table_html(section.table, table_id=f"paper-{_slug(section.title)}"))
+        body.append(table_html(section.table, table_id=f"paper-{slug(section.title)}"))
         body.append(f'<p class="caption">{_e(section.caption)}</p>')
         body.append(
             f"<details><summary>What the cells mean (full caption)</summary>"
@@ -571,8 +571,9 @@ def run_page_html(page: RunPage) -> str:
     return _document(page.title, "\n".join(body), script=True)
 
 
-def _slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9_-]+", "-", text).strip("-") or "x"
+def slug(text: object) -> str:
+    """``text`` as a file-name and HTML-id part: runs of other characters as one ``-``."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", str(text)).strip("-") or "x"
 
 
 def _paragraphs(text: str) -> str:

@@ -10,7 +10,6 @@ outputs. The files it writes: docs/run-folders.md, "The layout".
 from __future__ import annotations
 
 import dataclasses
-import re
 import shlex
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -160,10 +159,6 @@ def _printed(job_set: run_statistics.JobSet, markdown: str) -> str:
     return f"{job_set.dataset}\n\n{markdown}\n"
 
 
-def _slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]+", "-", str(text)).strip("-") or "x"
-
-
 def run_thresholds(run: RunFiles) -> tuple[run_statistics.Threshold, ...]:
     """The recall thresholds the run is scored with: the defaults and run.json's."""
     return run_statistics.recall_thresholds(run.manifest.get("thresholds") or ())
@@ -195,7 +190,7 @@ def _scene_plots(
     if not jobs:
         return []
     section = f"{job_set.dataset} / {scene}"
-    stem = f"{_slug(job_set.dataset)}_{_slug(scene)}"
+    stem = f"{page.slug(job_set.dataset)}_{page.slug(scene)}"
     out = []
     unit = job_set.unit(scene)
     if unit != METRES:  # the default recalls are metres: not for a scene in model units
@@ -246,7 +241,7 @@ def _scene_plots(
             unit=unit,
         )
         caption = f"{section} / {sequence}: trajectories"
-        path = f"{_PLOTS_DIR}/trajectory_{stem}_{_slug(sequence)}.png"
+        path = f"{_PLOTS_DIR}/trajectory_{stem}_{page.slug(sequence)}.png"
         out.append((PlotLink(section, caption, path), plots.figure_png(figure)))
     return out
 

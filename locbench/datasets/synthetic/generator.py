@@ -210,6 +210,17 @@ def mean_fill_colour(planned: PlannedScene, camera: Camera) -> tuple[float, floa
     return (float(mean[0]), float(mean[1]), float(mean[2]))
 
 
+def scene_renderer(
+    planned: PlannedScene, lens: Camera, config: SyntheticConfig
+) -> tuple[Renderer, tuple[float, float, float]]:
+    """The renderer of a planned scene's frames through ``lens``, and the colour outside
+    its image circle (the scene's mean colour for a fisheye; black without a circle)."""
+    circle = image_circle_deg(lens)
+    renderer = Renderer(planned.world.geometry, lens, config.supersample, circle)
+    fill = mean_fill_colour(planned, lens) if circle is not None else (0.0, 0.0, 0.0)
+    return renderer, fill
+
+
 def generate_scene(
     out_dir: Path,
     world: str,
@@ -240,8 +251,7 @@ def generate_scene(
     try:
         planned = plan_scene(world, config)
         circle = image_circle_deg(lens)
-        renderer = Renderer(planned.world.geometry, lens, config.supersample, circle)
-        fill = mean_fill_colour(planned, lens) if circle is not None else (0.0, 0.0, 0.0)
+        renderer, fill = scene_renderer(planned, lens, config)
         title = f"rendering {world}-{camera}"
         frames = _render_walks(tmp, out_dir, planned, config, renderer, fill, title, progress)
         _write_scene_files(tmp, frames.splits, lens, circle)
