@@ -260,6 +260,31 @@ def locbench_evaluation(folder: Path, results: Path, work: Path) -> dict[str, fl
     return read_run_errors(run)
 
 
+def read_query_errors(run: Path) -> dict[str, list[float]]:
+    """Test frame name -> [translation error (m), rotation error (°)] of the one job in
+    run folder ``run``, as its ``predictions.csv`` gives them (inf for a frame not
+    localized)."""
+    from locbench.runfolder import read_job_predictions
+
+    (job,) = [d.name for d in (run / "jobs").iterdir() if d.is_dir()]
+    frame = read_job_predictions(run, job)
+    if frame is None:
+        raise LocbenchError(f"{run}: job {job} has no usable predictions")
+    errors = frame[["translation_error_m", "rotation_error_deg"]].to_numpy(float)
+    errors[~frame["localized"].to_numpy(bool)] = np.inf
+    return {name: [float(t), float(r)] for name, (t, r) in zip(frame["frame"], errors, strict=True)}
+
+
+def paired_wins(a: dict[str, list[float]], b: dict[str, list[float]]) -> dict[str, int]:
+    """Over the queries both pipelines were given: on how many ``a``'s translation error
+    is lower than ``b``'s (``a``), higher (``b``) or equal (``tie``: both failed, or the
+    same error). Errors as :func:`read_query_errors` gives them."""
+    shared = sorted(a.keys() & b.keys())
+    ta = np.array([a[n][0] for n in shared], float)
+    tb = np.array([b[n][0] for n in shared], float)
+    return {"a": int((ta < tb).sum()), "b": int((ta > tb).sum()), "tie": int((ta == tb).sum())}
+
+
 def read_run_errors(run: Path) -> dict[str, float]:
     """Median errors and the table's recalls of the one job in run folder ``run``, as
     its ``metrics.csv`` gives them (locbench's own statistics, not computed again)."""
@@ -414,6 +439,7 @@ def child_main(argv: list[str]) -> int:
         test = CambridgeDataset().load_scene(folder.parent, folder.name).test_frames
         row["hloc_evaluate"] = hloc_evaluation(test, work / "results.txt", work)
         row["locbench_evaluate"] = locbench_evaluation(folder, work / "results.txt", work)
+        row["query_errors"] = read_query_errors(work / "locbench-run")
         row["evaluations_disagree"] = disagreements(row["hloc_evaluate"], row["locbench_evaluate"])
     (work / "row.json").write_text(json.dumps(row, indent=2) + "\n", encoding="utf-8")
     return 0
@@ -513,6 +539,14 @@ def markdown(scene: str, rows: Sequence[dict[str, Any]]) -> str:
     lines = [f"**{scene}**", "", "| | " + " | ".join(names) + " |", "|:--|" + ":--|" * len(rows)]
     for i, label in enumerate(ROWS):
         lines.append(f"| {label} | " + " | ".join(c[i] for c in columns) + " |")
+    errors = [r.get("query_errors") for r in rows]
+    if len(rows) == 2 and all(errors):
+        wins = paired_wins(errors[0], errors[1])
+        n, ties = sum(wins.values()), f" ({wins['tie']} ties)" if wins["tie"] else ""
+        lines.append(
+            f"| lower translation error, query by query | {wins['a']} of {n}{ties} "
+            f"| {wins['b']} of {n}{ties} |"
+        )
     return "\n".join(lines)
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from numpy import inf
 
 from locbench.benchmarks import peers
 from locbench.cameras import EquidistantFisheyeCamera, PinholeCamera
@@ -232,8 +233,31 @@ def test_the_table_has_a_column_per_pipeline_and_says_what_localized_means():
         "| threads (CPU time / wall) | 1.0 (1 declared CPU) | 1.4 mapping, 1.1 queries |"
     )
     assert lines[-1] == "| hloc's `evaluate` on the same results.txt | agrees | agrees |"
+    assert "query by query" not in "\n".join(lines)  # without the per-query errors
+    sfm["query_errors"] = {"a": [0.01, 0.1], "b": [0.02, 0.1], "c": [inf, inf], "d": [0.5, 1]}
+    hloc["query_errors"] = {"a": [0.02, 0.1], "b": [0.01, 0.1], "c": [inf, inf], "d": [0.4, 1]}
+    paired = peers.markdown("s", [sfm, hloc]).splitlines()[-1]
+    assert (
+        paired == "| lower translation error, query by query | 1 of 4 (1 ties) | 2 of 4 (1 ties) |"
+    )
     failed = peers.markdown("s", [{"pipeline": "hloc", "failed": "exit status 1"}])
     assert "| median error | failed: exit status 1 |" in failed
+
+
+def test_per_query_errors_come_from_locbench_evaluate_and_count_a_missing_query(tmp_path):
+    from locbench.datasets.cambridge import CambridgeDataset
+    from locbench.results import format_pose_lines
+
+    folder = peers.scene_dir(tmp_path / "data", "urban-canyon", "perspective-90", TINY)
+    first, second = CambridgeDataset().load_scene(folder.parent, folder.name).test_frames
+    shifted = first.cam_from_world.t + np.array([0.0, 0.0, 0.3])  # 30 cm along the axis
+    results = tmp_path / "results.txt"
+    results.write_text(format_pose_lines([(first.name, first.cam_from_world.quat, shifted)]))
+    peers.locbench_evaluation(folder, results, tmp_path)
+    errors = peers.read_query_errors(tmp_path / "locbench-run")
+    assert errors.keys() == {first.name, second.name}
+    assert errors[first.name] == pytest.approx([0.3, 0.0], abs=1e-9)
+    assert errors[second.name] == [np.inf, np.inf]  # not in results.txt: not localized
 
 
 TINY = SyntheticConfig(
