@@ -49,7 +49,7 @@ description = (
 default_conf: dict[str, Any] = {
     "worlds": list(WORLDS),
     "cameras": list(CAMERAS),
-    "localizers": ["posenet", "lstm", "lstm-reg", "sfm-sift", "retrieval"],
+    "localizers": ["posenet", "lstm", "lstm-reg", "scr", "sfm-sift", "retrieval"],
     "scene": STUDY_SCENE,
 }
 presets: dict[str, dict[str, Any]] = {
