@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from locbench import store
 from locbench.benchmarks.structure import (
     CAMERAS,
     RECALLS,
@@ -550,6 +551,71 @@ def markdown(scene: str, rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _ratio(a: float, b: float) -> str:
+    return f"{a:.0f} / {b:.0f} ({a / b:.2f})"
+
+
+def summary(rows: Sequence[dict[str, Any]]) -> str:
+    """One line per scene where both pipelines ran: sfm-sift's figure / hloc's, and for the
+    times their ratio (hloc's per-query time with its retrieval); empty without such a
+    scene. The figures of the scene tables (:func:`markdown`), side by side."""
+    by_scene: dict[str, dict[str, dict[str, Any]]] = {}
+    for row in rows:
+        by_scene.setdefault(row["scene"], {})[row["pipeline"]] = row
+    lines = []
+    for scene, pair in by_scene.items():
+        ours, theirs = pair.get("sfm-sift"), pair.get("hloc")
+        if ours is None or theirs is None or "failed" in ours or "failed" in theirs:
+            continue
+        a, b = ours["locbench_evaluate"], theirs["locbench_evaluate"]
+        recall = recall_key(*RECALLS[0])
+        wins = paired_wins(ours["query_errors"], theirs["query_errors"])
+        size = f"{ours['width']}x{ours['height']}" if "width" in ours else ""
+        lines.append(
+            f"| {scene} | {size} "
+            f"| {100 * a['median_translation_m']:.2f} / {100 * b['median_translation_m']:.2f} "
+            f"| {a['median_rotation_deg']:.3f} / {b['median_rotation_deg']:.3f} "
+            f"| {_percent(a[recall])} / {_percent(b[recall])} "
+            f"| {wins['a']} / {wins['b']} of {sum(wins.values())} "
+            f"| {_ratio(ours['per_query_ms'], theirs['per_query_ms'] + theirs['retrieval_ms'])} "
+            f"| {_ratio(ours['mapping_s'], theirs['mapping_s'])} |"
+        )
+    if not lines:
+        return ""
+    header = (
+        "| scene | size | median t (cm) | median R (°) | recall (2 cm, 2°) "
+        "| closer on the same query | per query (ms) | mapping (s) |"
+    )
+    note = (
+        "Each cell: sfm-sift (defaults) / hloc's SIFT pipeline; times: their ratio in "
+        "parentheses, hloc's per-query time with its retrieval."
+    )
+    return "\n".join([header, "|---" * 8 + "|", *lines, "", note])
+
+
+def tables_text(rows: Sequence[dict[str, Any]]) -> str:
+    """The scene tables (:func:`markdown`, in the rows' scene order), then the summary."""
+    by_scene: dict[str, list[dict[str, Any]]] = {}
+    for row in rows:
+        by_scene.setdefault(row["scene"], []).append(row)
+    tables = [markdown(scene, scene_rows) for scene, scene_rows in by_scene.items()]
+    return "\n\n".join([*tables, summary(rows)]).rstrip()
+
+
+def read_rows(path: Path) -> list[dict[str, Any]]:
+    """The rows a run wrote with ``--json``; a LocbenchError naming the file when it
+    cannot be read or holds no rows."""
+    try:
+        rows = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LocbenchError(f"{path}: cannot read the rows of a bench peers run: {exc}") from None
+    if not isinstance(rows, list) or not all(
+        isinstance(r, dict) and {"scene", "pipeline"} <= r.keys() for r in rows
+    ):
+        raise LocbenchError(f"{path}: not the rows of a bench peers run (--json)")
+    return rows
+
+
 def scenes_from_args(worlds: list[str] | None, cameras: list[str] | None) -> list[tuple[str, str]]:
     """The (world, camera) pairs to run: the default four when neither option is given,
     else every world with every camera (a missing option: the default scene's)."""
@@ -567,7 +633,21 @@ def main(argv: list[str] | None = None) -> int:
     add_scene_options(parser)
     add_panel_option(parser)
     parser.add_argument("--json", type=Path, help="also write the rows to this file")
+    parser.add_argument(
+        "--tables-from",
+        type=Path,
+        metavar="JSON",
+        help="print the tables of the rows an earlier run wrote with --json; runs nothing",
+    )
     args = parser.parse_args(argv)
+    if args.tables_from is not None:
+        given = argv if argv is not None else sys.argv[1:]
+        if others := [a for a in given if a.startswith("--") and a != "--tables-from"]:
+            raise LocbenchError(
+                f"option --tables-from: runs nothing, so {', '.join(others)} would be ignored"
+            )
+        print(tables_text(read_rows(args.tables_from)))
+        return 0
     scenes = panel_scenes(parser, argv, args)  # before hloc is looked for: a usage error
     if "hloc" in args.pipelines and (missing := hloc_missing()) is not None:
         raise LocbenchError(missing)
@@ -577,21 +657,20 @@ def main(argv: list[str] | None = None) -> int:
     # the run seed: --seed's without a panel, as before (a panel fixes its scenes' seeds)
     seed = 0 if args.panel else args.seed
     rows: list[dict[str, Any]] = []
-    tables = []
     for world, camera, config in scenes:
         start = time.perf_counter()
         folder = scene_dir(args.data, world, camera, config)
         print(f"# {world} / {camera}: scene ready in {time.perf_counter() - start:.0f} s",
               file=sys.stderr, flush=True)  # fmt: skip
-        scene_rows = [{**measure(p, folder, {}, seed), "panel": args.panel}
+        size = {"width": config.width, "height": config.height}
+        scene_rows = [{**measure(p, folder, {}, seed), "panel": args.panel, **size}
                       for p in args.pipelines]  # fmt: skip
         rows += scene_rows
-        tables.append(markdown(folder.name, scene_rows))
-        print(tables[-1], file=sys.stderr, flush=True)
+        print(markdown(folder.name, scene_rows), file=sys.stderr, flush=True)
         if args.json:  # after every scene: an interrupted run keeps the scenes it ran
             args.json.parent.mkdir(parents=True, exist_ok=True)
-            args.json.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
-    print("\n\n".join(tables))
+            store.write_text(args.json, json.dumps(rows, indent=2) + "\n")
+    print(tables_text(rows))
     return 0 if all("failed" not in r for r in rows) else 1
 
 

@@ -244,6 +244,59 @@ def test_the_table_has_a_column_per_pipeline_and_says_what_localized_means():
     assert "| median error | failed: exit status 1 |" in failed
 
 
+def test_the_summary_sets_both_pipelines_side_by_side_with_the_time_ratios():
+    sfm = _row("sfm-sift", width=960, height=540, per_query_ms=170.0, mapping_s=45.0)
+    hloc = _row("hloc", retrieval_ms=30.0, per_query_ms=650.0, mapping_s=90.0)
+    sfm["query_errors"] = {"a": [0.01, 0.1], "b": [0.01, 0.1]}
+    hloc["query_errors"] = {"a": [0.02, 0.1], "b": [0.01, 0.1]}
+    for row in (sfm, hloc):
+        row["scene"] = "s"
+    lines = peers.summary([sfm, hloc, {"scene": "t", "pipeline": "hloc"}]).splitlines()
+    assert lines[0].startswith("| scene | size | median t (cm) |")
+    assert lines[2] == (
+        "| s | 960x540 | 0.88 / 0.88 | 0.032 / 0.032 | 96 % / 96 % | 1 / 0 of 2 "
+        "| 170 / 680 (0.25) | 45 / 90 (0.50) |"
+    )  # scene t has no sfm-sift row: not summarized
+    assert len(lines) == 5 and lines[-1].startswith("Each cell: sfm-sift (defaults) / hloc")
+    assert peers.summary([sfm]) == ""
+
+
+def _peers(*argv: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run(
+        [sys.executable, "-m", "locbench.benchmarks.peers", *argv],
+        capture_output=True, text=True, env=env, check=False,
+    )  # fmt: skip
+
+
+def test_tables_from_an_earlier_run_print_its_tables_and_nothing_runs(tmp_path):
+    sfm = _row("sfm-sift", cpus=1, threads=1.0, median_total_ms=98.2, scene="s")
+    rows = tmp_path / "rows.json"
+    rows.write_text(json.dumps([sfm]), encoding="utf-8")
+    done = _peers("--tables-from", str(rows))
+    assert done.returncode == 0, done.stderr
+    assert done.stdout == peers.tables_text([sfm]) + "\n"
+    assert done.stdout.startswith("**s**\n")
+    for bad, message in [("{", "cannot read the rows"), ('{"a": 1}', "not the rows")]:
+        rows.write_text(bad, encoding="utf-8")
+        done = _peers("--tables-from", str(rows))
+        assert done.returncode == 2
+        assert done.stderr == f"locbench: error: {rows}: {message}" + done.stderr.split(message)[1]
+        assert len(done.stderr.strip().splitlines()) == 1
+    done = _peers("--tables-from", str(rows), "--panel", "test")
+    assert done.returncode == 2
+    assert done.stderr == (
+        "locbench: error: option --tables-from: runs nothing, so --panel would be ignored\n"
+    )
+
+
+def test_the_committed_test_panel_tables_are_what_the_landed_code_prints_of_its_rows():
+    rows = peers.read_rows(ROOT / "reports/peers/test-panel.json")
+    text = (ROOT / "reports/peers/test-panel.md").read_text(encoding="utf-8")
+    assert text == peers.tables_text(rows) + "\n"
+    assert {r["panel"] for r in rows} == {"test"}
+
+
 def test_per_query_errors_come_from_locbench_evaluate_and_count_a_missing_query(tmp_path):
     from locbench.datasets.cambridge import CambridgeDataset
     from locbench.results import format_pose_lines
