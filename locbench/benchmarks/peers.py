@@ -4,9 +4,11 @@
 as ``locbench bench structure`` does and runs ``sfm-sift`` and hloc's SIFT pipeline on
 each, every pipeline in a child process of its own; both pipelines' poses are scored by
 hloc's ``evaluate`` and by ``locbench evaluate``, and one Markdown table per scene
-compares them (``--json`` also writes the rows); ``--panel tuning|test`` runs a panel's
-scenes (:mod:`locbench.benchmarks.panels`). The pipelines, how to install hloc and
-the figures: docs/benchmarks.md, "sfm-sift beside hloc's SIFT pipeline".
+compares them, a summary line per scene after them (``--json`` also writes the rows,
+``--tables-from`` prints the tables of rows written before); ``--panel tuning|test``
+runs a panel's scenes (:mod:`locbench.benchmarks.panels`). The pipelines, how to
+install hloc and the figures: docs/benchmarks.md, "sfm-sift beside hloc's SIFT
+pipeline".
 """
 
 from __future__ import annotations
