@@ -269,7 +269,10 @@ def read_query_errors(run: Path) -> dict[str, list[float]]:
     localized)."""
     from locbench.runfolder import read_job_predictions
 
-    (job,) = [d.name for d in (run / "jobs").iterdir() if d.is_dir()]
+    jobs = store.job_ids_on_disk(run)
+    if len(jobs) != 1:
+        raise LocbenchError(f"{run}: expected one job, found {len(jobs)}")
+    (job,) = jobs
     frame = read_job_predictions(run, job)
     if frame is None:
         raise LocbenchError(f"{run}: job {job} has no usable predictions")
@@ -444,7 +447,7 @@ def child_main(argv: list[str]) -> int:
         row["locbench_evaluate"] = locbench_evaluation(folder, work / "results.txt", work)
         row["query_errors"] = read_query_errors(work / "locbench-run")
         row["evaluations_disagree"] = disagreements(row["hloc_evaluate"], row["locbench_evaluate"])
-    (work / "row.json").write_text(json.dumps(row, indent=2) + "\n", encoding="utf-8")
+    store.write_json(work / "row.json", row)  # inf (a query not localized) as "inf"
     return 0
 
 
@@ -465,7 +468,7 @@ def measure(pipeline: str, folder: Path, conf: dict[str, Any], seed: int = 0) ->
                 "scene": folder.name,
                 "failed": f"exit status {run.status}",
             }
-        row = json.loads(row_file.read_text(encoding="utf-8"))
+        row = store.read_json(row_file)
     row.update(
         cpu_s=run.cpu_s,
         wall_s=run.wall_s,
@@ -608,7 +611,7 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
     """The rows a run wrote with ``--json``; a LocbenchError naming the file when it
     cannot be read or holds no rows."""
     try:
-        rows = json.loads(path.read_text(encoding="utf-8"))
+        rows = store.read_json(path)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise LocbenchError(f"{path}: cannot read the rows of a bench peers run: {exc}") from None
     if not isinstance(rows, list) or not all(
@@ -671,7 +674,7 @@ def main(argv: list[str] | None = None) -> int:
         print(markdown(folder.name, scene_rows), file=sys.stderr, flush=True)
         if args.json:  # after every scene: an interrupted run keeps the scenes it ran
             args.json.parent.mkdir(parents=True, exist_ok=True)
-            store.write_text(args.json, json.dumps(rows, indent=2) + "\n")
+            store.write_json(args.json, rows)
     print(tables_text(rows))
     return 0 if all("failed" not in r for r in rows) else 1
 

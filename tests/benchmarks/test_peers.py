@@ -283,6 +283,11 @@ def test_tables_from_an_earlier_run_print_its_tables_and_nothing_runs(tmp_path):
         assert done.returncode == 2
         assert done.stderr == f"locbench: error: {rows}: {message}" + done.stderr.split(message)[1]
         assert len(done.stderr.strip().splitlines()) == 1
+    # a query not localized (inf) goes through --json as standard JSON and comes back
+    sfm["query_errors"] = {"c": [inf, inf]}
+    peers.store.write_json(rows, [sfm])
+    assert "Infinity" not in rows.read_text(encoding="utf-8")
+    assert peers.read_rows(rows)[0]["query_errors"] == {"c": [inf, inf]}
     done = _peers("--tables-from", str(rows), "--panel", "test")
     assert done.returncode == 2
     assert done.stderr == (
