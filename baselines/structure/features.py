@@ -24,7 +24,13 @@ DESCRIPTOR_SCALE = 512.0
 FEATURE_DEFAULTS: Mapping[str, Any] = {
     "feature_backend": "opencv",  # "opencv" (RootSIFT from cv2.SIFT) | "pycolmap"
     "max_num_features": 4096,  # SIFT features per image (COLMAP keeps the larger scales)
-    "max_image_size": 1600,  # longer side, pixels; larger images are downscaled for SIFT
+    # Longer side, pixels; larger images are downscaled for SIFT, whose first octave is
+    # the image upsampled twice (OpenCV always upsamples): at 720 a 1280x720 image is
+    # SIFTed from 1440x810, not 2560x1440. Chosen on the tuning panel (1600, 960, 800,
+    # 720, 640 tried): the most accurate value meeting the mapping and query time
+    # targets against hloc there; docs/benchmarks.md, "Defaults chosen on the tuning
+    # panel". Images up to 720 px (the default scene, 7-Scenes) are not resized.
+    "max_image_size": 720,
     # DoG peak threshold (image in [0, 1]); OpenCV's contrastThreshold is the same test
     # times its 3 layers per octave (0.025 here). COLMAP's default, 0.0066667, found 17%
     # more keypoints at 1.15-1.23x the query time, and medians the paired rule could not

@@ -142,6 +142,9 @@ class SfmSiftLocalizer(Localizer):
             "ransac_max_error_px": math.sqrt(10.0),
             "dlt_refine": False,
             "min_inliers": 12,
+            # SIFT at up to 1600 px, the suite's value when the preset was written (the
+            # default is now smaller: a speed trade the paper did not make).
+            "max_image_size": 1600,
         }
     }
 

@@ -44,6 +44,16 @@ def test_downscale_reports_the_factor_applied_to_each_axis():
     assert same is image and factors == (1.0, 1.0)
 
 
+def test_the_default_size_keeps_vga_and_shrinks_hd():
+    """640x480 (the default scene, 7-Scenes) is SIFTed as it is; 1280x720 at 720x405, so
+    OpenCV's upsampled first octave is 1440x810, near the image's own size."""
+    size = FEATURE_DEFAULTS["max_image_size"]
+    vga = np.zeros((480, 640), np.uint8)
+    assert downscale(vga, size)[0] is vga
+    small, factors = downscale(np.zeros((720, 1280), np.uint8), size)
+    assert small.shape == (405, 720) and factors == (720 / 1280, 405 / 720)
+
+
 @pytest.mark.parametrize("backend", ["opencv", "pycolmap"])
 @pytest.mark.parametrize("max_image_size", [1600, 400])
 def test_keypoints_land_on_blob_centres_in_colmap_pixels(backend, max_image_size):

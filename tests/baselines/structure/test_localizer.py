@@ -68,6 +68,7 @@ def test_paper_preset_localizes_with_per_word_means_and_the_paper_vocabulary(
     assert conf["min_inliers"] == 12
     # N_t = 100 and the 0.7 ratio, whatever the defaults are.
     assert conf["max_correspondences"] == 100 and conf["ratio_test"] == 0.7
+    assert conf["max_image_size"] == 1600  # SIFT's size as the preset first ran it
     indoor = RunContext(seed=0, environment="indoor", scene="test/street")
     localizer = SfmSiftLocalizer(conf, context=indoor)
     localizer.fit(pinhole_street.train, tmp_path)
