@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from locbench import store
 from locbench.benchmarks.panels import PANELS, panel
 from locbench.config import parse_assignments
 from locbench.datasets.synthetic.cli import config_from_args
@@ -341,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
         print(markdown(rows[-1:]), file=sys.stderr, flush=True)
         if args.json:  # after every scene: an interrupted run keeps the scenes it ran
             args.json.parent.mkdir(parents=True, exist_ok=True)
-            args.json.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+            store.write_json(args.json, rows)  # atomic; a median of inf as "inf"
     print(markdown(rows))
     return 0 if all("failed" not in r for r in rows) else 1
 
