@@ -271,6 +271,8 @@ def markdown(
             f"[{d.rotation_low_deg:+.4f}, {d.rotation_high_deg:+.4f}] (p = {d.p_rotation:.3f}): "
             + ("within noise" if within_noise(d) else "separated")
         )
+    if choice.differences:
+        lines.append("")
     if choice.chosen is None:
         lines.append(f"Chosen: none (no value meets every target); {option} stays as it is.")
     else:
