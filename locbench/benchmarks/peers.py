@@ -43,6 +43,7 @@ from locbench.benchmarks.structure import (
     recall_key,
     scene_dir,
 )
+from locbench.benchmarks.structure import read_rows as structure_rows
 from locbench.datasets.synthetic.cli import config_from_args
 from locbench.errors import LocbenchError
 from locbench.machine import peak_memory_mb, run_child
@@ -609,16 +610,8 @@ def tables_text(rows: Sequence[dict[str, Any]]) -> str:
 
 def read_rows(path: Path) -> list[dict[str, Any]]:
     """The rows a run wrote with ``--json``; a LocbenchError naming the file when it
-    cannot be read or holds no rows."""
-    try:
-        rows = store.read_json(path)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise LocbenchError(f"{path}: cannot read the rows of a bench peers run: {exc}") from None
-    if not isinstance(rows, list) or not all(
-        isinstance(r, dict) and {"scene", "pipeline"} <= r.keys() for r in rows
-    ):
-        raise LocbenchError(f"{path}: not the rows of a bench peers run (--json)")
-    return rows
+    cannot be read or holds other rows."""
+    return structure_rows(path, "a bench peers run", frozenset({"scene", "pipeline"}))
 
 
 def scenes_from_args(worlds: list[str] | None, cameras: list[str] | None) -> list[tuple[str, str]]:

@@ -233,6 +233,21 @@ def markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(accuracy) + "\n\n" + "\n".join(speed)
 
 
+def read_rows(path: Path, what: str, keys: frozenset[str] = frozenset({"scene"})) -> list[dict]:
+    """The rows a benchmark run wrote with ``--json`` (``what``: which, for the message),
+    each a dict with ``keys``; a LocbenchError naming the file when it cannot be read or
+    holds other than such rows."""
+    try:
+        rows = store.read_json(path)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LocbenchError(f"{path}: cannot read the rows of {what}: {exc}") from None
+    if not isinstance(rows, list) or not all(
+        isinstance(r, dict) and keys <= r.keys() for r in rows
+    ):
+        raise LocbenchError(f"{path}: not the rows of {what} (--json)")
+    return rows
+
+
 def add_scene_options(parser: argparse.ArgumentParser) -> None:
     """The options of the rendered scenes (``--data``, sizes, ``--seed``), with the
     default scene's values, shared by ``bench structure`` and ``bench peers``; read them

@@ -24,7 +24,6 @@ Rows of the test panel are refused: defaults are chosen on the tuning panel only
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -33,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from locbench import store
 from locbench.benchmarks.panels import panel
+from locbench.benchmarks.structure import read_rows
 from locbench.errors import LocbenchError
 from locbench.run_statistics import PairedDifference, QueryErrors, average_paired_difference
 
@@ -167,11 +166,10 @@ def _query_errors(row: dict[str, Any], where: str) -> QueryErrors:
 
 
 def _read(path: Path, what: str) -> list[dict[str, Any]]:
-    try:
-        rows = store.read_json(path)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise LocbenchError(f"{path}: cannot read the rows of {what}: {exc}") from None
-    if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) for r in rows):
+    """Rows of ``what`` (``structure.read_rows``): at least one, all of the tuning panel,
+    none failed."""
+    rows = read_rows(path, what)
+    if not rows:
         raise LocbenchError(f"{path}: not the rows of {what} (--json)")
     for row in rows:
         if row.get("panel") != "tuning":

@@ -1,11 +1,14 @@
 """Choosing a default from tuning-panel rows (locbench/benchmarks/tuning.py)."""
 
+import shlex
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from baselines.structure.features import FEATURE_DEFAULTS
 from locbench import store
 from locbench.benchmarks import tuning
 from locbench.benchmarks.panels import panel
@@ -153,11 +156,6 @@ def test_the_command_prints_the_choice_and_refuses_a_bad_file(files, tmp_path):
 def test_the_documented_command_prints_the_committed_choice_of_the_default(capsys):
     """docs/benchmarks.md's command, run on the committed rows, prints
     reports/peers/tuning/choice.md, and its choice is sfm-sift's default."""
-    import shlex
-    from pathlib import Path
-
-    from baselines.structure.features import FEATURE_DEFAULTS
-
     root = Path(__file__).resolve().parents[2]
     page = (root / "docs/benchmarks.md").read_text(encoding="utf-8")
     start = page.index("python -m locbench.benchmarks.tuning")
